@@ -1,0 +1,154 @@
+//! The plant: the reduced equations of motion integrated with classical RK4 over N_sub equal
+//! substeps per control period, the input held (zero-order hold) (MODEL.md §6, §9).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::core::Core;
+use crate::events::Event;
+use crate::kinematics::qdot;
+use crate::params::Constants;
+use crate::reduced::{bstar_diag, cstar, dstar, mstar, ArmAngles};
+use crate::state::{State, Vec12};
+use crate::terrain::{friction_regressor, Friction};
+use crate::Vec5;
+
+/// What the plant integrates with, besides its state: held over a period.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Environment {
+    /// The true terrain friction.
+    pub friction: Friction,
+    /// ε on the η1, η2, η3 rows of the reduced equations [N, N, N].
+    pub disturbance: [f64; 3],
+}
+
+/// d(q, ζ)/dt at a state, for the input `u` (its u_v entry is ignored: the plant has no
+/// actuator for it).
+///
+/// ζ̇ = M*⁻¹ (B* u − C* ζ − D* − Y_F a − ε); q̇ = Ḡ ζ. A state where M* is not positive definite
+/// (only reachable through non-finite numbers) gives a NaN derivative.
+pub fn state_derivative(k: &Constants, x: &Vec12, u: &Vec5, env: &Environment) -> Vec12 {
+    let q = x.fixed_rows::<7>(0).into_owned();
+    let zeta = x.fixed_rows::<5>(7).into_owned();
+    let arm = ArmAngles::of(&q);
+    let mut u_applied = *u;
+    u_applied[2] = 0.0;
+    let eps = Vector3::from(env.disturbance);
+    let rhs = bstar_diag(k).component_mul(&u_applied)
+        - cstar(k, &arm, &zeta) * zeta
+        - dstar(k, &arm)
+        - friction_regressor(k, &zeta) * env.friction.as_vector()
+        - Vec5::new(eps[0], eps[1], eps[2], 0.0, 0.0);
+    let zeta_dot = match mstar(k, &arm).cholesky() {
+        Some(chol) => chol.solve(&rhs),
+        None => Vec5::repeat(f64::NAN),
+    };
+    let mut dx = Vec12::zeros();
+    dx.fixed_rows_mut::<7>(0).copy_from(&qdot(k, q[2], &zeta));
+    dx.fixed_rows_mut::<5>(7).copy_from(&zeta_dot);
+    dx
+}
+
+/// One control period: `substeps` classical RK4 steps of dt / substeps with `u` and `env` held.
+pub fn integrate_period(
+    k: &Constants,
+    state: &State,
+    u: &Vec5,
+    env: &Environment,
+    dt: f64,
+    substeps: u32,
+) -> State {
+    let h = dt / f64::from(substeps);
+    let mut x = state.to_vector();
+    for _ in 0..substeps {
+        let k1 = state_derivative(k, &x, u, env);
+        let k2 = state_derivative(k, &(x + k1 * (h / 2.0)), u, env);
+        let k3 = state_derivative(k, &(x + k2 * (h / 2.0)), u, env);
+        let k4 = state_derivative(k, &(x + k3 * h), u, env);
+        x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+    }
+    State::from_vector(&x)
+}
+
+/// The plant core: its state at the current step and the environment it integrates in.
+#[derive(Clone, Debug)]
+pub struct Plant {
+    constants: Constants,
+    dt: f64,
+    substeps: u32,
+    snapshot: PlantSnapshot,
+}
+
+/// The plant's state between two steps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlantSnapshot {
+    pub state: State,
+    pub env: Environment,
+}
+
+impl Plant {
+    pub fn new(
+        constants: Constants,
+        dt: f64,
+        substeps: u32,
+        initial: State,
+        env: Environment,
+    ) -> Self {
+        Plant {
+            constants,
+            dt,
+            substeps,
+            snapshot: PlantSnapshot {
+                state: initial,
+                env,
+            },
+        }
+    }
+
+    /// The state at the current step (before the next [`Core::step`]).
+    pub fn state(&self) -> &State {
+        &self.snapshot.state
+    }
+
+    /// The environment the next period is integrated in.
+    pub fn environment(&self) -> &Environment {
+        &self.snapshot.env
+    }
+}
+
+impl Core for Plant {
+    /// u_k, held over [t_k, t_k+1).
+    type Input = Vec5;
+    /// The state at t_k+1.
+    type Output = State;
+    type Snapshot = PlantSnapshot;
+
+    fn step(&mut self, _k: u64, u: &Vec5) -> State {
+        let next = integrate_period(
+            &self.constants,
+            &self.snapshot.state,
+            u,
+            &self.snapshot.env,
+            self.dt,
+            self.substeps,
+        );
+        self.snapshot.state = next;
+        next
+    }
+
+    fn apply(&mut self, event: &Event) {
+        match *event {
+            Event::Terrain(friction) => self.snapshot.env.friction = friction,
+            Event::Disturbance(eps) => self.snapshot.env.disturbance = eps,
+            Event::Noise { .. } => {}
+        }
+    }
+
+    fn snapshot(&self) -> PlantSnapshot {
+        self.snapshot
+    }
+
+    fn restore(&mut self, snapshot: &PlantSnapshot) {
+        self.snapshot = *snapshot;
+    }
+}

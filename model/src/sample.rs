@@ -1,0 +1,160 @@
+//! The record of one step, its CSV columns and the run digest.
+//!
+//! # The digest
+//! SHA-256 over every sample in step order; a sample contributes its step as a little-endian
+//! u64 followed by each value of [`Sample::values`] (in [`Sample::COLUMNS`] order, after `step`)
+//! as the little-endian bytes of its IEEE-754 bit pattern. The in-process runner and the
+//! distributed recorder build the same [`Sample`] and so the same digest.
+
+use sha2::{Digest as _, Sha256};
+
+use crate::controller::ControllerOutput;
+use crate::plant::Environment;
+use crate::state::State;
+use crate::trajectory::Reference;
+
+/// Everything recorded at step k.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub step: u64,
+    pub t: f64,
+    /// The true plant state at t_k.
+    pub state: State,
+    /// The measured η1, η2 the controller read (noisy in the disturbed scenario).
+    pub measured_eta: [f64; 2],
+    pub reference: Reference,
+    pub control: ControllerOutput,
+    /// The environment the plant integrates step k in.
+    pub env: Environment,
+}
+
+impl Sample {
+    /// Column names of [`Sample::values`], in order.
+    pub const COLUMNS: [&'static str; 40] = [
+        "t",
+        "x",
+        "y",
+        "theta",
+        "phi1",
+        "phi2",
+        "q1",
+        "q2",
+        "eta1",
+        "eta2",
+        "eta3",
+        "dq1",
+        "dq2",
+        "eta1_meas",
+        "eta2_meas",
+        "x_d",
+        "y_d",
+        "theta_d",
+        "v_d",
+        "omega_d",
+        "q1_d",
+        "q2_d",
+        "e_x",
+        "e_y",
+        "e_theta",
+        "e_q1",
+        "e_q2",
+        "u1",
+        "u2",
+        "u_v",
+        "tau1",
+        "tau2",
+        "eta3r",
+        "a1",
+        "a2",
+        "ahat1",
+        "ahat2",
+        "eps_eta1",
+        "eps_eta2",
+        "eps_eta3",
+    ];
+
+    /// The sample's values in [`Sample::COLUMNS`] order.
+    pub fn values(&self) -> [f64; 40] {
+        let s = self.state.to_array();
+        let r = &self.reference;
+        let c = &self.control.terms;
+        let u = &c.u;
+        [
+            self.t,
+            s[0],
+            s[1],
+            s[2],
+            s[3],
+            s[4],
+            s[5],
+            s[6],
+            s[7],
+            s[8],
+            s[9],
+            s[10],
+            s[11],
+            self.measured_eta[0],
+            self.measured_eta[1],
+            r.x_d,
+            r.y_d,
+            r.theta_d,
+            r.v_d,
+            r.omega_d,
+            r.q_rd[0],
+            r.q_rd[1],
+            c.e_x,
+            c.e_y,
+            c.e_theta,
+            c.e_q[0],
+            c.e_q[1],
+            u[0],
+            u[1],
+            u[2],
+            u[3],
+            u[4],
+            self.control.eta3r,
+            self.env.friction.a1,
+            self.env.friction.a2,
+            self.control.ahat.a1,
+            self.control.ahat.a2,
+            self.env.disturbance[0],
+            self.env.disturbance[1],
+            self.env.disturbance[2],
+        ]
+    }
+}
+
+/// The running digest of a run's samples.
+#[derive(Clone, Default)]
+pub struct RunDigest {
+    hasher: Sha256,
+    samples: u64,
+}
+
+impl RunDigest {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn add(&mut self, sample: &Sample) {
+        self.hasher.update(sample.step.to_le_bytes());
+        for v in sample.values() {
+            self.hasher.update(v.to_bits().to_le_bytes());
+        }
+        self.samples += 1;
+    }
+
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// The digest as 64 lowercase hex digits.
+    pub fn hex(&self) -> String {
+        self.hasher
+            .clone()
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
