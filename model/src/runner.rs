@@ -24,6 +24,36 @@ pub enum RunError {
     Diverged { step: u64, t: f64 },
 }
 
+/// The four cores of a scenario, configured from it: what the in-process runner composes and
+/// what each service wraps, so both start from the same state.
+#[derive(Clone, Debug)]
+pub struct Cores {
+    pub plant: Plant,
+    pub sensor: Sensor,
+    pub trajectory: Trajectory,
+    pub controller: Controller,
+}
+
+impl Cores {
+    pub fn new(scenario: &Scenario) -> Self {
+        let k = scenario.constants();
+        let env = Environment { friction: scenario.initial_friction, disturbance: [0.0; 3] };
+        Cores {
+            plant: Plant::new(k, scenario.dt, scenario.substeps, scenario.initial, env),
+            sensor: Sensor::default(),
+            trajectory: scenario.trajectory(),
+            controller: Controller::new(
+                k,
+                scenario.gains,
+                scenario.dt,
+                scenario.estimate,
+                scenario.initial_friction,
+                scenario.initial.zeta[2],
+            ),
+        }
+    }
+}
+
 /// The composed cores of one run and the position in it.
 #[derive(Clone, Debug)]
 pub struct InProcessRun {
@@ -57,24 +87,13 @@ impl InProcessRun {
     /// stable for equal steps.
     pub fn with_events(scenario: &Scenario, mut events: Vec<ScheduledEvent>) -> Self {
         events.sort_by_key(|e| e.step);
-        let k = scenario.constants();
-        let env = Environment {
-            friction: scenario.initial_friction,
-            disturbance: [0.0; 3],
-        };
+        let Cores { plant, sensor, trajectory, controller } = Cores::new(scenario);
         InProcessRun {
             scenario: scenario.clone(),
-            plant: Plant::new(k, scenario.dt, scenario.substeps, scenario.initial, env),
-            sensor: Sensor::default(),
-            trajectory: scenario.trajectory(),
-            controller: Controller::new(
-                k,
-                scenario.gains,
-                scenario.dt,
-                scenario.estimate,
-                scenario.initial_friction,
-                scenario.initial.zeta[2],
-            ),
+            plant,
+            sensor,
+            trajectory,
+            controller,
             events,
             next_step: 0,
             next_event: 0,

@@ -1,0 +1,12 @@
+//! skidsim's lockstep protocol over Zenoh 1.x (ARCHITECTURE.md): the wire types in a versioned
+//! envelope, the key expressions of a run, the time-master as a pure state machine, and the
+//! participant runtime every service uses.
+
+pub mod keys;
+pub mod master;
+pub mod network;
+pub mod participant;
+pub mod recorder;
+pub mod service;
+mod validate;
+pub mod wire;

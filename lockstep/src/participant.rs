@@ -1,0 +1,671 @@
+//! The participant runtime: joins a run, passes the readiness barrier, hands its service the
+//! inputs of step k exactly when all of them are there, publishes its outputs for k, reports
+//! progress (which is also its heartbeat), and stops when the time-master says so.
+//!
+//! Everything from the network is checked before use: a message that is malformed, of another
+//! protocol version or run, from an unexpected source, a duplicate, from a step already
+//! consumed, beyond the run or too far ahead, or with non-finite numbers is rejected, logged with
+//! its source and counted; the run goes on with the valid samples.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use skidsim_model::events::ScheduledEvent;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::keys::{Keys, MASTER_NAME};
+use crate::network::NetworkOptions;
+use crate::validate::check_sample;
+use crate::wire::{
+    decode, decode_data, encode, AnySample, Data, Header, JoinReply, JoinRequest, MasterMessage,
+    Progress, Role, RunConfig, Topic, PROTOCOL_VERSION,
+};
+
+/// How often hellos, and progress reports, are sent.
+const TICK: Duration = Duration::from_millis(20);
+/// How often the heartbeat is published.
+const HEARTBEAT: Duration = Duration::from_millis(50);
+
+/// Why a participant stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum Stop {
+    #[error("the time-master ended the run")]
+    Finished,
+    #[error("the run was aborted: {0}")]
+    Aborted(String),
+    #[error("the time-master is gone")]
+    MasterGone,
+    #[error("refused at join: {0}")]
+    Refused(String),
+    #[error(
+        "no time-master answered within {0:?} (is it running, with the same run id and endpoints?)"
+    )]
+    JoinTimeout(Duration),
+    #[error("no message for {0:?} while waiting for {1}")]
+    Stalled(Duration, String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+impl Stop {
+    /// A process exit code: 0 for a normal end, 3 when refused, 1 otherwise.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Stop::Finished => 0,
+            Stop::Refused(_) => 3,
+            _ => 1,
+        }
+    }
+}
+
+fn zerr(e: impl std::fmt::Display) -> Stop {
+    Stop::Zenoh(e.to_string())
+}
+
+/// Who a participant is and what it exchanges.
+#[derive(Clone, Debug)]
+pub struct ParticipantSpec {
+    pub name: String,
+    pub role: Role,
+    pub blocking: bool,
+    /// Topics it needs, each from one expected source.
+    pub inputs: Vec<(Topic, String)>,
+    pub outputs: Vec<Topic>,
+    /// How long to wait for the time-master to answer the join.
+    pub join_timeout: Duration,
+    /// How long to wait for any message before giving up.
+    pub stall_timeout: Duration,
+}
+
+enum Inbound {
+    Data(Topic, Vec<u8>),
+    Master(Vec<u8>),
+    MasterGone,
+}
+
+/// What the heartbeat thread reports.
+#[derive(Default)]
+struct Shared {
+    next_step: AtomicU64,
+    request: AtomicU64,
+    finished: AtomicBool,
+    rejected: AtomicU64,
+    digest: Mutex<Option<String>>,
+    stop: AtomicBool,
+}
+
+impl Shared {
+    fn progress(&self) -> Progress {
+        let request = self.request.load(Ordering::Relaxed);
+        Progress {
+            next_step: self.next_step.load(Ordering::Relaxed),
+            request: (request != u64::MAX).then_some(request),
+            finished: self.finished.load(Ordering::Relaxed),
+            rejected: self.rejected.load(Ordering::Relaxed),
+            digest: self.digest.lock().map(|d| d.clone()).unwrap_or_default(),
+        }
+    }
+}
+
+/// Rejected messages, by reason, for the summary.
+pub type Rejections = BTreeMap<String, u64>;
+
+pub struct Participant {
+    session: Session,
+    keys: Keys,
+    spec: ParticipantSpec,
+    config: RunConfig,
+    inbox: Receiver<Inbound>,
+    publishers: BTreeMap<Topic, Publisher<'static>>,
+    buffers: BTreeMap<Topic, BTreeMap<u64, AnySample>>,
+    /// Per input topic, the next step to be consumed: samples below it are from the past.
+    consumed: BTreeMap<Topic, u64>,
+    horizon: u64,
+    events: VecDeque<ScheduledEvent>,
+    next_event_index: u64,
+    shared: Arc<Shared>,
+    rejections: Rejections,
+    heartbeat: Option<JoinHandle<()>>,
+    _token: LivelinessToken,
+    _subscribers: Vec<Subscriber<()>>,
+    _master_watch: Subscriber<()>,
+}
+
+impl Participant {
+    /// Opens a session, joins the run and returns its configuration.
+    pub fn join(
+        network: &NetworkOptions,
+        run: &str,
+        spec: ParticipantSpec,
+    ) -> Result<Participant, Stop> {
+        let keys = Keys::new(run).map_err(|e| Stop::Refused(e.to_string()))?;
+        let config = network
+            .zenoh_config()
+            .map_err(|e| Stop::Refused(e.to_string()))?;
+        let session = zenoh::open(config).wait().map_err(zerr)?;
+        let (tx, inbox) = channel();
+
+        let master_gone = tx.clone();
+        let master_key = keys.alive(MASTER_NAME);
+        let master_watch = session
+            .liveliness()
+            .declare_subscriber(&master_key)
+            .callback(move |s| {
+                if s.kind() == SampleKind::Delete {
+                    let _ = master_gone.send(Inbound::MasterGone);
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let mut subscribers = Vec::new();
+        for (topic, _) in &spec.inputs {
+            let tx: Sender<Inbound> = tx.clone();
+            let topic = *topic;
+            let sub = session
+                .declare_subscriber(keys.data(topic))
+                .callback(move |s| {
+                    let _ = tx.send(Inbound::Data(topic, s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(zerr)?;
+            subscribers.push(sub);
+        }
+        let grant_tx = tx;
+        subscribers.push(
+            session
+                .declare_subscriber(keys.grant())
+                .callback(move |s| {
+                    let _ = grant_tx.send(Inbound::Master(s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(zerr)?,
+        );
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive(&spec.name))
+            .wait()
+            .map_err(zerr)?;
+
+        let header = Header {
+            protocol: PROTOCOL_VERSION,
+            run: run.to_string(),
+            source: spec.name.clone(),
+            step: 0,
+        };
+        let request = encode(
+            &header,
+            &JoinRequest {
+                role: spec.role,
+                blocking: spec.blocking,
+            },
+        );
+        let config = query_until_answered(&session, &keys.join(), &request, run, spec.join_timeout)
+            .and_then(|reply: JoinReply| match reply {
+                JoinReply::Accepted(c) => Ok(c),
+                JoinReply::Refused(why) => Err(Stop::Refused(why)),
+            })?;
+
+        let mut publishers = BTreeMap::new();
+        for topic in &spec.outputs {
+            publishers.insert(*topic, declare_publisher(&session, keys.data(*topic))?);
+        }
+        let shared = Arc::new(Shared {
+            request: AtomicU64::new(u64::MAX),
+            ..Shared::default()
+        });
+        let heartbeat = Some(spawn_heartbeat(
+            session.clone(),
+            keys.progress(&spec.name),
+            header.clone(),
+            shared.clone(),
+        )?);
+        let consumed = spec.inputs.iter().map(|(t, _)| (*t, 0)).collect();
+        let events = config.events.iter().copied().collect();
+        let next_event_index = config.events.len() as u64;
+        Ok(Participant {
+            session,
+            keys,
+            spec,
+            config,
+            inbox,
+            publishers,
+            buffers: BTreeMap::new(),
+            consumed,
+            horizon: 0,
+            events,
+            next_event_index,
+            shared,
+            rejections: Rejections::new(),
+            heartbeat,
+            _token: token,
+            _subscribers: subscribers,
+            _master_watch: master_watch,
+        })
+    }
+
+    pub fn config(&self) -> &RunConfig {
+        &self.config
+    }
+
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// The readiness barrier: sends hellos on every output until the first grant, and tells the
+    /// time-master it is ready once a hello arrived on every input and the master's barrier
+    /// message arrived (so every route this participant depends on exists).
+    pub fn barrier(&mut self) -> Result<(), Stop> {
+        let mut heard: BTreeSet<Topic> = BTreeSet::new();
+        let mut heard_master = false;
+        let mut reported = false;
+        let deadline = Instant::now() + self.spec.join_timeout;
+        let hello_header = self.header(0);
+        loop {
+            for p in self.publishers.values() {
+                p.put(encode(&hello_header, &Data::<()>::Hello))
+                    .wait()
+                    .map_err(zerr)?;
+            }
+            let tick_end = Instant::now() + TICK;
+            while let Some(msg) = self.next_inbound(tick_end)? {
+                match msg {
+                    Inbound::Data(topic, bytes) => {
+                        if let Some(topic) = self.accept_data(topic, &bytes) {
+                            heard.insert(topic);
+                        }
+                    }
+                    Inbound::Master(bytes) => match self.accept_master(&bytes)? {
+                        Some(MasterMessage::Barrier) => heard_master = true,
+                        Some(MasterMessage::Grant { .. }) => return Ok(()),
+                        _ => {}
+                    },
+                    Inbound::MasterGone => return Err(Stop::MasterGone),
+                }
+            }
+            let all_inputs = self.spec.inputs.iter().all(|(t, _)| heard.contains(t));
+            if all_inputs && heard_master && !reported {
+                let msg = encode(&self.header(0), &());
+                let ack: Result<(), String> = query_until_answered(
+                    &self.session,
+                    &self.keys.ready(),
+                    &msg,
+                    self.keys.run(),
+                    self.spec.join_timeout,
+                )?;
+                ack.map_err(Stop::Refused)?;
+                reported = true;
+            }
+            if Instant::now() > deadline {
+                let missing: Vec<&str> = self
+                    .spec
+                    .inputs
+                    .iter()
+                    .filter(|(t, _)| !heard.contains(t))
+                    .map(|(t, _)| t.name())
+                    .collect();
+                return Err(Stop::Stalled(self.spec.join_timeout, format!("the readiness barrier (inputs not heard: {missing:?}, master heard: {heard_master})")));
+            }
+        }
+    }
+
+    fn header(&self, step: u64) -> Header {
+        Header {
+            protocol: PROTOCOL_VERSION,
+            run: self.keys.run().to_string(),
+            source: self.spec.name.clone(),
+            step,
+        }
+    }
+
+    fn next_inbound(&self, deadline: Instant) -> Result<Option<Inbound>, Stop> {
+        match self
+            .inbox
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            Ok(m) => Ok(Some(m)),
+            Err(RecvTimeoutError::Timeout) => Ok(None),
+            Err(RecvTimeoutError::Disconnected) => Err(Stop::Zenoh("session closed".into())),
+        }
+    }
+
+    fn reject(&mut self, reason: &str, detail: &str) {
+        tracing::warn!(participant = %self.spec.name, "rejected a message: {reason}: {detail}");
+        *self.rejections.entry(reason.to_string()).or_default() += 1;
+        self.shared.rejected.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Checks a data message and buffers its sample; returns the topic for a valid hello.
+    fn accept_data(&mut self, topic: Topic, bytes: &[u8]) -> Option<Topic> {
+        let (header, sample) = match decode_data(topic, bytes, self.keys.run()) {
+            Ok(v) => v,
+            Err(e) => {
+                self.reject("undecodable", &format!("on {}: {e}", topic.name()));
+                return None;
+            }
+        };
+        let expected = self
+            .spec
+            .inputs
+            .iter()
+            .find(|(t, _)| *t == topic)
+            .map(|(_, s)| s.as_str());
+        if expected != Some(header.source.as_str()) {
+            self.reject(
+                "unexpected source",
+                &format!("`{}` on {}", header.source, topic.name()),
+            );
+            return None;
+        }
+        let Some(sample) = sample else {
+            return Some(topic);
+        };
+        let k = header.step;
+        let consumed = self.consumed.get(&topic).copied().unwrap_or(0);
+        let limit = consumed.saturating_add(2 * self.config.window.max(1));
+        let buffer = self.buffers.entry(topic).or_default();
+        let problem = if k < consumed {
+            Some((
+                "from the past",
+                format!(
+                    "step {k} on {} from `{}`, already at {consumed}",
+                    topic.name(),
+                    header.source
+                ),
+            ))
+        } else if k >= self.config.steps {
+            Some((
+                "out of range",
+                format!(
+                    "step {k} on {} from `{}`, the run has {} steps",
+                    topic.name(),
+                    header.source,
+                    self.config.steps
+                ),
+            ))
+        } else if k >= limit {
+            Some((
+                "too far ahead",
+                format!(
+                    "step {k} on {} from `{}`, consumed {consumed}",
+                    topic.name(),
+                    header.source
+                ),
+            ))
+        } else if buffer.contains_key(&k) {
+            Some((
+                "duplicate",
+                format!("step {k} on {} from `{}`", topic.name(), header.source),
+            ))
+        } else if let Err(why) = check_sample(&sample) {
+            Some((
+                "invalid values",
+                format!(
+                    "step {k} on {} from `{}`: {why}",
+                    topic.name(),
+                    header.source
+                ),
+            ))
+        } else {
+            None
+        };
+        match problem {
+            Some((reason, detail)) => self.reject(reason, &detail),
+            None => {
+                buffer.insert(k, sample);
+            }
+        }
+        None
+    }
+
+    /// Decodes a master message and applies a grant.
+    fn accept_master(&mut self, bytes: &[u8]) -> Result<Option<MasterMessage>, Stop> {
+        let msg: MasterMessage = match decode::<MasterMessage>(bytes, self.keys.run()) {
+            Ok((h, m)) if h.source == MASTER_NAME => m,
+            Ok((h, _)) => {
+                self.reject(
+                    "unexpected source",
+                    &format!("`{}` on the grant key", h.source),
+                );
+                return Ok(None);
+            }
+            Err(e) => {
+                self.reject("undecodable", &format!("on the grant key: {e}"));
+                return Ok(None);
+            }
+        };
+        match &msg {
+            MasterMessage::Grant {
+                horizon,
+                first_event,
+                events,
+            } => {
+                if *first_event != self.next_event_index {
+                    return Err(Stop::Aborted(format!(
+                        "event log out of order: expected event {}, the grant starts at {first_event}",
+                        self.next_event_index
+                    )));
+                }
+                self.next_event_index += events.len() as u64;
+                self.events.extend(events.iter().copied());
+                self.horizon = self.horizon.max(*horizon);
+            }
+            MasterMessage::Finished => return Err(Stop::Finished),
+            MasterMessage::Abort(why) => return Err(Stop::Aborted(why.clone())),
+            MasterMessage::Barrier => {}
+        }
+        Ok(Some(msg))
+    }
+
+    /// Handles one inbound message or times out at `deadline`.
+    fn pump(&mut self, deadline: Instant) -> Result<bool, Stop> {
+        match self.next_inbound(deadline)? {
+            Some(Inbound::Data(topic, bytes)) => {
+                self.accept_data(topic, &bytes);
+                Ok(true)
+            }
+            Some(Inbound::Master(bytes)) => self.accept_master(&bytes).map(|_| true),
+            Some(Inbound::MasterGone) => Err(Stop::MasterGone),
+            None => Ok(false),
+        }
+    }
+
+    fn wait_for(
+        &mut self,
+        what: impl Fn(&Participant) -> bool,
+        describe: impl Fn() -> String,
+    ) -> Result<(), Stop> {
+        let mut last_message = Instant::now();
+        while !what(self) {
+            if self.pump(Instant::now() + TICK)? {
+                last_message = Instant::now();
+            } else if last_message.elapsed() > self.spec.stall_timeout {
+                return Err(Stop::Stalled(self.spec.stall_timeout, describe()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits until step k is granted, records that the participant is at k, and returns the
+    /// events that apply from step k on (those scheduled at k or before, not yet returned).
+    pub fn begin_step(&mut self, k: u64) -> Result<Vec<ScheduledEvent>, Stop> {
+        self.shared.next_step.store(k, Ordering::Relaxed);
+        self.wait_for(|p| k < p.horizon, || format!("a grant for step {k}"))?;
+        let mut due = Vec::new();
+        while let Some(e) = self.events.front().filter(|e| e.step <= k) {
+            due.push(*e);
+            self.events.pop_front();
+        }
+        Ok(due)
+    }
+
+    /// Steps below the current grant's horizon may be computed.
+    pub fn horizon(&self) -> u64 {
+        self.horizon
+    }
+
+    /// Blocks until the sample of `topic` for step k has arrived, and takes it.
+    pub fn receive(&mut self, topic: Topic, k: u64) -> Result<AnySample, Stop> {
+        self.wait_for(
+            |p| p.buffers.get(&topic).is_some_and(|b| b.contains_key(&k)),
+            || format!("{} of step {k}", topic.name()),
+        )?;
+        self.consumed.insert(topic, k + 1);
+        let buffer = self
+            .buffers
+            .get_mut(&topic)
+            .expect("buffer exists once a sample arrived");
+        Ok(buffer.remove(&k).expect("checked above"))
+    }
+
+    /// Takes the sample of `topic` for step k if it has arrived, without waiting.
+    pub fn try_take(&mut self, topic: Topic, k: u64) -> Option<AnySample> {
+        let sample = self.buffers.get_mut(&topic)?.remove(&k)?;
+        self.consumed.insert(topic, k + 1);
+        Some(sample)
+    }
+
+    /// Handles whatever arrives until `deadline`; false if nothing did.
+    pub fn pump_until(&mut self, deadline: Instant) -> Result<bool, Stop> {
+        let mut any = false;
+        while self.pump(deadline)? {
+            any = true;
+        }
+        Ok(any)
+    }
+
+    /// Publishes the sample of step k on one of this participant's output topics.
+    pub fn publish<T: Serialize>(&self, topic: Topic, k: u64, sample: &T) -> Result<(), Stop> {
+        let publisher = self
+            .publishers
+            .get(&topic)
+            .expect("publish only on declared outputs");
+        publisher
+            .put(encode(&self.header(k), &Data::Sample(sample)))
+            .wait()
+            .map_err(zerr)
+    }
+
+    /// The messages rejected so far, by reason.
+    pub fn rejections(&self) -> &Rejections {
+        &self.rejections
+    }
+
+    /// Reports the end of its work (with a digest, for the recorder) and waits for the master to
+    /// end the run. `Ok` when it did.
+    pub fn finish(mut self, steps_done: u64, digest: Option<String>) -> Result<(), Stop> {
+        self.shared.next_step.store(steps_done, Ordering::Relaxed);
+        *self.shared.digest.lock().expect("digest lock") = digest;
+        self.shared.finished.store(true, Ordering::Relaxed);
+        let report = encode(&self.header(steps_done), &self.shared.progress());
+        self.session
+            .put(self.keys.progress(&self.spec.name), report)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zerr)?;
+        let result = loop {
+            match self.pump(Instant::now() + TICK) {
+                Ok(_) => continue,
+                Err(Stop::Finished) => break Ok(()),
+                Err(other) => break Err(other),
+            }
+        };
+        self.close();
+        result
+    }
+
+    /// Stops the heartbeat and closes the session (also done on drop).
+    fn close(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.heartbeat.take() {
+            let _ = h.join();
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+impl Drop for Participant {
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
+fn declare_publisher(session: &Session, key: String) -> Result<Publisher<'static>, Stop> {
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(zerr)
+}
+
+/// Publishes the participant's progress every [`HEARTBEAT`] until told to stop.
+fn spawn_heartbeat(
+    session: Session,
+    key: String,
+    header: Header,
+    shared: Arc<Shared>,
+) -> Result<JoinHandle<()>, Stop> {
+    let publisher = declare_publisher(&session, key)?;
+    std::thread::Builder::new()
+        .name("heartbeat".into())
+        .spawn(move || {
+            while !shared.stop.load(Ordering::Relaxed) {
+                let progress = shared.progress();
+                let header = Header {
+                    step: progress.next_step,
+                    ..header.clone()
+                };
+                if publisher.put(encode(&header, &progress)).wait().is_err() {
+                    break;
+                }
+                std::thread::sleep(HEARTBEAT);
+            }
+        })
+        .map_err(zerr)
+}
+
+/// Sends a query until some queryable answers (routes appear only after discovery), decoding
+/// the reply body; gives up after `timeout`.
+pub fn query_until_answered<R: serde::de::DeserializeOwned>(
+    session: &Session,
+    key: &str,
+    payload: &[u8],
+    run: &str,
+    timeout: Duration,
+) -> Result<R, Stop> {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        let replies = session
+            .get(key)
+            .payload(payload.to_vec())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(zerr)?;
+        while let Ok(reply) = replies.recv() {
+            match reply.result() {
+                Ok(sample) => {
+                    let bytes = sample.payload().to_bytes();
+                    return decode::<R>(&bytes, run)
+                        .map(|(_, r)| r)
+                        .map_err(|e| Stop::Zenoh(format!("reply on {key}: {e}")));
+                }
+                Err(e) => {
+                    return Err(Stop::Refused(
+                        String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+                    ))
+                }
+            }
+        }
+        std::thread::sleep(TICK);
+    }
+    Err(Stop::JoinTimeout(timeout))
+}

@@ -1,0 +1,49 @@
+//! The recorder: a participant that subscribes every data topic and rebuilds, step by step, the
+//! same [`Sample`] the in-process runner records, so both give the same digest.
+
+use skidsim_model::sample::{RunDigest, Sample};
+use skidsim_model::scenario::Scenario;
+
+use crate::participant::{Participant, Stop};
+use crate::wire::{AnySample, Topic};
+
+/// The recorder's name and the sources it expects.
+pub const RECORDER_INPUTS: [(Topic, &str); 3] = [
+    (Topic::State, "plant"),
+    (Topic::Reference, "trajectory"),
+    (Topic::Control, "controller"),
+];
+
+/// Records every step of the run in order, handing each sample to `on_sample`; returns the
+/// steps recorded and their digest. On a stop, what was recorded so far has been handed over.
+pub fn record(
+    participant: &mut Participant,
+    scenario: &Scenario,
+    digest: &mut RunDigest,
+    mut on_sample: impl FnMut(&Sample),
+) -> Result<u64, Stop> {
+    for k in 0..scenario.steps {
+        participant.begin_step(k)?;
+        let AnySample::State(state) = participant.receive(Topic::State, k)? else {
+            unreachable!("state topic")
+        };
+        let AnySample::Reference(reference) = participant.receive(Topic::Reference, k)? else {
+            unreachable!("reference topic")
+        };
+        let AnySample::Control(control) = participant.receive(Topic::Control, k)? else {
+            unreachable!("control topic")
+        };
+        let sample = Sample {
+            step: k,
+            t: scenario.time_of(k),
+            state: state.truth,
+            measured_eta: state.measured_eta,
+            reference,
+            control,
+            env: state.env,
+        };
+        digest.add(&sample);
+        on_sample(&sample);
+    }
+    Ok(scenario.steps)
+}

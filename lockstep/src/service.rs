@@ -1,0 +1,128 @@
+//! What the four service binaries share: their network flags (also read from the environment,
+//! for compose), logging, and the mapping of how a run stopped to an exit code.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::Args;
+
+use skidsim_model::scenario::Scenario;
+
+use crate::network::NetworkOptions;
+use crate::participant::{Participant, ParticipantSpec, Stop};
+use crate::wire::{Role, Topic};
+
+/// Exit codes of the services, documented in their `--help`.
+pub const EXIT_CODES: &str = "Exit codes: 0 the run completed; 1 the run failed or was aborted (a participant died, hung or \
+diverged); 2 bad arguments or configuration; 3 refused at join (protocol version, unknown participant).";
+
+/// Flags every service takes.
+#[derive(Args, Clone, Debug)]
+pub struct ServiceArgs {
+    /// The run to take part in: runs with different ids never see each other.
+    #[arg(long, env = "SKIDSIM_RUN_ID")]
+    pub run_id: String,
+    /// Zenoh endpoint(s) to listen on, e.g. tcp/127.0.0.1:0 (port 0: any free port).
+    #[arg(
+        long,
+        env = "SKIDSIM_LISTEN",
+        value_delimiter = ',',
+        default_value = "tcp/127.0.0.1:0"
+    )]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint(s) to connect to, usually the time-master's; gossip finds the others.
+    #[arg(long, env = "SKIDSIM_CONNECT", value_delimiter = ',')]
+    pub connect: Vec<String>,
+    /// Use Zenoh's low-latency transport (every peer of the run must agree).
+    #[arg(long, env = "SKIDSIM_LOWLATENCY")]
+    pub lowlatency: bool,
+    /// A Zenoh JSON5 configuration file to start from (access control, TLS).
+    #[arg(long, env = "SKIDSIM_ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Seconds to wait for the time-master to answer and for the readiness barrier.
+    #[arg(long, env = "SKIDSIM_JOIN_TIMEOUT", default_value_t = 30.0)]
+    pub join_timeout: f64,
+}
+
+impl ServiceArgs {
+    pub fn network(&self) -> NetworkOptions {
+        NetworkOptions {
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+            lowlatency: self.lowlatency,
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+
+    pub fn join_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.join_timeout.clamp(0.1, 3600.0))
+    }
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default: info).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "info,zenoh=warn".into());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Logs how a service's run ended and turns it into its exit code.
+pub fn exit_with(service: &str, result: Result<(), Stop>) -> ExitCode {
+    match result {
+        Ok(()) | Err(Stop::Finished) => {
+            tracing::info!("{service}: run complete");
+            ExitCode::SUCCESS
+        }
+        Err(stop) => {
+            tracing::error!("{service}: {stop}");
+            ExitCode::from(stop.exit_code() as u8)
+        }
+    }
+}
+
+/// Joins the run as `spec`, reads the scenario the time-master sent, passes the barrier, runs
+/// `body` over the steps and reports the end: the whole life of a participant service.
+/// `body` returns the number of steps done and, for the recorder, a digest.
+pub fn run_participant(
+    args: &ServiceArgs,
+    spec: ParticipantSpec,
+    body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
+) -> Result<(), Stop> {
+    let mut participant = Participant::join(&args.network(), &args.run_id, spec)?;
+    let scenario = Scenario::parse(&participant.config().scenario_toml).map_err(|e| {
+        Stop::Refused(format!(
+            "the time-master's scenario does not parse here: {e}"
+        ))
+    })?;
+    participant.barrier()?;
+    tracing::info!(
+        "{}: past the readiness barrier, {} steps",
+        participant.name(),
+        scenario.steps
+    );
+    let (steps, digest) = body(&mut participant, &scenario)?;
+    participant.finish(steps, digest)
+}
+
+/// The specification of a service participant with the usual timeouts.
+pub fn spec(
+    args: &ServiceArgs,
+    name: &str,
+    role: Role,
+    inputs: &[(Topic, &str)],
+    outputs: &[Topic],
+) -> ParticipantSpec {
+    ParticipantSpec {
+        name: name.to_string(),
+        role,
+        blocking: false,
+        inputs: inputs.iter().map(|(t, s)| (*t, s.to_string())).collect(),
+        outputs: outputs.to_vec(),
+        join_timeout: args.join_timeout(),
+        stall_timeout: Duration::from_secs(30),
+    }
+}

@@ -1,0 +1,264 @@
+//! Wire types: every message is a [`Header`] (protocol version, run id, source, step) followed
+//! by its body, both bincode-encoded (standard configuration, with an allocation limit so a
+//! hostile length prefix cannot make a decoder allocate without bound).
+//!
+//! The header is decoded first, so a message from another protocol version is refused with both
+//! versions named rather than misread.
+
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use skidsim_model::controller::ControllerOutput;
+use skidsim_model::events::ScheduledEvent;
+use skidsim_model::plant::Environment;
+use skidsim_model::state::State;
+use skidsim_model::trajectory::Reference;
+
+/// The protocol version this build speaks; a peer with another is refused.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Largest message a decoder accepts (and so the most it can allocate).
+pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
+
+fn config() -> bincode::config::Configuration<
+    bincode::config::LittleEndian,
+    bincode::config::Varint,
+    bincode::config::Limit<MAX_MESSAGE_BYTES>,
+> {
+    bincode::config::standard().with_limit::<MAX_MESSAGE_BYTES>()
+}
+
+/// The envelope every message starts with.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    pub protocol: u32,
+    pub run: String,
+    /// The sending participant's name.
+    pub source: String,
+    /// The step the message belongs to (0 where it has none).
+    pub step: u64,
+}
+
+/// Why a message was not accepted.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum WireError {
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    #[error("message of {0} bytes exceeds the limit of {MAX_MESSAGE_BYTES} bytes")]
+    TooLarge(usize),
+    #[error("protocol version {got} from `{sender}`, this participant speaks {PROTOCOL_VERSION}")]
+    Version { got: u32, sender: String },
+    #[error("message for run `{got}` from `{sender}` on this run's key")]
+    WrongRun { got: String, sender: String },
+    #[error("{0} trailing bytes after the message")]
+    Trailing(usize),
+}
+
+/// Encodes a header and a body.
+pub fn encode<B: Serialize>(header: &Header, body: &B) -> Vec<u8> {
+    let mut out =
+        bincode::serde::encode_to_vec(header, config()).expect("encoding a header cannot fail");
+    out.extend(bincode::serde::encode_to_vec(body, config()).expect("encoding a body cannot fail"));
+    out
+}
+
+/// Decodes the header alone, checking the protocol version and the run id.
+pub fn decode_header(bytes: &[u8], run: &str) -> Result<(Header, usize), WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge(bytes.len()));
+    }
+    let (header, used): (Header, usize) = bincode::serde::decode_from_slice(bytes, config())
+        .map_err(|e| WireError::Malformed(format!("header: {e}")))?;
+    if header.protocol != PROTOCOL_VERSION {
+        return Err(WireError::Version {
+            got: header.protocol,
+            sender: header.source,
+        });
+    }
+    if header.run != run {
+        return Err(WireError::WrongRun {
+            got: header.run,
+            sender: header.source,
+        });
+    }
+    Ok((header, used))
+}
+
+/// Decodes a whole message: header checks as [`decode_header`], then a body that must use every
+/// remaining byte.
+pub fn decode<B: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(Header, B), WireError> {
+    let (header, used) = decode_header(bytes, run)?;
+    let rest = &bytes[used..];
+    let (body, body_used): (B, usize) = bincode::serde::decode_from_slice(rest, config())
+        .map_err(|e| WireError::Malformed(format!("body from `{}`: {e}", header.source)))?;
+    if body_used != rest.len() {
+        return Err(WireError::Trailing(rest.len() - body_used));
+    }
+    Ok((header, body))
+}
+
+/// The participants' roles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+pub enum Role {
+    Plant,
+    Controller,
+    Trajectory,
+    Recorder,
+    /// A client that joins the lockstep (e.g. a Python federate).
+    Federate,
+}
+
+impl Role {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Controller => "controller",
+            Role::Trajectory => "trajectory",
+            Role::Recorder => "recorder",
+            Role::Federate => "federate",
+        }
+    }
+}
+
+/// The data topics, under `skidsim/<run>/data/`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+pub enum Topic {
+    /// The plant's state sample at t_k: [`StateSample`].
+    State,
+    /// The trajectory's reference at step k: [`Reference`].
+    Reference,
+    /// The controller's output for step k: [`ControllerOutput`].
+    Control,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 3] = [Topic::State, Topic::Reference, Topic::Control];
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Topic::State => "state",
+            Topic::Reference => "reference",
+            Topic::Control => "control",
+        }
+    }
+}
+
+/// A data message's body: a probe for the readiness barrier, or the sample of its step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Data<T> {
+    /// Sent before step 0 until the first grant: whoever receives it knows the route exists.
+    Hello,
+    Sample(T),
+}
+
+/// The plant's sample at t_k: the true state, what the sensor measured, and the environment the
+/// plant integrates step k in.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateSample {
+    pub truth: State,
+    pub measured_eta: [f64; 2],
+    pub env: Environment,
+}
+
+impl StateSample {
+    /// The state the controller reads: the truth with the measured η1, η2.
+    pub fn measured(&self) -> State {
+        let mut m = self.truth;
+        m.zeta[0] = self.measured_eta[0];
+        m.zeta[1] = self.measured_eta[1];
+        m
+    }
+}
+
+/// A decoded data sample of any topic.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AnySample {
+    State(StateSample),
+    Reference(Reference),
+    Control(ControllerOutput),
+}
+
+/// Decodes a data message of `topic`: `Ok(None)` for a hello probe.
+pub fn decode_data(
+    topic: Topic,
+    bytes: &[u8],
+    run: &str,
+) -> Result<(Header, Option<AnySample>), WireError> {
+    fn typed<T: DeserializeOwned>(
+        bytes: &[u8],
+        run: &str,
+        wrap: fn(T) -> AnySample,
+    ) -> Result<(Header, Option<AnySample>), WireError> {
+        let (h, d): (Header, Data<T>) = decode(bytes, run)?;
+        Ok((
+            h,
+            match d {
+                Data::Hello => None,
+                Data::Sample(s) => Some(wrap(s)),
+            },
+        ))
+    }
+    match topic {
+        Topic::State => typed(bytes, run, AnySample::State),
+        Topic::Reference => typed(bytes, run, AnySample::Reference),
+        Topic::Control => typed(bytes, run, AnySample::Control),
+    }
+}
+
+/// A participant asks to join (query on `ctl/join`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JoinRequest {
+    pub role: Role,
+    /// A blocking participant holds the grants at the steps it requests (a federate).
+    pub blocking: bool,
+}
+
+/// The time-master's answer to a join.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum JoinReply {
+    Accepted(RunConfig),
+    Refused(String),
+}
+
+/// What every participant needs to know of the run: the scenario (one file configures a run)
+/// and the lockstep parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// The scenario file's text; each participant takes its part.
+    pub scenario_toml: String,
+    /// The run's events (the scenario's, or a replayed log).
+    pub events: Vec<ScheduledEvent>,
+    pub steps: u64,
+    /// How far beyond the slowest participant grants may reach, in steps.
+    pub window: u64,
+}
+
+/// Messages of the time-master on `ctl/grant`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum MasterMessage {
+    /// The master is waiting at the readiness barrier (sent periodically until step 0).
+    Barrier,
+    /// Every participant may compute the steps below `horizon`. `events` are the events injected
+    /// since the previous grant, numbered from `first_event` in the run's log.
+    Grant {
+        horizon: u64,
+        first_event: u64,
+        events: Vec<ScheduledEvent>,
+    },
+    /// The run is over; every participant stops.
+    Finished,
+    /// The run failed; every participant stops.
+    Abort(String),
+}
+
+/// A participant's progress (on `ctl/progress`, periodically: it is also the heartbeat).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// The next step it will compute (all below are done).
+    pub next_step: u64,
+    /// For a blocking participant: the step it asks to be granted up to (exclusive).
+    pub request: Option<u64>,
+    pub finished: bool,
+    /// Messages it rejected so far.
+    pub rejected: u64,
+    /// At the end, the digest of what it recorded (the recorder).
+    pub digest: Option<String>,
+}

@@ -1,0 +1,71 @@
+//! The plant service: the plant and sensor cores behind the lockstep. At step k it publishes the
+//! state sample (true state, measured wheel velocities, environment), waits for u(k) and
+//! integrates to k+1.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use skidsim_lockstep::participant::Stop;
+use skidsim_lockstep::service::{
+    exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
+};
+use skidsim_lockstep::wire::{AnySample, Role, StateSample, Topic};
+use skidsim_model::core::Core;
+use skidsim_model::runner::Cores;
+
+/// skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.
+#[derive(Parser)]
+#[command(version, after_help = EXIT_CODES)]
+struct Cli {
+    #[command(flatten)]
+    service: ServiceArgs,
+    /// Participant name, as the time-master expects it.
+    #[arg(long, default_value = "plant")]
+    name: String,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging();
+    let spec = spec(
+        &cli.service,
+        &cli.name,
+        Role::Plant,
+        &[(Topic::Control, "controller")],
+        &[Topic::State],
+    );
+    exit_with(
+        "plant",
+        run_participant(&cli.service, spec, |p, scenario| {
+            let Cores {
+                mut plant,
+                mut sensor,
+                ..
+            } = Cores::new(scenario);
+            for k in 0..scenario.steps {
+                for e in p.begin_step(k)? {
+                    plant.apply(&e.event);
+                    sensor.apply(&e.event);
+                }
+                let truth = *plant.state();
+                if !truth.is_finite() {
+                    return Err(Stop::Aborted(format!(
+                        "the plant state is no longer finite at step {k}: the closed loop diverged"
+                    )));
+                }
+                let measured = sensor.step(k, &truth);
+                let sample = StateSample {
+                    truth,
+                    measured_eta: [measured.zeta[0], measured.zeta[1]],
+                    env: *plant.environment(),
+                };
+                p.publish(Topic::State, k, &sample)?;
+                let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
+                    unreachable!("control topic carries controls")
+                };
+                plant.step(k, &control.terms.u);
+            }
+            Ok((scenario.steps, None))
+        }),
+    )
+}
