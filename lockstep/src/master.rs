@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 
 use skidsim_model::events::{Event, ScheduledEvent};
 
-use crate::wire::{JoinReply, MasterMessage, Progress, Role, RunConfig, PROTOCOL_VERSION};
+use crate::wire::{JoinReply, MasterMessage, Progress, Report, Role, RunConfig, PROTOCOL_VERSION};
 
 /// Where the run is.
 #[derive(Clone, Debug, PartialEq)]
@@ -271,7 +271,7 @@ impl TimeMaster {
             Phase::Finished => None,
             Phase::Running if self.members.values().all(|m| m.progress.finished) => {
                 self.phase = Phase::Finished;
-                Some(MasterMessage::Finished)
+                Some(MasterMessage::Finished(self.reports()))
             }
             Phase::Running => {
                 let h = self.horizon();
@@ -292,11 +292,16 @@ impl TimeMaster {
         }
     }
 
-    /// The participants' final reports, by name.
-    pub fn reports(&self) -> impl Iterator<Item = (&str, Role, &Progress)> {
+    /// The participants' latest reports, by name.
+    pub fn reports(&self) -> Vec<Report> {
         self.members
             .iter()
-            .map(|(n, m)| (n.as_str(), m.role, &m.progress))
+            .map(|(n, m)| Report {
+                name: n.clone(),
+                role: m.role,
+                progress: m.progress.clone(),
+            })
+            .collect()
     }
 }
 
@@ -393,7 +398,7 @@ mod tests {
             "capped at the run's end"
         );
         m.progress("fed", progress(100, None, true), 3);
-        assert_eq!(m.poll(), Some(MasterMessage::Finished));
+        assert!(matches!(m.poll(), Some(MasterMessage::Finished(r)) if r.len() == 2));
         assert_eq!(*m.phase(), Phase::Finished);
     }
 

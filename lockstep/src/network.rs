@@ -46,11 +46,18 @@ impl NetworkOptions {
             ("mode", "\"peer\"".to_string()),
             ("scouting/multicast/enabled", "false".to_string()),
             ("scouting/gossip/enabled", "true".to_string()),
+            // One side of each pair connects: redundant links break the low-latency transport.
+            (
+                "scouting/gossip/autoconnect_strategy",
+                "{peer: {to_router: \"always\", to_peer: \"greater-zid\"}}".to_string(),
+            ),
             ("listen/endpoints", json_list(&self.listen)),
             ("connect/endpoints", json_list(&self.connect)),
             // Retry soon: services may start before the endpoint they connect to listens.
-            ("connect/retry/period_init_ms", "20".to_string()),
-            ("connect/retry/period_max_ms", "500".to_string()),
+            (
+                "connect/retry",
+                "{period_init_ms: 20, period_max_ms: 500, period_increase_factor: 2}".to_string(),
+            ),
         ];
         if self.lowlatency {
             settings.push(("transport/unicast/lowlatency", "true".to_string()));

@@ -27,7 +27,7 @@ use crate::network::NetworkOptions;
 use crate::validate::check_sample;
 use crate::wire::{
     decode, decode_data, encode, AnySample, Data, Header, JoinReply, JoinRequest, MasterMessage,
-    Progress, Role, RunConfig, Topic, PROTOCOL_VERSION,
+    Progress, Report, Role, RunConfig, Topic, PROTOCOL_VERSION,
 };
 
 /// How often hellos, and progress reports, are sent.
@@ -134,6 +134,8 @@ pub struct Participant {
     next_event_index: u64,
     shared: Arc<Shared>,
     rejections: Rejections,
+    /// The reports the time-master sent with the end of the run.
+    final_reports: Vec<Report>,
     heartbeat: Option<JoinHandle<()>>,
     _token: LivelinessToken,
     _subscribers: Vec<Subscriber<()>>,
@@ -245,6 +247,7 @@ impl Participant {
             next_event_index,
             shared,
             rejections: Rejections::new(),
+            final_reports: Vec::new(),
             heartbeat,
             _token: token,
             _subscribers: subscribers,
@@ -458,7 +461,10 @@ impl Participant {
                 self.events.extend(events.iter().copied());
                 self.horizon = self.horizon.max(*horizon);
             }
-            MasterMessage::Finished => return Err(Stop::Finished),
+            MasterMessage::Finished(reports) => {
+                self.final_reports = reports.clone();
+                return Err(Stop::Finished);
+            }
             MasterMessage::Abort(why) => return Err(Stop::Aborted(why.clone())),
             MasterMessage::Barrier => {}
         }
@@ -560,8 +566,8 @@ impl Participant {
     }
 
     /// Reports the end of its work (with a digest, for the recorder) and waits for the master to
-    /// end the run. `Ok` when it did.
-    pub fn finish(mut self, steps_done: u64, digest: Option<String>) -> Result<(), Stop> {
+    /// end the run; returns every participant's final report.
+    pub fn finish(mut self, steps_done: u64, digest: Option<String>) -> Result<Vec<Report>, Stop> {
         self.shared.next_step.store(steps_done, Ordering::Relaxed);
         *self.shared.digest.lock().expect("digest lock") = digest;
         self.shared.finished.store(true, Ordering::Relaxed);
@@ -574,7 +580,7 @@ impl Participant {
         let result = loop {
             match self.pump(Instant::now() + TICK) {
                 Ok(_) => continue,
-                Err(Stop::Finished) => break Ok(()),
+                Err(Stop::Finished) => break Ok(std::mem::take(&mut self.final_reports)),
                 Err(other) => break Err(other),
             }
         };

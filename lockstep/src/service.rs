@@ -105,7 +105,7 @@ pub fn run_participant(
         scenario.steps
     );
     let (steps, digest) = body(&mut participant, &scenario)?;
-    participant.finish(steps, digest)
+    participant.finish(steps, digest).map(drop)
 }
 
 /// The specification of a service participant with the usual timeouts.

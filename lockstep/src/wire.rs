@@ -243,8 +243,8 @@ pub enum MasterMessage {
         first_event: u64,
         events: Vec<ScheduledEvent>,
     },
-    /// The run is over; every participant stops.
-    Finished,
+    /// The run is over; every participant stops. Carries every participant's final report.
+    Finished(Vec<Report>),
     /// The run failed; every participant stops.
     Abort(String),
 }
@@ -261,4 +261,12 @@ pub struct Progress {
     pub rejected: u64,
     /// At the end, the digest of what it recorded (the recorder).
     pub digest: Option<String>,
+}
+
+/// A participant's final report, as the time-master saw it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub name: String,
+    pub role: Role,
+    pub progress: Progress,
 }

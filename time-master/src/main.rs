@@ -288,7 +288,7 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig) -> Result<bool, String> {
                 .wait()
                 .map_err(|e| e.to_string())?;
             match msg {
-                MasterMessage::Finished => break,
+                MasterMessage::Finished(_) => break,
                 MasterMessage::Abort(_) => break,
                 _ => {}
             }
@@ -307,10 +307,12 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig) -> Result<bool, String> {
         let text = serde_json::to_string_pretty(master.event_log()).expect("events serialise");
         std::fs::write(path, text).map_err(|e| format!("event log {}: {e}", path.display()))?;
     }
-    for (name, role, p) in master.reports() {
+    for report in master.reports() {
+        let p = &report.progress;
         tracing::info!(
-            "time-master: {name} ({}): next step {}, finished {}, rejected {}{}",
-            role.name(),
+            "time-master: {} ({}): next step {}, finished {}, rejected {}{}",
+            report.name,
+            report.role.name(),
             p.next_step,
             p.finished,
             p.rejected,
