@@ -1,0 +1,144 @@
+//! The sink of a run: whatever produces the samples (in-process or over the network) hands them
+//! here one by one, and the recorder streams them to `samples.csv`, the digest, the summary
+//! statistics and the decimated plot buffer, so no run length is limited by memory.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use skidsim_model::sample::{RunDigest, Sample};
+use skidsim_model::scenario::Scenario;
+
+use crate::csv::CsvWriter;
+use crate::plots::{self, PlotBuffer};
+use crate::summary::{Stats, Summary};
+
+/// The index of a column of [`Sample::values`], resolved at compile time so that a renamed
+/// column breaks the build rather than a plot.
+pub const fn column(name: &str) -> usize {
+    let mut i = 0;
+    while i < Sample::COLUMNS.len() {
+        if str_eq(Sample::COLUMNS[i], name) {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("not a column of Sample::COLUMNS");
+}
+
+/// [`column`] for several names.
+pub const fn columns<const N: usize>(names: [&str; N]) -> [usize; N] {
+    let mut out = [0; N];
+    let mut i = 0;
+    while i < N {
+        out[i] = column(names[i]);
+        i += 1;
+    }
+    out
+}
+
+const fn str_eq(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+/// How a run ended, as its driver saw it.
+pub struct RunEnd {
+    /// Why the run stopped early, if it did.
+    pub error: Option<String>,
+    /// Time the source spent producing the samples (computing or receiving them).
+    pub simulation_seconds: f64,
+    /// Time of the whole produce-and-record loop.
+    pub loop_seconds: f64,
+    /// When the command started, for the wall time.
+    pub started: Instant,
+}
+
+pub struct Recorder {
+    scenario: Scenario,
+    dir: PathBuf,
+    every: u64,
+    csv: CsvWriter,
+    rows: u64,
+    digest: RunDigest,
+    stats: Stats,
+    plot: PlotBuffer,
+}
+
+impl Recorder {
+    /// Creates `dir` and `dir/samples.csv` with its header row.
+    pub fn create(scenario: &Scenario, dir: &Path, every: u64) -> anyhow::Result<Recorder> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
+        let path = dir.join("samples.csv");
+        let csv =
+            CsvWriter::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(Recorder {
+            scenario: scenario.clone(),
+            dir: dir.to_path_buf(),
+            every: every.max(1),
+            csv,
+            rows: 0,
+            digest: RunDigest::new(),
+            stats: Stats::new(scenario),
+            plot: PlotBuffer::new(scenario.steps),
+        })
+    }
+
+    /// Records step k; samples must come in step order.
+    pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
+        let values = sample.values();
+        self.digest.add(sample);
+        self.stats.add(sample.reference.segment, &values);
+        self.plot.add(&values);
+        if sample.step % self.every == 0 {
+            self.csv.push(sample.step, &values)?;
+            self.rows += 1;
+        }
+        Ok(())
+    }
+
+    /// Completes samples.csv, draws the plots and writes `summary.json`.
+    pub fn finish(mut self, end: RunEnd) -> anyhow::Result<Summary> {
+        self.csv
+            .close()
+            .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
+        let plot_warning = plots::render(&self.dir, &self.scenario, self.plot.finish())?;
+        let summary = Summary {
+            scenario: self.scenario.name.clone(),
+            completed: end.error.is_none(),
+            error: end.error,
+            steps: self.digest.samples(),
+            digest: self.digest.hex(),
+            steps_per_second: self.digest.samples() as f64 / end.simulation_seconds,
+            simulation_seconds: end.simulation_seconds,
+            loop_seconds: end.loop_seconds,
+            wall_seconds: end.started.elapsed().as_secs_f64(),
+            rows: self.rows,
+            every: self.every,
+            warnings: plot_warning.into_iter().collect(),
+            stats: self.stats.finish(),
+        };
+        let path = self.dir.join("summary.json");
+        let file =
+            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut out = BufWriter::new(file);
+        serde_json::to_writer_pretty(&mut out, &summary)?;
+        writeln!(out)?;
+        out.flush()
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(summary)
+    }
+}

@@ -1,0 +1,329 @@
+//! What a run achieved, accumulated while the samples stream past (no sample is kept): errors per
+//! trajectory segment, peak inputs, and the robustness condition of MODEL.md §11 for the scenario.
+
+use std::fmt;
+
+use serde::{Serialize, Serializer};
+use skidsim_model::robustness::RobustnessReport;
+use skidsim_model::scenario::Scenario;
+
+use crate::record::columns;
+
+/// The tracking errors summarised per segment.
+const ERRORS: [&str; 5] = ["e_x", "e_y", "e_theta", "e_q1", "e_q2"];
+const ERROR_COLUMNS: [usize; 5] = columns(ERRORS);
+/// The inputs whose peak magnitude over the run is reported.
+const INPUTS: [&str; 5] = ["u1", "u2", "u_v", "tau1", "tau2"];
+const INPUT_COLUMNS: [usize; 5] = columns(INPUTS);
+const INPUT_UNITS: [&str; 5] = ["N m", "N m", "N", "N m", "N m"];
+/// The rows of ζ, which the robustness condition is stated on.
+const ZETA_ROWS: [&str; 5] = ["eta1", "eta2", "eta3", "dq1", "dq2"];
+
+/// Values keyed by their column names, in column order.
+#[derive(Clone, Copy, Debug)]
+pub struct Named<const N: usize> {
+    names: &'static [&'static str; N],
+    values: [f64; N],
+}
+
+impl<const N: usize> Serialize for Named<N> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.names.iter().zip(self.values))
+    }
+}
+
+struct SegmentAccumulator {
+    from: f64,
+    from_step: u64,
+    samples: u64,
+    max_abs: [f64; 5],
+    sum_sq: [f64; 5],
+}
+
+/// The streaming accumulator.
+pub struct Stats {
+    segments: Vec<SegmentAccumulator>,
+    peak_abs: [f64; 5],
+    robustness: RobustnessReport,
+}
+
+impl Stats {
+    pub fn new(scenario: &Scenario) -> Stats {
+        Stats {
+            segments: scenario
+                .segments
+                .iter()
+                .map(|s| SegmentAccumulator {
+                    from: s.from_time,
+                    from_step: s.from_step,
+                    samples: 0,
+                    max_abs: [0.0; 5],
+                    sum_sq: [0.0; 5],
+                })
+                .collect(),
+            peak_abs: [0.0; 5],
+            robustness: RobustnessReport::of(scenario),
+        }
+    }
+
+    /// Adds one sample's values; `segment` counts from 1, as in the scenario's trajectory.
+    pub fn add(&mut self, segment: u32, values: &[f64; 40]) {
+        let acc = &mut self.segments[segment as usize - 1];
+        acc.samples += 1;
+        for (i, &c) in ERROR_COLUMNS.iter().enumerate() {
+            acc.max_abs[i] = acc.max_abs[i].max(values[c].abs());
+            acc.sum_sq[i] += values[c] * values[c];
+        }
+        for (peak, &c) in self.peak_abs.iter_mut().zip(&INPUT_COLUMNS) {
+            *peak = peak.max(values[c].abs());
+        }
+    }
+
+    pub fn finish(self) -> StatsSummary {
+        let segments = self
+            .segments
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let reached = s.samples > 0;
+                let named = |values| Named {
+                    names: &ERRORS,
+                    values,
+                };
+                SegmentSummary {
+                    segment: i as u32 + 1,
+                    from: s.from,
+                    from_step: s.from_step,
+                    samples: s.samples,
+                    max_abs: reached.then(|| named(s.max_abs)),
+                    rms: reached.then(|| named(s.sum_sq.map(|q| (q / s.samples as f64).sqrt()))),
+                }
+            })
+            .collect();
+        let warning = robustness_warning(&self.robustness);
+        StatsSummary {
+            segments,
+            peak_abs: Named {
+                names: &INPUTS,
+                values: self.peak_abs,
+            },
+            robustness: Robustness {
+                rows: ZETA_ROWS,
+                satisfied: self.robustness.is_satisfied(),
+                report: self.robustness,
+                warning,
+            },
+        }
+    }
+}
+
+/// The platform rows are the first three of ζ, the arm rows the last two.
+fn robustness_warning(r: &RobustnessReport) -> Option<String> {
+    if r.is_satisfied() {
+        return None;
+    }
+    let rows: Vec<String> = r
+        .rows_below
+        .iter()
+        .map(|&i| format!("{} (K = {}, bound {:.1})", ZETA_ROWS[i], r.k[i], r.bound[i]))
+        .collect();
+    let parts: Vec<&str> = [
+        ("platform", r.rows_below.iter().any(|&i| i < 3)),
+        ("arm", r.rows_below.iter().any(|&i| i >= 3)),
+    ]
+    .into_iter()
+    .filter_map(|(part, below)| below.then_some(part))
+    .collect();
+    Some(format!(
+        "WARNING: the sliding gain K is below the robustness bound on {}: the {} is not expected \
+         to converge to its reference (a bounded limit cycle instead; MODEL.md §11)",
+        rows.join(", "),
+        parts.join(" and ")
+    ))
+}
+
+#[derive(Serialize)]
+pub struct SegmentSummary {
+    /// Counted from 1, as `Reference::segment`.
+    pub segment: u32,
+    /// Start time [s] as the scenario gives it.
+    pub from: f64,
+    pub from_step: u64,
+    pub samples: u64,
+    /// `None` for a segment the run did not reach.
+    pub max_abs: Option<Named<5>>,
+    pub rms: Option<Named<5>>,
+}
+
+#[derive(Serialize)]
+pub struct Robustness {
+    /// Names of the rows of `bound` and `k`.
+    pub rows: [&'static str; 5],
+    #[serde(flatten)]
+    pub report: RobustnessReport,
+    pub satisfied: bool,
+    pub warning: Option<String>,
+}
+
+#[derive(Serialize)]
+pub struct StatsSummary {
+    pub segments: Vec<SegmentSummary>,
+    /// Peak |.| of each input over the run; u_v should be zero up to round-off.
+    pub peak_abs: Named<5>,
+    pub robustness: Robustness,
+}
+
+/// `summary.json`; `digest`, `steps` and `steps_per_second` are the keys scripts rely on.
+#[derive(Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub completed: bool,
+    pub error: Option<String>,
+    /// Samples recorded (and digested), all steps of the run.
+    pub steps: u64,
+    /// The run digest (`skidsim_model::sample::RunDigest`) over every step, hex.
+    pub digest: String,
+    /// Steps over the time spent producing them (recording and plots excluded).
+    pub steps_per_second: f64,
+    pub simulation_seconds: f64,
+    /// Producing and recording (samples.csv, digest, statistics).
+    pub loop_seconds: f64,
+    /// From the start of the command to the end of the plots.
+    pub wall_seconds: f64,
+    /// Rows written to samples.csv (every `every`-th step).
+    pub rows: u64,
+    pub every: u64,
+    pub warnings: Vec<String>,
+    #[serde(flatten)]
+    pub stats: StatsSummary,
+}
+
+/// Fixed point where that is readable, scientific otherwise (round-off, divergence).
+fn number(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e5).contains(&v.abs()) {
+        format!("{v:.4}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.error {
+            None => writeln!(f, "{}: {} steps, completed", self.scenario, self.steps)?,
+            Some(e) => writeln!(
+                f,
+                "{}: stopped after {} steps: {e}",
+                self.scenario, self.steps
+            )?,
+        }
+        writeln!(f, "digest       {}", self.digest)?;
+        writeln!(
+            f,
+            "speed        {:.0} steps/s (simulation {:.3} s; with recording {:.3} s; \
+             wall {:.3} s with plots)",
+            self.steps_per_second, self.simulation_seconds, self.loop_seconds, self.wall_seconds
+        )?;
+        writeln!(f, "samples.csv  {} rows (every {})", self.rows, self.every)?;
+
+        writeln!(
+            f,
+            "\ntracking errors per segment, max |.| / RMS (m; e_theta, e_q in rad):"
+        )?;
+        write!(f, "{:>7} {:>9}", "segment", "from [s]")?;
+        for name in ERRORS {
+            write!(f, " {name:>19}")?;
+        }
+        writeln!(f)?;
+        for s in &self.stats.segments {
+            write!(f, "{:>7} {:>9.3}", s.segment, s.from)?;
+            match (&s.max_abs, &s.rms) {
+                (Some(max), Some(rms)) => {
+                    for (m, r) in max.values.iter().zip(rms.values) {
+                        write!(f, " {:>19}", format!("{} / {}", number(*m), number(r)))?;
+                    }
+                    writeln!(f)?;
+                }
+                _ => writeln!(f, "  not reached")?,
+            }
+        }
+
+        write!(f, "\npeak |.| over the run:")?;
+        let peak = &self.stats.peak_abs;
+        for ((name, v), unit) in peak.names.iter().zip(peak.values).zip(INPUT_UNITS) {
+            write!(f, "  {name} {} {unit}", number(v))?;
+        }
+        writeln!(f)?;
+
+        let r = &self.stats.robustness;
+        writeln!(
+            f,
+            "\nrobustness condition k_i > sum_j Z_ij a~max_j + E_M (MODEL.md §11), \
+             a~max = ({}, {}):",
+            r.report.friction_error_max[0], r.report.friction_error_max[1]
+        )?;
+        writeln!(f, "{:>7} {:>12} {:>12}", "row", "K", "bound")?;
+        for (i, row) in r.rows.iter().enumerate() {
+            let mark = if r.report.rows_below.contains(&i) {
+                "  below"
+            } else {
+                ""
+            };
+            writeln!(
+                f,
+                "{row:>7} {:>12} {:>12.3}{mark}",
+                r.report.k[i], r.report.bound[i]
+            )?;
+        }
+        if let Some(w) = &r.warning {
+            writeln!(f, "{w}")?;
+        }
+        for w in &self.warnings {
+            writeln!(f, "warning: {w}")?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::column;
+
+    fn paper() -> Scenario {
+        Scenario::parse(include_str!("../../scenarios/paper.toml")).unwrap()
+    }
+
+    #[test]
+    fn max_and_rms_are_per_segment_and_peaks_over_the_run() {
+        let mut stats = Stats::new(&paper());
+        let (e_x, tau2) = (column("e_x"), column("tau2"));
+        for (segment, ex, tau) in [(1, 3.0, 1.0), (1, -4.0, -7.0), (2, 1.0, 2.0)] {
+            let mut values = [0.0; 40];
+            values[e_x] = ex;
+            values[tau2] = tau;
+            stats.add(segment, &values);
+        }
+        let summary = stats.finish();
+        let s = &summary.segments;
+        assert_eq!(s.iter().map(|g| g.samples).collect::<Vec<_>>(), [2, 1, 0]);
+        assert_eq!(s[0].max_abs.unwrap().values[0], 4.0);
+        assert_eq!(s[0].rms.unwrap().values[0], 12.5f64.sqrt());
+        assert_eq!(s[1].rms.unwrap().values[0], 1.0);
+        assert!(s[2].max_abs.is_none(), "segment 3 was not reached");
+        assert_eq!(summary.peak_abs.values[4], 7.0);
+    }
+
+    #[test]
+    fn the_warning_names_the_rows_below_the_bound_and_the_part_affected() {
+        let mut scenario = paper();
+        let warning = robustness_warning(&RobustnessReport::of(&scenario)).unwrap();
+        assert!(
+            warning.contains("eta1") && warning.contains("eta3"),
+            "{warning}"
+        );
+        assert!(warning.contains("the platform is not expected to converge"));
+        scenario.gains.k = [2000.0, 2000.0, 2000.0, 10.0, 10.0];
+        assert_eq!(robustness_warning(&RobustnessReport::of(&scenario)), None);
+    }
+}
