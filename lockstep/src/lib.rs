@@ -6,6 +6,7 @@ pub mod keys;
 pub mod master;
 pub mod network;
 pub mod participant;
+pub mod pingpong;
 pub mod recorder;
 pub mod service;
 mod validate;

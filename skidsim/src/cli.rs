@@ -13,17 +13,21 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
-    /// Run a scenario: record samples.csv, plots and summary.json.
+    /// Run a scenario: record samples.csv, plots and summary.json. By default the plant,
+    /// controller, trajectory and time-master run as services over Zenoh on this machine.
     Run(RunArgs),
+    /// Join a run started elsewhere (e.g. under docker compose) as its recorder.
+    Record(RecordArgs),
+    /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
+    Bench(BenchArgs),
+    /// The far end of the bench's Zenoh round trip (started by `skidsim bench`).
+    #[command(hide = true)]
+    Pong(PongArgs),
 }
 
-#[derive(Args)]
-pub struct RunArgs {
-    /// The scenario file (TOML).
-    pub scenario: PathBuf,
-    /// Compose the cores in this process instead of starting the network of services.
-    #[arg(long)]
-    pub in_process: bool,
+/// What a recorder writes.
+#[derive(Args, Clone)]
+pub struct OutputArgs {
     /// Output directory [default: out/<scenario name>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -34,6 +38,48 @@ pub struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// How the local network of services is laid out.
+#[derive(Args, Clone)]
+pub struct PlacementArgs {
+    /// Pin every process of the run to this CPU (the lockstep round trip is fastest on one CPU).
+    #[arg(
+        long,
+        value_name = "CPU",
+        default_value_t = 0,
+        conflicts_with = "no_pin"
+    )]
+    pub cpu: usize,
+    /// Leave the processes to the scheduler.
+    #[arg(long)]
+    pub no_pin: bool,
+    /// Zenoh's low-latency transport.
+    #[arg(long)]
+    pub lowlatency: bool,
+}
+
+impl PlacementArgs {
+    pub fn cpu(&self) -> Option<usize> {
+        (!self.no_pin).then_some(self.cpu)
+    }
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Compose the cores in this process instead of starting the network of services.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Replay this event log (JSON, as the time-master writes it to <out>/events.json) instead
+    /// of the scenario's events.
+    #[arg(long, value_name = "LOG")]
+    pub events: Option<PathBuf>,
+    #[command(flatten)]
+    pub output: OutputArgs,
+    #[command(flatten)]
+    pub placement: PlacementArgs,
 }
 
 /// Where the cores of a run execute.
@@ -51,4 +97,37 @@ impl RunArgs {
             RunMode::Distributed
         }
     }
+}
+
+#[derive(Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub service: skidsim_lockstep::service::ServiceArgs,
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// The scenario to run in-process and distributed.
+    #[arg(long, default_value = "scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    /// Round trips measured by the raw Zenoh ping-pong.
+    #[arg(long, default_value_t = 20_000)]
+    pub round_trips: usize,
+    /// Write the figures as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub placement: PlacementArgs,
+}
+
+#[derive(Args)]
+pub struct PongArgs {
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long)]
+    pub connect: String,
+    #[arg(long)]
+    pub lowlatency: bool,
 }

@@ -3,8 +3,11 @@
 //! Exit codes: 0 success, 1 the run failed (diverged, or the output could not be written),
 //! 2 bad usage or a bad scenario file.
 
+mod bench;
 mod cli;
 mod csv;
+mod network;
+mod placement;
 mod plots;
 mod record;
 mod run;
@@ -18,5 +21,8 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     match cli.command {
         cli::Command::Run(args) => run::run(&args),
+        cli::Command::Record(args) => run::record(&args),
+        cli::Command::Bench(args) => bench::bench(&args),
+        cli::Command::Pong(args) => bench::pong(&args),
     }
 }

@@ -64,6 +64,16 @@ pub struct RunEnd {
     pub loop_seconds: f64,
     /// When the command started, for the wall time.
     pub started: Instant,
+    /// For a distributed run: its id and what each participant rejected.
+    pub network: Option<NetworkReport>,
+}
+
+/// What a distributed run adds to the summary.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct NetworkReport {
+    pub run_id: String,
+    /// Messages each participant rejected (malformed, wrong version or run, duplicate, past…).
+    pub rejected: std::collections::BTreeMap<String, u64>,
 }
 
 pub struct Recorder {
@@ -129,6 +139,12 @@ impl Recorder {
             rows: self.rows,
             every: self.every,
             warnings: plot_warning.into_iter().collect(),
+            mode: if end.network.is_some() {
+                "distributed"
+            } else {
+                "in-process"
+            },
+            network: end.network,
             stats: self.stats.finish(),
         };
         let path = self.dir.join("summary.json");

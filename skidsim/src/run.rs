@@ -5,12 +5,20 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::Scenario;
 
-use crate::cli::{RunArgs, RunMode};
-use crate::record::{Recorder, RunEnd};
+use crate::cli::{OutputArgs, RecordArgs, RunArgs, RunMode};
+use crate::network::{
+    default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, Source,
+};
+use crate::record::{NetworkReport, Recorder, RunEnd};
 use crate::summary::Summary;
 
 /// Steps between progress-bar updates: often enough to look live, rare enough to cost nothing.
@@ -25,21 +33,81 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let events = match args.events.as_deref().map(read_event_log).transpose() {
+        Ok(events) => events,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
     let dir = args
+        .output
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
     let summary = match args.mode() {
-        RunMode::InProcess => record_in_process(&scenario, &dir, args, started),
-        RunMode::Distributed => {
-            eprintln!(
-                "error: the distributed run is not available yet; run it in this process with \
-                 `skidsim run --in-process {}`",
-                args.scenario.display()
-            );
-            return ExitCode::from(2);
-        }
+        RunMode::InProcess => record_in_process(&scenario, events, &dir, &args.output, started),
+        RunMode::Distributed => record_distributed(args, &scenario, &dir, started),
     };
+    report(summary, &dir)
+}
+
+/// `skidsim record`: joins a run started elsewhere as its recorder.
+pub fn record(args: &RecordArgs) -> ExitCode {
+    let started = Instant::now();
+    let interrupted = interrupt_flag();
+    let source = Source {
+        network: args.service.network(),
+        run_id: args.service.run_id.clone(),
+        join_timeout: args.service.join_timeout(),
+        cpu: None,
+        interrupted: &interrupted,
+        children: None,
+        log_dir: None,
+    };
+    let mut sink: Option<(Recorder, ProgressBar, PathBuf)> = None;
+    let outcome = record_run(source, |event| match event {
+        Recorded::Started(scenario) => {
+            let dir = args
+                .output
+                .out
+                .clone()
+                .unwrap_or_else(|| default_out_dir(&scenario.name));
+            let bar = progress_bar(scenario.steps, args.output.quiet);
+            sink = Some((
+                Recorder::create(scenario, &dir, args.output.every)?,
+                bar,
+                dir,
+            ));
+            Ok(())
+        }
+        Recorded::Sample(sample) => {
+            let (recorder, bar, _) = sink
+                .as_mut()
+                .expect("the scenario comes before the samples");
+            tick(bar, sample.step);
+            Ok(recorder.record(sample)?)
+        }
+    });
+    let Some((recorder, bar, dir)) = sink else {
+        let why = match outcome {
+            Ok(o) => o
+                .error
+                .unwrap_or_else(|| "the run ended before it started".into()),
+            Err(e) => format!("{e:#}"),
+        };
+        eprintln!("error: nothing recorded: {why}");
+        return ExitCode::from(1);
+    };
+    bar.finish_and_clear();
+    report(
+        outcome.and_then(|o| finish_network(recorder, o, started)),
+        &dir,
+    )
+}
+
+/// Prints the summary and turns the run's end into the exit code.
+fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
     match summary {
         Ok(summary) => {
             // The files are the result; a closed stdout (`| head`) must not fail the run.
@@ -61,6 +129,95 @@ pub fn run(args: &RunArgs) -> ExitCode {
     }
 }
 
+/// An event log as the time-master writes it: a JSON list of scheduled events.
+pub fn read_event_log(path: &Path) -> anyhow::Result<Vec<ScheduledEvent>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the event log {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| {
+        format!(
+            "the event log {} is not a JSON list of events",
+            path.display()
+        )
+    })
+}
+
+/// Set by Ctrl-C (once installed; later calls share the first flag).
+fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        if let Err(e) = ctrlc::set_handler(move || f.store(true, Ordering::Relaxed)) {
+            eprintln!("warning: Ctrl-C will not stop the run cleanly: {e}");
+        }
+        flag
+    })
+    .clone()
+}
+
+fn tick(bar: &ProgressBar, step: u64) {
+    if step % PROGRESS_EVERY == 0 {
+        bar.set_position(step);
+    }
+}
+
+/// Starts the services on this machine and records the run they compute.
+fn record_distributed(
+    args: &RunArgs,
+    scenario: &Scenario,
+    dir: &Path,
+    started: Instant,
+) -> anyhow::Result<Summary> {
+    let mut recorder = Recorder::create(scenario, dir, args.output.every)?;
+    let bar = progress_bar(scenario.steps, args.output.quiet);
+    let launch = Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: dir.join("logs"),
+        events: args.events.clone(),
+        event_log: Some(dir.join("events.json")),
+        lowlatency: args.placement.lowlatency,
+        cpu: args.placement.cpu(),
+    };
+    let interrupted = interrupt_flag();
+    let outcome = run_network(
+        &args.scenario,
+        scenario,
+        &launch,
+        &interrupted,
+        |event| match event {
+            Recorded::Started(_) => Ok(()),
+            Recorded::Sample(sample) => {
+                tick(&bar, sample.step);
+                Ok(recorder.record(sample)?)
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    finish_network(recorder, outcome, started)
+}
+
+fn finish_network(
+    recorder: Recorder,
+    outcome: NetworkOutcome,
+    started: Instant,
+) -> anyhow::Result<Summary> {
+    let rejected = outcome
+        .reports
+        .iter()
+        .map(|r| (r.name.clone(), r.progress.rejected))
+        .collect();
+    recorder.finish(RunEnd {
+        error: outcome.error,
+        simulation_seconds: outcome.loop_seconds,
+        loop_seconds: outcome.loop_seconds,
+        started,
+        network: Some(NetworkReport {
+            run_id: outcome.run_id,
+            rejected,
+        }),
+    })
+}
+
 /// out/<scenario name>, with anything but letters, digits, '-' and '_' replaced, so a name
 /// cannot point elsewhere.
 fn default_out_dir(name: &str) -> PathBuf {
@@ -80,13 +237,17 @@ fn default_out_dir(name: &str) -> PathBuf {
 /// Steps the in-process cores into the recorder; a divergence ends the run but keeps its record.
 fn record_in_process(
     scenario: &Scenario,
+    events: Option<Vec<ScheduledEvent>>,
     dir: &Path,
-    args: &RunArgs,
+    output: &OutputArgs,
     started: Instant,
 ) -> anyhow::Result<Summary> {
-    let mut recorder = Recorder::create(scenario, dir, args.every)?;
-    let bar = progress_bar(scenario.steps, args.quiet);
-    let mut run = InProcessRun::new(scenario);
+    let mut recorder = Recorder::create(scenario, dir, output.every)?;
+    let bar = progress_bar(scenario.steps, output.quiet);
+    let mut run = match events {
+        Some(events) => InProcessRun::with_events(scenario, events),
+        None => InProcessRun::new(scenario),
+    };
     let mut error = None;
     let mut simulating = Duration::ZERO;
     let loop_start = Instant::now();
@@ -97,9 +258,7 @@ fn record_in_process(
         match sample {
             Ok(sample) => {
                 recorder.record(&sample)?;
-                if sample.step % PROGRESS_EVERY == 0 {
-                    bar.set_position(sample.step);
-                }
+                tick(&bar, sample.step);
             }
             Err(e) => {
                 error = Some(e.to_string());
@@ -114,6 +273,7 @@ fn record_in_process(
         simulation_seconds: simulating.as_secs_f64(),
         loop_seconds,
         started,
+        network: None,
     })
 }
 

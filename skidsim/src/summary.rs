@@ -194,6 +194,10 @@ pub struct Summary {
     pub rows: u64,
     pub every: u64,
     pub warnings: Vec<String>,
+    /// "in-process" or "distributed".
+    pub mode: &'static str,
+    /// For a distributed run: its id and the messages each participant rejected.
+    pub network: Option<crate::record::NetworkReport>,
     #[serde(flatten)]
     pub stats: StatsSummary,
 }

@@ -1,0 +1,107 @@
+//! A raw Zenoh round trip with the run's settings (same endpoints, Block, express): the bound a
+//! lockstep step cannot beat, as one step costs one plant↔controller round trip.
+
+use std::time::{Duration, Instant};
+
+use zenoh::qos::CongestionControl;
+use zenoh::{Session, Wait};
+
+use crate::keys::Keys;
+use crate::network::NetworkOptions;
+
+fn open(network: &NetworkOptions) -> Result<Session, String> {
+    let config = network.zenoh_config().map_err(|e| e.to_string())?;
+    zenoh::open(config).wait().map_err(|e| e.to_string())
+}
+
+/// Echoes every ping back as a pong until an empty ping says stop.
+pub fn pong(network: &NetworkOptions, keys: &Keys) -> Result<(), String> {
+    let session = open(network)?;
+    let ping = session
+        .declare_subscriber(format!("skidsim/{}/bench/ping", keys.run()))
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let publisher = session
+        .declare_publisher(format!("skidsim/{}/bench/pong", keys.run()))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    loop {
+        let sample = ping.recv().map_err(|e| e.to_string())?;
+        if sample.payload().is_empty() {
+            break;
+        }
+        publisher
+            .put(sample.payload().clone())
+            .wait()
+            .map_err(|e| e.to_string())?;
+    }
+    let _ = session.close().wait();
+    Ok(())
+}
+
+/// Sends `warmup + count` pings of `size` (> 0) bytes, one at a time, and returns the `count`
+/// measured round trips; then tells the pong side to stop. Pings are repeated until the first
+/// pong arrives, as the route to the pong side appears only after discovery.
+pub fn ping(
+    network: &NetworkOptions,
+    keys: &Keys,
+    size: usize,
+    warmup: usize,
+    count: usize,
+) -> Result<Vec<Duration>, String> {
+    let session = open(network)?;
+    let pong = session
+        .declare_subscriber(format!("skidsim/{}/bench/pong", keys.run()))
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let publisher = session
+        .declare_publisher(format!("skidsim/{}/bench/ping", keys.run()))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let payload = vec![1u8; size.max(1)];
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        publisher
+            .put(payload.clone())
+            .wait()
+            .map_err(|e| e.to_string())?;
+        if pong
+            .recv_timeout(Duration::from_millis(50))
+            .map_err(|e| e.to_string())?
+            .is_some()
+        {
+            break;
+        }
+        if Instant::now() > deadline {
+            return Err("no pong within 30 s".into());
+        }
+    }
+    // Pongs of discovery pings still in flight would offset every measurement by one.
+    while pong
+        .recv_timeout(Duration::from_millis(100))
+        .map_err(|e| e.to_string())?
+        .is_some()
+    {}
+    let mut rtts = Vec::with_capacity(count);
+    for i in 0..warmup + count {
+        let t = Instant::now();
+        publisher
+            .put(payload.clone())
+            .wait()
+            .map_err(|e| e.to_string())?;
+        pong.recv().map_err(|e| e.to_string())?;
+        if i >= warmup {
+            rtts.push(t.elapsed());
+        }
+    }
+    publisher
+        .put(Vec::<u8>::new())
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let _ = session.close().wait();
+    Ok(rtts)
+}

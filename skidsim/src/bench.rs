@@ -1,0 +1,235 @@
+//! `skidsim bench`: in one invocation, the in-process run, the distributed run and a raw Zenoh
+//! round trip of one sample-sized message with the same placement and transport, so their
+//! ratio says how close the lockstep comes to the bound the middleware sets (one step costs one
+//! plant↔controller round trip).
+
+use std::path::PathBuf;
+use std::process::{Command, ExitCode, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use serde::Serialize;
+use skidsim_lockstep::keys::Keys;
+use skidsim_lockstep::network::NetworkOptions;
+use skidsim_lockstep::pingpong::{ping, pong as echo};
+use skidsim_lockstep::wire::{encode, Data, Header, StateSample, PROTOCOL_VERSION};
+use skidsim_model::runner::InProcessRun;
+use skidsim_model::sample::RunDigest;
+use skidsim_model::scenario::Scenario;
+
+use crate::cli::{BenchArgs, PongArgs};
+use crate::network::{default_bin_dir, run_network, Launch, Recorded};
+use crate::placement::{pin_command, pin_current_thread};
+
+/// The figures `--json` writes.
+#[derive(Serialize)]
+struct Figures {
+    scenario: String,
+    steps: u64,
+    in_process_steps_per_second: f64,
+    distributed_steps_per_second: f64,
+    /// Median round trip of a sample-sized message.
+    zenoh_rtt_us: f64,
+    zenoh_rtt_p99_us: f64,
+    message_bytes: usize,
+    /// distributed steps/s over 1/RTT.
+    ratio_to_rtt_bound: f64,
+    digests_match: bool,
+    cpu: Option<usize>,
+    lowlatency: bool,
+}
+
+pub fn bench(args: &BenchArgs) -> ExitCode {
+    match measure(args) {
+        Ok(figures) => {
+            println!(
+                "scenario                 {} ({} steps)",
+                figures.scenario, figures.steps
+            );
+            println!(
+                "in-process               {:>10.0} steps/s",
+                figures.in_process_steps_per_second
+            );
+            println!(
+                "distributed              {:>10.0} steps/s",
+                figures.distributed_steps_per_second
+            );
+            println!(
+                "zenoh round trip         {:>10.1} us median, {:.1} us p99 ({} bytes): bound {:.0} steps/s",
+                figures.zenoh_rtt_us,
+                figures.zenoh_rtt_p99_us,
+                figures.message_bytes,
+                1e6 / figures.zenoh_rtt_us
+            );
+            println!(
+                "distributed / bound      {:>10.3}",
+                figures.ratio_to_rtt_bound
+            );
+            println!("digests match            {:>10}", figures.digests_match);
+            if let Some(path) = &args.json {
+                let text = serde_json::to_string_pretty(&figures).expect("figures serialise");
+                if let Err(e) = std::fs::write(path, text + "\n") {
+                    eprintln!("error: cannot write {}: {e}", path.display());
+                    return ExitCode::from(1);
+                }
+            }
+            if figures.digests_match {
+                ExitCode::SUCCESS
+            } else {
+                eprintln!("error: the distributed digest differs from the in-process digest");
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
+    let scenario = Scenario::load(&args.scenario)?;
+    let cpu = args.placement.cpu();
+
+    let mut run = InProcessRun::new(&scenario);
+    let mut in_process_digest = RunDigest::new();
+    let t = Instant::now();
+    run.run_to_end(|s| in_process_digest.add(s))?;
+    let in_process = scenario.steps as f64 / t.elapsed().as_secs_f64();
+
+    let logs = tempfile_dir()?;
+    let launch = Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: logs.clone(),
+        events: None,
+        event_log: None,
+        lowlatency: args.placement.lowlatency,
+        cpu,
+    };
+    let mut distributed_digest = RunDigest::new();
+    let outcome = run_network(
+        &args.scenario,
+        &scenario,
+        &launch,
+        &AtomicBool::new(false),
+        |event| {
+            if let Recorded::Sample(s) = event {
+                distributed_digest.add(s);
+            }
+            Ok(())
+        },
+    )?;
+    if let Some(e) = outcome.error {
+        bail!(
+            "the distributed run failed: {e} (logs in {})",
+            logs.display()
+        );
+    }
+    let distributed = distributed_digest.samples() as f64 / outcome.loop_seconds;
+    let _ = std::fs::remove_dir_all(&logs);
+
+    let message_bytes = sample_message_size(&scenario);
+    let mut rtts = round_trips(args, message_bytes)?;
+    rtts.sort();
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let median = us(rtts[rtts.len() / 2]);
+    let p99 = us(rtts[rtts.len() * 99 / 100]);
+    Ok(Figures {
+        scenario: scenario.name.clone(),
+        steps: scenario.steps,
+        in_process_steps_per_second: in_process,
+        distributed_steps_per_second: distributed,
+        zenoh_rtt_us: median,
+        zenoh_rtt_p99_us: p99,
+        message_bytes,
+        ratio_to_rtt_bound: distributed * median * 1e-6,
+        digests_match: distributed_digest.hex() == in_process_digest.hex(),
+        cpu,
+        lowlatency: args.placement.lowlatency,
+    })
+}
+
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("skidsim-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
+}
+
+/// The encoded size of the plant's state message, the sample of the loop's round trip.
+fn sample_message_size(scenario: &Scenario) -> usize {
+    let header = Header {
+        protocol: PROTOCOL_VERSION,
+        run: "bench-run-id-of-typical-length".into(),
+        source: "plant".into(),
+        step: 50_000,
+    };
+    let sample = StateSample {
+        truth: scenario.initial,
+        measured_eta: [0.0; 2],
+        env: skidsim_model::plant::Environment {
+            friction: scenario.initial_friction,
+            disturbance: [0.0; 3],
+        },
+    };
+    encode(&header, &Data::Sample(sample)).len()
+}
+
+/// Round trips between this process and a pong child, placed as the run's processes are.
+fn round_trips(args: &BenchArgs, size: usize) -> anyhow::Result<Vec<Duration>> {
+    let run = format!("bench-{}", std::process::id());
+    let keys = Keys::new(&run)?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let exe = std::env::current_exe()?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["pong", "--run-id", &run, "--connect", &endpoint])
+        .stdin(Stdio::null());
+    if args.placement.lowlatency {
+        cmd.arg("--lowlatency");
+    }
+    if let Some(cpu) = args.placement.cpu() {
+        pin_command(&mut cmd, cpu);
+    }
+    let mut child = cmd.spawn().context("starting the pong process")?;
+    let network = NetworkOptions {
+        listen: vec![endpoint],
+        connect: vec![],
+        lowlatency: args.placement.lowlatency,
+        config_file: None,
+    };
+    let (cpu, count) = (args.placement.cpu(), args.round_trips.max(100));
+    let result = std::thread::spawn(move || {
+        if let Some(cpu) = cpu {
+            pin_current_thread(cpu);
+        }
+        ping(&network, &keys, size, count / 10, count)
+    })
+    .join()
+    .map_err(|_| anyhow::anyhow!("the ping thread panicked"))?;
+    let _ = child.kill();
+    let _ = child.wait();
+    result.map_err(anyhow::Error::msg)
+}
+
+/// `skidsim pong`: echoes the bench's pings.
+pub fn pong(args: &PongArgs) -> ExitCode {
+    let network = NetworkOptions {
+        listen: vec![],
+        connect: vec![args.connect.clone()],
+        lowlatency: args.lowlatency,
+        config_file: None,
+    };
+    let result = Keys::new(&args.run_id)
+        .map_err(|e| e.to_string())
+        .and_then(|keys| echo(&network, &keys));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,392 @@
+//! The distributed run on this machine: the four services as child processes on loopback with
+//! Zenoh peer-to-peer (no router, no docker), this process as the recorder.
+//!
+//! Children are placed, watched and torn down here: a child that exits early fails the run at
+//! once with its name, Ctrl-C stops them all, and dropping [`Children`] kills whatever is left.
+
+use std::fs::File;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use skidsim_lockstep::network::NetworkOptions;
+use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_lockstep::recorder::{record, RECORDER_INPUTS};
+use skidsim_lockstep::wire::{Report, Role};
+use skidsim_model::sample::{RunDigest, Sample};
+use skidsim_model::scenario::Scenario;
+
+/// The service binaries, in start order: the time-master first, as everyone connects to it.
+pub const SERVICES: [&str; 4] = [
+    "time-master",
+    "plant-service",
+    "controller-service",
+    "trajectory-service",
+];
+
+/// How to launch a run.
+#[derive(Clone, Debug)]
+pub struct Launch {
+    /// Where the service binaries are.
+    pub bin_dir: PathBuf,
+    /// Each child's stdout and stderr go to `<log_dir>/<service>.log`.
+    pub log_dir: PathBuf,
+    /// Replay this event log instead of the scenario's events.
+    pub events: Option<PathBuf>,
+    /// Where the time-master writes the run's event log.
+    pub event_log: Option<PathBuf>,
+    pub lowlatency: bool,
+    /// Pin every process of the run to this CPU (a round trip on one CPU is the fastest here).
+    pub cpu: Option<usize>,
+}
+
+/// Where the service binaries are: `$SKIDSIM_BIN_DIR`, else beside this executable (or one
+/// level up, for test executables under `target/*/deps`).
+pub fn default_bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("SKIDSIM_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
+    let exe = std::env::current_exe().unwrap_or_default();
+    let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
+    if dir.join(SERVICES[0]).exists() {
+        return dir;
+    }
+    dir.parent().map(Path::to_path_buf).unwrap_or(dir)
+}
+
+/// The children of a run; those still running are killed on drop.
+pub struct Children {
+    children: Vec<(&'static str, Child)>,
+}
+
+impl Children {
+    /// The first child that exited with a failure, or before the end, and its status.
+    fn exited_early(&mut self) -> Option<(&'static str, ExitStatus)> {
+        self.children
+            .iter_mut()
+            .find_map(|(name, child)| match child.try_wait() {
+                Ok(Some(status)) if !status.success() => Some((*name, status)),
+                _ => None,
+            })
+    }
+
+    /// Kills every child still running.
+    fn kill_all(&mut self) {
+        for (_, child) in &mut self.children {
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+
+    /// Waits up to `grace` for every child to exit; returns the ones that failed or had to be killed.
+    fn wait_all(&mut self, grace: Duration) -> Vec<String> {
+        let deadline = Instant::now() + grace;
+        let mut problems = Vec::new();
+        for (name, child) in &mut self.children {
+            loop {
+                match child.try_wait() {
+                    Ok(Some(status)) => {
+                        if !status.success() {
+                            problems.push(format!("{name} exited with {status}"));
+                        }
+                        break;
+                    }
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    _ => {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        problems.push(format!("{name} did not exit and was killed"));
+                        break;
+                    }
+                }
+            }
+        }
+        problems
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}
+
+/// A free TCP port on loopback, chosen by the system.
+fn free_port() -> anyhow::Result<u16> {
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// A run id unique on this machine: the scenario's name, this process and the time.
+fn run_id(scenario: &Scenario) -> String {
+    let name: String = scenario
+        .name
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-')
+        .take(32)
+        .collect();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("{name}-{}-{nanos}", std::process::id())
+}
+
+/// What a distributed run gave besides its samples.
+pub struct NetworkOutcome {
+    /// Why the run did not complete, naming the service and its step.
+    pub error: Option<String>,
+    /// Wall time from the first sample to the last.
+    pub loop_seconds: f64,
+    pub run_id: String,
+    /// Every participant's final report (rejected messages, the recorder's digest), when the
+    /// run ended normally.
+    pub reports: Vec<Report>,
+}
+
+/// What the recorder thread hands to the main thread.
+pub enum Recorded<'a> {
+    /// The run's scenario, as the time-master sent it, before the first sample.
+    Started(&'a Scenario),
+    Sample(&'a Sample),
+}
+
+enum FromRecorder {
+    Started(Box<Scenario>),
+    Sample(Box<Sample>),
+}
+
+/// The recorder participant's specification.
+fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
+    ParticipantSpec {
+        name: "recorder".into(),
+        role: Role::Recorder,
+        blocking: false,
+        inputs: RECORDER_INPUTS
+            .iter()
+            .map(|(t, s)| (*t, s.to_string()))
+            .collect(),
+        outputs: vec![],
+        join_timeout,
+        stall_timeout: Duration::from_secs(30),
+    }
+}
+
+/// Where a recorded run comes from and what may stop it.
+pub struct Source<'a> {
+    pub network: NetworkOptions,
+    pub run_id: String,
+    pub join_timeout: Duration,
+    /// Pin the recorder (and its Zenoh threads) to this CPU.
+    pub cpu: Option<usize>,
+    pub interrupted: &'a AtomicBool,
+    /// The run's child processes, watched while recording (none when joining a run started
+    /// elsewhere).
+    pub children: Option<&'a mut Children>,
+    pub log_dir: Option<&'a Path>,
+}
+
+/// Joins the run as its recorder and hands `on_event` the scenario, then every sample in step
+/// order, until the run ends, fails, a watched child dies or the user interrupts.
+pub fn record_run(
+    mut source: Source<'_>,
+    mut on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
+) -> anyhow::Result<NetworkOutcome> {
+    let (tx, rx) = sync_channel::<FromRecorder>(1 << 16);
+    let (network, run, spec, cpu) = (
+        source.network.clone(),
+        source.run_id.clone(),
+        recorder_spec(source.join_timeout),
+        source.cpu,
+    );
+    let recorder = std::thread::Builder::new().name("recorder".into()).spawn(
+        move || -> Result<Vec<Report>, Stop> {
+            if let Some(cpu) = cpu {
+                crate::placement::pin_current_thread(cpu);
+            }
+            let mut p = Participant::join(&network, &run, spec)?;
+            let scenario = Scenario::parse(&p.config().scenario_toml).map_err(|e| {
+                Stop::Refused(format!(
+                    "the time-master's scenario does not parse here: {e}"
+                ))
+            })?;
+            p.barrier()?;
+            let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone())));
+            let mut digest = RunDigest::new();
+            let steps = record(&mut p, &scenario, &mut digest, |s| {
+                let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
+            })?;
+            p.finish(steps, Some(digest.hex()))
+        },
+    )?;
+
+    let mut error = None;
+    let mut first_sample: Option<Instant> = None;
+    let mut last_step = None;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(FromRecorder::Started(scenario)) => on_event(Recorded::Started(&scenario))?,
+            Ok(FromRecorder::Sample(sample)) => {
+                first_sample.get_or_insert_with(Instant::now);
+                last_step = Some(sample.step);
+                on_event(Recorded::Sample(&sample))?;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Timeout) => {
+                if source.interrupted.load(Ordering::Relaxed) {
+                    error = Some(format!(
+                        "interrupted (last recorded step: {})",
+                        describe(last_step)
+                    ));
+                    break;
+                }
+                if let Some((name, status)) =
+                    source.children.as_mut().and_then(|c| c.exited_early())
+                {
+                    let log = source
+                        .log_dir
+                        .map(|d| format!("; see {}", d.join(format!("{name}.log")).display()))
+                        .unwrap_or_default();
+                    error = Some(format!(
+                        "{name} exited with {status} (last recorded step: {}){log}",
+                        describe(last_step)
+                    ));
+                    break;
+                }
+            }
+        }
+    }
+    let loop_seconds = first_sample.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let run_id = source.run_id.clone();
+    if error.is_some() {
+        // Stop everything now: the recorder thread sees the master go (or stalls) and ends.
+        if let Some(children) = source.children.as_mut() {
+            children.kill_all();
+        }
+        drop(recorder);
+        return Ok(NetworkOutcome {
+            error,
+            loop_seconds,
+            run_id,
+            reports: vec![],
+        });
+    }
+    let result = recorder
+        .join()
+        .map_err(|_| anyhow!("the recorder thread panicked"))?;
+    let problems = source
+        .children
+        .as_mut()
+        .map(|c| c.wait_all(Duration::from_secs(5)))
+        .unwrap_or_default();
+    let (error, reports) = match result {
+        Ok(reports) if problems.is_empty() => (None, reports),
+        Ok(reports) => (Some(problems.join("; ")), reports),
+        Err(stop) => (
+            Some(format!(
+                "{stop} (last recorded step: {})",
+                describe(last_step)
+            )),
+            vec![],
+        ),
+    };
+    Ok(NetworkOutcome {
+        error,
+        loop_seconds,
+        run_id,
+        reports,
+    })
+}
+
+/// Starts the services for `scenario` on loopback and records the run through [`record_run`].
+pub fn run_network(
+    scenario_path: &Path,
+    scenario: &Scenario,
+    launch: &Launch,
+    interrupted: &AtomicBool,
+    on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
+) -> anyhow::Result<NetworkOutcome> {
+    std::fs::create_dir_all(&launch.log_dir)
+        .with_context(|| format!("creating {}", launch.log_dir.display()))?;
+    let run = run_id(scenario);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let mut children = Children {
+        children: Vec::new(),
+    };
+    for service in SERVICES {
+        children.children.push((
+            service,
+            spawn(service, launch, &run, &endpoint, scenario_path)?,
+        ));
+    }
+    let network = NetworkOptions {
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![endpoint],
+        lowlatency: launch.lowlatency,
+        config_file: None,
+    };
+    let source = Source {
+        network,
+        run_id: run,
+        join_timeout: Duration::from_secs(30),
+        cpu: launch.cpu,
+        interrupted,
+        children: Some(&mut children),
+        log_dir: Some(&launch.log_dir),
+    };
+    record_run(source, on_event)
+}
+
+fn describe(step: Option<u64>) -> String {
+    step.map_or_else(|| "none".to_string(), |s| s.to_string())
+}
+
+fn spawn(
+    service: &'static str,
+    launch: &Launch,
+    run: &str,
+    endpoint: &str,
+    scenario: &Path,
+) -> anyhow::Result<Child> {
+    let bin = launch.bin_dir.join(service);
+    let log = File::create(launch.log_dir.join(format!("{service}.log")))?;
+    let mut cmd = Command::new(&bin);
+    cmd.arg("--run-id")
+        .arg(run)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log);
+    if service == "time-master" {
+        cmd.arg("--listen")
+            .arg(endpoint)
+            .arg("--scenario")
+            .arg(scenario);
+        if let Some(events) = &launch.events {
+            cmd.arg("--events").arg(events);
+        }
+        if let Some(log) = &launch.event_log {
+            cmd.arg("--event-log").arg(log);
+        }
+    } else {
+        cmd.arg("--connect").arg(endpoint);
+    }
+    if launch.lowlatency {
+        cmd.arg("--lowlatency");
+    }
+    if let Some(cpu) = launch.cpu {
+        crate::placement::pin_command(&mut cmd, cpu);
+    }
+    cmd.spawn().with_context(|| {
+        format!(
+            "starting {} (build the workspace, or set SKIDSIM_BIN_DIR)",
+            bin.display()
+        )
+    })
+}

@@ -1,0 +1,35 @@
+//! CPU placement of a run's processes. On a small machine a Zenoh round trip between two
+//! processes on one CPU costs about a third of one split across CPUs (ZENOH.md), so the
+//! lockstep loop is fastest with every process of the run on the same CPU.
+
+use std::os::unix::process::CommandExt;
+use std::process::Command;
+
+fn set_affinity(cpu: usize) -> std::io::Result<()> {
+    // SAFETY: cpu_set_t is plain data; sched_setaffinity reads the set we pass for this thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
+        }
+    }
+}
+
+/// Pins a child process (and the threads it starts) to `cpu`.
+pub fn pin_command(cmd: &mut Command, cpu: usize) {
+    // SAFETY: the closure only calls sched_setaffinity, which is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || set_affinity(cpu));
+    }
+}
+
+/// Pins the calling thread (and the threads it starts from now on) to `cpu`; a failure only
+/// costs speed, so it is logged, not fatal.
+pub fn pin_current_thread(cpu: usize) {
+    if let Err(e) = set_affinity(cpu) {
+        eprintln!("warning: could not pin to CPU {cpu}: {e}");
+    }
+}
