@@ -72,6 +72,11 @@ impl Keys {
         self.key("inject")
     }
 
+    /// Queryable on the time-master: the run's phase, progress and event log (JSON).
+    pub fn status(&self) -> String {
+        self.key("status")
+    }
+
     /// Liveliness token of a live participant.
     pub fn alive(&self, name: &str) -> String {
         self.key(&format!("alive/{name}"))

@@ -107,6 +107,10 @@ impl TimeMaster {
         &self.phase
     }
 
+    pub fn steps(&self) -> u64 {
+        self.config.run.steps
+    }
+
     pub fn granted(&self) -> u64 {
         self.granted
     }

@@ -30,3 +30,28 @@ pub struct ScheduledEvent {
     pub step: u64,
     pub event: Event,
 }
+
+impl Event {
+    /// Checks the event's values against the ranges a scenario file allows for them; the message
+    /// names the field, the value and the range. NaN and infinities are rejected.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::scenario::{MAX_FORCE, MAX_FRICTION, MAX_SIGMA};
+        let check = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is out of range: allowed [{lo}, {hi}]"))
+            }
+        };
+        match self {
+            Event::Terrain(a) => {
+                check("a1", a.a1, 0.0, MAX_FRICTION)?;
+                check("a2", a.a2, 0.0, MAX_FRICTION)
+            }
+            Event::Disturbance(f) => {
+                f.iter().enumerate().try_for_each(|(i, v)| check(&format!("force[{i}]"), *v, -MAX_FORCE, MAX_FORCE))
+            }
+            Event::Noise { spec, .. } => check("sigma", spec.sigma, 0.0, MAX_SIGMA),
+        }
+    }
+}

@@ -8,6 +8,7 @@ use std::sync::mpsc::{channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use skidsim_lockstep::inject::{handle_inject, Status};
 use skidsim_lockstep::keys::{Keys, MASTER_NAME};
 use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
 use skidsim_lockstep::service::{init_logging, ServiceArgs, EXIT_CODES};
@@ -66,7 +67,7 @@ fn parse_role(s: &str) -> Option<Role> {
 }
 
 /// Everything the run's configuration needs, or the message that says what is wrong.
-fn configure(cli: &Cli) -> Result<(Keys, MasterConfig), String> {
+fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64), String> {
     let keys = Keys::new(&cli.service.run_id).map_err(|e| e.to_string())?;
     let scenario = Scenario::load(&cli.scenario).map_err(|e| e.to_string())?;
     let scenario_toml = std::fs::read_to_string(&cli.scenario)
@@ -90,14 +91,31 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig), String> {
         steps: scenario.steps,
         window: cli.window,
     };
-    Ok((
-        keys,
-        MasterConfig {
-            run,
-            expected,
-            heartbeat_timeout_ms: cli.heartbeat_timeout_ms,
-        },
-    ))
+    let config = MasterConfig {
+        run,
+        expected,
+        heartbeat_timeout_ms: cli.heartbeat_timeout_ms,
+    };
+    Ok((keys, config, scenario.dt))
+}
+
+fn status<'a>(run: &'a str, master: &'a TimeMaster, dt: f64) -> Status<'a> {
+    let (phase, failure) = match master.phase() {
+        Phase::Barrier => ("barrier", None),
+        Phase::Running => ("running", None),
+        Phase::Finished => ("finished", None),
+        Phase::Failed(why) => ("failed", Some(why.as_str())),
+    };
+    Status {
+        run,
+        phase,
+        failure,
+        steps: master.steps(),
+        dt,
+        granted: master.granted(),
+        participants: master.reports(),
+        events: master.event_log(),
+    }
 }
 
 fn read_event_log(path: &PathBuf) -> Result<Vec<ScheduledEvent>, String> {
@@ -111,19 +129,21 @@ enum Inbound {
     Ready(Query),
     Progress(String, Vec<u8>),
     Alive(String, bool),
+    Inject(Query),
+    Status(Query),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let (keys, config) = match configure(&cli) {
+    let (keys, config, dt) = match configure(&cli) {
         Ok(c) => c,
         Err(e) => {
             tracing::error!("time-master: {e}");
             return ExitCode::from(2);
         }
     };
-    match serve(&cli, keys, config) {
+    match serve(&cli, keys, config, dt) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
@@ -134,7 +154,7 @@ fn main() -> ExitCode {
 }
 
 /// Runs the master until the run ends; true if it completed.
-fn serve(cli: &Cli, keys: Keys, config: MasterConfig) -> Result<bool, String> {
+fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, String> {
     let zconfig = cli
         .service
         .network()
@@ -169,6 +189,18 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig) -> Result<bool, String> {
     let _ready = session
         .declare_queryable(keys.ready())
         .callback(move |q| drop(t.send(Inbound::Ready(q))))
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let t = tx.clone();
+    let _inject = session
+        .declare_queryable(keys.inject())
+        .callback(move |q| drop(t.send(Inbound::Inject(q))))
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let t = tx.clone();
+    let _status = session
+        .declare_queryable(keys.status())
+        .callback(move |q| drop(t.send(Inbound::Status(q))))
         .wait()
         .map_err(|e| e.to_string())?;
     let t = tx;
@@ -257,6 +289,29 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig) -> Result<bool, String> {
                 ),
                 Err(e) => tracing::warn!("time-master: progress of `{name}` not understood: {e}"),
             },
+            Ok(Inbound::Inject(q)) => {
+                let payload = q
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
+                let (reply, placed) = handle_inject(&mut master, dt, &payload);
+                match placed {
+                    Some(e) => {
+                        tracing::info!("time-master: injected {:?} at step {}", e.event, e.step)
+                    }
+                    None => tracing::warn!(
+                        "time-master: refused an injection: {}",
+                        reply.error.as_deref().unwrap_or("")
+                    ),
+                }
+                let json = serde_json::to_vec(&reply).expect("replies serialise");
+                let _ = q.reply(q.key_expr().clone(), json).wait();
+            }
+            Ok(Inbound::Status(q)) => {
+                let json =
+                    serde_json::to_vec(&status(&run, &master, dt)).expect("status serialises");
+                let _ = q.reply(q.key_expr().clone(), json).wait();
+            }
             Ok(Inbound::Alive(name, true)) => {
                 alive.insert(name);
             }

@@ -1,0 +1,171 @@
+//! The `inject` and `status` queryables' payloads: JSON, so that any client (the Python package,
+//! a shell with a Zenoh tool) can submit events and read a run's state without this crate.
+//!
+//! A request names the event and, optionally, when it applies: `at_time` in seconds (converted
+//! once to the step round(t / dt), half away from zero) or `at_step`; without either, the master
+//! places it at the first step not yet granted and says which.
+//!
+//! ```json
+//! {"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_time": 40.0}
+//! {"event": {"noise": {"channel": "eta1", "sigma": 0.1, "seed": 61}}, "at_step": 0}
+//! {"event": {"disturbance": {"force": [0.0, 0.0, 50.0]}}}
+//! ```
+//! The reply is `{"accepted": true, "step": 40000, "time": 40.0}` or
+//! `{"accepted": false, "kind": "...", "error": "..."}` with kind one of `malformed`,
+//! `unknown_target`, `invalid`, `past`, `after_end`, `not_running`.
+
+use serde::{Deserialize, Serialize};
+use skidsim_model::events::{Event, ScheduledEvent};
+use skidsim_model::noise::{NoiseChannel, NoiseSpec};
+use skidsim_model::terrain::Friction;
+
+use crate::master::{InjectError, TimeMaster};
+
+/// An event as a client writes it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum EventSpec {
+    /// True terrain friction from the step on.
+    Terrain { a1: f64, a2: f64 },
+    /// ε on the platform rows from the step on (zero to end it).
+    Disturbance { force: [f64; 3] },
+    /// A noise channel's σ and seed from the step on (σ = 0 switches it off).
+    Noise {
+        channel: NoiseChannel,
+        sigma: f64,
+        seed: u64,
+    },
+}
+
+impl EventSpec {
+    pub fn to_event(&self) -> Event {
+        match *self {
+            EventSpec::Terrain { a1, a2 } => Event::Terrain(Friction::new(a1, a2)),
+            EventSpec::Disturbance { force } => Event::Disturbance(force),
+            EventSpec::Noise {
+                channel,
+                sigma,
+                seed,
+            } => Event::Noise {
+                channel,
+                spec: NoiseSpec { sigma, seed },
+            },
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InjectRequest {
+    pub event: EventSpec,
+    #[serde(default)]
+    pub at_time: Option<f64>,
+    #[serde(default)]
+    pub at_step: Option<u64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InjectReply {
+    pub accepted: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub time: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kind: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl InjectReply {
+    fn refused(kind: &str, error: impl Into<String>) -> Self {
+        InjectReply {
+            accepted: false,
+            step: None,
+            time: None,
+            kind: Some(kind.into()),
+            error: Some(error.into()),
+        }
+    }
+}
+
+/// Parses, validates and places an injection request; the reply says where it landed or why not.
+pub fn handle_inject(
+    master: &mut TimeMaster,
+    dt: f64,
+    payload: &[u8],
+) -> (InjectReply, Option<ScheduledEvent>) {
+    let request: InjectRequest = match serde_json::from_slice(payload) {
+        Ok(r) => r,
+        Err(e) => {
+            let text = e.to_string();
+            let kind = if text.contains("unknown variant") {
+                "unknown_target"
+            } else {
+                "malformed"
+            };
+            return (
+                InjectReply::refused(kind, format!("inject request not understood: {text}")),
+                None,
+            );
+        }
+    };
+    let event = request.event.to_event();
+    if let Err(why) = event.validate() {
+        return (InjectReply::refused("invalid", why), None);
+    }
+    let at = match (request.at_time, request.at_step) {
+        (Some(_), Some(_)) => {
+            return (
+                InjectReply::refused("malformed", "give at_time or at_step, not both"),
+                None,
+            )
+        }
+        (Some(t), None) if !t.is_finite() || t < 0.0 => {
+            return (
+                InjectReply::refused(
+                    "invalid",
+                    format!("at_time = {t} must be a finite time >= 0 s"),
+                ),
+                None,
+            );
+        }
+        (Some(t), None) => Some((t / dt).round() as u64),
+        (None, step) => step,
+    };
+    match master.inject(at, event) {
+        Ok(step) => {
+            let reply = InjectReply {
+                accepted: true,
+                step: Some(step),
+                time: Some(step as f64 * dt),
+                kind: None,
+                error: None,
+            };
+            (reply, Some(ScheduledEvent { step, event }))
+        }
+        Err(e) => {
+            let kind = match e {
+                InjectError::Past { .. } => "past",
+                InjectError::AfterEnd { .. } => "after_end",
+                InjectError::NotRunning(_) => "not_running",
+            };
+            (InjectReply::refused(kind, e.to_string()), None)
+        }
+    }
+}
+
+/// The `status` queryable's reply.
+#[derive(Clone, Debug, Serialize)]
+pub struct Status<'a> {
+    pub run: &'a str,
+    /// "barrier", "running", "finished" or "failed".
+    pub phase: &'static str,
+    pub failure: Option<&'a str>,
+    pub steps: u64,
+    pub dt: f64,
+    /// Steps below this are granted.
+    pub granted: u64,
+    pub participants: Vec<crate::wire::Report>,
+    pub events: &'a [ScheduledEvent],
+}
