@@ -85,7 +85,10 @@ struct ControllerFile {
 }
 
 #[derive(Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "`controller.ahat` must be [a1, a2] (two numbers) or \"exact\""
+)]
 enum AhatFile {
     Fixed([f64; 2]),
     Named(String),
@@ -166,9 +169,9 @@ const MAX_DURATION: f64 = 1.0e6;
 const MAX_DT: f64 = 0.1;
 const MAX_SUBSTEPS: i64 = 1000;
 const MAX_GAIN: f64 = 1.0e6;
-const MAX_FRICTION: f64 = 5.0;
-const MAX_SIGMA: f64 = 10.0;
-const MAX_FORCE: f64 = 1.0e5;
+pub(crate) const MAX_FRICTION: f64 = 5.0;
+pub(crate) const MAX_SIGMA: f64 = 10.0;
+pub(crate) const MAX_FORCE: f64 = 1.0e5;
 const MAX_POSITION: f64 = 1.0e6;
 const MAX_SPEED: f64 = 100.0;
 
@@ -240,7 +243,14 @@ impl ScenarioFile {
         if self.name.trim().is_empty() {
             return Err(err("name", "must not be empty"));
         }
-        check_range("dt", self.dt, f64::MIN_POSITIVE, MAX_DT, " s")?;
+        // dt > 0 strictly: checked on its own so that the message shows (0, MAX_DT], not the
+        // smallest positive float.
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= MAX_DT) {
+            return Err(err(
+                "dt",
+                format!("{} is out of range: allowed (0, {MAX_DT}] s", self.dt),
+            ));
+        }
         check_range("duration", self.duration, self.dt, MAX_DURATION, " s")?;
         let steps = step_of(self.duration, self.dt);
         if (steps as f64 * self.dt - self.duration).abs() > 1e-9 * self.duration {
@@ -261,8 +271,10 @@ impl ScenarioFile {
                 ),
             ));
         }
+        // Times after the end are allowed (they never apply), so a run can be shortened by
+        // changing its duration alone.
         let time = |key: &str, t: f64| -> Result<u64, ScenarioError> {
-            check_range(key, t, 0.0, self.duration, " s (the run's duration)")?;
+            check_range(key, t, 0.0, MAX_DURATION, " s")?;
             Ok(step_of(t, self.dt))
         };
 
@@ -413,7 +425,7 @@ impl ScenarioFile {
                 if to_step <= from {
                     return Err(err(
                         format!("{key}.to"),
-                        format!("{to} s must be after from"),
+                        format!("{to} s must be after from = {} s", n.from.unwrap_or(0.0)),
                     ));
                 }
                 events.push(ScheduledEvent {
