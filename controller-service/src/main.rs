@@ -36,28 +36,33 @@ fn main() -> ExitCode {
     );
     exit_with(
         "controller",
-        run_participant(&cli.service, spec, |p, scenario| {
-            let Cores { mut controller, .. } = Cores::new(scenario);
-            for k in 0..scenario.steps {
-                for e in p.begin_step(k)? {
-                    controller.apply(&e.event);
+        run_participant(
+            &cli.service,
+            spec,
+            |_| Ok(()),
+            |p, scenario| {
+                let Cores { mut controller, .. } = Cores::new(scenario);
+                for k in 0..scenario.steps {
+                    for e in p.begin_step(k)? {
+                        controller.apply(&e.event);
+                    }
+                    let AnySample::State(state) = p.receive(Topic::State, k)? else {
+                        unreachable!("state topic carries states")
+                    };
+                    let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
+                        unreachable!("reference topic carries references")
+                    };
+                    let out = controller.step(
+                        k,
+                        &ControllerInput {
+                            measured: state.measured(),
+                            reference,
+                        },
+                    );
+                    p.publish(Topic::Control, k, &out)?;
                 }
-                let AnySample::State(state) = p.receive(Topic::State, k)? else {
-                    unreachable!("state topic carries states")
-                };
-                let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
-                    unreachable!("reference topic carries references")
-                };
-                let out = controller.step(
-                    k,
-                    &ControllerInput {
-                        measured: state.measured(),
-                        reference,
-                    },
-                );
-                p.publish(Topic::Control, k, &out)?;
-            }
-            Ok((scenario.steps, None))
-        }),
+                Ok((scenario.steps, None))
+            },
+        ),
     )
 }

@@ -320,6 +320,7 @@ mod tests {
             events: vec![],
             steps: 100,
             window,
+            force_from: None,
         };
         TimeMaster::new(MasterConfig {
             run,

@@ -125,6 +125,8 @@ pub struct Participant {
     spec: ParticipantSpec,
     config: RunConfig,
     inbox: Receiver<Inbound>,
+    /// For subscribers declared after the join.
+    inbox_tx: Sender<Inbound>,
     publishers: BTreeMap<Topic, Publisher<'static>>,
     buffers: BTreeMap<Topic, BTreeMap<u64, AnySample>>,
     /// Per input topic, the next step to be consumed: samples below it are from the past.
@@ -181,7 +183,7 @@ impl Participant {
                 .map_err(zerr)?;
             subscribers.push(sub);
         }
-        let grant_tx = tx;
+        let grant_tx = tx.clone();
         subscribers.push(
             session
                 .declare_subscriber(keys.grant())
@@ -239,6 +241,7 @@ impl Participant {
             spec,
             config,
             inbox,
+            inbox_tx: tx,
             publishers,
             buffers: BTreeMap::new(),
             consumed,
@@ -253,6 +256,24 @@ impl Participant {
             _subscribers: subscribers,
             _master_watch: master_watch,
         })
+    }
+
+    /// Subscribes to one more input before the barrier, for inputs the run's configuration
+    /// reveals (a force federate).
+    pub fn add_input(&mut self, topic: Topic, source: &str) -> Result<(), Stop> {
+        let tx = self.inbox_tx.clone();
+        let sub = self
+            .session
+            .declare_subscriber(self.keys.data(topic))
+            .callback(move |s| {
+                let _ = tx.send(Inbound::Data(topic, s.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(zerr)?;
+        self._subscribers.push(sub);
+        self.spec.inputs.push((topic, source.to_string()));
+        self.consumed.insert(topic, 0);
+        Ok(())
     }
 
     pub fn config(&self) -> &RunConfig {

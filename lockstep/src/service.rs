@@ -84,12 +84,14 @@ pub fn exit_with(service: &str, result: Result<(), Stop>) -> ExitCode {
     }
 }
 
-/// Joins the run as `spec`, reads the scenario the time-master sent, passes the barrier, runs
-/// `body` over the steps and reports the end: the whole life of a participant service.
+/// Joins the run as `spec`, reads the scenario the time-master sent, lets `prepare` add inputs
+/// the run's configuration reveals, passes the barrier, runs `body` over the steps and reports
+/// the end: the whole life of a participant service.
 /// `body` returns the number of steps done and, for the recorder, a digest.
 pub fn run_participant(
     args: &ServiceArgs,
     spec: ParticipantSpec,
+    prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
     body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
 ) -> Result<(), Stop> {
     let mut participant = Participant::join(&args.network(), &args.run_id, spec)?;
@@ -98,6 +100,7 @@ pub fn run_participant(
             "the time-master's scenario does not parse here: {e}"
         ))
     })?;
+    prepare(&mut participant)?;
     participant.barrier()?;
     tracing::info!(
         "{}: past the readiness barrier, {} steps",

@@ -1,5 +1,7 @@
-//! Value checks on samples from the network: every number finite. A NaN that entered the
+//! Value checks on samples from the network: every number finite (a force also in range). A NaN that entered the
 //! controller or the plant would silently poison the run; it is rejected at the door instead.
+
+use skidsim_model::events::Event;
 
 use crate::wire::AnySample;
 
@@ -37,6 +39,7 @@ pub fn check_sample(sample: &AnySample) -> Result<(), String> {
             r.qddot_rd[0],
             r.qddot_rd[1],
         ]),
+        AnySample::Force(f) => return Event::Disturbance(*f).validate(),
         AnySample::Control(c) => {
             all_finite(c.terms.u.iter().copied())
                 && all_finite([

@@ -127,16 +127,20 @@ pub enum Topic {
     Reference,
     /// The controller's output for step k: [`ControllerOutput`].
     Control,
+    /// A federate's force ε for step k on the platform rows (N, N, N): `[f64; 3]`, published
+    /// after it read the state of step k − 1 (for step 0, after the barrier).
+    Force,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 3] = [Topic::State, Topic::Reference, Topic::Control];
+    pub const ALL: [Topic; 4] = [Topic::State, Topic::Reference, Topic::Control, Topic::Force];
 
     pub fn name(&self) -> &'static str {
         match self {
             Topic::State => "state",
             Topic::Reference => "reference",
             Topic::Control => "control",
+            Topic::Force => "force",
         }
     }
 }
@@ -174,6 +178,7 @@ pub enum AnySample {
     State(StateSample),
     Reference(Reference),
     Control(ControllerOutput),
+    Force([f64; 3]),
 }
 
 /// Decodes a data message of `topic`: `Ok(None)` for a hello probe.
@@ -200,6 +205,7 @@ pub fn decode_data(
         Topic::State => typed(bytes, run, AnySample::State),
         Topic::Reference => typed(bytes, run, AnySample::Reference),
         Topic::Control => typed(bytes, run, AnySample::Control),
+        Topic::Force => typed(bytes, run, AnySample::Force),
     }
 }
 
@@ -229,6 +235,8 @@ pub struct RunConfig {
     pub steps: u64,
     /// How far beyond the slowest participant grants may reach, in steps.
     pub window: u64,
+    /// The federate whose force samples the plant applies as ε at every step, if any.
+    pub force_from: Option<String>,
 }
 
 /// Messages of the time-master on `ctl/grant`.

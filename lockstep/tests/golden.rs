@@ -130,7 +130,8 @@ fn messages() -> Value {
                 scenario_toml: "name = \"x\"\n".into(),
                 events: events.clone(),
                 steps: 100_000,
-                window: 4096
+                window: 4096,
+                force_from: Some("pyfed".into()),
             })
         ),
         entry(
@@ -162,6 +163,8 @@ fn messages() -> Value {
             0,
             &MasterMessage::Abort("`plant` vanished at step 41233".into())
         ),
+        entry("force sample", 12, &Data::Sample([0.5f64, -1.0, 25.0])),
+        entry("force sample", 12, &Data::Sample([0.5f64, -1.0, 25.0])),
         entry("progress", 70_000, &progress),
         entry("final progress", 100_000, &done),
     ])

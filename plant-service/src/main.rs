@@ -1,16 +1,17 @@
 //! The plant service: the plant and sensor cores behind the lockstep. At step k it publishes the
 //! state sample (true state, measured wheel velocities, environment), waits for u(k) and
-//! integrates to k+1.
+//! integrates to k+1. With a force federate in the run, its force for step k is ε over that step.
 
 use std::process::ExitCode;
 
 use clap::Parser;
-use skidsim_lockstep::participant::Stop;
+use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{
     exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
 };
 use skidsim_lockstep::wire::{AnySample, Role, StateSample, Topic};
 use skidsim_model::core::Core;
+use skidsim_model::events::Event;
 use skidsim_model::runner::Cores;
 
 /// skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.
@@ -22,6 +23,14 @@ struct Cli {
     /// Participant name, as the time-master expects it.
     #[arg(long, default_value = "plant")]
     name: String,
+}
+
+/// With a force federate in the run, its samples are an input of every step.
+fn subscribe_force(p: &mut Participant) -> Result<(), Stop> {
+    match p.config().force_from.clone() {
+        Some(name) => p.add_input(Topic::Force, &name),
+        None => Ok(()),
+    }
 }
 
 fn main() -> ExitCode {
@@ -36,7 +45,8 @@ fn main() -> ExitCode {
     );
     exit_with(
         "plant",
-        run_participant(&cli.service, spec, |p, scenario| {
+        run_participant(&cli.service, spec, subscribe_force, |p, scenario| {
+            let force_from = p.config().force_from.clone();
             let Cores {
                 mut plant,
                 mut sensor,
@@ -46,6 +56,12 @@ fn main() -> ExitCode {
                 for e in p.begin_step(k)? {
                     plant.apply(&e.event);
                     sensor.apply(&e.event);
+                }
+                if force_from.is_some() {
+                    let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
+                        unreachable!("force topic carries forces")
+                    };
+                    plant.apply(&Event::Disturbance(force));
                 }
                 let truth = *plant.state();
                 if !truth.is_finite() {

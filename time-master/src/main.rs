@@ -44,6 +44,10 @@ struct Cli {
     /// A participant not heard from for this long (ms) has hung and fails the run.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(100..=600_000))]
     heartbeat_timeout_ms: u64,
+    /// A federate (named in --participants) whose force samples the plant applies as ε at
+    /// every step.
+    #[arg(long, env = "SKIDSIM_FORCE_FEDERATE", value_name = "NAME")]
+    force_federate: Option<String>,
     /// The participants of the run, as NAME=ROLE (roles: plant, controller, trajectory, recorder, federate).
     #[arg(
         long,
@@ -90,6 +94,7 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64), String> {
         events,
         steps: scenario.steps,
         window: cli.window,
+        force_from: cli.force_federate.clone(),
     };
     let config = MasterConfig {
         run,

@@ -34,15 +34,20 @@ fn main() -> ExitCode {
     );
     exit_with(
         "trajectory",
-        run_participant(&cli.service, spec, |p, scenario| {
-            let Cores { mut trajectory, .. } = Cores::new(scenario);
-            for k in 0..scenario.steps {
-                for e in p.begin_step(k)? {
-                    trajectory.apply(&e.event);
+        run_participant(
+            &cli.service,
+            spec,
+            |_| Ok(()),
+            |p, scenario| {
+                let Cores { mut trajectory, .. } = Cores::new(scenario);
+                for k in 0..scenario.steps {
+                    for e in p.begin_step(k)? {
+                        trajectory.apply(&e.event);
+                    }
+                    p.publish(Topic::Reference, k, &trajectory.step(k, &()))?;
                 }
-                p.publish(Topic::Reference, k, &trajectory.step(k, &()))?;
-            }
-            Ok((scenario.steps, None))
-        }),
+                Ok((scenario.steps, None))
+            },
+        ),
     )
 }
