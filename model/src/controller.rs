@@ -13,7 +13,7 @@ use crate::reduced::{bstar_diag, cstar, dstar, mstar, ArmAngles};
 use crate::state::State;
 use crate::terrain::{friction_regressor, Friction};
 use crate::trajectory::Reference;
-use crate::trig::{cos, sin};
+use crate::trig::sin_cos;
 use crate::Vec5;
 
 /// Controller gains (MODEL.md §8).
@@ -57,12 +57,11 @@ pub fn wrap_angle(e: f64) -> f64 {
     PI - (PI - e).rem_euclid(2.0 * PI)
 }
 
-/// sin(e)/e and its derivative, with the series below |e| < 1e-4.
-fn sinc_and_derivative(e: f64) -> (f64, f64) {
+/// sin(e)/e and its derivative, from s = sin e and c = cos e, with the series below |e| < 1e-4.
+fn sinc_and_derivative(e: f64, s: f64, c: f64) -> (f64, f64) {
     if e.abs() < 1e-4 {
         (1.0 - e * e / 6.0, -e / 3.0 + e * e * e / 30.0)
     } else {
-        let (s, c) = (sin(e), cos(e));
         (s / e, (e * c - s) / (e * e))
     }
 }
@@ -117,7 +116,7 @@ pub fn control_law(
     let q = &measured.q;
     let zeta = &measured.zeta;
     let (theta, dx, dy) = (q[2], q[0] - r.x_d, q[1] - r.y_d);
-    let (st, ct) = (sin(theta), cos(theta));
+    let (st, ct) = sin_cos(theta);
 
     // §8.1 kinematic controller.
     let e_x = ct * dx + st * dy;
@@ -125,8 +124,8 @@ pub fn control_law(
     let e_theta = wrap_angle(theta - r.theta_d);
     let v = zeta[0] + zeta[1];
     let omega = (zeta[0] - zeta[1]) / k.c;
-    let (sinc, dsinc) = sinc_and_derivative(e_theta);
-    let (se, ce) = (sin(e_theta), cos(e_theta));
+    let (se, ce) = sin_cos(e_theta);
+    let (sinc, dsinc) = sinc_and_derivative(e_theta, se, ce);
     let v_r = r.v_d * ce - gains.kx * e_x;
     let omega_r = r.omega_d - gains.k1 * e_theta - gains.k2 * r.v_d * sinc * e_y;
     let de_x = omega * e_y + v - r.v_d * ce;

@@ -40,7 +40,9 @@ impl Event {
             if v.is_finite() && (lo..=hi).contains(&v) {
                 Ok(())
             } else {
-                Err(format!("{name} = {v} is out of range: allowed [{lo}, {hi}]"))
+                Err(format!(
+                    "{name} = {v} is out of range: allowed [{lo}, {hi}]"
+                ))
             }
         };
         match self {
@@ -48,9 +50,10 @@ impl Event {
                 check("a1", a.a1, 0.0, MAX_FRICTION)?;
                 check("a2", a.a2, 0.0, MAX_FRICTION)
             }
-            Event::Disturbance(f) => {
-                f.iter().enumerate().try_for_each(|(i, v)| check(&format!("force[{i}]"), *v, -MAX_FORCE, MAX_FORCE))
-            }
+            Event::Disturbance(f) => f
+                .iter()
+                .enumerate()
+                .try_for_each(|(i, v)| check(&format!("force[{i}]"), *v, -MAX_FORCE, MAX_FORCE)),
             Event::Noise { spec, .. } => check("sigma", spec.sigma, 0.0, MAX_SIGMA),
         }
     }

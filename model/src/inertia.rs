@@ -5,7 +5,7 @@
 //! use the closed-form reduced matrices of [`crate::reduced`], which tests check against it.
 
 use crate::params::Constants;
-use crate::trig::{cos, sin};
+use crate::trig::{cos, sin, sin_cos};
 use crate::{Mat7, Vec7};
 
 /// Indices into q = (x, y, θ, φ1, φ2, q1, q2).
@@ -54,7 +54,7 @@ fn assemble(arm: &ArmCoupling, diag: [f64; 7]) -> Mat7 {
 /// M(q), 7×7 symmetric positive definite: T = ½ q̇ᵀ M q̇. Depends on θ, q1, q2 only.
 pub fn mass_matrix(k: &Constants, q: &Vec7) -> Mat7 {
     let psi = q[THETA] + q[Q1];
-    let (sp, cp, s2, c2) = (sin(psi), cos(psi), sin(q[Q2]), cos(q[Q2]));
+    let ((sp, cp), (s2, c2)) = (sin_cos(psi), sin_cos(q[Q2]));
     let ml = k.m2 * k.ell;
     let arm = ArmCoupling {
         x_psi: -ml * c2 * sp,
@@ -76,7 +76,7 @@ pub fn mass_matrix(k: &Constants, q: &Vec7) -> Mat7 {
 /// ∂M/∂q_i for i = 0..7 (only θ, q1 and q2 give non-zero matrices).
 pub fn mass_matrix_partials(k: &Constants, q: &Vec7) -> [Mat7; 7] {
     let psi = q[THETA] + q[Q1];
-    let (sp, cp, s2, c2) = (sin(psi), cos(psi), sin(q[Q2]), cos(q[Q2]));
+    let ((sp, cp), (s2, c2)) = (sin_cos(psi), sin_cos(q[Q2]));
     let ml = k.m2 * k.ell;
     let d_psi = assemble(
         &ArmCoupling {

@@ -6,7 +6,7 @@
 use nalgebra::{Matrix2x5, SMatrix};
 
 use crate::params::Constants;
-use crate::trig::{cos, sin};
+use crate::trig::sin_cos;
 use crate::{Vec5, Vec7};
 
 /// Ḡ and its derivatives: 7×5.
@@ -16,13 +16,13 @@ pub type Mat53 = SMatrix<f64, 5, 3>;
 
 /// A(θ), the 2×5 constraint matrix: rows are the right and the left side (MODEL.md §3).
 pub fn constraint_matrix(k: &Constants, theta: f64) -> Matrix2x5<f64> {
-    let (s, c) = (sin(theta), cos(theta));
+    let (s, c) = sin_cos(theta);
     Matrix2x5::new(c, s, k.c, -k.r, 0.0, c, s, -k.c, 0.0, -k.r)
 }
 
 /// G(θ), 5×3: q̇_m = G η (MODEL.md §3).
 pub fn g_matrix(k: &Constants, theta: f64) -> Mat53 {
-    let (s, c) = (sin(theta), cos(theta));
+    let (s, c) = sin_cos(theta);
     let mut g = Mat53::zeros();
     g.set_column(0, &nalgebra::Vector5::new(c, s, 1.0 / k.c, 2.0 / k.r, 0.0));
     g.set_column(1, &nalgebra::Vector5::new(c, s, -1.0 / k.c, 0.0, 2.0 / k.r));
@@ -42,7 +42,7 @@ pub fn gbar(k: &Constants, theta: f64) -> Mat75 {
 
 /// ∂Ḡ/∂θ, 7×5; along a motion Ḡ̇ = (∂Ḡ/∂θ) θ̇.
 pub fn dgbar_dtheta(theta: f64) -> Mat75 {
-    let (s, c) = (sin(theta), cos(theta));
+    let (s, c) = sin_cos(theta);
     let mut d = Mat75::zeros();
     d[(0, 0)] = -s;
     d[(0, 1)] = -s;
@@ -55,7 +55,7 @@ pub fn dgbar_dtheta(theta: f64) -> Mat75 {
 
 /// q̇ = Ḡ(θ) ζ without forming Ḡ (the plant's hot path).
 pub fn qdot(k: &Constants, theta: f64, zeta: &Vec5) -> Vec7 {
-    let (s, c) = (sin(theta), cos(theta));
+    let (s, c) = sin_cos(theta);
     let v_x = zeta[0] + zeta[1];
     let v_y = zeta[2];
     Vec7::from([

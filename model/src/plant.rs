@@ -1,7 +1,7 @@
 //! The plant: the reduced equations of motion integrated with classical RK4 over N_sub equal
 //! substeps per control period, the input held (zero-order hold) (MODEL.md §6, §9).
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix5, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::core::Core;
@@ -39,14 +39,59 @@ pub fn state_derivative(k: &Constants, x: &Vec12, u: &Vec5, env: &Environment) -
         - dstar(k, &arm)
         - friction_regressor(k, &zeta) * env.friction.as_vector()
         - Vec5::new(eps[0], eps[1], eps[2], 0.0, 0.0);
-    let zeta_dot = match mstar(k, &arm).cholesky() {
-        Some(chol) => chol.solve(&rhs),
-        None => Vec5::repeat(f64::NAN),
-    };
+    let zeta_dot = solve_spd(&mstar(k, &arm), &rhs).unwrap_or(Vec5::repeat(f64::NAN));
     let mut dx = Vec12::zeros();
     dx.fixed_rows_mut::<7>(0).copy_from(&qdot(k, q[2], &zeta));
     dx.fixed_rows_mut::<5>(7).copy_from(&zeta_dot);
     dx
+}
+
+/// Solves A x = b for a symmetric positive definite A by A = L D Lᵀ (L unit lower triangular),
+/// written out for the fixed size, with one division per pivot: nalgebra's general Cholesky and
+/// triangular solves took 40 % of a plant step, and divisions in the dependency chain most of
+/// the rest. Reads the lower triangle only. `None` when a pivot is not positive (A not positive
+/// definite, or not finite).
+fn solve_spd(a: &Matrix5<f64>, b: &Vec5) -> Option<Vec5> {
+    const N: usize = 5;
+    let mut l = [[0.0; N]; N];
+    // The pivots D and their reciprocals.
+    let mut d = [0.0; N];
+    let mut inv_d = [0.0; N];
+    for j in 0..N {
+        // w[p] = L[j][p] d[p], shared by the pivot and the column below it.
+        let mut w = [0.0; N];
+        let mut pivot = a[(j, j)];
+        for p in 0..j {
+            w[p] = l[j][p] * d[p];
+            pivot -= l[j][p] * w[p];
+        }
+        if pivot.is_nan() || pivot <= 0.0 {
+            return None;
+        }
+        d[j] = pivot;
+        inv_d[j] = 1.0 / pivot;
+        for i in j + 1..N {
+            let mut v = a[(i, j)];
+            for p in 0..j {
+                v -= l[i][p] * w[p];
+            }
+            l[i][j] = v * inv_d[j];
+        }
+    }
+    // L y = b, then Lᵀ x = D⁻¹ y, in place.
+    let mut x = *b;
+    for i in 0..N {
+        for p in 0..i {
+            x[i] -= l[i][p] * x[p];
+        }
+    }
+    for i in (0..N).rev() {
+        x[i] *= inv_d[i];
+        for p in i + 1..N {
+            x[i] -= l[p][i] * x[p];
+        }
+    }
+    Some(x)
 }
 
 /// One control period: `substeps` classical RK4 steps of dt / substeps with `u` and `env` held.
@@ -150,5 +195,30 @@ impl Core for Plant {
 
     fn restore(&mut self, snapshot: &PlantSnapshot) {
         self.snapshot = *snapshot;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solve_spd_agrees_with_cholesky_and_rejects_indefinite_matrices() {
+        let k = Constants::default();
+        for (q1, q2) in [(0.0, 0.0), (1.8, 0.8), (-2.5, 1.4), (3.0, -1.5)] {
+            let m = mstar(&k, &ArmAngles::new(q1, q2));
+            let b = Vec5::new(1.0, -2.0, 3.0, -4.0, 5.0) * 100.0;
+            let mine = solve_spd(&m, &b).expect("M* is positive definite");
+            let reference = m.cholesky().expect("positive definite").solve(&b);
+            assert!((mine - reference).abs().max() <= 1e-12 * reference.abs().max());
+            assert!((m * mine - b).abs().max() <= 1e-12 * b.abs().max());
+        }
+        let mut indefinite = Matrix5::identity();
+        indefinite[(3, 3)] = -1.0;
+        assert_eq!(solve_spd(&indefinite, &Vec5::zeros()), None);
+        assert_eq!(
+            solve_spd(&(Matrix5::identity() * f64::NAN), &Vec5::zeros()),
+            None
+        );
     }
 }

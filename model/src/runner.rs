@@ -37,7 +37,10 @@ pub struct Cores {
 impl Cores {
     pub fn new(scenario: &Scenario) -> Self {
         let k = scenario.constants();
-        let env = Environment { friction: scenario.initial_friction, disturbance: [0.0; 3] };
+        let env = Environment {
+            friction: scenario.initial_friction,
+            disturbance: [0.0; 3],
+        };
         Cores {
             plant: Plant::new(k, scenario.dt, scenario.substeps, scenario.initial, env),
             sensor: Sensor::default(),
@@ -87,7 +90,12 @@ impl InProcessRun {
     /// stable for equal steps.
     pub fn with_events(scenario: &Scenario, mut events: Vec<ScheduledEvent>) -> Self {
         events.sort_by_key(|e| e.step);
-        let Cores { plant, sensor, trajectory, controller } = Cores::new(scenario);
+        let Cores {
+            plant,
+            sensor,
+            trajectory,
+            controller,
+        } = Cores::new(scenario);
         InProcessRun {
             scenario: scenario.clone(),
             plant,

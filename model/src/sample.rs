@@ -137,10 +137,14 @@ impl RunDigest {
     }
 
     pub fn add(&mut self, sample: &Sample) {
-        self.hasher.update(sample.step.to_le_bytes());
-        for v in sample.values() {
-            self.hasher.update(v.to_bits().to_le_bytes());
+        // The sample's bytes gathered first: one update of 328 bytes is cheaper than 41 of 8.
+        let mut bytes = [0u8; 8 * (1 + Sample::COLUMNS.len())];
+        let (step, values) = bytes.split_at_mut(8);
+        step.copy_from_slice(&sample.step.to_le_bytes());
+        for (chunk, v) in values.chunks_exact_mut(8).zip(sample.values()) {
+            chunk.copy_from_slice(&v.to_bits().to_le_bytes());
         }
+        self.hasher.update(bytes);
         self.samples += 1;
     }
 

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::kinematics::body_velocity;
 use crate::params::Constants;
-use crate::trig::{cos, sin, tanh};
+use crate::trig::{sin_cos, tanh};
 use crate::{Vec5, Vec7};
 
 /// Friction coefficients a = (a1 lateral sliding, a2 longitudinal rolling resistance).
@@ -90,7 +90,7 @@ pub fn body_wrench(k: &Constants, zeta: &Vec5, a: &Friction) -> [f64; 3] {
 /// F in generalised coordinates: the body wrench turned into the world frame (7).
 pub fn generalised_friction(k: &Constants, theta: f64, zeta: &Vec5, a: &Friction) -> Vec7 {
     let [f_bx, f_by, m_z] = body_wrench(k, zeta, a);
-    let (s, c) = (sin(theta), cos(theta));
+    let (s, c) = sin_cos(theta);
     Vec7::from([
         c * f_bx - s * f_by,
         s * f_bx + c * f_by,

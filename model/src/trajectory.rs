@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::core::Core;
 use crate::events::Event;
-use crate::trig::{atan2, cos, sin};
+use crate::trig::{atan2, sin_cos};
 
 /// One reference sample at step k: the platform path with three derivatives, the quantities the
 /// kinematic controller uses, and the arm reference.
@@ -81,7 +81,7 @@ impl Segment {
                 let (dx, dy) = (p0[0] - c[0], p0[1] - c[1]);
                 let radius = dx.hypot(dy);
                 let phi = atan2(dy, dx) + w * tau;
-                let (s, co) = (sin(phi), cos(phi));
+                let (s, co) = sin_cos(phi);
                 let rw = radius * w;
                 [
                     [c[0] + radius * co, c[1] + radius * s],

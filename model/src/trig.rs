@@ -11,6 +11,13 @@ pub fn cos(x: f64) -> f64 {
     libm::cos(x)
 }
 
+/// (sin x, cos x) with one argument reduction; bit for bit the pair (`sin`, `cos`) (libm
+/// evaluates both with the same kernels).
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    libm::sincos(x)
+}
+
 #[inline]
 pub fn tanh(x: f64) -> f64 {
     libm::tanh(x)

@@ -11,7 +11,7 @@ use nalgebra::Matrix5;
 use crate::inertia::{christoffel, mass_matrix};
 use crate::kinematics::{dgbar_dtheta, gbar, qdot};
 use crate::params::Constants;
-use crate::trig::{cos, sin};
+use crate::trig::sin_cos;
 use crate::{Vec5, Vec7};
 
 /// sin and cos of the arm angles, computed once per evaluation of the reduced dynamics.
@@ -25,12 +25,8 @@ pub struct ArmAngles {
 
 impl ArmAngles {
     pub fn new(q1: f64, q2: f64) -> Self {
-        ArmAngles {
-            s1: sin(q1),
-            c1: cos(q1),
-            s2: sin(q2),
-            c2: cos(q2),
-        }
+        let ((s1, c1), (s2, c2)) = (sin_cos(q1), sin_cos(q2));
+        ArmAngles { s1, c1, s2, c2 }
     }
 
     /// From the generalised coordinates q.

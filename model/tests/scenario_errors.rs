@@ -1,0 +1,363 @@
+//! Bad scenario files (issue 2): each kind of error is rejected with a message that names the
+//! key and, for a value out of range, the allowed range. Each case is an edit of
+//! `scenarios/paper.toml`.
+
+use skidsim_model::scenario::Scenario;
+
+const PAPER: &str = include_str!("../../scenarios/paper.toml");
+
+/// The paper scenario with `from` (which must stand in it exactly once) replaced by `to`.
+fn edited(from: &str, to: &str) -> String {
+    assert_eq!(PAPER.matches(from).count(), 1, "{from:?} is not unique");
+    PAPER.replacen(from, to, 1)
+}
+
+/// The paper scenario with `extra` appended.
+fn with(extra: &str) -> String {
+    format!("{PAPER}\n{extra}")
+}
+
+/// One bad file: the key the error must carry (empty for an error of the TOML parser, whose
+/// message names the key instead) and what its message must say.
+struct Case {
+    what: &'static str,
+    text: String,
+    key: &'static str,
+    says: &'static [&'static str],
+}
+
+fn case(
+    what: &'static str,
+    text: String,
+    key: &'static str,
+    says: &'static [&'static str],
+) -> Case {
+    Case {
+        what,
+        text,
+        key,
+        says,
+    }
+}
+
+fn cases() -> Vec<Case> {
+    const SEGMENT_0_FROM: &str = "from = 0.0\nkind = \"line\"";
+    const TERRAIN_0: &str = "from = 0.0\na = [0.9, 0.1]";
+    vec![
+        // Keys the parser rejects.
+        case(
+            "unknown key",
+            edited("substeps = 4", "substeps = 4\nspeed = 3"),
+            "",
+            &["unknown field `speed`", "expected one of"],
+        ),
+        case(
+            "unknown nested key",
+            edited("k1 = 10.0", "k1 = 10.0\nk3 = 1.0"),
+            "",
+            &["unknown field `k3`"],
+        ),
+        case(
+            "unknown noise channel",
+            with("[noise.eta4]\nsigma = 0.1\nseed = 1\n"),
+            "",
+            &["unknown field `eta4`", "`eta1`, `eta2`, `eta3r`"],
+        ),
+        case(
+            "missing key",
+            edited("dt = 0.001", ""),
+            "",
+            &["missing field `dt`"],
+        ),
+        case(
+            "missing nested key",
+            edited("kx = 1.0", ""),
+            "",
+            &["missing field `kx`"],
+        ),
+        case(
+            "array of the wrong length",
+            edited(
+                "zeta = [0.0, 0.0, 0.0, 0.0, 0.0]",
+                "zeta = [0.0, 0.0, 0.0, 0.0]",
+            ),
+            "",
+            &["zeta", "invalid length 4, expected an array of length 5"],
+        ),
+        case(
+            "integer key given a fraction",
+            edited("substeps = 4", "substeps = 4.5"),
+            "",
+            &["substeps = 4.5", "expected i64"],
+        ),
+        case(
+            "ahat neither a pair nor a name",
+            edited("ahat = [0.1, 0.9]", "ahat = [0.1]"),
+            "",
+            &["`controller.ahat` must be [a1, a2] (two numbers) or \"exact\""],
+        ),
+        case(
+            "syntax error",
+            edited("dt = 0.001", "dt = = 0.001"),
+            "",
+            &["TOML parse error at line 6"],
+        ),
+        // Values out of range: the message names the allowed range.
+        case(
+            "dt too large",
+            edited("dt = 0.001", "dt = 0.5"),
+            "dt",
+            &["0.5 is out of range: allowed (0, 0.1] s"],
+        ),
+        case(
+            "dt zero",
+            edited("dt = 0.001", "dt = 0.0"),
+            "dt",
+            &["0 is out of range: allowed (0, 0.1] s"],
+        ),
+        case(
+            "duration negative",
+            edited("duration = 100.0", "duration = -1.0"),
+            "duration",
+            &["-1 is out of range: allowed [0.001, 1000000] s"],
+        ),
+        case(
+            "substeps zero",
+            edited("substeps = 4", "substeps = 0"),
+            "substeps",
+            &["0 is out of range: allowed 1 to 1000"],
+        ),
+        case(
+            "negative gain",
+            edited(
+                "k = [10.0, 10.0, 10.0, 10.0, 10.0]",
+                "k = [10.0, -10.0, 10.0, 10.0, 10.0]",
+            ),
+            "controller.k[1]",
+            &["-10 is out of range: allowed [0, 1000000]"],
+        ),
+        case(
+            "ahat out of range",
+            edited("ahat = [0.1, 0.9]", "ahat = [0.1, 9.0]"),
+            "controller.ahat[1]",
+            &["9 is out of range: allowed [0, 5]"],
+        ),
+        case(
+            "friction out of range",
+            edited("a = [0.6, 0.4]", "a = [0.6, -0.4]"),
+            "terrain[1].a[1]",
+            &["-0.4 is out of range: allowed [0, 5]"],
+        ),
+        case(
+            "negative time",
+            edited("from = 40.0", "from = -5.0"),
+            "terrain[1].from",
+            &["-5 is out of range: allowed [0, "],
+        ),
+        case(
+            "arm reference out of range",
+            edited("arm = [2.0, 1.0]", "arm = [2.0, 10.0]"),
+            "trajectory.arm[1]",
+            &["10 is out of range: allowed [-6.28", "6.28", "] rad"],
+        ),
+        case(
+            "noise sigma negative",
+            with("[noise.eta1]\nsigma = -0.1\nseed = 1\n"),
+            "noise.eta1.sigma",
+            &["-0.1 is out of range: allowed [0, 10]"],
+        ),
+        case(
+            "disturbance too large",
+            with("[[disturbance]]\nfrom = 5.0\nforce = [1.0e9, 0.0, 0.0]\n"),
+            "disturbance[0].force[0]",
+            &["1000000000 is out of range: allowed [-100000, 100000] N"],
+        ),
+        // Non-finite numbers (TOML has nan and inf).
+        case(
+            "NaN gain",
+            edited(
+                "kd = [500.0, 500.0, 500.0, 500.0, 500.0]",
+                "kd = [500.0, 500.0, nan, 500.0, 500.0]",
+            ),
+            "controller.kd[2]",
+            &["NaN is out of range: allowed [0, 1000000]"],
+        ),
+        case(
+            "NaN initial state",
+            edited(
+                "zeta = [0.0, 0.0, 0.0, 0.0, 0.0]",
+                "zeta = [0.0, 0.0, nan, 0.0, 0.0]",
+            ),
+            "initial.zeta[2]",
+            &["NaN is out of range: allowed [-100, 100]"],
+        ),
+        case(
+            "NaN dt",
+            edited("dt = 0.001", "dt = nan"),
+            "dt",
+            &["NaN is out of range"],
+        ),
+        case(
+            "infinite gain",
+            edited("k1 = 10.0", "k1 = inf"),
+            "controller.k1",
+            &["inf is out of range"],
+        ),
+        // Values of the right type and range that do not make a run.
+        case(
+            "duration not a whole number of steps",
+            edited("duration = 100.0", "duration = 100.0005"),
+            "duration",
+            &["100.0005 s is not a whole number of steps of dt = 0.001 s"],
+        ),
+        case(
+            "empty name",
+            edited("name = \"paper\"", "name = \" \""),
+            "name",
+            &["must not be empty"],
+        ),
+        case(
+            "unknown ahat name",
+            edited("ahat = [0.1, 0.9]", "ahat = \"exakt\""),
+            "controller.ahat",
+            &["\"exakt\" is not allowed: give [a1, a2] or \"exact\""],
+        ),
+        case(
+            "first terrain not at 0",
+            edited(TERRAIN_0, "from = 1.0\na = [0.9, 0.1]"),
+            "terrain[0].from",
+            &["the terrain at the start: from = 0"],
+        ),
+        case(
+            "terrain changes out of order",
+            edited("from = 40.0", "from = 0.0"),
+            "terrain[1].from",
+            &["increasing order of time"],
+        ),
+        case(
+            "no terrain",
+            PAPER
+                .split("[[terrain]]")
+                .next()
+                .expect("text before the terrain")
+                .replacen("substeps = 4", "substeps = 4\nterrain = []", 1),
+            "terrain",
+            &["at least one entry"],
+        ),
+        case(
+            "first segment not at 0",
+            edited(SEGMENT_0_FROM, "from = 1.0\nkind = \"line\""),
+            "trajectory.segments[0].from",
+            &["the first segment starts at from = 0"],
+        ),
+        case(
+            "first segment without a start",
+            edited("start = [-10.0, -10.0]", ""),
+            "trajectory.segments[0].start",
+            &["missing: the first segment needs a start point"],
+        ),
+        case(
+            "segments out of order",
+            edited("from = 61.5", "from = 20.0"),
+            "trajectory.segments[2].from",
+            &["increasing order of time"],
+        ),
+        case(
+            "unknown segment kind",
+            edited("kind = \"arc\"", "kind = \"spiral\""),
+            "trajectory.segments[1].kind",
+            &["\"spiral\" is not a segment kind: allowed \"line\", \"arc\""],
+        ),
+        case(
+            "line without motion",
+            edited("velocity = [0.0, -1.0]", "velocity = [0.0, 0.0]"),
+            "trajectory.segments[2].velocity",
+            &["must not be zero"],
+        ),
+        case(
+            "line without a velocity",
+            edited("velocity = [0.0, -1.0]", ""),
+            "trajectory.segments[2].velocity",
+            &["missing: a line needs velocity"],
+        ),
+        case(
+            "arc with zero rate",
+            edited("rate = -0.1 ", "rate = 0.0 "),
+            "trajectory.segments[1].rate",
+            &["must not be zero"],
+        ),
+        case(
+            "arc without a rate",
+            edited("rate = -0.1 ", ""),
+            "trajectory.segments[1].rate",
+            &["missing: an arc needs rate"],
+        ),
+        case(
+            "arc of radius 0",
+            edited("center = [20.0, -20.0]", "center = [20.0, -10.0]"),
+            "trajectory.segments[1].center",
+            &["its radius would be 0"],
+        ),
+        case(
+            "key of another segment kind",
+            edited("rate = -0.1 ", "rate = -0.1\nvelocity = [1.0, 0.0] "),
+            "trajectory.segments[1].velocity",
+            &["not allowed for kind = \"arc\""],
+        ),
+        case(
+            "noise ending before it starts",
+            with("[noise.eta1]\nsigma = 0.1\nseed = 1\nfrom = 5.0\nto = 4.0\n"),
+            "noise.eta1.to",
+            &["4 s must be after from = 5 s"],
+        ),
+        case(
+            "disturbance ending as it starts",
+            with("[[disturbance]]\nfrom = 5.0\nto = 5.0\nforce = [1.0, 0.0, 0.0]\n"),
+            "disturbance[0].to",
+            &["5 s must be after from = 5 s"],
+        ),
+    ]
+}
+
+#[test]
+fn the_unedited_file_is_valid() {
+    let sc = Scenario::parse(PAPER).expect("paper.toml parses");
+    assert_eq!(sc.steps, 100_000);
+}
+
+#[test]
+fn each_kind_of_error_names_its_key() {
+    for c in cases() {
+        let e = Scenario::parse(&c.text)
+            .err()
+            .unwrap_or_else(|| panic!("{}: accepted", c.what));
+        let message = e.to_string();
+        assert_eq!(e.key, c.key, "{}: key of {message}", c.what);
+        if !c.key.is_empty() {
+            assert!(
+                message.starts_with(&format!("`{}`: ", c.key)),
+                "{}: {message}",
+                c.what
+            );
+        }
+        for s in c.says {
+            assert!(message.contains(s), "{}: {message:?} lacks {s:?}", c.what);
+        }
+    }
+}
+
+#[test]
+fn a_file_error_names_the_file() {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, edited("dt = 0.001", "dt = 0.5")).expect("written");
+    let message = Scenario::load(&path).expect_err("rejected").to_string();
+    assert!(message.starts_with("`dt`: "), "{message}");
+    assert!(message.contains(&path.display().to_string()), "{message}");
+    let missing = dir.path().join("missing.toml");
+    let message = Scenario::load(&missing).expect_err("rejected").to_string();
+    assert!(
+        message.contains("cannot read") && message.contains("missing.toml"),
+        "{message}"
+    );
+}
