@@ -106,6 +106,8 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         event_log: None,
         lowlatency: args.placement.lowlatency,
         cpu,
+        run_id: None,
+        port: None,
     };
     let mut distributed_digest = RunDigest::new();
     let outcome = run_network(

@@ -76,6 +76,12 @@ pub struct RunArgs {
     /// of the scenario's events.
     #[arg(long, value_name = "LOG")]
     pub events: Option<PathBuf>,
+    /// The run id of the distributed run [default: <scenario name>-<pid>-<time>].
+    #[arg(long, value_name = "ID", conflicts_with = "in_process")]
+    pub run_id: Option<String>,
+    /// The loopback TCP port of the time-master, where clients connect [default: a free port].
+    #[arg(long, value_name = "PORT", conflicts_with = "in_process")]
+    pub port: Option<u16>,
     #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]

@@ -13,6 +13,7 @@ use std::sync::mpsc::{sync_channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
+use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::NetworkOptions;
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
 use skidsim_lockstep::recorder::{record, RECORDER_INPUTS};
@@ -42,6 +43,10 @@ pub struct Launch {
     pub lowlatency: bool,
     /// Pin every process of the run to this CPU (a round trip on one CPU is the fastest here).
     pub cpu: Option<usize>,
+    /// The run id, or one made from the scenario's name, this process and the time.
+    pub run_id: Option<String>,
+    /// The time-master's loopback port, or a free one.
+    pub port: Option<u16>,
 }
 
 /// Where the service binaries are: `$SKIDSIM_BIN_DIR`, else beside this executable (or one
@@ -281,10 +286,17 @@ pub fn record_run(
     let result = recorder
         .join()
         .map_err(|_| anyhow!("the recorder thread panicked"))?;
+    // After a normal end the services exit by themselves; after a failure one of them may be
+    // hung, so nobody is waited for.
+    let grace = if result.is_ok() {
+        Duration::from_secs(5)
+    } else {
+        Duration::ZERO
+    };
     let problems = source
         .children
         .as_mut()
-        .map(|c| c.wait_all(Duration::from_secs(5)))
+        .map(|c| c.wait_all(grace))
         .unwrap_or_default();
     let (error, reports) = match result {
         Ok(reports) if problems.is_empty() => (None, reports),
@@ -315,8 +327,14 @@ pub fn run_network(
 ) -> anyhow::Result<NetworkOutcome> {
     std::fs::create_dir_all(&launch.log_dir)
         .with_context(|| format!("creating {}", launch.log_dir.display()))?;
-    let run = run_id(scenario);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let run = launch.run_id.clone().unwrap_or_else(|| run_id(scenario));
+    Keys::new(&run)?;
+    let port = match launch.port {
+        Some(p) => p,
+        None => free_port()?,
+    };
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    println!("run {run}: time-master on {endpoint}");
     let mut children = Children {
         children: Vec::new(),
     };

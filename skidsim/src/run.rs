@@ -177,6 +177,8 @@ fn record_distributed(
         event_log: Some(dir.join("events.json")),
         lowlatency: args.placement.lowlatency,
         cpu: args.placement.cpu(),
+        run_id: args.run_id.clone(),
+        port: args.port,
     };
     let interrupted = interrupt_flag();
     let outcome = run_network(

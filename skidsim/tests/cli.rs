@@ -407,10 +407,3 @@ fn a_diverging_run_keeps_its_samples_and_reports_the_error() {
     assert_eq!(csv_rows(&out).1.len() as u64, steps);
     assert_png(&out.join("path.png"), 900, 900);
 }
-
-#[test]
-fn without_in_process_the_distributed_run_is_not_available_yet() {
-    let output = skidsim(&["run", short_run().scenario.to_str().unwrap()], &[]);
-    assert_eq!(output.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&output.stderr).contains("--in-process"));
-}

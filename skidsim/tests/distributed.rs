@@ -1,0 +1,469 @@
+//! `skidsim run` over Zenoh: the four services as child processes, this test's `skidsim` as the
+//! recorder. Determinism against the in-process runner, under load and beside another run;
+//! hostile and malformed input; a refused protocol version; a crashed or hung service.
+//!
+//! Needs the service binaries beside `skidsim` (`cargo test --workspace` builds them).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use skidsim_lockstep::wire::{
+    decode, encode, Data, Header, JoinReply, JoinRequest, Role, StateSample, Topic,
+    PROTOCOL_VERSION,
+};
+use skidsim_model::runner::InProcessRun;
+use skidsim_model::sample::RunDigest;
+use skidsim_model::scenario::Scenario;
+use tempfile::TempDir;
+use zenoh::Wait;
+
+const RUN_TIMEOUT: Duration = Duration::from_secs(180);
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn scenario(name: &str) -> PathBuf {
+    repo().join("scenarios").join(name)
+}
+
+/// A copy of a scenario with another duration, in `dir`.
+fn shortened(name: &str, seconds: f64, dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(scenario(name)).unwrap();
+    let text: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("duration = ") {
+                format!("duration = {seconds}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    let path = dir.join(name);
+    std::fs::write(&path, text.join("\n")).unwrap();
+    path
+}
+
+fn in_process_digest(path: &Path) -> String {
+    let scenario = Scenario::load(path).unwrap();
+    let mut digest = RunDigest::new();
+    InProcessRun::new(&scenario)
+        .run_to_end(|s| digest.add(s))
+        .unwrap();
+    digest.hex()
+}
+
+fn service_binary(name: &str) -> PathBuf {
+    let path = Path::new(env!("CARGO_BIN_EXE_skidsim")).with_file_name(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the workspace (cargo test --workspace)",
+        path.display()
+    );
+    path
+}
+
+/// A child process killed when dropped, so that no test leaves one behind, even when it fails.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Guard {
+    fn wait_timeout(&mut self, timeout: Duration) -> ExitStatus {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                return status;
+            }
+            assert!(Instant::now() < deadline, "timed out after {timeout:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+fn start_run(scenario: &Path, out: &Path, extra: &[&str]) -> Guard {
+    service_binary("time-master");
+    let child = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .arg("run")
+        .arg(scenario)
+        .arg("--out")
+        .arg(out)
+        .arg("--quiet")
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start skidsim");
+    Guard(child)
+}
+
+struct Finished {
+    status: ExitStatus,
+    stderr: String,
+    summary: Value,
+}
+
+fn finish(mut run: Guard, out: &Path) -> Finished {
+    let status = run.wait_timeout(RUN_TIMEOUT);
+    let mut stderr = String::new();
+    if let Some(mut e) = run.0.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut stderr);
+    }
+    let summary = std::fs::read_to_string(out.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(Value::Null);
+    Finished {
+        status,
+        stderr,
+        summary,
+    }
+}
+
+fn run_distributed(scenario: &Path, extra: &[&str]) -> (Finished, TempDir) {
+    let dir = TempDir::new().unwrap();
+    let out = dir.path().join("out");
+    let done = finish(start_run(scenario, &out, extra), &out);
+    assert!(
+        done.status.success(),
+        "distributed run failed: {}\n{}",
+        done.status,
+        done.stderr
+    );
+    assert_eq!(done.summary["mode"], "distributed");
+    (done, dir)
+}
+
+fn digest(f: &Finished) -> String {
+    f.summary["digest"]
+        .as_str()
+        .expect("summary has a digest")
+        .to_string()
+}
+
+#[test]
+fn both_paper_scenarios_give_the_in_process_digest() {
+    for name in ["paper.toml", "paper-disturbed.toml"] {
+        let (done, _dir) = run_distributed(&scenario(name), &[]);
+        assert_eq!(done.summary["steps"], 100_000);
+        assert_eq!(digest(&done), in_process_digest(&scenario(name)), "{name}");
+    }
+}
+
+#[test]
+fn repeated_runs_and_placements_give_the_same_digest() {
+    let dir = TempDir::new().unwrap();
+    let path = shortened("paper-disturbed.toml", 20.0, dir.path());
+    let expected = in_process_digest(&path);
+    for extra in [&[][..], &["--no-pin"], &["--lowlatency"]] {
+        let (done, _d) = run_distributed(&path, extra);
+        assert_eq!(digest(&done), expected, "with {extra:?}");
+    }
+}
+
+#[test]
+fn a_process_burning_a_core_does_not_change_the_digest() {
+    let dir = TempDir::new().unwrap();
+    let path = shortened("paper-disturbed.toml", 30.0, dir.path());
+    let _burner = Guard(
+        Command::new("sh")
+            .args(["-c", "while :; do :; done"])
+            .spawn()
+            .unwrap(),
+    );
+    let (done, _d) = run_distributed(&path, &[]);
+    assert_eq!(digest(&done), in_process_digest(&path));
+}
+
+#[test]
+fn two_runs_at_once_do_not_disturb_each_other() {
+    let dir = TempDir::new().unwrap();
+    let a = shortened("paper.toml", 15.0, dir.path());
+    let b = shortened("paper-disturbed.toml", 15.0, dir.path());
+    let (out_a, out_b) = (dir.path().join("a"), dir.path().join("b"));
+    let run_a = start_run(&a, &out_a, &["--no-pin"]);
+    let run_b = start_run(&b, &out_b, &["--no-pin"]);
+    let (done_a, done_b) = (finish(run_a, &out_a), finish(run_b, &out_b));
+    assert!(
+        done_a.status.success() && done_b.status.success(),
+        "{}\n{}",
+        done_a.stderr,
+        done_b.stderr
+    );
+    assert_ne!(
+        done_a.summary["network"]["run_id"],
+        done_b.summary["network"]["run_id"]
+    );
+    assert_eq!(digest(&done_a), in_process_digest(&a));
+    assert_eq!(digest(&done_b), in_process_digest(&b));
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn client_session(port: u16) -> zenoh::Session {
+    let network = skidsim_lockstep::network::NetworkOptions {
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        lowlatency: false,
+        config_file: None,
+    };
+    zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
+}
+
+/// A hostile peer on loopback: during the run it sends, on the data keys, malformed bytes,
+/// another protocol version, another run's id, an unexpected source, exact duplicates of what it
+/// hears and samples from the past (bounded in count and time). The run completes with the
+/// undisturbed digest and counts the rejections.
+#[test]
+fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
+    let dir = TempDir::new().unwrap();
+    let path = shortened("paper.toml", 20.0, dir.path());
+    let (port, run_id) = (free_port(), format!("hostile-{}", std::process::id()));
+    let out = dir.path().join("out");
+    let run = start_run(
+        &path,
+        &out,
+        &["--run-id", &run_id, "--port", &port.to_string()],
+    );
+
+    let session = client_session(port);
+    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let heard = session
+        .declare_subscriber(keys.data(Topic::State))
+        .wait()
+        .unwrap();
+    let header = |protocol, run: &str, source: &str, step| Header {
+        protocol,
+        run: run.into(),
+        source: source.into(),
+        step,
+    };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut sent = 0;
+    while sent < 400 && Instant::now() < deadline {
+        let Ok(Some(sample)) = heard.recv_timeout(Duration::from_millis(100)) else {
+            continue;
+        };
+        let bytes = sample.payload().to_bytes().into_owned();
+        // Its own junk comes back to it too: only the plant's samples are used.
+        let Ok((h, Data::Sample(state))) = decode::<Data<StateSample>>(&bytes, &run_id) else {
+            continue;
+        };
+        if h.source != "plant" || h.step < 3000 || h.step % 97 != 0 {
+            continue;
+        }
+        let past = Data::Sample(StateSample {
+            measured_eta: [1e3, -1e3],
+            ..state
+        });
+        for (key, msg) in [
+            (Topic::State, vec![0xff, 0x00, 0x13]),
+            (Topic::Control, b"not bincode at all".to_vec()),
+            (
+                Topic::State,
+                encode(
+                    &header(PROTOCOL_VERSION + 1, &run_id, "plant", h.step + 1),
+                    &past,
+                ),
+            ),
+            (
+                Topic::State,
+                encode(
+                    &header(PROTOCOL_VERSION, "another-run", "plant", h.step + 1),
+                    &past,
+                ),
+            ),
+            (
+                Topic::State,
+                encode(
+                    &header(PROTOCOL_VERSION, &run_id, "mallory", h.step + 1),
+                    &past,
+                ),
+            ),
+            (Topic::State, bytes.clone()),
+            (
+                Topic::State,
+                encode(
+                    &header(PROTOCOL_VERSION, &run_id, "plant", h.step - 2000),
+                    &past,
+                ),
+            ),
+        ] {
+            session.put(keys.data(key), msg).wait().unwrap();
+            sent += 1;
+        }
+    }
+    assert!(sent > 0, "the hostile peer heard no state sample");
+    let done = finish(run, &out);
+    assert!(done.status.success(), "{}", done.stderr);
+    assert_eq!(digest(&done), in_process_digest(&path));
+    let rejected: u64 = done.summary["network"]["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert!(
+        rejected > 0,
+        "no rejection counted: {}",
+        done.summary["network"]
+    );
+}
+
+#[test]
+fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
+    let dir = TempDir::new().unwrap();
+    let (port, run_id) = (free_port(), format!("versions-{}", std::process::id()));
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _master = Guard(
+        Command::new(service_binary("time-master"))
+            .args([
+                "--run-id",
+                &run_id,
+                "--listen",
+                &endpoint,
+                "--join-timeout",
+                "60",
+                "--scenario",
+            ])
+            .arg(scenario("paper.toml"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let _ = dir;
+    let session = client_session(port);
+    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let old = PROTOCOL_VERSION + 41;
+    let request = encode(
+        &Header {
+            protocol: old,
+            run: run_id.clone(),
+            source: "plant".into(),
+            step: 0,
+        },
+        &JoinRequest {
+            role: Role::Plant,
+            blocking: false,
+        },
+    );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let reply = loop {
+        assert!(Instant::now() < deadline, "the time-master never answered");
+        let replies = session
+            .get(keys.join())
+            .payload(request.clone())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if let Ok(reply) = replies.recv() {
+            let bytes = reply
+                .result()
+                .expect("a reply, not an error")
+                .payload()
+                .to_bytes()
+                .into_owned();
+            break decode::<JoinReply>(&bytes, &run_id).unwrap().1;
+        }
+    };
+    let JoinReply::Refused(why) = reply else {
+        panic!("a participant of version {old} was accepted")
+    };
+    assert!(
+        why.contains(&old.to_string()) && why.contains(&PROTOCOL_VERSION.to_string()),
+        "{why}"
+    );
+}
+
+/// The pid of a service of a run, from /proc (the run id is on its command line).
+fn pid_of(service: &str, run_id: &str) -> Option<i32> {
+    std::fs::read_dir("/proc")
+        .ok()?
+        .flatten()
+        .find_map(|entry| {
+            let pid: i32 = entry.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+            let is_it = args
+                .first()
+                .is_some_and(|a| a.ends_with(service.as_bytes()))
+                && args.iter().any(|a| *a == run_id.as_bytes());
+            is_it.then_some(pid)
+        })
+}
+
+/// Starts a long run, waits until samples flow, signals one service, and checks that the run
+/// fails within a few seconds naming it, with every recorded sample kept.
+fn fault(service: &str, signal: i32, expect: &str) {
+    let dir = TempDir::new().unwrap();
+    let run_id = format!("fault-{service}-{}", std::process::id());
+    let out = dir.path().join("out");
+    let mut run = start_run(&scenario("paper.toml"), &out, &["--run-id", &run_id]);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let csv = out.join("samples.csv");
+    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+        assert!(Instant::now() < deadline, "no samples recorded");
+        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = pid_of(service, &run_id).unwrap_or_else(|| panic!("{service} of {run_id} not found"));
+    // SAFETY: sends a signal to a child process of this test.
+    assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
+    let signalled = Instant::now();
+    let status = run.wait_timeout(Duration::from_secs(30));
+    let reaction = signalled.elapsed();
+    if signal == libc::SIGSTOP {
+        // SAFETY: resumes the stopped child so that the teardown can end it.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+    }
+    let done = finish(run, &out);
+    assert_eq!(status.code(), Some(1), "{}", done.stderr);
+    assert!(reaction < Duration::from_secs(5), "took {reaction:?}");
+    let error = done.summary["error"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(
+        error.contains(expect) && error.contains("step"),
+        "error: {error}\nstderr: {}",
+        done.stderr
+    );
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() as u64 - 1;
+    assert_eq!(
+        rows,
+        done.summary["steps"].as_u64().unwrap(),
+        "every recorded sample is in samples.csv"
+    );
+    assert!(rows > 1000);
+}
+
+#[test]
+fn a_killed_plant_fails_the_run_at_once_naming_it() {
+    fault("plant-service", libc::SIGKILL, "plant");
+}
+
+#[test]
+fn a_killed_controller_fails_the_run_at_once_naming_it() {
+    fault("controller-service", libc::SIGKILL, "controller");
+}
+
+#[test]
+fn a_hung_trajectory_is_detected_by_its_heartbeat() {
+    fault("trajectory-service", libc::SIGSTOP, "trajectory");
+}
