@@ -677,7 +677,7 @@ pub fn query_until_answered<R: serde::de::DeserializeOwned>(
             .timeout(Duration::from_millis(500))
             .wait()
             .map_err(zerr)?;
-        while let Ok(reply) = replies.recv() {
+        if let Ok(reply) = replies.recv() {
             match reply.result() {
                 Ok(sample) => {
                     let bytes = sample.payload().to_bytes();

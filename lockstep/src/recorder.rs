@@ -39,7 +39,7 @@ pub fn record(
             state: state.truth,
             measured_eta: state.measured_eta,
             reference,
-            control,
+            control: *control,
             env: state.env,
         };
         digest.add(&sample);

@@ -177,7 +177,7 @@ impl StateSample {
 pub enum AnySample {
     State(StateSample),
     Reference(Reference),
-    Control(ControllerOutput),
+    Control(Box<ControllerOutput>),
     Force([f64; 3]),
 }
 
@@ -204,7 +204,7 @@ pub fn decode_data(
     match topic {
         Topic::State => typed(bytes, run, AnySample::State),
         Topic::Reference => typed(bytes, run, AnySample::Reference),
-        Topic::Control => typed(bytes, run, AnySample::Control),
+        Topic::Control => typed(bytes, run, |c| AnySample::Control(Box::new(c))),
         Topic::Force => typed(bytes, run, AnySample::Force),
     }
 }

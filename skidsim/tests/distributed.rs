@@ -403,7 +403,7 @@ fn pid_of(service: &str, run_id: &str) -> Option<i32> {
             let is_it = args
                 .first()
                 .is_some_and(|a| a.ends_with(service.as_bytes()))
-                && args.iter().any(|a| *a == run_id.as_bytes());
+                && args.contains(&run_id.as_bytes());
             is_it.then_some(pid)
         })
 }
