@@ -1,0 +1,68 @@
+"""skidsim: Python clients of skidsim's distributed co-simulation (Eclipse Zenoh 1.x).
+
+* :class:`Run` observes a run (status, progress, samples, the end and its digest) and injects
+  terrain changes, sensor noise and force disturbances through the time-master.
+* :class:`Federate` joins the lockstep as a (blocking) member: it advances the run step by step,
+  injects events at exact steps, reads every sample, publishes its own; :class:`ForceFederate`
+  publishes a disturbance force at every step.
+* :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
+  :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
+  seconds-to-step rule.
+"""
+
+from . import errors, wire
+from .client import Run, RunResult, SampleStream, Status
+from .errors import (
+    AfterEnd,
+    FederateError,
+    InjectionRejected,
+    InvalidValue,
+    JoinRefused,
+    MalformedInjection,
+    MasterGone,
+    NotRunning,
+    RunAborted,
+    RunNotFound,
+    SkidsimError,
+    StepInPast,
+    Timeout,
+    UnknownTarget,
+    WireError,
+)
+from .federate import Federate, ForceFederate
+from .launch import LocalRun
+from .timing import step_of, time_of
+from .wire import NoiseChannel, Topic
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Run",
+    "RunResult",
+    "SampleStream",
+    "Status",
+    "Federate",
+    "ForceFederate",
+    "LocalRun",
+    "NoiseChannel",
+    "Topic",
+    "step_of",
+    "time_of",
+    "errors",
+    "wire",
+    "SkidsimError",
+    "WireError",
+    "RunNotFound",
+    "InjectionRejected",
+    "MalformedInjection",
+    "UnknownTarget",
+    "InvalidValue",
+    "StepInPast",
+    "AfterEnd",
+    "NotRunning",
+    "FederateError",
+    "JoinRefused",
+    "RunAborted",
+    "MasterGone",
+    "Timeout",
+]

@@ -1,0 +1,622 @@
+"""Observe a run and inject events into it: :class:`Run`.
+
+A :class:`Run` is a Zenoh peer of the run (it does not take part in the lockstep, so it never
+holds the run up): it reads the time-master's ``status``, follows the participants' progress and
+the grants, subscribes to the data topics, and submits events through the ``inject`` queryable.
+
+Injections (``inject_terrain``, ``inject_noise``, ``inject_disturbance``) take ``at_time``
+(seconds) or ``at_step``, or neither: then the time-master places the event at the first step not
+yet granted, records it in the run's event log and says which. A time becomes a step once, by the
+time-master, as ``round(t / dt)`` with halves away from zero (:func:`skidsim.timing.step_of`).
+Each call returns the step at which the event applies, or raises the
+:class:`~skidsim.errors.InjectionRejected` subclass of the rejection kind.
+
+An injection from a client that is not a blocking federate lands wherever the run happens to be
+when it arrives: the run stays reproducible from its event log (``skidsim run --events LOG``),
+not from the scenario alone. For an exact step, inject from a :class:`skidsim.Federate`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import (
+    Any,
+    Callable,
+    Dict,
+    Iterator,
+    List,
+    Mapping,
+    Optional,
+    Sequence,
+    Tuple,
+    Union,
+)
+
+import numpy as np
+import zenoh
+
+from . import wire
+from .errors import (
+    InvalidValue,
+    MalformedInjection,
+    RunNotFound,
+    Timeout,
+    UnknownTarget,
+    WireError,
+    rejection_for_kind,
+)
+from .keys import Keys
+from .net import Endpoints, open_session
+from .wire import (
+    Abort,
+    Finished,
+    Grant,
+    Header,
+    Progress,
+    Report,
+    ScheduledEvent,
+    Topic,
+)
+
+__all__ = [
+    "Run",
+    "Status",
+    "RunResult",
+    "SampleStream",
+    "MAX_FRICTION",
+    "MAX_SIGMA",
+    "MAX_FORCE",
+    "NOISE_CHANNELS",
+]
+
+#: The allowed ranges of event values (``model/src/scenario.rs``): friction a1, a2 in
+#: [0, MAX_FRICTION], σ in [0, MAX_SIGMA], force components in [-MAX_FORCE, MAX_FORCE] N.
+MAX_FRICTION = 5.0
+MAX_SIGMA = 10.0
+MAX_FORCE = 1.0e5
+#: The noise channels an injection may name.
+NOISE_CHANNELS = ("eta1", "eta2", "eta3r")
+
+
+@dataclass(frozen=True)
+class Status:
+    """The time-master's ``status`` reply."""
+
+    run: str
+    #: "barrier", "running", "finished" or "failed".
+    phase: str
+    failure: Optional[str]
+    steps: int
+    dt: float
+    #: Steps below this are granted.
+    granted: int
+    participants: List[Report]
+    #: The run's event log so far (the scenario's events, then the injected ones).
+    events: List[ScheduledEvent]
+    #: The JSON reply as received.
+    raw: Dict[str, Any] = field(repr=False, compare=False)
+
+    @staticmethod
+    def from_json(value: Dict[str, Any]) -> "Status":
+        """Parses a ``status`` reply."""
+        try:
+            return Status(
+                run=str(value["run"]),
+                phase=str(value["phase"]),
+                failure=value.get("failure"),
+                steps=int(value["steps"]),
+                dt=float(value["dt"]),
+                granted=int(value["granted"]),
+                participants=[wire.report_from_json(p) for p in value["participants"]],
+                events=wire.scheduled_events_from_json(value["events"]),
+                raw=value,
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise WireError(f"status reply not understood: {e}") from None
+
+    @property
+    def progress(self) -> Dict[str, Progress]:
+        """Each participant's latest progress, by name."""
+        return {r.name: r.progress for r in self.participants}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """How a run ended, as a client heard it."""
+
+    #: True if the time-master ended it normally (every participant finished).
+    completed: bool
+    #: Why it failed, if it did.
+    failure: Optional[str]
+    #: Every participant's final report (empty for a failed run).
+    reports: List[Report]
+    #: The recorder's digest of the run (SHA-256 of every sample), if a recorder reported one.
+    digest: Optional[str]
+    #: The run's event log, as far as this client knows it (see :meth:`Run.wait_finished`).
+    events: List[ScheduledEvent]
+
+
+class SampleStream:
+    """The samples of one data topic, in arrival order, as ``(header, sample)`` pairs.
+
+    Iterate it, or call :meth:`get`; hellos are skipped and undecodable messages counted in
+    :attr:`rejected`. An observer gets what is published while it is subscribed: a sample
+    published before its subscription reached the publisher is not delivered (join the run as a
+    :class:`skidsim.Federate` with inputs to get every step).
+    """
+
+    def __init__(self, run: "Run", topic: Topic, callback: Optional[Callable[[Header, Any], None]],
+                 maxsize: int) -> None:
+        self.topic = topic
+        self.rejected = 0
+        self._run_id = run.keys.run
+        self._codec = wire.DATA_CODECS[topic]
+        self._callback = callback
+        self._queue: "queue.Queue[Tuple[Header, Any]]" = queue.Queue(maxsize)
+        self._sub = run.session.declare_subscriber(
+            run.keys.data(topic), zenoh.handlers.Callback(self._on_sample, indirect=True)
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            header, body = wire.decode(sample.payload.to_bytes(), self._codec, self._run_id)
+        except WireError:
+            self.rejected += 1
+            return
+        if body is wire.HELLO:
+            return
+        if self._callback is not None:
+            self._callback(header, body)
+        else:
+            try:
+                self._queue.put_nowait((header, body))
+            except queue.Full:
+                self.rejected += 1
+
+    def get(self, timeout: Optional[float] = 10.0) -> Tuple[Header, Any]:
+        """The next sample; raises :class:`~skidsim.errors.Timeout` after ``timeout`` s."""
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            raise Timeout(f"no {self.topic.value} sample within {timeout} s") from None
+
+    def __iter__(self) -> Iterator[Tuple[Header, Any]]:
+        while True:
+            yield self.get(timeout=None)
+
+    def collect(self, n: int, timeout: float = 30.0) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
+        """The next ``n`` samples as numpy arrays: their steps (shape (n,)) and values (shape
+        (n, m), each sample's ``as_array()``, or the force's 3 numbers)."""
+        deadline = time.monotonic() + timeout
+        steps: List[int] = []
+        rows: List[Any] = []
+        while len(steps) < n:
+            header, body = self.get(timeout=max(0.0, deadline - time.monotonic()))
+            steps.append(header.step)
+            rows.append(body.as_array() if hasattr(body, "as_array") else np.asarray(body))
+        return np.asarray(steps, dtype=np.uint64), np.vstack(rows)
+
+    def close(self) -> None:
+        """Undeclares the subscription."""
+        self._sub.undeclare()
+
+
+def _finite(name: str, v: Any, lo: float, hi: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise InvalidValue(f"{name} must be a number, not {type(v).__name__}", client_side=True)
+    x = float(v)
+    if not (math.isfinite(x) and lo <= x <= hi):
+        raise InvalidValue(f"{name} = {x} is out of range: allowed [{lo}, {hi}]", client_side=True)
+    return x
+
+
+def _check_time(name: str, t: Optional[float]) -> Optional[float]:
+    if t is None:
+        return None
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise InvalidValue(f"{name} must be a number of seconds", client_side=True)
+    x = float(t)
+    if not (math.isfinite(x) and x >= 0.0):
+        raise InvalidValue(f"{name} = {x} must be a finite time >= 0 s", client_side=True)
+    return x
+
+
+def _check_step(name: str, s: Optional[int]) -> Optional[int]:
+    if s is None:
+        return None
+    if isinstance(s, bool) or not isinstance(s, (int, np.integer)):
+        raise InvalidValue(f"{name} must be an integer step", client_side=True)
+    if not 0 <= int(s) < 1 << 64:
+        raise InvalidValue(f"{name} = {s} must be a step >= 0", client_side=True)
+    return int(s)
+
+
+def _when(at_time: Optional[float], at_step: Optional[int], prefix: str = "at") -> Dict[str, Any]:
+    t = _check_time(f"{prefix}_time", at_time)
+    s = _check_step(f"{prefix}_step", at_step)
+    if t is not None and s is not None:
+        raise MalformedInjection(f"give {prefix}_time or {prefix}_step, not both", client_side=True)
+    out: Dict[str, Any] = {}
+    if t is not None:
+        out["at_time"] = t
+    if s is not None:
+        out["at_step"] = s
+    return out
+
+
+def terrain_event(a1: float, a2: float) -> Dict[str, Any]:
+    """The JSON event of a terrain change, values checked."""
+    return {
+        "terrain": {
+            "a1": _finite("a1", a1, 0.0, MAX_FRICTION),
+            "a2": _finite("a2", a2, 0.0, MAX_FRICTION),
+        }
+    }
+
+
+def noise_event(channel: Union[str, wire.NoiseChannel], sigma: float, seed: int) -> Dict[str, Any]:
+    """The JSON event of a noise setting, values checked."""
+    name = channel.value if isinstance(channel, wire.NoiseChannel) else channel
+    if name not in NOISE_CHANNELS:
+        raise UnknownTarget(
+            f"noise channel {channel!r} does not exist: use one of {', '.join(NOISE_CHANNELS)}",
+            client_side=True,
+        )
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 1 << 64:
+        raise InvalidValue(f"seed = {seed!r} must be an integer in [0, 2^64)", client_side=True)
+    return {"noise": {"channel": name, "sigma": _finite("sigma", sigma, 0.0, MAX_SIGMA),
+                      "seed": int(seed)}}
+
+
+def disturbance_event(force: Sequence[float]) -> Dict[str, Any]:
+    """The JSON event of a disturbance ε, values checked."""
+    f = list(force)
+    if len(f) != 3:
+        raise InvalidValue(f"force needs 3 components (N), got {len(f)}", client_side=True)
+    return {
+        "disturbance": {
+            "force": [_finite(f"force[{i}]", v, -MAX_FORCE, MAX_FORCE) for i, v in enumerate(f)]
+        }
+    }
+
+
+class _Injector:
+    """The injections, shared by :class:`Run` and :class:`skidsim.Federate`."""
+
+    session: zenoh.Session
+    keys: Keys
+    query_timeout: float
+
+    def _ensure_route(self, timeout: float) -> None:
+        raise NotImplementedError
+
+    def _check_at(self, at_step: Optional[int]) -> None:
+        """A hook: a federate refuses steps below its grant before asking."""
+
+    def inject_raw(self, request: Union[bytes, str, Mapping[str, Any]], *,
+                   timeout: Optional[float] = None) -> int:
+        """Sends an inject request as it is (no client-side checks) and returns the step the
+        event applies at, or raises the exception of the time-master's rejection kind.
+
+        Args:
+            request: the JSON request, as bytes, text or a mapping (see
+                ``lockstep/src/inject.rs``).
+            timeout: seconds to wait for a reply (default :attr:`query_timeout`).
+
+        Raises:
+            RunNotFound: no time-master answered.
+            InjectionRejected: a subclass per rejection kind.
+        """
+        if isinstance(request, Mapping):
+            payload = json.dumps(request, allow_nan=False).encode()
+        elif isinstance(request, str):
+            payload = request.encode()
+        else:
+            payload = bytes(request)
+        timeout = self.query_timeout if timeout is None else timeout
+        self._ensure_route(timeout)
+        # One query only: a retry could inject the event twice.
+        replies = list(self.session.get(self.keys.inject, payload=payload, timeout=timeout))
+        for reply in replies:
+            if reply.ok is None:
+                err = reply.err
+                text = err.payload.to_string() if err is not None else "error reply"
+                raise MalformedInjection(f"the time-master answered with an error: {text}")
+            try:
+                answer = json.loads(reply.ok.payload.to_bytes())
+            except ValueError as e:
+                raise WireError(f"inject reply is not JSON: {e}") from None
+            if not isinstance(answer, dict):
+                raise WireError(f"inject reply is not a JSON object: {answer!r}")
+            if answer.get("accepted") is True:
+                return int(answer["step"])
+            raise rejection_for_kind(str(answer.get("kind")), str(answer.get("error")))
+        raise RunNotFound(
+            f"no time-master answered the injection on {self.keys.inject} within {timeout} s "
+            "(has the run ended?)"
+        )
+
+    def inject(self, event: Mapping[str, Any], *, at_time: Optional[float] = None,
+               at_step: Optional[int] = None) -> int:
+        """Injects an event given as its JSON form (``{"terrain": {"a1": .., "a2": ..}}``,
+        ``{"noise": {...}}`` or ``{"disturbance": {"force": [..]}}``); returns its step."""
+        request: Dict[str, Any] = {"event": dict(event)}
+        request.update(_when(at_time, at_step))
+        self._check_at(request.get("at_step"))
+        return self.inject_raw(request)
+
+    def inject_terrain(self, a1: float, a2: float, *, at_time: Optional[float] = None,
+                       at_step: Optional[int] = None) -> int:
+        """The true terrain friction (a1 lateral, a2 longitudinal, each in [0, 5]) from a time
+        or step on; returns the step it applies at.
+
+        Raises:
+            InvalidValue: NaN, infinite or out-of-range values (checked before sending) or times.
+            MalformedInjection: both ``at_time`` and ``at_step``.
+            StepInPast, AfterEnd, NotRunning: the time-master's refusals.
+            RunNotFound: no time-master answered.
+        """
+        return self.inject(terrain_event(a1, a2), at_time=at_time, at_step=at_step)
+
+    def inject_noise(self, channel: Union[str, wire.NoiseChannel], sigma: float, seed: int, *,
+                     at_time: Optional[float] = None, at_step: Optional[int] = None,
+                     to_time: Optional[float] = None, to_step: Optional[int] = None) -> int:
+        """A noise channel's σ (in [0, 10]) and seed from a time or step on (σ = 0 switches it
+        off); with ``to_time`` / ``to_step``, a second event switches it off there (σ = 0, same
+        seed), as a scenario's ``to`` does. Returns the step the noise starts at.
+
+        ``channel`` is ``"eta1"``, ``"eta2"`` (measured wheel velocities) or ``"eta3r"`` (the
+        η3r integration); another raises :class:`~skidsim.errors.UnknownTarget`.
+        """
+        event = noise_event(channel, sigma, seed)
+        end = _when(to_time, to_step, "to")
+        start = self.inject(event, at_time=at_time, at_step=at_step)
+        if end:
+            self._end_event(
+                {"noise": dict(event["noise"], sigma=0.0)}, start, end
+            )
+        return start
+
+    def inject_disturbance(self, force: Sequence[float], *, at_time: Optional[float] = None,
+                           at_step: Optional[int] = None, to_time: Optional[float] = None,
+                           to_step: Optional[int] = None) -> int:
+        """A force disturbance ε = (ε1, ε2, ε3) [N] on the platform rows of the reduced
+        equations (MODEL.md §6), each component in [-1e5, 1e5], from a time or step on; with
+        ``to_time`` / ``to_step`` it returns to zero there. Returns the step it starts at."""
+        event = disturbance_event(force)
+        end = _when(to_time, to_step, "to")
+        start = self.inject(event, at_time=at_time, at_step=at_step)
+        if end:
+            self._end_event({"disturbance": {"force": [0.0, 0.0, 0.0]}}, start, end)
+        return start
+
+    def _end_event(self, event: Dict[str, Any], start: int, end: Dict[str, Any]) -> None:
+        request: Dict[str, Any] = {"event": event}
+        request.update(end)
+        step = self.inject_raw(request)
+        if step <= start:
+            raise InvalidValue(
+                f"the end (step {step}) is not after the start (step {start}); "
+                "both events were injected",
+                client_side=True,
+            )
+
+
+class Run(_Injector):
+    """A client of one run: observe it and inject events.
+
+    Args:
+        run_id: the run's id (``--run-id`` of its services).
+        endpoint: the time-master's Zenoh endpoint(s), e.g. ``"tcp/127.0.0.1:7447"``.
+        listen: where this peer listens (default: a free loopback port).
+        lowlatency: Zenoh's low-latency transport (every peer of the run must agree).
+        query_timeout: seconds to wait for the time-master to answer a query.
+        session: an open Zenoh session to use instead of opening one (it is not closed here).
+
+    Use it as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, run_id: str, endpoint: Endpoints, *,
+                 listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
+                 query_timeout: float = 5.0, session: Optional[zenoh.Session] = None) -> None:
+        self.keys = Keys(run_id)
+        self.query_timeout = query_timeout
+        self._owns_session = session is None
+        self.session = session if session is not None else open_session(
+            endpoint, listen, lowlatency=lowlatency
+        )
+        self._cond = threading.Condition()
+        self._progress: Dict[str, Progress] = {}
+        self._granted = 0
+        self._grants = 0
+        self._end: Optional[Union[Finished, Abort]] = None
+        self._log: List[ScheduledEvent] = []
+        self._log_from_grants: Dict[int, ScheduledEvent] = {}
+        self._routed = False
+        self._subs = [
+            self.session.declare_subscriber(
+                self.keys.grant, zenoh.handlers.Callback(self._on_grant, indirect=True)
+            ),
+            self.session.declare_subscriber(
+                self.keys.progress_all, zenoh.handlers.Callback(self._on_progress, indirect=True)
+            ),
+        ]
+
+    # -- callbacks (Zenoh's threads) --
+
+    def _on_grant(self, sample: zenoh.Sample) -> None:
+        try:
+            header, msg = wire.decode(sample.payload.to_bytes(), wire.MASTER_MESSAGE, self.keys.run)
+        except WireError:
+            return
+        if header.source != wire.MASTER_NAME:
+            return
+        with self._cond:
+            if isinstance(msg, Grant):
+                self._granted = max(self._granted, msg.horizon)
+                self._grants += 1
+                for i, e in enumerate(msg.events):
+                    self._log_from_grants[msg.first_event + i] = e
+            elif isinstance(msg, (Finished, Abort)) and self._end is None:
+                self._end = msg
+            self._cond.notify_all()
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        name = Keys.last_chunk(str(sample.key_expr))
+        try:
+            header, p = wire.decode(sample.payload.to_bytes(), wire.PROGRESS, self.keys.run)
+        except WireError:
+            return
+        if header.source != name:
+            return
+        with self._cond:
+            self._progress[name] = p
+            self._cond.notify_all()
+
+    # -- queries --
+
+    def _query_json(self, key: str, timeout: float) -> Optional[Dict[str, Any]]:
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                value = json.loads(reply.ok.payload.to_bytes())
+            except ValueError as e:
+                raise WireError(f"reply on {key} is not JSON: {e}") from None
+            if isinstance(value, dict):
+                return value
+        return None
+
+    def status(self, timeout: Optional[float] = None) -> Status:
+        """The run's status from the time-master, retrying until it answers.
+
+        Raises:
+            RunNotFound: no time-master answered within ``timeout`` s (default
+                :attr:`query_timeout`).
+        """
+        timeout = self.query_timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            value = self._query_json(self.keys.status, max(0.05, min(1.0, left)))
+            if value is not None:
+                status = Status.from_json(value)
+                with self._cond:
+                    self._routed = True
+                    if len(status.events) >= len(self._log):
+                        self._log = list(status.events)
+                    self._granted = max(self._granted, status.granted)
+                return status
+            if time.monotonic() >= deadline:
+                raise RunNotFound(
+                    f"no time-master of run `{self.keys.run}` answered on {self.keys.status} "
+                    f"within {timeout} s (is it running, with this run id and endpoint?)"
+                )
+            time.sleep(0.02)
+
+    def _ensure_route(self, timeout: float) -> None:
+        if not self._routed:
+            self.status(timeout)
+
+    def wait_for_phase(self, phases: Sequence[str], timeout: float = 30.0,
+                       poll: float = 0.02) -> Status:
+        """Polls the status until its phase is one of ``phases``; returns that status.
+
+        Raises:
+            RunNotFound: the time-master never answered.
+            Timeout: it answered, but not with one of those phases in time.
+        """
+        deadline = time.monotonic() + timeout
+        status = self.status(timeout)
+        while status.phase not in phases:
+            if time.monotonic() >= deadline:
+                raise Timeout(f"run `{self.keys.run}` still in phase {status.phase!r} after "
+                              f"{timeout} s (waiting for {list(phases)})")
+            time.sleep(poll)
+            status = self.status(max(0.1, deadline - time.monotonic()))
+        return status
+
+    def wait_started(self, timeout: float = 30.0) -> Status:
+        """Waits until every participant passed the readiness barrier (phase ``running``, or
+        already ``finished``/``failed``); returns the status."""
+        return self.wait_for_phase(("running", "finished", "failed"), timeout)
+
+    def progress(self) -> Dict[str, Progress]:
+        """Each participant's latest progress heard on ``ctl/progress/*`` (a heartbeat arrives
+        about every 50 ms), by name."""
+        with self._cond:
+            return dict(self._progress)
+
+    @property
+    def granted(self) -> int:
+        """The latest grant horizon heard (steps below it may be computed)."""
+        with self._cond:
+            return self._granted
+
+    def event_log(self, timeout: Optional[float] = None) -> List[ScheduledEvent]:
+        """The run's event log, from the time-master's status."""
+        return self.status(timeout).events
+
+    def subscribe(self, topic: Union[Topic, str], callback: Optional[Callable[[Header, Any], None]] = None,
+                  *, maxsize: int = 1 << 20) -> SampleStream:
+        """Subscribes to a data topic (``state``, ``reference``, ``control``, ``force``).
+
+        Samples arrive as dataclasses (:class:`~skidsim.wire.StateSample`,
+        :class:`~skidsim.wire.Reference`, :class:`~skidsim.wire.ControllerOutput`, a 3-tuple for
+        a force); each has ``as_array()`` for numpy. With ``callback``, each ``(header, sample)``
+        is handed to it on Zenoh's thread (keep it short); otherwise they queue in the stream.
+        """
+        return SampleStream(self, Topic(topic), callback, maxsize)
+
+    def _known_log(self) -> List[ScheduledEvent]:
+        log = list(self._log)
+        i = len(log)
+        while i in self._log_from_grants:
+            log.append(self._log_from_grants[i])
+            i += 1
+        return log
+
+    def wait_finished(self, timeout: float = 600.0) -> RunResult:
+        """Waits for the end of the run, heard on ``ctl/grant`` (``Finished`` or ``Abort``).
+
+        The event log is the last status's log extended by the events of the grants heard
+        since (they are numbered, so nothing is counted twice); call :meth:`status` (or
+        :meth:`wait_started`) once while the run is on so the log's start is known.
+
+        Raises:
+            Timeout: the run did not end within ``timeout`` s.
+        """
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._end is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise Timeout(f"run `{self.keys.run}` did not end within {timeout} s")
+                self._cond.wait(min(left, 0.5))
+            end = self._end
+            log = self._known_log()
+        if isinstance(end, Finished):
+            return RunResult(True, None, list(end.reports), end.digest, log)
+        return RunResult(False, end.reason, [], None, log)
+
+    def close(self) -> None:
+        """Undeclares the subscriptions and closes the session if this client opened it."""
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:  # noqa: BLE001 - closing twice or after the session
+                pass
+        self._subs = []
+        if self._owns_session and not self.session.is_closed():
+            self.session.close()
+
+    def __enter__(self) -> "Run":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

@@ -1,0 +1,69 @@
+"""A run's recorded samples: the 40 columns of ``samples.csv`` (``Sample::COLUMNS`` in
+``model/src/sample.rs``), the run digest, and reading ``samples.csv`` back as numpy arrays.
+
+The digest is SHA-256 over every step in order of the step (u64) and the 40 values (f64), each
+as its 8 little-endian bytes: a Python recorder built on a :class:`skidsim.Federate` with the
+state, reference and control inputs gives the same digest as ``skidsim record``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import struct
+from pathlib import Path
+from typing import Any, Dict, Union
+
+import numpy as np
+
+from .wire import ControllerOutput, Reference, StateSample
+
+__all__ = ["COLUMNS", "sample_values", "RunDigest", "read_samples_csv"]
+
+#: The columns of a recorded sample, in order (``samples.csv`` has them, then ``step``).
+COLUMNS = (
+    "t", "x", "y", "theta", "phi1", "phi2", "q1", "q2", "eta1", "eta2", "eta3", "dq1", "dq2",
+    "eta1_meas", "eta2_meas", "x_d", "y_d", "theta_d", "v_d", "omega_d", "q1_d", "q2_d",
+    "e_x", "e_y", "e_theta", "e_q1", "e_q2", "u1", "u2", "u_v", "tau1", "tau2", "eta3r",
+    "a1", "a2", "ahat1", "ahat2", "eps_eta1", "eps_eta2", "eps_eta3",
+)  # fmt: skip
+
+_ROW = struct.Struct("<Q40d")
+
+
+def sample_values(t: float, state: StateSample, reference: Reference,
+                  control: ControllerOutput) -> tuple[float, ...]:
+    """The 40 values of :data:`COLUMNS` of one step (``t`` = k * dt)."""
+    c = control.terms
+    return (
+        (t,) + state.truth.q + state.truth.zeta + state.measured_eta
+        + (reference.x_d, reference.y_d, reference.theta_d, reference.v_d, reference.omega_d)
+        + reference.q_rd + (c.e_x, c.e_y, c.e_theta) + c.e_q + c.u
+        + (control.eta3r, state.env.friction.a1, state.env.friction.a2,
+           control.ahat.a1, control.ahat.a2) + tuple(state.env.disturbance)
+    )
+
+
+class RunDigest:
+    """The running digest of a run's samples (``RunDigest`` in ``model/src/sample.rs``)."""
+
+    def __init__(self) -> None:
+        self._h = hashlib.sha256()
+        self.samples = 0
+
+    def add(self, step: int, values: tuple[float, ...]) -> None:
+        """Adds the sample of ``step`` (its 40 values, in :data:`COLUMNS` order)."""
+        self._h.update(_ROW.pack(step, *values))
+        self.samples += 1
+
+    def hexdigest(self) -> str:
+        """The digest as 64 lowercase hex digits."""
+        return self._h.hexdigest()
+
+
+def read_samples_csv(path: Union[str, Path]) -> Dict[str, "np.ndarray[Any, Any]"]:
+    """``samples.csv`` as one numpy array per column (``step`` included)."""
+    with open(path, newline="") as f:
+        header = next(csv.reader(f))
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, i] for i, name in enumerate(header)}

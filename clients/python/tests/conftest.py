@@ -1,0 +1,81 @@
+"""Fixtures: the service binaries, short scenarios, and runs of the real services on loopback
+(free ports chosen at run time; every child killed at teardown, whatever the test did)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable, Iterator, List
+
+import pytest
+
+from skidsim.launch import LocalRun, find_binary, scenario_with
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[2]
+SCENARIOS = REPO / "scenarios"
+GOLDEN = REPO / "lockstep" / "tests" / "golden" / "messages.json"
+
+#: Seconds of simulated time of the tests' runs (5000 steps at dt = 1 ms).
+DURATION = 5.0
+
+
+@pytest.fixture(scope="session")
+def bin_dir() -> Path:
+    """$SKIDSIM_BIN_DIR, else ../../target/release (relative to this package), else PATH."""
+    env = os.environ.get("SKIDSIM_BIN_DIR")
+    candidates = [Path(env)] if env else [REPO / "target" / "release"]
+    for d in candidates:
+        if (d / "time-master").exists():
+            return d
+    try:
+        return find_binary("time-master").parent
+    except FileNotFoundError as e:
+        if os.environ.get("CI"):
+            pytest.fail(str(e))
+        pytest.skip(f"service binaries not built: {e}")
+
+
+@pytest.fixture(scope="session")
+def scenarios(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Short copies of the paper's scenarios."""
+    d = tmp_path_factory.mktemp("scenarios")
+    paper = SCENARIOS / "paper.toml"
+    return {
+        # The paper's run, 5 s: the terrain change at 40 s never applies.
+        "paper": scenario_with(paper, d / "paper.toml", duration=DURATION),
+        # No terrain change at all.
+        "no_change": scenario_with(paper, d / "no-change.toml", duration=DURATION,
+                                   drop_terrain_changes=True),
+        # The terrain change scheduled at 2 s (step 2000).
+        "change_2s": scenario_with(paper, d / "change-2s.toml", duration=DURATION,
+                                   drop_terrain_changes=True,
+                                   append="[[terrain]]\nfrom = 2.0\na = [0.6, 0.4]"),
+        # The paper's disturbed run (noise on eta1, eta2, eta3r), 5 s.
+        "disturbed": scenario_with(SCENARIOS / "paper-disturbed.toml", d / "disturbed.toml",
+                                   duration=DURATION),
+        # The disturbed run without its terrain change.
+        "disturbed_no_change": scenario_with(SCENARIOS / "paper-disturbed.toml",
+                                             d / "disturbed-no-change.toml", duration=DURATION,
+                                             drop_terrain_changes=True),
+        # A constant disturbance force from step 0.
+        "force_const": scenario_with(paper, d / "force-const.toml", duration=DURATION,
+                                     append="[[disturbance]]\nfrom = 0.0\nforce = [20.0, -10.0, 50.0]"),
+    }
+
+
+@pytest.fixture
+def launch(tmp_path: Path, bin_dir: Path) -> Iterator[Callable[..., LocalRun]]:
+    """Starts runs of the real services; kills every child at teardown."""
+    runs: List[LocalRun] = []
+
+    def start(scenario: Path, **kwargs: object) -> LocalRun:
+        run = LocalRun(scenario, tmp_path / f"run{len(runs)}", bin_dir=bin_dir, **kwargs)  # type: ignore[arg-type]
+        runs.append(run)
+        return run.start()
+
+    try:
+        yield start
+    finally:
+        for r in runs:
+            r.close()

@@ -1,0 +1,203 @@
+"""The codec against the golden messages of lockstep/tests/golden/messages.json, and its
+strictness on malformed bytes."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import Any, Dict, List
+
+import pytest
+
+from skidsim import wire
+from skidsim.errors import WireError
+from skidsim.timing import step_of, time_of
+
+from conftest import GOLDEN
+
+CODECS = {
+    "state sample": wire.STATE,
+    "hello": wire.STATE,
+    "reference sample": wire.REFERENCE,
+    "control sample": wire.CONTROL,
+    "join request": wire.JOIN_REQUEST,
+    "join accepted": wire.JOIN_REPLY,
+    "join refused": wire.JOIN_REPLY,
+    "barrier": wire.MASTER_MESSAGE,
+    "grant": wire.MASTER_MESSAGE,
+    "finished": wire.MASTER_MESSAGE,
+    "abort": wire.MASTER_MESSAGE,
+    "force sample": wire.FORCE,
+    "progress": wire.PROGRESS,
+    "final progress": wire.PROGRESS,
+}
+
+
+def golden() -> List[Dict[str, Any]]:
+    with open(GOLDEN) as f:
+        return list(json.load(f))
+
+
+def same_json(a: Any, b: Any) -> bool:
+    """Equal, floats compared by their bits (so -0.0 != 0.0)."""
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and \
+            struct.pack("<d", float(a)) == struct.pack("<d", float(b))
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same_json(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(same_json, a, b))
+    return bool(a == b) and type(a) is type(b)
+
+
+def test_every_golden_message_has_a_codec() -> None:
+    names = {m["name"] for m in golden()}
+    assert names <= set(CODECS), names - set(CODECS)
+    assert len(golden()) >= 14
+
+
+@pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
+def test_decodes_golden_message_to_its_value(message: Dict[str, Any]) -> None:
+    codec = CODECS[message["name"]]
+    header, body = wire.decode(bytes.fromhex(message["hex"]), codec, run="golden-run")
+    assert same_json(wire.HEADER.to_json(header), message["header"])
+    assert same_json(codec.to_json(body), message["body"])
+
+
+@pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
+def test_encodes_golden_value_to_its_bytes(message: Dict[str, Any]) -> None:
+    codec = CODECS[message["name"]]
+    header = wire.HEADER.from_json(message["header"])
+    body = codec.from_json(message["body"])
+    assert wire.encode(header, body, codec).hex() == message["hex"]
+
+
+@pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
+def test_every_truncation_and_extension_is_refused(message: Dict[str, Any]) -> None:
+    data = bytes.fromhex(message["hex"])
+    codec = CODECS[message["name"]]
+    for n in range(len(data)):
+        with pytest.raises(WireError):
+            wire.decode(data[:n], codec)
+    with pytest.raises(WireError, match="trailing"):
+        wire.decode(data + b"\x00", codec)
+
+
+def test_typed_values_of_the_state_sample() -> None:
+    m = next(m for m in golden() if m["name"] == "state sample")
+    header, s = wire.decode(bytes.fromhex(m["hex"]), wire.STATE)
+    assert header == wire.Header(1, "golden-run", "plant", 7)
+    assert isinstance(s, wire.StateSample)
+    assert s.truth.zeta[3] == 1e-300
+    assert s.env.friction == wire.Friction(0.9, 0.1)
+    arr = s.as_array()
+    assert arr.shape == (19,) and arr[0] == -10.0 and arr[-1] == 200000.0
+    # The fast path of the force federate agrees with the codec.
+    step, values = wire.decode_state_fast(bytes.fromhex(m["hex"]), "golden-run", "plant")
+    assert step == 7 and wire.state_sample_from_values(values) == s
+
+
+def test_typed_values_of_the_grant_and_join() -> None:
+    m = next(m for m in golden() if m["name"] == "grant")
+    _, g = wire.decode(bytes.fromhex(m["hex"]), wire.MASTER_MESSAGE)
+    assert isinstance(g, wire.Grant) and g.horizon == 4096 and g.first_event == 3
+    assert g.events[0] == wire.ScheduledEvent(40000, wire.Terrain(wire.Friction(0.6, 0.4)))
+    assert g.events[1].event == wire.Noise(wire.NoiseChannel.ETA3R, wire.NoiseSpec(0.1, 63))
+    assert g.events[2].event == wire.Disturbance((1.0, 2.0, 3.0))
+    m = next(m for m in golden() if m["name"] == "join accepted")
+    _, r = wire.decode(bytes.fromhex(m["hex"]), wire.JOIN_REPLY)
+    assert isinstance(r, wire.JoinAccepted) and r.config.force_from == "pyfed"
+
+
+def test_force_fast_path_equals_the_codec() -> None:
+    m = next(m for m in golden() if m["name"] == "force sample")
+    prefix = wire.HeaderPrefix("golden-run", "plant")
+    assert prefix.message(12, wire.encode_force_body([0.5, -1.0, 25.0])).hex() == m["hex"]
+
+
+def test_ready_reply_and_unit_request() -> None:
+    h = wire.Header(1, "r", "time-master", 0)
+    ok = wire.encode(h, wire.ReadyReply(None), wire.READY_REPLY)
+    assert ok.endswith(b"\x00") and wire.decode(ok, wire.READY_REPLY)[1].ok
+    err = wire.encode(h, wire.ReadyReply("no"), wire.READY_REPLY)
+    assert err.endswith(b"\x01\x02no") and wire.decode(err, wire.READY_REPLY)[1].error == "no"
+    unit = wire.encode(h, None, wire.READY_REQUEST)
+    assert unit == wire.HEADER.encode_body(h)
+
+
+HEADER = wire.HEADER.encode_body(wire.Header(1, "r", "s", 0))
+
+
+@pytest.mark.parametrize(
+    "body, codec, match",
+    [
+        (b"\x02", wire.STATE, "unknown variant 2"),
+        (b"\x04", wire.MASTER_MESSAGE, "unknown variant 4"),
+        (b"\x04\x02", wire.JOIN_REQUEST, "not a bool"),
+        (b"\x05\x01", wire.JOIN_REQUEST, "unknown variant 5"),
+        (b"\x00\x02\x00\x00\x00", wire.PROGRESS, "option tag 2"),
+        (b"\xfb\x05\x00\x00\x00\x00\x00", wire.PROGRESS, "non-canonical"),
+        (b"\xfe" + b"\x00" * 16, wire.PROGRESS, "not valid"),
+        (b"\x03\xfd" + struct.pack("<Q", 1 << 40), wire.MASTER_MESSAGE, "cannot fit"),
+        (b"\x03\x02\xff\xfe", wire.MASTER_MESSAGE, "UTF-8"),
+        (b"\x01\x02\xff\xfe", wire.JOIN_REPLY, "UTF-8"),
+        (b"\xfd" + b"\x00" * 8, wire.MASTER_MESSAGE, "not valid for a 32-bit"),
+        (b"\xfc\x00\x00\x00\x01", wire.MASTER_MESSAGE, "unknown variant 16777216"),
+    ],
+)
+def test_malformed_bodies_are_refused_with_a_clear_error(body: bytes, codec: wire.Codec[Any],
+                                                         match: str) -> None:
+    with pytest.raises(WireError, match=match):
+        wire.decode(HEADER + body, codec)
+
+
+def test_header_checks() -> None:
+    msg = wire.encode(wire.Header(2, "r", "s", 0), wire.HELLO, wire.STATE)
+    with pytest.raises(WireError, match="protocol version 2"):
+        wire.decode(msg, wire.STATE)
+    msg = wire.encode(wire.Header(1, "other", "s", 0), wire.HELLO, wire.STATE)
+    with pytest.raises(WireError, match="run `other`"):
+        wire.decode(msg, wire.STATE, run="r")
+    with pytest.raises(WireError, match="exceeds"):
+        wire.decode(b"\x01" * (wire.MAX_MESSAGE_BYTES + 1), wire.STATE)
+    with pytest.raises(WireError):
+        wire.decode(b"", wire.STATE)
+    assert issubclass(WireError, ValueError)
+
+
+def test_varints_at_their_boundaries_round_trip() -> None:
+    for v in [0, 250, 251, 65535, 65536, 2**32 - 1, 2**32, 2**64 - 1]:
+        p = wire.Progress(v, v, False, v, None)
+        enc = wire.PROGRESS.encode_body(p)
+        assert wire.PROGRESS.decode_body(enc) == p
+    assert wire.PROGRESS.encode_body(wire.Progress(251, None, False, 0, None))[:3] == b"\xfb\xfb\x00"
+    with pytest.raises(ValueError):
+        wire.PROGRESS.encode_body(wire.Progress(2**64, None, False, 0, None))
+    for v in [0, 1, -1, 2**63 - 1, -(2**63)]:
+        assert wire.I64.decode_body(wire.I64.encode_body(v)) == v
+    assert wire.I64.encode_body(-1) == b"\x01" and wire.I64.encode_body(1) == b"\x02"
+
+
+def test_events_json_round_trip() -> None:
+    log = [
+        {"step": 0, "event": {"Noise": {"channel": "eta1", "spec": {"sigma": 0.1, "seed": 61}}}},
+        {"step": 40000, "event": {"Terrain": {"a1": 0.6, "a2": 0.4}}},
+        {"step": 5, "event": {"Disturbance": [0.0, -1.0, 2.5]}},
+    ]
+    events = wire.scheduled_events_from_json(log)
+    assert events[1].event == wire.Terrain(wire.Friction(0.6, 0.4))
+    assert wire.scheduled_events_to_json(events) == log
+
+
+def test_step_of_rounds_half_away_from_zero() -> None:
+    assert step_of(40.0, 0.001) == 40000
+    assert step_of(0.0005, 0.001) == 1  # 0.5 steps: away from zero
+    assert step_of(0.0015, 0.001) == 2  # 0.0015 / 0.001 == 1.5 in doubles
+    x = 0.49999999999999994  # the largest double below 0.5: floor(x + 0.5) would give 1
+    assert step_of(x, 1.0) == 0
+    assert step_of(2.5, 1.0) == 3 and step_of(3.5, 1.0) == 4
+    assert time_of(40000, 0.001) == 40.0
+    for bad in [math.nan, math.inf, -1.0]:
+        with pytest.raises(ValueError):
+            step_of(bad, 0.001)
