@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 from typing import Callable, Optional
 
+import numpy as np
 import pytest
 
 from skidsim import Federate, ForceFederate, LocalRun, Run
@@ -128,9 +129,17 @@ def test_a_non_blocking_injection_is_reproduced_by_replaying_the_event_log(
         launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
     lr = launch(scenarios["no_change"])
     with Run(lr.run_id, lr.endpoint) as run:
+        states = run.subscribe("state")
+        controls = run.subscribe(Topic.CONTROL)
         run.wait_started(timeout=30)
         step = run.inject_terrain(0.6, 0.4)  # wherever the run is
+        steps, values = states.collect(200, timeout=30)
+        assert values.shape == (200, 19) and np.all(np.diff(steps.astype(np.int64)) == 1)
+        header, control = controls.get(timeout=30)
+        assert header.source == "controller" and len(control.terms.u) == 5
+        assert control.as_array().shape == (55,)  # 52 terms, then eta3r, ahat1, ahat2
         result = run.wait_finished(timeout=60)
+        assert {"plant", "controller", "trajectory", "recorder"} <= set(run.progress())
     assert result.completed and result.digest is not None
     assert [e.step for e in result.events] == [step]
     lr.wait_success(timeout=60)

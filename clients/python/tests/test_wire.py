@@ -132,7 +132,8 @@ HEADER = wire.HEADER.encode_body(wire.Header(1, "r", "s", 0))
 @pytest.mark.parametrize(
     "body, codec, match",
     [
-        (b"\x02", wire.STATE, "unknown variant 2"),
+        (b"\x03", wire.STATE, "unknown variant 3"),
+        (b"\x02\x05", wire.REFERENCE, "cannot fit"),
         (b"\x04", wire.MASTER_MESSAGE, "unknown variant 4"),
         (b"\x04\x02", wire.JOIN_REQUEST, "not a bool"),
         (b"\x05\x01", wire.JOIN_REQUEST, "unknown variant 5"),
@@ -201,3 +202,16 @@ def test_step_of_rounds_half_away_from_zero() -> None:
     for bad in [math.nan, math.inf, -1.0]:
         with pytest.raises(ValueError):
             step_of(bad, 0.001)
+
+
+def test_batches_of_consecutive_steps() -> None:
+    m = next(m for m in golden() if m["name"] == "force sample")
+    h, f = wire.decode(bytes.fromhex(m["hex"]), wire.FORCE)
+    batch = wire.Batch([f, (1.0, 2.0, 3.0)])
+    data = wire.encode(h, batch, wire.FORCE)
+    assert data[len(wire.HEADER.encode_body(h)):][:2] == b"\x02\x02"  # variant 2, 2 items
+    h2, b2 = wire.decode(data, wire.FORCE)
+    assert b2 == batch and wire.samples_of(h2, b2) == [(12, f), (13, (1.0, 2.0, 3.0))]
+    assert wire.FORCE.to_json(b2) == {"Batch": [[0.5, -1.0, 25.0], [1.0, 2.0, 3.0]]}
+    assert wire.FORCE.from_json({"Batch": [[0.5, -1.0, 25.0], [1.0, 2.0, 3.0]]}) == batch
+    assert wire.samples_of(h2, wire.HELLO) == []

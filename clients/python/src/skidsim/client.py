@@ -144,8 +144,8 @@ class RunResult:
 class SampleStream:
     """The samples of one data topic, in arrival order, as ``(header, sample)`` pairs.
 
-    Iterate it, or call :meth:`get`; hellos are skipped and undecodable messages counted in
-    :attr:`rejected`. An observer gets what is published while it is subscribed: a sample
+    Iterate it, or call :meth:`get`; hellos are skipped, batches split into their samples (each
+    with its own step in the header), undecodable messages counted in :attr:`rejected`. An observer gets what is published while it is subscribed: a sample
     published before its subscription reached the publisher is not delivered (join the run as a
     :class:`skidsim.Federate` with inputs to get every step).
     """
@@ -168,15 +168,16 @@ class SampleStream:
         except WireError:
             self.rejected += 1
             return
-        if body is wire.HELLO:
-            return
-        if self._callback is not None:
-            self._callback(header, body)
-        else:
-            try:
-                self._queue.put_nowait((header, body))
-            except queue.Full:
-                self.rejected += 1
+        for k, item in wire.samples_of(header, body):
+            h = header if k == header.step else wire.Header(header.protocol, header.run,
+                                                            header.source, k)
+            if self._callback is not None:
+                self._callback(h, item)
+            else:
+                try:
+                    self._queue.put_nowait((h, item))
+                except queue.Full:
+                    self.rejected += 1
 
     def get(self, timeout: Optional[float] = 10.0) -> Tuple[Header, Any]:
         """The next sample; raises :class:`~skidsim.errors.Timeout` after ``timeout`` s."""

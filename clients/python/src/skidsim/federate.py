@@ -76,9 +76,13 @@ DEFAULT_SOURCES: Dict[Topic, str] = {
     Topic.STATE: "plant",
     Topic.REFERENCE: "trajectory",
     Topic.CONTROL: "controller",
+    Topic.STATE_RECORD: "plant",
+    Topic.CONTROL_RECORD: "controller",
 }
 #: How often progress (the heartbeat) is published.
 HEARTBEAT_SECONDS = 0.05
+#: Extra room beyond two windows for the last samples of a batch.
+_BATCH_SLACK = 1024
 #: How often hellos are sent at the barrier.
 _TICK = 0.02
 
@@ -294,24 +298,24 @@ class Federate(_Injector):
                     self._heard.add(topic)
                     self._cond.notify_all()
                     return
-                k = header.step
                 consumed = self._consumed[topic]
                 window = self._config.window if self._config else 1
                 steps = self._config.steps if self._config else 0
                 buf = self._buffers[topic]
-                if k < consumed:
-                    self._reject("from the past")
-                elif k >= steps:
-                    self._reject("out of range")
-                elif k >= consumed + 2 * max(window, 1):
-                    self._reject("too far ahead")
-                elif k in buf:
-                    self._reject("duplicate")
-                elif not _all_finite(body):
-                    self._reject("invalid values")
-                else:
-                    buf[k] = body
-                    self._cond.notify_all()
+                for k, item in wire.samples_of(header, body):
+                    if k < consumed:
+                        self._reject("from the past")
+                    elif k >= steps:
+                        self._reject("out of range")
+                    elif k >= consumed + 2 * max(window, 1) + _BATCH_SLACK:
+                        self._reject("too far ahead")
+                    elif k in buf:
+                        self._reject("duplicate")
+                    elif not _all_finite(item):
+                        self._reject("invalid values")
+                    else:
+                        buf[k] = item
+                self._cond.notify_all()
 
         return on_data
 

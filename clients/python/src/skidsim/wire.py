@@ -92,6 +92,8 @@ __all__ = [
     "Report",
     "Hello",
     "HELLO",
+    "Batch",
+    "samples_of",
     "Topic",
     "STATE",
     "REFERENCE",
@@ -981,8 +983,16 @@ class Hello:
 HELLO = Hello()
 
 
+@dataclass(frozen=True)
+class Batch:
+    """``Data::Batch``: the samples of consecutive steps, the first of the header's step."""
+
+    items: List[Any]
+
+
 class _DataCodec(Codec[Any]):
-    """``Data<T>``: :data:`HELLO` (variant 0) or a sample of T (variant 1)."""
+    """``Data<T>``: :data:`HELLO` (variant 0), a sample of T (variant 1), or a :class:`Batch`
+    of samples of consecutive steps (variant 2)."""
 
     def __init__(self, item: Codec[T], name: str) -> None:
         self.item = item
@@ -991,6 +1001,9 @@ class _DataCodec(Codec[Any]):
     def write(self, out: bytearray, value: Any) -> None:
         if value is HELLO:
             out.append(0)
+        elif isinstance(value, Batch):
+            out.append(2)
+            self._batch.write(out, value.items)
         else:
             out.append(1)
             self.item.write(out, value)
@@ -1001,17 +1014,39 @@ class _DataCodec(Codec[Any]):
             return HELLO
         if i == 1:
             return self.item.read(r)
+        if i == 2:
+            return Batch(self._batch.read(r))
         raise WireError(f"{self.name}: unknown variant {i} at offset {r.pos - 1}")
 
+    @property
+    def _batch(self) -> "_Seq[Any]":
+        return _Seq(self.item, f"{self.name} batch")
+
     def to_json(self, value: Any) -> Any:
-        return "Hello" if value is HELLO else {"Sample": self.item.to_json(value)}
+        if value is HELLO:
+            return "Hello"
+        if isinstance(value, Batch):
+            return {"Batch": self._batch.to_json(value.items)}
+        return {"Sample": self.item.to_json(value)}
 
     def from_json(self, value: Any) -> Any:
         if value == "Hello":
             return HELLO
         if isinstance(value, dict) and set(value) == {"Sample"}:
             return self.item.from_json(value["Sample"])
-        raise ValueError(f"{self.name}: {value!r} is neither Hello nor a Sample")
+        if isinstance(value, dict) and set(value) == {"Batch"}:
+            return Batch(self._batch.from_json(value["Batch"]))
+        raise ValueError(f"{self.name}: {value!r} is neither Hello, a Sample nor a Batch")
+
+
+def samples_of(header: Header, body: Any) -> List[Tuple[int, Any]]:
+    """The (step, sample) pairs of a decoded data message: none for a hello, one for a sample,
+    consecutive steps from the header's for a :class:`Batch`."""
+    if body is HELLO:
+        return []
+    if isinstance(body, Batch):
+        return [(header.step + i, s) for i, s in enumerate(body.items)]
+    return [(header.step, body)]
 
 
 class _ReadyCodec(Codec[ReadyReply]):
@@ -1192,6 +1227,10 @@ class Topic(str, enum.Enum):
     REFERENCE = "reference"
     CONTROL = "control"
     FORCE = "force"
+    #: The plant's states again, in batches, for recorders (services that have it).
+    STATE_RECORD = "record/state"
+    #: The controller's outputs again, in batches, for recorders (services that have it).
+    CONTROL_RECORD = "record/control"
 
 
 #: The codec of each data topic.
@@ -1200,6 +1239,8 @@ DATA_CODECS: Dict[Topic, Codec[Any]] = {
     Topic.REFERENCE: REFERENCE,
     Topic.CONTROL: CONTROL,
     Topic.FORCE: FORCE,
+    Topic.STATE_RECORD: STATE,
+    Topic.CONTROL_RECORD: CONTROL,
 }
 
 
