@@ -4,6 +4,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use skidsim_lockstep::batch::Batcher;
+use skidsim_lockstep::participant::Stop;
 use skidsim_lockstep::service::{
     exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
 };
@@ -32,7 +34,7 @@ fn main() -> ExitCode {
         &cli.name,
         Role::Controller,
         &inputs,
-        &[Topic::Control],
+        &[Topic::Control, Topic::ControlRecord],
     );
     exit_with(
         "controller",
@@ -42,25 +44,35 @@ fn main() -> ExitCode {
             |_| Ok(()),
             |p, scenario| {
                 let Cores { mut controller, .. } = Cores::new(scenario);
-                for k in 0..scenario.steps {
-                    for e in p.begin_step(k)? {
-                        controller.apply(&e.event);
+                let mut record = Batcher::new(Topic::ControlRecord);
+                // What was computed reaches the recorders, also when the run stops early.
+                let mut steps = || -> Result<(), Stop> {
+                    for k in 0..scenario.steps {
+                        for e in p.begin_step(k)? {
+                            controller.apply(&e.event);
+                        }
+                        let AnySample::State(state) = p.receive(Topic::State, k)? else {
+                            unreachable!("state topic carries states")
+                        };
+                        let AnySample::Reference(reference) = p.receive(Topic::Reference, k)?
+                        else {
+                            unreachable!("reference topic carries references")
+                        };
+                        let out = controller.step(
+                            k,
+                            &ControllerInput {
+                                measured: state.measured(),
+                                reference,
+                            },
+                        );
+                        p.publish(Topic::Control, k, &out)?;
+                        record.push(p, k, out)?;
                     }
-                    let AnySample::State(state) = p.receive(Topic::State, k)? else {
-                        unreachable!("state topic carries states")
-                    };
-                    let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
-                        unreachable!("reference topic carries references")
-                    };
-                    let out = controller.step(
-                        k,
-                        &ControllerInput {
-                            measured: state.measured(),
-                            reference,
-                        },
-                    );
-                    p.publish(Topic::Control, k, &out)?;
-                }
+                    Ok(())
+                };
+                let result = steps();
+                record.flush(p)?;
+                result?;
                 Ok((scenario.steps, None))
             },
         ),

@@ -116,6 +116,34 @@ impl Shared {
     }
 }
 
+/// Why a sample was not buffered.
+#[derive(Debug, thiserror::Error)]
+enum Refusal {
+    #[error("from the past, already at step {consumed}")]
+    Past { consumed: u64 },
+    #[error("out of range, the run has {steps} steps")]
+    OutOfRange { steps: u64 },
+    #[error("too far ahead, consumed up to {consumed}")]
+    TooFarAhead { consumed: u64 },
+    #[error("duplicate")]
+    Duplicate,
+    #[error("invalid values: {0}")]
+    Invalid(String),
+}
+
+impl Refusal {
+    /// The reason's name in the rejection counts.
+    fn kind(&self) -> &'static str {
+        match self {
+            Refusal::Past { .. } => "from the past",
+            Refusal::OutOfRange { .. } => "out of range",
+            Refusal::TooFarAhead { .. } => "too far ahead",
+            Refusal::Duplicate => "duplicate",
+            Refusal::Invalid(_) => "invalid values",
+        }
+    }
+}
+
 /// Rejected messages, by reason, for the summary.
 pub type Rejections = BTreeMap<String, u64>;
 
@@ -369,7 +397,7 @@ impl Participant {
 
     /// Checks a data message and buffers its sample; returns the topic for a valid hello.
     fn accept_data(&mut self, topic: Topic, bytes: &[u8]) -> Option<Topic> {
-        let (header, sample) = match decode_data(topic, bytes, self.keys.run()) {
+        let (header, samples) = match decode_data(topic, bytes, self.keys.run()) {
             Ok(v) => v,
             Err(e) => {
                 self.reject("undecodable", &format!("on {}: {e}", topic.name()));
@@ -389,65 +417,46 @@ impl Participant {
             );
             return None;
         }
-        let Some(sample) = sample else {
+        let Some(samples) = samples else {
             return Some(topic);
         };
-        let k = header.step;
-        let consumed = self.consumed.get(&topic).copied().unwrap_or(0);
-        let limit = consumed.saturating_add(2 * self.config.window.max(1));
-        let buffer = self.buffers.entry(topic).or_default();
-        let problem = if k < consumed {
-            Some((
-                "from the past",
-                format!(
-                    "step {k} on {} from `{}`, already at {consumed}",
-                    topic.name(),
-                    header.source
-                ),
-            ))
-        } else if k >= self.config.steps {
-            Some((
-                "out of range",
-                format!(
-                    "step {k} on {} from `{}`, the run has {} steps",
-                    topic.name(),
-                    header.source,
-                    self.config.steps
-                ),
-            ))
-        } else if k >= limit {
-            Some((
-                "too far ahead",
-                format!(
-                    "step {k} on {} from `{}`, consumed {consumed}",
-                    topic.name(),
-                    header.source
-                ),
-            ))
-        } else if buffer.contains_key(&k) {
-            Some((
-                "duplicate",
-                format!("step {k} on {} from `{}`", topic.name(), header.source),
-            ))
-        } else if let Err(why) = check_sample(&sample) {
-            Some((
-                "invalid values",
-                format!(
-                    "step {k} on {} from `{}`: {why}",
-                    topic.name(),
-                    header.source
-                ),
-            ))
-        } else {
-            None
-        };
-        match problem {
-            Some((reason, detail)) => self.reject(reason, &detail),
-            None => {
-                buffer.insert(k, sample);
+        for (i, sample) in samples.into_iter().enumerate() {
+            let k = header.step.saturating_add(i as u64);
+            match self.check_step(topic, k, &sample) {
+                Err(reason) => {
+                    let detail = format!(
+                        "step {k} on {} from `{}`: {reason}",
+                        topic.name(),
+                        header.source
+                    );
+                    self.reject(reason.kind(), &detail);
+                }
+                Ok(()) => {
+                    self.buffers.entry(topic).or_default().insert(k, sample);
+                }
             }
         }
         None
+    }
+
+    /// Whether a sample of step k on `topic` may be buffered.
+    fn check_step(&self, topic: Topic, k: u64, sample: &AnySample) -> Result<(), Refusal> {
+        let consumed = self.consumed.get(&topic).copied().unwrap_or(0);
+        if k < consumed {
+            return Err(Refusal::Past { consumed });
+        }
+        if k >= self.config.steps {
+            return Err(Refusal::OutOfRange {
+                steps: self.config.steps,
+            });
+        }
+        if k >= consumed.saturating_add(2 * self.config.window.max(1)) {
+            return Err(Refusal::TooFarAhead { consumed });
+        }
+        if self.buffers.get(&topic).is_some_and(|b| b.contains_key(&k)) {
+            return Err(Refusal::Duplicate);
+        }
+        check_sample(sample).map_err(Refusal::Invalid)
     }
 
     /// Decodes a master message and applies a grant.
@@ -577,6 +586,27 @@ impl Participant {
             .expect("publish only on declared outputs");
         publisher
             .put(encode(&self.header(k), &Data::Sample(sample)))
+            .wait()
+            .map_err(zerr)
+    }
+
+    /// Publishes the samples of steps `first`, `first + 1`, … in one message.
+    pub fn publish_batch<T: Serialize>(
+        &self,
+        topic: Topic,
+        first: u64,
+        samples: &[T],
+    ) -> Result<(), Stop> {
+        if samples.is_empty() {
+            return Ok(());
+        }
+        let publisher = self
+            .publishers
+            .get(&topic)
+            .expect("publish only on declared outputs");
+        let data: Data<&T> = Data::Batch(samples.iter().collect());
+        publisher
+            .put(encode(&self.header(first), &data))
             .wait()
             .map_err(zerr)
     }

@@ -93,7 +93,12 @@ pub fn ping(
             .put(payload.clone())
             .wait()
             .map_err(|e| e.to_string())?;
-        pong.recv().map_err(|e| e.to_string())?;
+        let answer = pong
+            .recv_timeout(Duration::from_secs(2))
+            .map_err(|e| e.to_string())?;
+        if answer.is_none() {
+            return Err(format!("round trip {i} got no pong within 2 s"));
+        }
         if i >= warmup {
             rtts.push(t.elapsed());
         }

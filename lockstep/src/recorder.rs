@@ -9,9 +9,9 @@ use crate::wire::{AnySample, Topic};
 
 /// The recorder's name and the sources it expects.
 pub const RECORDER_INPUTS: [(Topic, &str); 3] = [
-    (Topic::State, "plant"),
+    (Topic::StateRecord, "plant"),
     (Topic::Reference, "trajectory"),
-    (Topic::Control, "controller"),
+    (Topic::ControlRecord, "controller"),
 ];
 
 /// Records every step of the run in order, handing each sample to `on_sample`; returns the
@@ -24,13 +24,13 @@ pub fn record(
 ) -> Result<u64, Stop> {
     for k in 0..scenario.steps {
         participant.begin_step(k)?;
-        let AnySample::State(state) = participant.receive(Topic::State, k)? else {
+        let AnySample::State(state) = participant.receive(Topic::StateRecord, k)? else {
             unreachable!("state topic")
         };
         let AnySample::Reference(reference) = participant.receive(Topic::Reference, k)? else {
             unreachable!("reference topic")
         };
-        let AnySample::Control(control) = participant.receive(Topic::Control, k)? else {
+        let AnySample::Control(control) = participant.receive(Topic::ControlRecord, k)? else {
             unreachable!("control topic")
         };
         let sample = Sample {

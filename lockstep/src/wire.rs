@@ -130,10 +130,26 @@ pub enum Topic {
     /// A federate's force ε for step k on the platform rows (N, N, N): `[f64; 3]`, published
     /// after it read the state of step k − 1 (for step 0, after the barrier).
     Force,
+    /// The plant's state samples again, in batches, for recorders and observers: off the loop's
+    /// critical path, which then sends each step's state to the controller alone.
+    StateRecord,
+    /// The controller's outputs again, in batches, for recorders and observers.
+    ControlRecord,
 }
 
+/// Samples per batch on the batched topics (references and the record topics); far below the
+/// grant window, so a batch never waits for a grant.
+pub const BATCH: usize = 64;
+
 impl Topic {
-    pub const ALL: [Topic; 4] = [Topic::State, Topic::Reference, Topic::Control, Topic::Force];
+    pub const ALL: [Topic; 6] = [
+        Topic::State,
+        Topic::Reference,
+        Topic::Control,
+        Topic::Force,
+        Topic::StateRecord,
+        Topic::ControlRecord,
+    ];
 
     pub fn name(&self) -> &'static str {
         match self {
@@ -141,16 +157,20 @@ impl Topic {
             Topic::Reference => "reference",
             Topic::Control => "control",
             Topic::Force => "force",
+            Topic::StateRecord => "record/state",
+            Topic::ControlRecord => "record/control",
         }
     }
 }
 
-/// A data message's body: a probe for the readiness barrier, or the sample of its step.
+/// A data message's body: a probe for the readiness barrier, the sample of its step, or the
+/// samples of consecutive steps from its step on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Data<T> {
     /// Sent before step 0 until the first grant: whoever receives it knows the route exists.
     Hello,
     Sample(T),
+    Batch(Vec<T>),
 }
 
 /// The plant's sample at t_k: the true state, what the sensor measured, and the environment the
@@ -181,30 +201,31 @@ pub enum AnySample {
     Force([f64; 3]),
 }
 
-/// Decodes a data message of `topic`: `Ok(None)` for a hello probe.
+/// Decodes a data message of `topic`: `None` for a hello probe, else its samples, the first
+/// of the header's step.
 pub fn decode_data(
     topic: Topic,
     bytes: &[u8],
     run: &str,
-) -> Result<(Header, Option<AnySample>), WireError> {
+) -> Result<(Header, Option<Vec<AnySample>>), WireError> {
     fn typed<T: DeserializeOwned>(
         bytes: &[u8],
         run: &str,
         wrap: fn(T) -> AnySample,
-    ) -> Result<(Header, Option<AnySample>), WireError> {
+    ) -> Result<(Header, Option<Vec<AnySample>>), WireError> {
         let (h, d): (Header, Data<T>) = decode(bytes, run)?;
-        Ok((
-            h,
-            match d {
-                Data::Hello => None,
-                Data::Sample(s) => Some(wrap(s)),
-            },
-        ))
+        let samples = match d {
+            Data::Hello => None,
+            Data::Sample(s) => Some(vec![wrap(s)]),
+            Data::Batch(v) => Some(v.into_iter().map(wrap).collect()),
+        };
+        Ok((h, samples))
     }
+    let control = |c| AnySample::Control(Box::new(c));
     match topic {
-        Topic::State => typed(bytes, run, AnySample::State),
+        Topic::State | Topic::StateRecord => typed(bytes, run, AnySample::State),
         Topic::Reference => typed(bytes, run, AnySample::Reference),
-        Topic::Control => typed(bytes, run, |c| AnySample::Control(Box::new(c))),
+        Topic::Control | Topic::ControlRecord => typed(bytes, run, control),
         Topic::Force => typed(bytes, run, AnySample::Force),
     }
 }

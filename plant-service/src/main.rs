@@ -5,6 +5,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{
     exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
@@ -41,7 +42,7 @@ fn main() -> ExitCode {
         &cli.name,
         Role::Plant,
         &[(Topic::Control, "controller")],
-        &[Topic::State],
+        &[Topic::State, Topic::StateRecord],
     );
     exit_with(
         "plant",
@@ -52,35 +53,44 @@ fn main() -> ExitCode {
                 mut sensor,
                 ..
             } = Cores::new(scenario);
-            for k in 0..scenario.steps {
-                for e in p.begin_step(k)? {
-                    plant.apply(&e.event);
-                    sensor.apply(&e.event);
-                }
-                if force_from.is_some() {
-                    let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
-                        unreachable!("force topic carries forces")
+            let mut record = Batcher::new(Topic::StateRecord);
+            // What was computed reaches the recorders, also when the run stops early.
+            let mut steps = || -> Result<(), Stop> {
+                for k in 0..scenario.steps {
+                    for e in p.begin_step(k)? {
+                        plant.apply(&e.event);
+                        sensor.apply(&e.event);
+                    }
+                    if force_from.is_some() {
+                        let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
+                            unreachable!("force topic carries forces")
+                        };
+                        plant.apply(&Event::Disturbance(force));
+                    }
+                    let truth = *plant.state();
+                    if !truth.is_finite() {
+                        return Err(Stop::Aborted(format!(
+                            "the plant state is no longer finite at step {k}: the closed loop diverged"
+                        )));
+                    }
+                    let measured = sensor.step(k, &truth);
+                    let sample = StateSample {
+                        truth,
+                        measured_eta: [measured.zeta[0], measured.zeta[1]],
+                        env: *plant.environment(),
                     };
-                    plant.apply(&Event::Disturbance(force));
+                    p.publish(Topic::State, k, &sample)?;
+                    record.push(p, k, sample)?;
+                    let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
+                        unreachable!("control topic carries controls")
+                    };
+                    plant.step(k, &control.terms.u);
                 }
-                let truth = *plant.state();
-                if !truth.is_finite() {
-                    return Err(Stop::Aborted(format!(
-                        "the plant state is no longer finite at step {k}: the closed loop diverged"
-                    )));
-                }
-                let measured = sensor.step(k, &truth);
-                let sample = StateSample {
-                    truth,
-                    measured_eta: [measured.zeta[0], measured.zeta[1]],
-                    env: *plant.environment(),
-                };
-                p.publish(Topic::State, k, &sample)?;
-                let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
-                    unreachable!("control topic carries controls")
-                };
-                plant.step(k, &control.terms.u);
-            }
+                Ok(())
+            };
+            let result = steps();
+            record.flush(p)?;
+            result?;
             Ok((scenario.steps, None))
         }),
     )

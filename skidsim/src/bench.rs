@@ -18,9 +18,9 @@ use skidsim_model::runner::InProcessRun;
 use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
 
-use crate::cli::{BenchArgs, PongArgs};
+use crate::cli::{BenchArgs, PingArgs, PongArgs};
 use crate::network::{default_bin_dir, run_network, Launch, Recorded};
-use crate::placement::{pin_command, pin_current_thread};
+use crate::placement::pin_command;
 
 /// The figures `--json` writes.
 #[derive(Serialize)]
@@ -106,6 +106,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         event_log: None,
         lowlatency: args.placement.lowlatency,
         cpu,
+        aux_cpu: args.placement.aux_cpu(),
         run_id: None,
         port: None,
     };
@@ -177,43 +178,83 @@ fn sample_message_size(scenario: &Scenario) -> usize {
     encode(&header, &Data::Sample(sample)).len()
 }
 
-/// Round trips between this process and a pong child, placed as the run's processes are.
+/// Round trips between a ping and a pong child process, placed as the loop's plant and
+/// controller are (a process of their own each: a Zenoh runtime keeps the placement of the
+/// thread that started it, so this process, which recorded the distributed run, would not do).
 fn round_trips(args: &BenchArgs, size: usize) -> anyhow::Result<Vec<Duration>> {
     let run = format!("bench-{}", std::process::id());
-    let keys = Keys::new(&run)?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let exe = std::env::current_exe()?;
-    let mut cmd = Command::new(exe);
-    cmd.args(["pong", "--run-id", &run, "--connect", &endpoint])
-        .stdin(Stdio::null());
-    if args.placement.lowlatency {
-        cmd.arg("--lowlatency");
+    let child = |args_: &[&str]| -> Command {
+        let mut cmd = Command::new(&exe);
+        cmd.args(args_)
+            .args(["--run-id", &run])
+            .stdin(Stdio::null());
+        if args.placement.lowlatency {
+            cmd.arg("--lowlatency");
+        }
+        if let Some(cpu) = args.placement.cpu() {
+            pin_command(&mut cmd, cpu);
+        }
+        cmd
+    };
+    let count = args.round_trips.max(100).to_string();
+    let mut ping = child(&[
+        "ping",
+        "--listen",
+        &endpoint,
+        "--size",
+        &size.to_string(),
+        "--count",
+        &count,
+    ]);
+    let ping = ping
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("starting the ping process")?;
+    let mut pong = child(&["pong", "--connect", &endpoint])
+        .spawn()
+        .context("starting the pong process")?;
+    let output = ping.wait_with_output();
+    let _ = pong.kill();
+    let _ = pong.wait();
+    let output = output?;
+    if !output.status.success() {
+        bail!("the ping process failed: {}", output.status);
     }
-    if let Some(cpu) = args.placement.cpu() {
-        pin_command(&mut cmd, cpu);
-    }
-    let mut child = cmd.spawn().context("starting the pong process")?;
+    let nanos: Vec<u64> =
+        serde_json::from_slice(&output.stdout).context("the ping process's output")?;
+    Ok(nanos.into_iter().map(Duration::from_nanos).collect())
+}
+
+/// `skidsim ping`: measures round trips and prints them (ns) as JSON.
+pub fn ping_command(args: &PingArgs) -> ExitCode {
     let network = NetworkOptions {
-        listen: vec![endpoint],
+        listen: vec![args.listen.clone()],
         connect: vec![],
-        lowlatency: args.placement.lowlatency,
+        lowlatency: args.lowlatency,
         config_file: None,
     };
-    let (cpu, count) = (args.placement.cpu(), args.round_trips.max(100));
-    let result = std::thread::spawn(move || {
-        if let Some(cpu) = cpu {
-            pin_current_thread(cpu);
+    let result = Keys::new(&args.run_id)
+        .map_err(|e| e.to_string())
+        .and_then(|keys| ping(&network, &keys, args.size, args.count / 10, args.count));
+    match result {
+        Ok(rtts) => {
+            let nanos: Vec<u64> = rtts.iter().map(|d| d.as_nanos() as u64).collect();
+            println!(
+                "{}",
+                serde_json::to_string(&nanos).expect("numbers serialise")
+            );
+            ExitCode::SUCCESS
         }
-        ping(&network, &keys, size, count / 10, count)
-    })
-    .join()
-    .map_err(|_| anyhow::anyhow!("the ping thread panicked"))?;
-    let _ = child.kill();
-    let _ = child.wait();
-    result.map_err(anyhow::Error::msg)
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
 }
 
 /// `skidsim pong`: echoes the bench's pings.

@@ -23,6 +23,9 @@ pub enum Command {
     /// The far end of the bench's Zenoh round trip (started by `skidsim bench`).
     #[command(hide = true)]
     Pong(PongArgs),
+    /// The near end of the bench's Zenoh round trip: prints the round trips in ns, as JSON.
+    #[command(hide = true)]
+    Ping(PingArgs),
 }
 
 /// What a recorder writes.
@@ -43,7 +46,7 @@ pub struct OutputArgs {
 /// How the local network of services is laid out.
 #[derive(Args, Clone)]
 pub struct PlacementArgs {
-    /// Pin every process of the run to this CPU (the lockstep round trip is fastest on one CPU).
+    /// Pin the plant and the controller (the lockstep round trip) to this CPU.
     #[arg(
         long,
         value_name = "CPU",
@@ -51,6 +54,10 @@ pub struct PlacementArgs {
         conflicts_with = "no_pin"
     )]
     pub cpu: usize,
+    /// Pin the time-master, the trajectory and the recorder to this CPU [default: the next CPU,
+    /// or the same one on a single-CPU machine].
+    #[arg(long, value_name = "CPU", conflicts_with = "no_pin")]
+    pub aux_cpu: Option<usize>,
     /// Leave the processes to the scheduler.
     #[arg(long)]
     pub no_pin: bool,
@@ -62,6 +69,11 @@ pub struct PlacementArgs {
 impl PlacementArgs {
     pub fn cpu(&self) -> Option<usize> {
         (!self.no_pin).then_some(self.cpu)
+    }
+
+    pub fn aux_cpu(&self) -> Option<usize> {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        (!self.no_pin).then(|| self.aux_cpu.unwrap_or((self.cpu + 1) % cpus))
     }
 }
 
@@ -126,6 +138,20 @@ pub struct BenchArgs {
     pub json: Option<PathBuf>,
     #[command(flatten)]
     pub placement: PlacementArgs,
+}
+
+#[derive(Args)]
+pub struct PingArgs {
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long)]
+    pub listen: String,
+    #[arg(long)]
+    pub lowlatency: bool,
+    #[arg(long)]
+    pub size: usize,
+    #[arg(long)]
+    pub count: usize,
 }
 
 #[derive(Args)]

@@ -24,5 +24,6 @@ fn main() -> ExitCode {
         cli::Command::Record(args) => run::record(&args),
         cli::Command::Bench(args) => bench::bench(&args),
         cli::Command::Pong(args) => bench::pong(&args),
+        cli::Command::Ping(args) => bench::ping_command(&args),
     }
 }

@@ -41,8 +41,12 @@ pub struct Launch {
     /// Where the time-master writes the run's event log.
     pub event_log: Option<PathBuf>,
     pub lowlatency: bool,
-    /// Pin every process of the run to this CPU (a round trip on one CPU is the fastest here).
+    /// Pin the plant and the controller, whose round trip is every step's critical path, to this
+    /// CPU (a round trip on one CPU is the fastest here).
     pub cpu: Option<usize>,
+    /// Pin the others (time-master, trajectory, this recorder), which run beside the loop, to
+    /// this CPU.
+    pub aux_cpu: Option<usize>,
     /// The run id, or one made from the scenario's name, this process and the time.
     pub run_id: Option<String>,
     /// The time-master's loopback port, or a free one.
@@ -354,7 +358,7 @@ pub fn run_network(
         network,
         run_id: run,
         join_timeout: Duration::from_secs(30),
-        cpu: launch.cpu,
+        cpu: launch.aux_cpu,
         interrupted,
         children: Some(&mut children),
         log_dir: Some(&launch.log_dir),
@@ -398,7 +402,8 @@ fn spawn(
     if launch.lowlatency {
         cmd.arg("--lowlatency");
     }
-    if let Some(cpu) = launch.cpu {
+    let in_loop = matches!(service, "plant-service" | "controller-service");
+    if let Some(cpu) = if in_loop { launch.cpu } else { launch.aux_cpu } {
         crate::placement::pin_command(&mut cmd, cpu);
     }
     cmd.spawn().with_context(|| {

@@ -177,6 +177,7 @@ fn record_distributed(
         event_log: Some(dir.join("events.json")),
         lowlatency: args.placement.lowlatency,
         cpu: args.placement.cpu(),
+        aux_cpu: args.placement.aux_cpu(),
         run_id: args.run_id.clone(),
         port: args.port,
     };

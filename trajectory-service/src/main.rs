@@ -1,9 +1,10 @@
-//! The trajectory service: publishes the reference of every granted step. It needs no input, so
-//! it runs ahead of the loop up to the grant's horizon.
+//! The trajectory service: publishes the reference of every granted step, in batches. It needs
+//! no input, so it runs ahead of the loop up to the grant's horizon.
 
 use std::process::ExitCode;
 
 use clap::Parser;
+use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::service::{
     exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
 };
@@ -40,12 +41,18 @@ fn main() -> ExitCode {
             |_| Ok(()),
             |p, scenario| {
                 let Cores { mut trajectory, .. } = Cores::new(scenario);
+                let mut batch = Batcher::new(Topic::Reference);
                 for k in 0..scenario.steps {
                     for e in p.begin_step(k)? {
                         trajectory.apply(&e.event);
                     }
-                    p.publish(Topic::Reference, k, &trajectory.step(k, &()))?;
+                    batch.push(p, k, trajectory.step(k, &()))?;
+                    // The next step needs a grant: whatever waits goes out before waiting.
+                    if k + 1 >= p.horizon() {
+                        batch.flush(p)?;
+                    }
                 }
+                batch.flush(p)?;
                 Ok((scenario.steps, None))
             },
         ),
