@@ -164,7 +164,17 @@ fn messages() -> Value {
             &MasterMessage::Abort("`plant` vanished at step 41233".into())
         ),
         entry("force sample", 12, &Data::Sample([0.5f64, -1.0, 25.0])),
-        entry("force sample", 12, &Data::Sample([0.5f64, -1.0, 25.0])),
+        entry(
+            "reference batch",
+            64,
+            &Data::Batch(vec![
+                reference,
+                Reference {
+                    segment: 3,
+                    ..reference
+                }
+            ])
+        ),
         entry("progress", 70_000, &progress),
         entry("final progress", 100_000, &done),
     ])
