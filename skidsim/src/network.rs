@@ -236,7 +236,12 @@ pub fn record_run(
         },
     )?;
 
-    let mut error = None;
+    let mut interrupted = false;
+    let mut recorder_ended = false;
+    // A service that exits early: its exit is reported unless the time-master says, within a
+    // second, what happened (it names the participant that died or hung, not its peers that
+    // were aborted because of it).
+    let mut child_failure: Option<(String, Instant)> = None;
     let mut first_sample: Option<Instant> = None;
     let mut last_step = None;
     loop {
@@ -247,26 +252,31 @@ pub fn record_run(
                 last_step = Some(sample.step);
                 on_event(Recorded::Sample(&sample))?;
             }
-            Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Disconnected) => {
+                recorder_ended = true;
+                break;
+            }
             Err(RecvTimeoutError::Timeout) => {
                 if source.interrupted.load(Ordering::Relaxed) {
-                    error = Some(format!(
-                        "interrupted (last recorded step: {})",
-                        describe(last_step)
-                    ));
+                    interrupted = true;
                     break;
                 }
-                if let Some((name, status)) =
-                    source.children.as_mut().and_then(|c| c.exited_early())
+                if child_failure.is_none() {
+                    if let Some((name, status)) =
+                        source.children.as_mut().and_then(|c| c.exited_early())
+                    {
+                        let log = source
+                            .log_dir
+                            .map(|d| format!("; see {}", d.join(format!("{name}.log")).display()))
+                            .unwrap_or_default();
+                        child_failure =
+                            Some((format!("{name} exited with {status}{log}"), Instant::now()));
+                    }
+                }
+                if child_failure
+                    .as_ref()
+                    .is_some_and(|(_, since)| since.elapsed() > Duration::from_secs(1))
                 {
-                    let log = source
-                        .log_dir
-                        .map(|d| format!("; see {}", d.join(format!("{name}.log")).display()))
-                        .unwrap_or_default();
-                    error = Some(format!(
-                        "{name} exited with {status} (last recorded step: {}){log}",
-                        describe(last_step)
-                    ));
                     break;
                 }
             }
@@ -274,14 +284,20 @@ pub fn record_run(
     }
     let loop_seconds = first_sample.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let run_id = source.run_id.clone();
-    if error.is_some() {
+    let recorded = describe(last_step);
+    if !recorder_ended {
         // Stop everything now: the recorder thread sees the master go (or stalls) and ends.
         if let Some(children) = source.children.as_mut() {
             children.kill_all();
         }
         drop(recorder);
+        let why = if interrupted {
+            "interrupted".to_string()
+        } else {
+            child_failure.map(|(m, _)| m).unwrap_or_default()
+        };
         return Ok(NetworkOutcome {
-            error,
+            error: Some(format!("{why} (last recorded step: {recorded})")),
             loop_seconds,
             run_id,
             reports: vec![],
@@ -302,14 +318,16 @@ pub fn record_run(
         .as_mut()
         .map(|c| c.wait_all(grace))
         .unwrap_or_default();
-    let (error, reports) = match result {
-        Ok(reports) if problems.is_empty() => (None, reports),
-        Ok(reports) => (Some(problems.join("; ")), reports),
-        Err(stop) => (
-            Some(format!(
-                "{stop} (last recorded step: {})",
-                describe(last_step)
-            )),
+    let (error, reports) = match (result, child_failure) {
+        (Ok(reports), None) if problems.is_empty() => (None, reports),
+        (Ok(reports), None) => (Some(problems.join("; ")), reports),
+        (Ok(reports), Some((child, _))) => (Some(child), reports),
+        (Err(stop @ Stop::Aborted(_)), _) | (Err(stop), None) => (
+            Some(format!("{stop} (last recorded step: {recorded})")),
+            vec![],
+        ),
+        (Err(_), Some((child, _))) => (
+            Some(format!("{child} (last recorded step: {recorded})")),
             vec![],
         ),
     };
