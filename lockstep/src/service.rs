@@ -129,3 +129,45 @@ pub fn spec(
         stall_timeout: Duration::from_secs(30),
     }
 }
+
+/// The command line of a participant service.
+#[derive(clap::Parser)]
+#[command(version, after_help = EXIT_CODES)]
+pub struct ParticipantCli {
+    #[command(flatten)]
+    pub service: ServiceArgs,
+    /// Participant name, as the time-master expects it [default: the role's name].
+    #[arg(long)]
+    pub name: Option<String>,
+}
+
+/// What a participant service is: its binary, its `--help` headline, its role and topics.
+pub struct ServiceKind {
+    pub binary: &'static str,
+    pub about: &'static str,
+    pub role: Role,
+    pub inputs: &'static [(Topic, &'static str)],
+    pub outputs: &'static [Topic],
+}
+
+/// The whole `main` of a participant service: its command line, logging, the run
+/// ([`run_participant`]) and the exit code.
+pub fn serve_participant(
+    kind: &ServiceKind,
+    prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
+    body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
+) -> ExitCode {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = ParticipantCli::command()
+        .name(kind.binary)
+        .about(kind.about)
+        .get_matches();
+    let cli = ParticipantCli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    init_logging();
+    let name = cli
+        .name
+        .clone()
+        .unwrap_or_else(|| kind.role.name().to_string());
+    let spec = spec(&cli.service, &name, kind.role, kind.inputs, kind.outputs);
+    exit_with(&name, run_participant(&cli.service, spec, prepare, body))
+}

@@ -1,30 +1,25 @@
 //! The plant service: the plant and sensor cores behind the lockstep. At step k it publishes the
-//! state sample (true state, measured wheel velocities, environment), waits for u(k) and
-//! integrates to k+1. With a force federate in the run, its force for step k is ε over that step.
+//! state sample (true state, measured wheel velocities, environment) to the controller at once
+//! and to the recorders in batches, waits for u(k) and integrates to k+1. With a force federate
+//! in the run, its force for step k is ε over that step.
 
 use std::process::ExitCode;
 
-use clap::Parser;
 use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::participant::{Participant, Stop};
-use skidsim_lockstep::service::{
-    exit_with, init_logging, run_participant, spec, ServiceArgs, EXIT_CODES,
-};
+use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{AnySample, Role, StateSample, Topic};
 use skidsim_model::core::Core;
 use skidsim_model::events::Event;
 use skidsim_model::runner::Cores;
 
-/// skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.
-#[derive(Parser)]
-#[command(version, after_help = EXIT_CODES)]
-struct Cli {
-    #[command(flatten)]
-    service: ServiceArgs,
-    /// Participant name, as the time-master expects it.
-    #[arg(long, default_value = "plant")]
-    name: String,
-}
+const KIND: ServiceKind = ServiceKind {
+    binary: "plant-service",
+    about: "skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.",
+    role: Role::Plant,
+    inputs: &[(Topic::Control, "controller")],
+    outputs: &[Topic::State, Topic::StateRecord],
+};
 
 /// With a force federate in the run, its samples are an input of every step.
 fn subscribe_force(p: &mut Participant) -> Result<(), Stop> {
@@ -35,63 +30,51 @@ fn subscribe_force(p: &mut Participant) -> Result<(), Stop> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    init_logging();
-    let spec = spec(
-        &cli.service,
-        &cli.name,
-        Role::Plant,
-        &[(Topic::Control, "controller")],
-        &[Topic::State, Topic::StateRecord],
-    );
-    exit_with(
-        "plant",
-        run_participant(&cli.service, spec, subscribe_force, |p, scenario| {
-            let force_from = p.config().force_from.clone();
-            let Cores {
-                mut plant,
-                mut sensor,
-                ..
-            } = Cores::new(scenario);
-            let mut record = Batcher::new(Topic::StateRecord);
-            // What was computed reaches the recorders, also when the run stops early.
-            let mut steps = || -> Result<(), Stop> {
-                for k in 0..scenario.steps {
-                    for e in p.begin_step(k)? {
-                        plant.apply(&e.event);
-                        sensor.apply(&e.event);
-                    }
-                    if force_from.is_some() {
-                        let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
-                            unreachable!("force topic carries forces")
-                        };
-                        plant.apply(&Event::Disturbance(force));
-                    }
-                    let truth = *plant.state();
-                    if !truth.is_finite() {
-                        return Err(Stop::Aborted(format!(
-                            "the plant state is no longer finite at step {k}: the closed loop diverged"
-                        )));
-                    }
-                    let measured = sensor.step(k, &truth);
-                    let sample = StateSample {
-                        truth,
-                        measured_eta: [measured.zeta[0], measured.zeta[1]],
-                        env: *plant.environment(),
-                    };
-                    p.publish(Topic::State, k, &sample)?;
-                    record.push(p, k, sample)?;
-                    let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
-                        unreachable!("control topic carries controls")
-                    };
-                    plant.step(k, &control.terms.u);
+    serve_participant(&KIND, subscribe_force, |p, scenario| {
+        let force_from = p.config().force_from.clone();
+        let Cores {
+            mut plant,
+            mut sensor,
+            ..
+        } = Cores::new(scenario);
+        let mut record = Batcher::new(Topic::StateRecord);
+        // What was computed reaches the recorders, also when the run stops early.
+        let mut steps = || -> Result<(), Stop> {
+            for k in 0..scenario.steps {
+                for e in p.begin_step(k)? {
+                    plant.apply(&e.event);
+                    sensor.apply(&e.event);
                 }
-                Ok(())
-            };
-            let result = steps();
-            record.flush(p)?;
-            result?;
-            Ok((scenario.steps, None))
-        }),
-    )
+                if force_from.is_some() {
+                    let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
+                        unreachable!("force topic carries forces")
+                    };
+                    plant.apply(&Event::Disturbance(force));
+                }
+                let truth = *plant.state();
+                if !truth.is_finite() {
+                    return Err(Stop::Aborted(format!(
+                        "the plant state is no longer finite at step {k}: the closed loop diverged"
+                    )));
+                }
+                let measured = sensor.step(k, &truth);
+                let sample = StateSample {
+                    truth,
+                    measured_eta: [measured.zeta[0], measured.zeta[1]],
+                    env: *plant.environment(),
+                };
+                p.publish(Topic::State, k, &sample)?;
+                record.push(p, k, sample)?;
+                let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
+                    unreachable!("control topic carries controls")
+                };
+                plant.step(k, &control.terms.u);
+            }
+            Ok(())
+        };
+        let result = steps();
+        record.flush(p)?;
+        result?;
+        Ok((scenario.steps, None))
+    })
 }
