@@ -42,10 +42,14 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds (1000 steps/s)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cpu", type=int, help="pin every process to this CPU")
+    ap.add_argument("--python-cpu", type=int,
+                    help="pin this process (the federate) to this CPU instead of --cpu")
     ap.add_argument("--zenoh-runtime", help="ZENOH_RUNTIME for every process, or 'single'")
     ap.add_argument("--lowlatency", action="store_true")
     ap.add_argument("--state", default="values", choices=["values", "array", "sample"],
                     help="how the force function gets the state")
+    ap.add_argument("--direct", action="store_true",
+                    help="run the force function on Zenoh's network thread")
     ap.add_argument("--no-recorder", action="store_true", help="run without the recorder")
     ap.add_argument("--baseline", action="store_true", help="also run without the federate")
     ap.add_argument("--rtt", type=int, default=0, metavar="N",
@@ -57,8 +61,8 @@ def parse() -> argparse.Namespace:
 ARGS = parse()
 if ARGS.zenoh_runtime:
     os.environ["ZENOH_RUNTIME"] = SINGLE_RUNTIME if ARGS.zenoh_runtime == "single" else ARGS.zenoh_runtime
-if ARGS.cpu is not None:
-    os.sched_setaffinity(0, {ARGS.cpu})  # before Zenoh starts its threads: they inherit it
+if ARGS.python_cpu is not None or ARGS.cpu is not None:
+    os.sched_setaffinity(0, {ARGS.python_cpu if ARGS.python_cpu is not None else ARGS.cpu})  # before Zenoh starts its threads: they inherit it
 
 import skidsim  # noqa: E402  (after the environment is set)
 from skidsim import ForceFederate  # noqa: E402
@@ -77,7 +81,8 @@ def one_run(scenario: Path, work: Path, federate: bool) -> Dict[str, Any]:
         figures: Dict[str, Any] = {}
         if federate:
             fed = ForceFederate("bench", local.run_id, local.endpoint, lambda k, s: (0.0, 0.0, 0.0),
-                                state=ARGS.state, lowlatency=ARGS.lowlatency)
+                                state=ARGS.state, direct=ARGS.direct,
+                                lowlatency=ARGS.lowlatency)
             fed.start()
             t0 = time.perf_counter()
             fed.run(timeout=600)
@@ -155,19 +160,31 @@ def main() -> int:
                              duration=ARGS.duration)
     steps = int(round(ARGS.duration * 1000))
     out: Dict[str, Any] = {
-        "steps": steps, "repeat": ARGS.repeat, "cpu": ARGS.cpu, "lowlatency": ARGS.lowlatency,
+        "steps": steps, "repeat": ARGS.repeat, "cpu": ARGS.cpu, "python_cpu": ARGS.python_cpu, "lowlatency": ARGS.lowlatency,
         "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"), "state": ARGS.state,
+        "direct": ARGS.direct,
         "recorder": not ARGS.no_recorder, "cpus": os.cpu_count(),
         "loadavg": os.getloadavg(),
     }
-    runs = [one_run(scenario, work / f"fed{i}", True) for i in range(ARGS.repeat)]
+    runs: List[Dict[str, Any]] = []
+    failures: List[str] = []
+    for i in range(ARGS.repeat):
+        try:
+            runs.append(one_run(scenario, work / f"fed{i}", True))
+        except skidsim.SkidsimError as e:  # reported, and the others still measured
+            failures.append(f"{type(e).__name__}: {e}")
+            print(f"run {i + 1} failed: {type(e).__name__}: {e}", file=sys.stderr)
     out["with_federate"] = runs
+    out["failures"] = failures
+    if not runs:
+        print("every run failed")
+        return 1
     out["steps_per_second"] = statistics.median(r["steps_per_second"] for r in runs)
     digests = {r.get("digest") for r in runs}
     out["digests_agree"] = len(digests) == 1
     each = ", ".join(f"{r['steps_per_second']:.0f}" for r in runs)
     print(f"with a Python force federate: {out['steps_per_second']:.0f} steps/s (median of "
-          f"{ARGS.repeat}: {each}); "
+          f"{len(runs)}: {each}); "
           f"digests {'agree' if out['digests_agree'] else 'DIFFER'}")
     if ARGS.baseline:
         base = [one_run(scenario, work / f"base{i}", False) for i in range(ARGS.repeat)]

@@ -20,6 +20,7 @@ CODECS = {
     "state sample": wire.STATE,
     "hello": wire.STATE,
     "reference sample": wire.REFERENCE,
+    "reference batch": wire.REFERENCE,
     "control sample": wire.CONTROL,
     "join request": wire.JOIN_REQUEST,
     "join accepted": wire.JOIN_REPLY,
@@ -215,3 +216,26 @@ def test_batches_of_consecutive_steps() -> None:
     assert wire.FORCE.to_json(b2) == {"Batch": [[0.5, -1.0, 25.0], [1.0, 2.0, 3.0]]}
     assert wire.FORCE.from_json({"Batch": [[0.5, -1.0, 25.0], [1.0, 2.0, 3.0]]}) == batch
     assert wire.samples_of(h2, wire.HELLO) == []
+
+
+def test_the_state_fast_path_agrees_with_the_codec_at_every_step_width() -> None:
+    sample = wire.StateSample(wire.State(tuple(float(i) for i in range(7)), (0.5,) * 5),
+                              (0.1, 0.2), wire.Environment(wire.Friction(0.9, 0.1), (1.0, 2.0, 3.0)))
+    for step in [0, 250, 251, 65535, 65536, 2**32, 2**64 - 1]:
+        msg = wire.encode(wire.Header(1, "r", "plant", step), sample, wire.STATE)
+        k, values = wire.decode_state_fast(msg, "r", "plant")
+        assert k == step and wire.state_sample_from_values(values) == sample
+        hello = wire.encode(wire.Header(1, "r", "plant", step), wire.HELLO, wire.STATE)
+        assert wire.decode_state_fast(hello, "r", "plant") == (step, None)
+        for n in range(len(msg)):
+            with pytest.raises(WireError):
+                wire.decode_state_fast(msg[:n], "r", "plant")
+    prefix = wire.HeaderPrefix("r", "plant").header(0)[:-1]
+    with pytest.raises(WireError, match="non-canonical"):
+        wire.decode_state_fast(prefix + b"\xfb\x05\x00\x00", "r", "plant")
+    with pytest.raises(WireError, match="expected `plant`"):
+        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "mallory", 3), sample, wire.STATE),
+                               "r", "plant")
+    with pytest.raises(WireError, match="run `r`"):
+        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "plant", 3), sample, wire.STATE),
+                               "other", "plant")

@@ -682,17 +682,21 @@ class ForceFederate(Federate):
         state: how ``force`` gets the state: ``"sample"`` (a :class:`~skidsim.wire.StateSample`),
             ``"array"`` (numpy, the 19 numbers of :attr:`StateSample.COLUMNS`), ``"values"``
             (a tuple of those 19 floats: the fastest).
+        direct: run ``force`` on Zenoh's network thread (``indirect=False`` callbacks) instead
+            of the binding's callback thread: one thread hop less per step, but the network
+            thread then waits for Python's GIL (measure with ``bench/federate_bench.py``).
         Other arguments as :class:`Federate` (without ``blocking``, ``inputs`` or ``outputs``).
     """
 
     def __init__(self, name: str, run: str, endpoint: Endpoints, force: ForceFunction, *,
-                 state: str = "sample", **kwargs: Any) -> None:
+                 state: str = "sample", direct: bool = False, **kwargs: Any) -> None:
         if state not in ("sample", "array", "values"):
             raise ValueError("state must be 'sample', 'array' or 'values'")
         super().__init__(name, run, endpoint, False, inputs={Topic.STATE: "plant"},
                          outputs=[Topic.FORCE], **kwargs)
         self._force_fn = force
         self._state_mode = state
+        self._direct = bool(direct)
         self._done = threading.Event()
         self._fn_error: Optional[BaseException] = None
         self._expect_state = 0
@@ -708,7 +712,7 @@ class ForceFederate(Federate):
     def _declare_inputs(self) -> None:
         self._subs.append(self.session.declare_subscriber(
             self.keys.data(Topic.STATE),
-            zenoh.handlers.Callback(self._on_state, indirect=True),
+            zenoh.handlers.Callback(self._on_state, indirect=not self._direct),
         ))
 
     def _after_join(self) -> None:

@@ -1337,22 +1337,40 @@ def encode_force_body(force: Sequence[float]) -> bytes:
 
 
 _STATE_VALUES = struct.Struct("<19d")
+_STATE_PREFIXES: Dict[Tuple[str, str], bytes] = {}
 
 
 def decode_state_fast(data: bytes, run: str, source: str) -> Tuple[int, Optional[Tuple[float, ...]]]:
     """Decodes a ``data/state`` message from ``source`` into (step, the 19 numbers of
     :attr:`StateSample.COLUMNS`), or (0, None) for a hello; as strict as :func:`decode`."""
-    header, pos = decode_header(data, run)
-    if header.source != source:
-        raise WireError(f"state from `{header.source}`, expected `{source}`")
+    prefix = _STATE_PREFIXES.get((run, source))
+    if prefix is None:
+        prefix = _STATE_PREFIXES[(run, source)] = HeaderPrefix(run, source)._prefix
+    p = len(prefix)
+    first = data[p] if len(data) > p else 255
+    if data[:p] == prefix and first < 252 and len(data) >= p + 3:
+        # The common case, without the generic decoder: this run's and source's constant header
+        # bytes, then a step of one byte or 0xfb and a u16 (below 65 536).
+        if first < 251:
+            step, pos = first, p + 1
+        else:
+            step, pos = data[p + 1] | data[p + 2] << 8, p + 3
+            if step < 251:
+                raise WireError(f"header step: non-canonical varint {step} at offset {p}")
+    else:
+        header, pos = decode_header(data, run)
+        if header.source != source:
+            raise WireError(f"state from `{header.source}`, expected `{source}`")
+        step = header.step
     n = len(data) - pos
     if n == 1 and data[pos] == 0:
-        return header.step, None
+        return step, None
     if n != 1 + 152 or data[pos] != 1:
         if n >= 1 and data[pos] > 1:
-            raise WireError(f"Data<StateSample>: unknown variant {data[pos]} at offset {pos}")
+            raise WireError(f"Data<StateSample>: variant {data[pos]} at offset {pos} is not a "
+                            "single sample")
         raise WireError(f"state sample of {n} body bytes from `{source}`, expected 153")
-    return header.step, cast(Tuple[float, ...], _STATE_VALUES.unpack_from(data, pos + 1))
+    return step, cast(Tuple[float, ...], _STATE_VALUES.unpack_from(data, pos + 1))
 
 
 def state_sample_from_values(values: Sequence[float]) -> StateSample:
