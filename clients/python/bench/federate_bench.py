@@ -46,6 +46,9 @@ def parse() -> argparse.Namespace:
                     help="pin this process (the federate) to this CPU instead of --cpu")
     ap.add_argument("--zenoh-runtime", help="ZENOH_RUNTIME for every process, or 'single'")
     ap.add_argument("--lowlatency", action="store_true")
+    ap.add_argument("--fast", action="store_true",
+                    help="the fastest placement measured here: --cpu 0 --zenoh-runtime single "
+                    "--lowlatency")
     ap.add_argument("--state", default="values", choices=["values", "array", "sample"],
                     help="how the force function gets the state")
     ap.add_argument("--direct", action="store_true",
@@ -55,7 +58,12 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--rtt", type=int, default=0, metavar="N",
                     help="also measure N Python<->Python Zenoh round trips")
     ap.add_argument("--json", type=Path, help="write the figures here")
-    return ap.parse_args()
+    args = ap.parse_args()
+    if args.fast:
+        args.cpu = 0 if args.cpu is None else args.cpu
+        args.zenoh_runtime = args.zenoh_runtime or "single"
+        args.lowlatency = True
+    return args
 
 
 ARGS = parse()
@@ -191,7 +199,9 @@ def main() -> int:
         out["baseline"] = base
         if not ARGS.no_recorder:
             out["baseline_steps_per_second"] = statistics.median(r["steps_per_second"] for r in base)
-            print(f"without it (Rust services only): {out['baseline_steps_per_second']:.0f} steps/s")
+            out["digest_equals_baseline"] = digests == {r.get("digest") for r in base}
+            print(f"without it (Rust services only): {out['baseline_steps_per_second']:.0f} steps/s; "
+                  f"same digest (a zero force): {out['digest_equals_baseline']}")
     if ARGS.rtt:
         out.update(rtt(ARGS.rtt))
         print(f"Python<->Python Zenoh round trip (172 B): median {out['rtt_median_us']:.1f} us, "
