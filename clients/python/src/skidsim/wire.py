@@ -1387,7 +1387,7 @@ def state_sample_from_values(values: Sequence[float]) -> StateSample:
 
 def event_from_json(value: Any) -> Event:
     """An event from its serde JSON value (``{"Terrain": {"a1": .., "a2": ..}}`` …)."""
-    return cast(Event, EVENT.from_json(value))
+    return EVENT.from_json(value)
 
 
 def scheduled_events_from_json(value: Any) -> List[ScheduledEvent]:
@@ -1395,7 +1395,7 @@ def scheduled_events_from_json(value: Any) -> List[ScheduledEvent]:
     log file the time-master wrote with ``--event-log``)."""
     if not isinstance(value, list):
         raise ValueError("an event log is a JSON list")
-    return [cast(ScheduledEvent, SCHEDULED_EVENT.from_json(e)) for e in value]
+    return [SCHEDULED_EVENT.from_json(e) for e in value]
 
 
 def scheduled_events_to_json(events: Sequence[ScheduledEvent]) -> List[Any]:
@@ -1405,7 +1405,7 @@ def scheduled_events_to_json(events: Sequence[ScheduledEvent]) -> List[Any]:
 
 def report_from_json(value: Any) -> Report:
     """A participant report from its serde JSON value (the ``status`` reply's participants)."""
-    return cast(Report, REPORT.from_json(value))
+    return REPORT.from_json(value)
 
 
 #: A signed 64-bit integer (zigzag varint); no message uses one today.
