@@ -1,0 +1,156 @@
+# skidsim under docker compose: the time-master, the plant, controller and trajectory services
+# and the recorder, each in its own container on a private network, held together to two cores.
+#
+# Images (no registry needed; makes skidsim/services:local and skidsim/python:local):
+#     docker/build-images.sh                  # here: base image by debootstrap + docker import
+#     docker/build-images.sh --public-base    # a machine that can pull: debian:bookworm-slim, python:3.11-slim
+#
+# Run the experiment to completion; the command exits with the run's status:
+#     docker compose up --exit-code-from time-master       # Compose v2 plugin
+#     docker-compose up --exit-code-from time-master       # Compose v1 (1.29), as on this machine
+# --exit-code-from implies --abort-on-container-exit: when the first container exits, compose
+# stops the rest and returns the time-master's exit code (0 run completed, 1 failed or aborted:
+# a participant died, hung or diverged, 2 bad configuration, 3 a join refused). That is safe:
+# every participant exits only after the time-master has announced the end of the run, and the
+# services run as PID 1 without a SIGTERM handler, so `stop` cannot cut one short; a straggler
+# (the recorder writing its plots) finishes within stop_grace_period. Without the flags,
+# `docker compose up` returns when every container has stopped, but always with status 0.
+# Then `docker compose ps -a` shows each container's exit code; `docker compose down` cleans up.
+#
+# Results go to ./out/compose/<run id>/ on the host (SKIDSIM_OUT_ROOT changes ./out/compose):
+# samples.csv, the plots, summary.json (digest, steps, steps_per_second) from the recorder, and
+# events.json, the run's event log, from the time-master.
+#
+# Settings, from the environment or a .env file beside this file (defaults in brackets):
+#   SKIDSIM_RUN_ID      [compose]          run id: the Zenoh key prefix and the output folder
+#   SKIDSIM_SCENARIO    [paper-disturbed]  a scenario of ./scenarios, by name (no .toml); the
+#                                          folder is bind-mounted, so new scenarios need no rebuild
+#   SKIDSIM_SCENARIO_DIR [./scenarios]     the folder SKIDSIM_SCENARIO is looked up in
+#   SKIDSIM_HOST_PORT   [7447]             host port of the time-master's Zenoh endpoint
+#   SKIDSIM_HOST_ADDR   [127.0.0.1]        host address it is published on (0.0.0.0: every
+#                                          interface; Zenoh has no access control here)
+#   SKIDSIM_CPU         [0]                cpuset of the plant and the controller (the lockstep
+#                                          round trip: cheapest with both on one core)
+#   SKIDSIM_AUX_CPU     [1]                cpuset of the time-master, trajectory, recorder and
+#                                          the Python clients. The two hold the whole network to
+#                                          two cores, the layout of `skidsim run --cpu 0
+#                                          --aux-cpu 1`; SKIDSIM_CPU=0,1 SKIDSIM_AUX_CPU=0,1
+#                                          leaves two cores to the scheduler (slower, ~0.6x)
+#   SKIDSIM_LOWLATENCY  [false]            Zenoh's low-latency transport (all services agree)
+#   SKIDSIM_PARTICIPANTS [plant=plant,controller=controller,trajectory=trajectory,recorder=recorder]
+#                                          whom the time-master waits for (add NAME=federate for
+#                                          a blocking Python federate)
+#   SKIDSIM_IMAGE_TAG   [local]            tag of skidsim/services and skidsim/python
+#   SKIDSIM_USER        [0:0]              uid:gid the containers run as (e.g. "$(id -u):$(id -g)",
+#                                          with the output folder created beforehand)
+#   SKIDSIM_HEARTBEAT_TIMEOUT_MS [5000]    a participant silent this long has hung: the run fails
+#   RUST_LOG            [info,zenoh=warn]
+#   ZENOH_RUNTIME       [()]               Zenoh's runtime threads (RON), e.g.
+#                                          '(rx:(worker_threads:1),tx:(worker_threads:1))'
+#
+# A second run beside the first: its own project name (containers, network), run id (keys and
+# output folder) and host port:
+#     SKIDSIM_RUN_ID=run2 SKIDSIM_HOST_PORT=7448 docker compose -p run2 up --exit-code-from time-master
+#
+# A client on the host joins the running experiment through the published port, e.g. a Python
+# client with eclipse-zenoh connecting to tcp/127.0.0.1:7447 and the run id as key prefix
+# (skidsim/<run id>/...); gossip then also tells it the containers' addresses, which a Linux host
+# reaches directly on the bridge network.
+
+x-service: &service
+  image: skidsim/services:${SKIDSIM_IMAGE_TAG:-local}
+  cpuset: "${SKIDSIM_AUX_CPU:-1}"
+  user: "${SKIDSIM_USER:-0:0}"
+  networks: [lockstep]
+  restart: "no"
+  stop_grace_period: 15s
+  environment: &environment
+    SKIDSIM_RUN_ID: ${SKIDSIM_RUN_ID:-compose}
+    SKIDSIM_LOWLATENCY: ${SKIDSIM_LOWLATENCY:-false}
+    SKIDSIM_JOIN_TIMEOUT: ${SKIDSIM_JOIN_TIMEOUT:-60}
+    RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+    ZENOH_RUNTIME: ${ZENOH_RUNTIME:-()}
+
+# Every participant connects to the time-master by service name and listens on a free port of
+# its own container address, which Zenoh gossip passes on so that the participants connect to
+# each other directly (the plant-controller round trip does not go through the time-master).
+x-participant: &participant
+  <<: *service
+  depends_on: [time-master]
+  environment:
+    <<: *environment
+    SKIDSIM_CONNECT: tcp/time-master:7447
+    SKIDSIM_LISTEN: tcp/0.0.0.0:0
+
+services:
+  time-master:
+    <<: *service
+    command:
+      - time-master
+      - --listen=tcp/0.0.0.0:7447
+      - --scenario=/scenarios/${SKIDSIM_SCENARIO:-paper-disturbed}.toml
+      - --event-log=/out/events.json
+      # More slack than the default 1.5 s: containers on a loaded two-core machine.
+      - --heartbeat-timeout-ms=${SKIDSIM_HEARTBEAT_TIMEOUT_MS:-5000}
+    environment:
+      <<: *environment
+      SKIDSIM_PARTICIPANTS: ${SKIDSIM_PARTICIPANTS:-plant=plant,controller=controller,trajectory=trajectory,recorder=recorder}
+    ports:
+      - "${SKIDSIM_HOST_ADDR:-127.0.0.1}:${SKIDSIM_HOST_PORT:-7447}:7447"
+    volumes:
+      - ${SKIDSIM_SCENARIO_DIR:-./scenarios}:/scenarios:ro
+      - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
+
+  plant:
+    <<: *participant
+    cpuset: "${SKIDSIM_CPU:-0}"
+    command: [plant-service, --name=plant]
+
+  controller:
+    <<: *participant
+    cpuset: "${SKIDSIM_CPU:-0}"
+    command: [controller-service, --name=controller]
+
+  trajectory:
+    <<: *participant
+    command: [trajectory-service, --name=trajectory]
+
+  recorder:
+    <<: *participant
+    # Flags spelled out (the other services read the same settings from the environment).
+    command:
+      - skidsim
+      - record
+      - --run-id=${SKIDSIM_RUN_ID:-compose}
+      - --connect=tcp/time-master:7447
+      - --listen=tcp/0.0.0.0:0
+      - --out=/out
+    volumes:
+      - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
+
+  # The Python clients of the paper's disturbed experiment (MODEL.md §9): the terrain change and
+  # the noise, injected through the time-master's `inject` queryable. Placeholders, to be filled
+  # in with the Python package (clients/python; docker/build-images.sh installs its wheel into
+  # skidsim/python). A blocking federate must also be listed in SKIDSIM_PARTICIPANTS
+  # (e.g. ...,recorder=recorder,terrain=federate), and the test (tests/compose/run.sh) replays
+  # the run's event log in-process, so injected events are covered by the digest check.
+  #
+  # terrain:
+  #   image: skidsim/python:${SKIDSIM_IMAGE_TAG:-local}
+  #   cpuset: "${SKIDSIM_AUX_CPU:-1}"
+  #   user: "${SKIDSIM_USER:-0:0}"
+  #   networks: [lockstep]
+  #   depends_on: [time-master]
+  #   environment:
+  #     SKIDSIM_RUN_ID: ${SKIDSIM_RUN_ID:-compose}
+  #   volumes:
+  #     - ./clients/python/examples:/examples:ro
+  #   command: [python, /examples/terrain_change.py, --endpoint=tcp/time-master:7447,
+  #             "--run-id=${SKIDSIM_RUN_ID:-compose}", --name=terrain]
+  #
+  # noise:
+  #   (as terrain, with /examples/disturbed_noise.py)
+
+networks:
+  lockstep:
+    driver: bridge

@@ -1,0 +1,265 @@
+#!/usr/bin/env bash
+# End-to-end test of compose.yaml. Builds the images from nothing (docker/build-images.sh), then
+#   1. runs a scenario under docker compose (its own project name, run id, host port and output
+#      folder), while a client on the host asks the run's status through the published port;
+#   2. runs the Python package's terrain-change example from the host against a second compose
+#      project: a federate that injects the paper's terrain change into the running experiment;
+# and checks for each run that `up --exit-code-from time-master` returned 0, every container
+# exited 0, and the recorder's digest (summary.json) equals the in-process digest of the same
+# scenario replaying the run's event log (so injected events count). It prints steps per second
+# in-process, for the local distributed run (`skidsim run`, the same services on loopback) and
+# under compose. Everything it started is torn down at the end, also on failure or interrupt.
+#
+# Usage: tests/compose/run.sh [--scenario NAME] [--fresh] [--no-build] [--no-inject] [--keep]
+#   --scenario NAME  a scenario of scenarios/ for run 1 (default $SKIDSIM_SCENARIO or paper-disturbed)
+#   --fresh          remove the skidsim images first and rebuild the base images too
+#   --no-build       use the images and binaries that exist
+#   --no-inject      skip run 2 (the host client's injection)
+#   --keep           keep the output folder (default: removed on success)
+# Environment: SKIDSIM_TEST_TIMEOUT    seconds one run may take (default 600)
+#              SKIDSIM_SPEED_STRICT=1  fail when compose is more than 20 % slower than local
+set -euo pipefail
+
+HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+REPO=$(cd "$HERE/../.." && pwd)
+SCENARIO=${SKIDSIM_SCENARIO:-paper-disturbed}
+FRESH=0 BUILD=1 INJECT=1 KEEP=0
+TIMEOUT=${SKIDSIM_TEST_TIMEOUT:-600}
+TAG=${SKIDSIM_IMAGE_TAG:-local}
+export SKIDSIM_IMAGE_TAG=$TAG
+
+while [ $# -gt 0 ]; do
+    case $1 in
+        --scenario) [ $# -ge 2 ] || { echo "--scenario needs a name" >&2; exit 2; }; SCENARIO=$2; shift ;;
+        --scenario=*) SCENARIO=${1#--scenario=} ;;
+        --fresh) FRESH=1 ;;
+        --no-build) BUILD=0 ;;
+        --no-inject) INJECT=0 ;;
+        --keep) KEEP=1 ;;
+        -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) echo "unknown argument '$1' (see --help)" >&2; exit 2 ;;
+    esac
+    shift
+done
+
+say() { echo "compose-test: $*" >&2; }
+fail() { echo "compose-test: FAIL: $*" >&2; exit 1; }
+elapsed() { echo $(( $(date +%s) - $1 )); }
+
+[ -f "$REPO/scenarios/$SCENARIO.toml" ] || fail "no scenario $REPO/scenarios/$SCENARIO.toml"
+if docker compose version >/dev/null 2>&1; then
+    COMPOSE=(docker compose)
+elif command -v docker-compose >/dev/null; then
+    COMPOSE=(docker-compose)
+else
+    fail "neither 'docker compose' nor 'docker-compose' is available"
+fi
+command -v python3 >/dev/null || fail "python3 is needed"
+SKIDSIM=${CARGO_TARGET_DIR:-$REPO/target}/release/skidsim
+WORK=$(mktemp -d "${TMPDIR:-/tmp}/skidsim-compose-test.XXXXXX")
+PROJECTS=()    # compose projects to tear down
+BG_PIDS=()     # background commands to stop
+
+compose() { # project, compose arguments...
+    local p=$1; shift
+    timeout 120 "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$p" "$@"
+}
+teardown() { # project
+    local p=$1 ids nets
+    timeout 120 "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$p" down -v --remove-orphans --timeout 5 >/dev/null 2>&1
+    # Whatever compose did not remove (a killed `up`, a broken compose file).
+    ids=$(docker ps -aq --filter "label=com.docker.compose.project=$p")
+    [ -z "$ids" ] || timeout 60 docker rm -f $ids >/dev/null 2>&1
+    nets=$(docker network ls -q --filter "label=com.docker.compose.project=$p")
+    [ -z "$nets" ] || timeout 60 docker network rm $nets >/dev/null 2>&1
+    return 0
+}
+cleanup() {
+    local rc=$? p pid
+    trap - EXIT INT TERM
+    set +e
+    for pid in "${BG_PIDS[@]}"; do kill "$pid" 2>/dev/null; done
+    for p in "${PROJECTS[@]}"; do say "tearing down project $p"; teardown "$p"; done
+    if [ $rc = 0 ] && [ $KEEP = 0 ]; then rm -rf "$WORK"; else say "output kept in $WORK"; fi
+    if [ $rc = 0 ]; then say "PASS"; else say "exit $rc"; fi
+    exit $rc
+}
+trap cleanup EXIT
+trap 'exit 130' INT
+trap 'exit 143' TERM
+
+json() { python3 -c 'import json,sys; v=json.load(open(sys.argv[1])).get(sys.argv[2]); print("" if v is None else v)' "$1" "$2"; }
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+
+# 0. images (and the host binaries, for the reference runs)
+BUILD_SECONDS=""
+if [ $BUILD = 1 ]; then
+    t=$(date +%s)
+    args=(--tag "$TAG")
+    if [ $FRESH = 1 ]; then
+        say "removing the skidsim images (--fresh)"
+        # Images built from docker/*.Dockerfile (also untagged ones) before their bases.
+        for filter in "label=org.skidsim.image=services" "label=org.skidsim.image=python" \
+                "reference=skidsim/services" "reference=skidsim/python" "reference=skidsim/*"; do
+            imgs=$(docker image ls -aq --filter "$filter" | sort -u)
+            [ -z "$imgs" ] || timeout 300 docker image rm -f $imgs >/dev/null || fail "could not remove the images ($filter)"
+        done
+        args+=(--force-base)
+    fi
+    timeout 3600 "$REPO/docker/build-images.sh" "${args[@]}" || fail "docker/build-images.sh failed"
+    BUILD_SECONDS=$(elapsed "$t")
+    say "images built in $BUILD_SECONDS s"
+fi
+for i in services python; do
+    docker image inspect "skidsim/$i:$TAG" >/dev/null 2>&1 || fail "image skidsim/$i:$TAG missing (run without --no-build)"
+done
+[ -x "$SKIDSIM" ] || fail "$SKIDSIM missing (run without --no-build)"
+
+# compose_run NAME SCENARIO_DIR SCENARIO CLIENT_FN SERVICES...
+# Runs `up --exit-code-from time-master` for the services in the background, calls CLIENT_FN
+# (a client on the host, given the endpoint and run id) while it runs, and checks the end.
+# Sets RUN_OUT (the run's output folder) and RUN_SECONDS.
+compose_run() {
+    local name=$1 dir=$2 scenario=$3 client=$4; shift 4
+    local project=skidsim-test-$$-$name run_id port t up_pid up_rc=0
+    run_id=ctest-$name-$$-$(date +%s)
+    local services=("$@") s ids id status code oom bad=0 client_rc=0
+    port=$(free_port)
+    RUN_OUT=$WORK/$name/$run_id
+    mkdir -p "$RUN_OUT"
+    PROJECTS+=("$project")
+    say "run '$name': project $project, run id $run_id, scenario $dir/$scenario.toml, host port $port"
+    t=$(date +%s)
+    SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$dir SKIDSIM_SCENARIO=$scenario \
+        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port \
+        timeout "$TIMEOUT" "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$project" up --no-color \
+        --exit-code-from time-master "${services[@]}" >"$WORK/$name/compose-up.log" 2>&1 &
+    up_pid=$!
+    BG_PIDS+=("$up_pid")
+    "$client" "tcp/127.0.0.1:$port" "$run_id" "$WORK/$name" || client_rc=$?
+    wait "$up_pid" || up_rc=$?
+    RUN_SECONDS=$(elapsed "$t")
+    for s in "${services[@]}"; do
+        for id in $(compose "$project" ps -q "$s" 2>/dev/null); do
+            timeout 60 docker logs -t "$id" >"$WORK/$name/$s.log" 2>&1 || true
+        done
+    done
+    if [ $up_rc != 0 ]; then
+        tail -n 40 "$WORK/$name/compose-up.log" >&2
+        [ $up_rc = 124 ] && fail "run '$name' did not end within $TIMEOUT s"
+        fail "run '$name': docker compose up exited $up_rc (the time-master's status)"
+    fi
+    [ $client_rc = 0 ] || fail "run '$name': the client on the host failed (exit $client_rc)"
+    for s in "${services[@]}"; do
+        ids=$(compose "$project" ps -q "$s" 2>/dev/null)
+        [ -n "$ids" ] || { say "service $s has no container"; bad=1; continue; }
+        for id in $ids; do
+            read -r status code oom < <(docker inspect -f '{{.State.Status}} {{.State.ExitCode}} {{.State.OOMKilled}}' "$id")
+            if [ "$status" != exited ] || [ "$code" != 0 ] || [ "$oom" != false ]; then
+                say "service $s: status $status, exit code $code, OOM killed $oom"
+                tail -n 20 "$WORK/$name/$s.log" >&2 || true
+                bad=1
+            fi
+        done
+    done
+    [ $bad = 0 ] || fail "run '$name': not every container exited cleanly"
+    say "run '$name': completed in $RUN_SECONDS s (compose up to exit); every container exited 0: ${services[*]}"
+    teardown "$project"
+    [ -s "$RUN_OUT/events.json" ] || fail "run '$name': the time-master wrote no event log"
+    [ -s "$RUN_OUT/summary.json" ] || fail "run '$name': the recorder wrote no summary.json"
+    [ -s "$RUN_OUT/samples.csv" ] || fail "run '$name': the recorder wrote no samples.csv"
+    ls "$RUN_OUT"/*.png >/dev/null 2>&1 || fail "run '$name': the recorder wrote no plots"
+}
+
+# reference NAME SCENARIO_FILE EVENTS: the in-process digest and speed, replaying EVENTS
+reference() {
+    timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --events "$3" --out "$WORK/$1/in-process" "$2" \
+        >"$WORK/$1/in-process.log" 2>&1 || { tail -n 20 "$WORK/$1/in-process.log" >&2; fail "skidsim run --in-process failed"; }
+    REF_DIGEST=$(json "$WORK/$1/in-process/summary.json" digest)
+    REF_RATE=$(json "$WORK/$1/in-process/summary.json" steps_per_second)
+}
+check_digest() { # name
+    local digest
+    digest=$(json "$RUN_OUT/summary.json" digest)
+    [ -n "$digest" ] || fail "run '$1': summary.json has no digest"
+    [ "$digest" = "$REF_DIGEST" ] || fail "run '$1': compose digest $digest != in-process $REF_DIGEST"
+    grep -q "digest $REF_DIGEST" "$WORK/$1/time-master.log" \
+        || say "WARNING: run '$1': the time-master's log does not show digest $REF_DIGEST"
+    say "run '$1': digest matches the in-process run: $REF_DIGEST"
+}
+
+# A Python client on the host: host Python if it has eclipse-zenoh and numpy (the package's own
+# source on PYTHONPATH), else the Python image on the host's network (it has the package).
+if python3 -c 'import zenoh, numpy' 2>/dev/null; then
+    HOST_PY=(env "PYTHONPATH=$REPO/clients/python/src${PYTHONPATH:+:$PYTHONPATH}" python3)
+else
+    HOST_PY=(docker run --rm --network host -v "$HERE:$HERE:ro" -v "$REPO/clients/python:$REPO/clients/python:ro"
+             "skidsim/python:$TAG" python)
+fi
+
+# Run 1: the scenario, all services of compose.yaml; the client only reads the status.
+status_client() { # endpoint, run id, dir
+    local answer
+    answer=$(timeout 120 "${HOST_PY[@]}" "$HERE/host_client.py" --endpoint "$1" --run-id "$2" --timeout 90 2>"$3/host-client.log") \
+        || { cat "$3/host-client.log" >&2; say "the host client could not reach the run through $1"; return 1; }
+    say "host client via $1: $answer"
+}
+mkdir -p "$WORK/run1"
+mapfile -t SERVICES < <(compose skidsim-test-$$-config config --services)
+[ ${#SERVICES[@]} -gt 0 ] || fail "compose config lists no services"
+compose_run run1 "$REPO/scenarios" "$SCENARIO" status_client "${SERVICES[@]}"
+RUN1_OUT=$RUN_OUT RUN1_SECONDS=$RUN_SECONDS
+reference run1 "$REPO/scenarios/$SCENARIO.toml" "$RUN1_OUT/events.json"
+check_digest run1
+COMPOSE_RATE=$(json "$RUN1_OUT/summary.json" steps_per_second)
+RUN1_REF_RATE=$REF_RATE RUN1_DIGEST=$REF_DIGEST
+
+# The local distributed run of the same scenario and events, for the speed comparison only (its
+# correctness is the distributed tests' business): a failure here is a warning.
+mkdir -p "$WORK/local"
+LOCAL_RATE=""
+if timeout "$TIMEOUT" "$SKIDSIM" run --quiet --events "$RUN1_OUT/events.json" --out "$WORK/local/out" \
+        "$REPO/scenarios/$SCENARIO.toml" >"$WORK/local/run.log" 2>&1; then
+    LOCAL_RATE=$(json "$WORK/local/out/summary.json" steps_per_second)
+    LOCAL_DIGEST=$(json "$WORK/local/out/summary.json" digest)
+    [ "$LOCAL_DIGEST" = "$RUN1_DIGEST" ] \
+        || say "WARNING: local distributed digest $LOCAL_DIGEST != in-process $RUN1_DIGEST"
+else
+    tail -n 3 "$WORK/local/run.log" >&2
+    say "WARNING: the local distributed run (skidsim run) failed: no speed comparison"
+fi
+
+# Run 2: a federate on the host injects the paper's terrain change into a running experiment
+# whose scenario has none (the Python package's example).
+EXAMPLES=$REPO/clients/python/examples
+if [ $INJECT = 1 ] && [ -f "$EXAMPLES/terrain_change.py" ] && [ -f "$EXAMPLES/paper-no-terrain-change.toml" ]; then
+    inject_client() { # endpoint, run id, dir
+        timeout "$TIMEOUT" "${HOST_PY[@]}" "$EXAMPLES/terrain_change.py" --endpoint "$1" --run-id "$2" --name injector \
+            >"$3/host-client.log" 2>&1 || { tail -n 20 "$3/host-client.log" >&2; return 1; }
+        say "host client: $(grep -m1 'terrain change' "$3/host-client.log")"
+    }
+    mkdir -p "$WORK/run2"
+    SKIDSIM_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,injector=federate \
+        compose_run run2 "$EXAMPLES" paper-no-terrain-change inject_client time-master plant controller trajectory recorder
+    grep -q '"Terrain"' "$RUN_OUT/events.json" || fail "run 'run2': the injected terrain change is not in the event log"
+    reference run2 "$EXAMPLES/paper-no-terrain-change.toml" "$RUN_OUT/events.json"
+    check_digest run2
+elif [ $INJECT = 1 ]; then
+    say "SKIPPED run 2: no clients/python/examples/terrain_change.py"
+fi
+
+# Speed
+say "$(printf '%-28s %10s' run steps/s)"
+say "$(printf '%-28s %10.0f' in-process "$RUN1_REF_RATE")"
+[ -z "$LOCAL_RATE" ] || say "$(printf '%-28s %10.0f' 'local distributed' "$LOCAL_RATE")"
+say "$(printf '%-28s %10.0f' compose "$COMPOSE_RATE")"
+[ -z "$BUILD_SECONDS" ] || say "image build: $BUILD_SECONDS s"
+say "compose run 1 ($SCENARIO): $RUN1_SECONDS s from 'up' to the last exit"
+if [ -n "$LOCAL_RATE" ]; then
+    ratio=$(python3 -c 'import sys; print(f"{float(sys.argv[1]) / float(sys.argv[2]):.2f}")' "$COMPOSE_RATE" "$LOCAL_RATE")
+    say "compose / local distributed speed: $ratio (goal >= 0.80)"
+    if ! python3 -c 'import sys; sys.exit(0 if float(sys.argv[1]) >= 0.8 else 1)' "$ratio"; then
+        [ "${SKIDSIM_SPEED_STRICT:-0}" = 1 ] && fail "compose is more than 20 % slower than the local distributed run"
+        say "WARNING: compose is more than 20 % slower than the local distributed run"
+    fi
+fi
