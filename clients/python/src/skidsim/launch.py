@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import shutil
 import socket
 import subprocess
@@ -84,11 +85,43 @@ def bin_dir() -> Path:
     return find_binary("time-master").parent
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_port() -> int:
-    """A free TCP port on loopback, chosen by the system."""
+    """A free TCP port on loopback, below the system's ephemeral range when it can: the peers of
+    a run listen on port 0, and an ephemeral port just freed could be handed to one of them
+    before the time-master binds it."""
+    lo, _ = _ephemeral_range()
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(max(1024, lo - 12000), max(1025, lo))
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def _listening(port: int) -> bool:
+    """Whether something listens on 127.0.0.1:port (from /proc/net/tcp, without connecting)."""
+    try:
+        lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    except OSError:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            return s.connect_ex(("127.0.0.1", port)) == 0
+    want = f"0100007F:{port:04X}"
+    return any(len(f) > 3 and f[1] == want and f[3] == "0A" for f in (l.split() for l in lines))
 
 
 def read_summary(out_dir: Union[str, Path]) -> Dict[str, Any]:
@@ -234,27 +267,43 @@ class LocalRun:
         self.children.append((name, proc))
 
     def start(self) -> "LocalRun":
-        """Starts the children (the time-master first); returns self. Use :meth:`wait_ready`
-        or a :class:`skidsim.Run` to know when the time-master answers."""
+        """Starts the time-master, waits until it listens (another port if its own was taken),
+        then the other children; returns self. A :class:`skidsim.Run` or a federate then knows
+        when the run answers."""
         self.work_dir.mkdir(parents=True, exist_ok=True)
-        self.port = free_port()
         common = ["--run-id", self.run_id, "--join-timeout", str(self.join_timeout)]
         if self.lowlatency:
             common.append("--lowlatency")
         try:
-            master = [str(find_binary("time-master", self.bin_dir)), *common,
-                      "--listen", self.endpoint, "--scenario", str(self.scenario),
-                      "--participants", self._participants(),
-                      "--event-log", str(self.event_log_path)]
-            if self.force_federate:
-                master += ["--force-federate", self.force_federate]
-            if self.events is not None:
-                master += ["--events", str(self.events)]
-            if self.window is not None:
-                master += ["--window", str(self.window)]
-            if self.heartbeat_timeout_ms is not None:
-                master += ["--heartbeat-timeout-ms", str(self.heartbeat_timeout_ms)]
-            self._spawn("time-master", master)
+            for attempt in range(5):
+                self.port = free_port()
+                master = [str(find_binary("time-master", self.bin_dir)), *common,
+                          "--listen", self.endpoint, "--scenario", str(self.scenario),
+                          "--participants", self._participants(),
+                          "--event-log", str(self.event_log_path)]
+                if self.force_federate:
+                    master += ["--force-federate", self.force_federate]
+                if self.events is not None:
+                    master += ["--events", str(self.events)]
+                if self.window is not None:
+                    master += ["--window", str(self.window)]
+                if self.heartbeat_timeout_ms is not None:
+                    master += ["--heartbeat-timeout-ms", str(self.heartbeat_timeout_ms)]
+                self._spawn("time-master", master)
+                # The others connect only once it listens (so no other peer can take its port).
+                proc = self.children[-1][1]
+                deadline = time.monotonic() + 20.0
+                while not _listening(self.port) and proc.poll() is None:
+                    if time.monotonic() > deadline:
+                        raise Timeout(f"the time-master does not listen on {self.endpoint}: "
+                                      f"{self.log_tail('time-master')}")
+                    time.sleep(0.005)
+                if proc.poll() is None:
+                    break
+                self.children.pop()
+                if "in use" not in self.log_tail("time-master") or attempt == 4:
+                    raise SkidsimError(f"the time-master exited with {proc.returncode}: "
+                                       f"{self.log_tail('time-master')}")
             connect = ["--connect", self.endpoint]
             for service in SERVICES[1:]:
                 if _ROLE_OF_SERVICE[service] in self.services:
