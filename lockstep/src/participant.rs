@@ -664,14 +664,21 @@ fn declare_publisher(session: &Session, key: String) -> Result<Publisher<'static
         .map_err(zerr)
 }
 
-/// Publishes the participant's progress every [`HEARTBEAT`] until told to stop.
+/// Publishes the participant's progress every [`HEARTBEAT`] until told to stop. A heartbeat
+/// that finds its queue full is dropped, not waited for: the next one says the same, and a
+/// heartbeat thread blocked behind data would look like a hung participant.
 fn spawn_heartbeat(
     session: Session,
     key: String,
     header: Header,
     shared: Arc<Shared>,
 ) -> Result<JoinHandle<()>, Stop> {
-    let publisher = declare_publisher(&session, key)?;
+    let publisher = session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(zerr)?;
     std::thread::Builder::new()
         .name("heartbeat".into())
         .spawn(move || {
@@ -692,7 +699,7 @@ fn spawn_heartbeat(
 
 /// Sends a query until some queryable answers (routes appear only after discovery), decoding
 /// the reply body; gives up after `timeout`.
-pub fn query_until_answered<R: serde::de::DeserializeOwned>(
+pub fn query_until_answered<R: serde::de::DeserializeOwned + Serialize>(
     session: &Session,
     key: &str,
     payload: &[u8],
