@@ -127,17 +127,31 @@ def test_a_constant_force_federate_equals_the_scheduled_disturbance(
 
 def test_a_non_blocking_injection_is_reproduced_by_replaying_the_event_log(
         launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
-    lr = launch(scenarios["no_change"])
+    # A federate holds the run at step 0 until the client is connected (the services are faster
+    # than a client's connection), then lets it run while the client injects without a step:
+    # the time-master places the event wherever the grants are when it arrives.
+    lr = launch(scenarios["no_change"], federates=["holder"])
     with Run(lr.run_id, lr.endpoint) as run:
         states = run.subscribe("state")
         controls = run.subscribe(Topic.CONTROL)
-        run.wait_started(timeout=30)
-        step = run.inject_terrain(0.6, 0.4)  # wherever the run is
-        steps, values = states.collect(200, timeout=30)
-        assert values.shape == (200, 19) and np.all(np.diff(steps.astype(np.int64)) == 1)
-        header, control = controls.get(timeout=30)
-        assert header.source == "controller" and len(control.terms.u) == 5
-        assert control.as_array().shape == (55,)  # 52 terms, then eta3r, ahat1, ahat2
+        holder = Federate("holder", lr.run_id, lr.endpoint)
+        try:
+            holder.start()
+            run.wait_started(timeout=30)
+            moving = threading.Thread(target=holder.advance_to, args=(2500,), kwargs={"timeout": 60})
+            moving.start()
+            step = run.inject_terrain(0.6, 0.4)  # wherever the run is
+            moving.join(timeout=60)
+            assert 0 <= step <= 2500
+            steps, values = states.collect(200, timeout=30)
+            assert values.shape == (200, 19) and np.all(np.diff(steps.astype(np.int64)) == 1)
+            header, control = controls.get(timeout=30)
+            assert header.source == "controller" and len(control.terms.u) == 5
+            assert control.as_array().shape == (55,)  # 52 terms, then eta3r, ahat1, ahat2
+            holder.advance_to(holder.steps, timeout=60)
+            holder.finish(timeout=60)
+        finally:
+            holder.close()
         result = run.wait_finished(timeout=60)
         assert {"plant", "controller", "trajectory", "recorder"} <= set(run.progress())
     assert result.completed and result.digest is not None
