@@ -261,7 +261,9 @@ impl Participant {
             shared.clone(),
         )?);
         let consumed = spec.inputs.iter().map(|(t, _)| (*t, 0)).collect();
-        let events = config.events.iter().copied().collect();
+        let mut events: Vec<ScheduledEvent> = config.events.clone();
+        events.sort_by_key(|e| e.step);
+        let events = events.into();
         let next_event_index = config.events.len() as u64;
         Ok(Participant {
             session,
@@ -488,7 +490,11 @@ impl Participant {
                     )));
                 }
                 self.next_event_index += events.len() as u64;
+                // Injected events may land before events of the scenario already waiting: keep
+                // the queue in step order, and in log order within a step (a stable sort), as
+                // the in-process runner orders a replayed log.
                 self.events.extend(events.iter().copied());
+                self.events.make_contiguous().sort_by_key(|e| e.step);
                 self.horizon = self.horizon.max(*horizon);
             }
             MasterMessage::Finished(reports) => {

@@ -365,6 +365,11 @@ pub fn run_network(
             service,
             spawn(service, launch, &run, &endpoint, scenario_path)?,
         ));
+        if service == "time-master" {
+            // The others listen on ports the system picks: one of them must not be handed the
+            // time-master's before it binds it.
+            wait_until_listening(port, &mut children)?;
+        }
     }
     let network = NetworkOptions {
         listen: vec!["tcp/127.0.0.1:0".into()],
@@ -382,6 +387,22 @@ pub fn run_network(
         log_dir: Some(&launch.log_dir),
     };
     record_run(source, on_event)
+}
+
+/// Waits until the time-master accepts connections on `port` (or exits, or 30 s pass).
+fn wait_until_listening(port: u16, children: &mut Children) -> anyhow::Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let address = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    while std::net::TcpStream::connect_timeout(&address, Duration::from_millis(100)).is_err() {
+        if let Some((name, status)) = children.exited_early() {
+            anyhow::bail!("{name} exited with {status} before listening on port {port}");
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("the time-master did not listen on port {port} within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
 }
 
 fn describe(step: Option<u64>) -> String {

@@ -467,3 +467,79 @@ fn a_killed_controller_fails_the_run_at_once_naming_it() {
 fn a_hung_trajectory_is_detected_by_its_heartbeat() {
     fault("trajectory-service", libc::SIGSTOP, "trajectory");
 }
+
+/// An injection from a client that is not a federate lands where the time-master chooses
+/// (here before the scenario's terrain change at 40 s, which is already waiting in every
+/// participant's queue); the event log the master writes replays in-process to the same digest.
+#[test]
+fn a_live_injection_is_logged_and_replays_in_process_to_the_same_digest() {
+    let dir = TempDir::new().unwrap();
+    let path = scenario("paper.toml");
+    let (port, run_id) = (free_port(), format!("inject-{}", std::process::id()));
+    let out = dir.path().join("out");
+    let run = start_run(
+        &path,
+        &out,
+        &["--run-id", &run_id, "--port", &port.to_string()],
+    );
+    let session = client_session(port);
+    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let states = session
+        .declare_subscriber(keys.data(Topic::StateRecord))
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while states
+        .recv_timeout(Duration::from_millis(100))
+        .unwrap()
+        .is_none()
+    {
+        assert!(Instant::now() < deadline, "the run never started");
+    }
+    let request = br#"{"event": {"noise": {"channel": "eta1", "sigma": 0.2, "seed": 5}}}"#.to_vec();
+    let replies = session
+        .get(keys.inject())
+        .payload(request)
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply: Value = serde_json::from_slice(
+        &replies
+            .recv()
+            .unwrap()
+            .result()
+            .unwrap()
+            .payload()
+            .to_bytes(),
+    )
+    .unwrap();
+    assert_eq!(reply["accepted"], true, "{reply}");
+    let step = reply["step"].as_u64().unwrap();
+    assert!(step < 40_000, "landed at {step}, after the terrain change");
+    let done = finish(run, &out);
+    assert!(done.status.success(), "{}", done.stderr);
+
+    let replay = dir.path().join("replay");
+    let output = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .args(["run", "--in-process", "--quiet", "--events"])
+        .arg(out.join("events.json"))
+        .arg("--out")
+        .arg(&replay)
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let replayed: Value =
+        serde_json::from_str(&std::fs::read_to_string(replay.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(replayed["digest"], done.summary["digest"]);
+    assert_ne!(
+        digest(&done),
+        in_process_digest(&path),
+        "the injection changed nothing"
+    );
+}

@@ -76,12 +76,6 @@ def test_noise_set_by_a_client_equals_the_disturbed_scenario_and_a_python_record
     assert {r.name: r.progress.digest for r in reports}["recorder"] == expected
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the Rust participants append injected events to their queue after the scenario's "
-    "later ones (the terrain change at 40 s) and apply them only once those are due; the "
-    "queue must be kept in step order (lockstep/src/participant.rs, accept_master)",
-)
 def test_noise_injected_before_a_scheduled_later_event_equals_the_disturbed_scenario(
         launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
     lr = launch(scenarios["paper"], federates=["fed"])
