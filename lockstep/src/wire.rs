@@ -4,6 +4,10 @@
 //!
 //! The header is decoded first, so a message from another protocol version is refused with both
 //! versions named rather than misread.
+//!
+//! A message is accepted in exactly one encoding, the one [`encode`] writes: bincode would also
+//! read integers in wider varint forms than needed, which the decoders refuse (as the Python
+//! client's does), so that whatever decodes re-encodes to the same bytes.
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use skidsim_model::controller::ControllerOutput;
@@ -50,6 +54,36 @@ pub enum WireError {
     WrongRun { got: String, sender: String },
     #[error("{0} trailing bytes after the message")]
     Trailing(usize),
+    #[error("{0} in a non-canonical encoding (an integer in a wider varint form than needed)")]
+    NonCanonical(&'static str),
+}
+
+/// A bincode writer that compares what would be written with the given bytes.
+struct Compare<'a> {
+    expected: &'a [u8],
+    pos: usize,
+    equal: bool,
+}
+
+impl bincode::enc::write::Writer for Compare<'_> {
+    fn write(&mut self, bytes: &[u8]) -> Result<(), bincode::error::EncodeError> {
+        let end = self.pos + bytes.len();
+        self.equal = self.equal && self.expected.get(self.pos..end) == Some(bytes);
+        self.pos = end;
+        Ok(())
+    }
+}
+
+/// Whether `value` encodes to exactly `bytes` (without allocating).
+fn encodes_to<T: Serialize>(value: &T, bytes: &[u8]) -> bool {
+    let mut w = Compare {
+        expected: bytes,
+        pos: 0,
+        equal: true,
+    };
+    bincode::serde::encode_into_writer(value, &mut w, config()).is_ok()
+        && w.equal
+        && w.pos == bytes.len()
 }
 
 /// Encodes a header and a body.
@@ -67,6 +101,9 @@ pub fn decode_header(bytes: &[u8], run: &str) -> Result<(Header, usize), WireErr
     }
     let (header, used): (Header, usize) = bincode::serde::decode_from_slice(bytes, config())
         .map_err(|e| WireError::Malformed(format!("header: {e}")))?;
+    if !encodes_to(&header, &bytes[..used]) {
+        return Err(WireError::NonCanonical("header"));
+    }
     if header.protocol != PROTOCOL_VERSION {
         return Err(WireError::Version {
             got: header.protocol,
@@ -84,13 +121,19 @@ pub fn decode_header(bytes: &[u8], run: &str) -> Result<(Header, usize), WireErr
 
 /// Decodes a whole message: header checks as [`decode_header`], then a body that must use every
 /// remaining byte.
-pub fn decode<B: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(Header, B), WireError> {
+pub fn decode<B: DeserializeOwned + Serialize>(
+    bytes: &[u8],
+    run: &str,
+) -> Result<(Header, B), WireError> {
     let (header, used) = decode_header(bytes, run)?;
     let rest = &bytes[used..];
     let (body, body_used): (B, usize) = bincode::serde::decode_from_slice(rest, config())
         .map_err(|e| WireError::Malformed(format!("body from `{}`: {e}", header.source)))?;
     if body_used != rest.len() {
         return Err(WireError::Trailing(rest.len() - body_used));
+    }
+    if !encodes_to(&body, rest) {
+        return Err(WireError::NonCanonical("body"));
     }
     Ok((header, body))
 }
@@ -208,7 +251,7 @@ pub fn decode_data(
     bytes: &[u8],
     run: &str,
 ) -> Result<(Header, Option<Vec<AnySample>>), WireError> {
-    fn typed<T: DeserializeOwned>(
+    fn typed<T: DeserializeOwned + Serialize>(
         bytes: &[u8],
         run: &str,
         wrap: fn(T) -> AnySample,
