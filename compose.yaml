@@ -23,7 +23,7 @@
 #
 # Settings, from the environment or a .env file beside this file (defaults in brackets):
 #   SKIDSIM_RUN_ID      [compose]          run id: the Zenoh key prefix and the output folder
-#   SKIDSIM_SCENARIO    [paper-disturbed]  a scenario of ./scenarios, by name (no .toml); the
+#   SKIDSIM_SCENARIO    [paper-clients]    a scenario of ./scenarios, by name (no .toml); the
 #                                          folder is bind-mounted, so new scenarios need no rebuild
 #   SKIDSIM_SCENARIO_DIR [./scenarios]     the folder SKIDSIM_SCENARIO is looked up in
 #   SKIDSIM_HOST_PORT   [7447]             host port of the time-master's Zenoh endpoint
@@ -37,7 +37,7 @@
 #                                          --aux-cpu 1`; SKIDSIM_CPU=0,1 SKIDSIM_AUX_CPU=0,1
 #                                          leaves two cores to the scheduler (slower, ~0.6x)
 #   SKIDSIM_LOWLATENCY  [false]            Zenoh's low-latency transport (all services agree)
-#   SKIDSIM_PARTICIPANTS [plant=plant,controller=controller,trajectory=trajectory,recorder=recorder]
+#   SKIDSIM_PARTICIPANTS [plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate]
 #                                          whom the time-master waits for (add NAME=federate for
 #                                          a blocking Python federate)
 #   SKIDSIM_IMAGE_TAG   [local]            tag of skidsim/services and skidsim/python
@@ -88,13 +88,13 @@ services:
     command:
       - time-master
       - --listen=tcp/0.0.0.0:7447
-      - --scenario=/scenarios/${SKIDSIM_SCENARIO:-paper-disturbed}.toml
+      - --scenario=/scenarios/${SKIDSIM_SCENARIO:-paper-clients}.toml
       - --event-log=/out/events.json
       # More slack than the default 1.5 s: containers on a loaded two-core machine.
       - --heartbeat-timeout-ms=${SKIDSIM_HEARTBEAT_TIMEOUT_MS:-5000}
     environment:
       <<: *environment
-      SKIDSIM_PARTICIPANTS: ${SKIDSIM_PARTICIPANTS:-plant=plant,controller=controller,trajectory=trajectory,recorder=recorder}
+      SKIDSIM_PARTICIPANTS: ${SKIDSIM_PARTICIPANTS:-plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate}
     ports:
       - "${SKIDSIM_HOST_ADDR:-127.0.0.1}:${SKIDSIM_HOST_PORT:-7447}:7447"
     volumes:
@@ -128,28 +128,37 @@ services:
     volumes:
       - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
 
-  # The Python clients of the paper's disturbed experiment (MODEL.md §9): the terrain change and
-  # the noise, injected through the time-master's `inject` queryable. Placeholders, to be filled
-  # in with the Python package (clients/python; docker/build-images.sh installs its wheel into
-  # skidsim/python). A blocking federate must also be listed in SKIDSIM_PARTICIPANTS
-  # (e.g. ...,recorder=recorder,terrain=federate), and the test (tests/compose/run.sh) replays
-  # the run's event log in-process, so injected events are covered by the digest check.
-  #
-  # terrain:
-  #   image: skidsim/python:${SKIDSIM_IMAGE_TAG:-local}
-  #   cpuset: "${SKIDSIM_AUX_CPU:-1}"
-  #   user: "${SKIDSIM_USER:-0:0}"
-  #   networks: [lockstep]
-  #   depends_on: [time-master]
-  #   environment:
-  #     SKIDSIM_RUN_ID: ${SKIDSIM_RUN_ID:-compose}
-  #   volumes:
-  #     - ./clients/python/examples:/examples:ro
-  #   command: [python, /examples/terrain_change.py, --endpoint=tcp/time-master:7447,
-  #             "--run-id=${SKIDSIM_RUN_ID:-compose}", --name=terrain]
-  #
-  # noise:
-  #   (as terrain, with /examples/disturbed_noise.py)
+  # The Python clients of the paper's disturbed experiment (MODEL.md §9): the terrain change at
+  # 40 s and the noise on eta1, eta2 and eta3r, injected through the time-master by two blocking
+  # federates at exact steps, so the run is deterministic: with the default scenario
+  # (paper-clients: paper.toml without either) it equals scenarios/paper-disturbed.toml.
+  # Another scenario that schedules its own disturbances runs without them:
+  #     SKIDSIM_SCENARIO=paper SKIDSIM_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder \
+  #         docker compose up --exit-code-from time-master --scale terrain=0 --scale noise=0
+  terrain: &client
+    image: skidsim/python:${SKIDSIM_IMAGE_TAG:-local}
+    cpuset: "${SKIDSIM_AUX_CPU:-1}"
+    user: "${SKIDSIM_USER:-0:0}"
+    networks: [lockstep]
+    restart: "no"
+    depends_on: [time-master]
+    volumes:
+      - ./clients/python/examples:/examples:ro
+    command:
+      - python3
+      - /examples/experiment_client.py
+      - terrain
+      - --endpoint=tcp/time-master:7447
+      - --run-id=${SKIDSIM_RUN_ID:-compose}
+
+  noise:
+    <<: *client
+    command:
+      - python3
+      - /examples/experiment_client.py
+      - noise
+      - --endpoint=tcp/time-master:7447
+      - --run-id=${SKIDSIM_RUN_ID:-compose}
 
 networks:
   lockstep:

@@ -11,7 +11,9 @@
 # under compose. Everything it started is torn down at the end, also on failure or interrupt.
 #
 # Usage: tests/compose/run.sh [--scenario NAME] [--fresh] [--no-build] [--no-inject] [--keep]
-#   --scenario NAME  a scenario of scenarios/ for run 1 (default $SKIDSIM_SCENARIO or paper-disturbed)
+#   --scenario NAME  a scenario of scenarios/ for run 1 (default $SKIDSIM_SCENARIO or paper-clients:
+#                    the disturbed experiment with its terrain change and noise injected by the
+#                    compose file's Python clients)
 #   --fresh          remove the skidsim images first and rebuild the base images too
 #   --no-build       use the images and binaries that exist
 #   --no-inject      skip run 2 (the host client's injection)
@@ -22,7 +24,7 @@ set -euo pipefail
 
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
-SCENARIO=${SKIDSIM_SCENARIO:-paper-disturbed}
+SCENARIO=${SKIDSIM_SCENARIO:-paper-clients}
 FRESH=0 BUILD=1 INJECT=1 KEEP=0
 TIMEOUT=${SKIDSIM_TEST_TIMEOUT:-600}
 TAG=${SKIDSIM_IMAGE_TAG:-local}
@@ -36,7 +38,7 @@ while [ $# -gt 0 ]; do
         --no-build) BUILD=0 ;;
         --no-inject) INJECT=0 ;;
         --keep) KEEP=1 ;;
-        -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
     shift
@@ -211,6 +213,14 @@ compose_run run1 "$REPO/scenarios" "$SCENARIO" status_client "${SERVICES[@]}"
 RUN1_OUT=$RUN_OUT RUN1_SECONDS=$RUN_SECONDS
 reference run1 "$REPO/scenarios/$SCENARIO.toml" "$RUN1_OUT/events.json"
 check_digest run1
+if [ "$SCENARIO" = paper-clients ]; then
+    # The clients' injections make it the paper's disturbed run, to the bit.
+    timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run1/disturbed" "$REPO/scenarios/paper-disturbed.toml" \
+        >"$WORK/run1/disturbed.log" 2>&1 || fail "skidsim run --in-process paper-disturbed failed"
+    DISTURBED=$(json "$WORK/run1/disturbed/summary.json" digest)
+    [ "$DISTURBED" = "$REF_DIGEST" ] || fail "run 'run1': digest $REF_DIGEST != paper-disturbed.toml in-process $DISTURBED"
+    say "run 'run1': the clients' injections give paper-disturbed.toml's digest"
+fi
 COMPOSE_RATE=$(json "$RUN1_OUT/summary.json" steps_per_second)
 RUN1_REF_RATE=$REF_RATE RUN1_DIGEST=$REF_DIGEST
 
