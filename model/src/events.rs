@@ -58,3 +58,13 @@ impl Event {
         }
     }
 }
+
+/// Checks every event of a list (an event log read from a file or the network): the message
+/// names the event's index and step, and the field, value and allowed range.
+pub fn validate_events(events: &[ScheduledEvent]) -> Result<(), String> {
+    events.iter().enumerate().try_for_each(|(i, e)| {
+        e.event
+            .validate()
+            .map_err(|why| format!("events[{i}] (step {}): {why}", e.step))
+    })
+}

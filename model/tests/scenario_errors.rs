@@ -361,3 +361,177 @@ fn a_file_error_names_the_file() {
         "{message}"
     );
 }
+
+/// The paper scenario with every optional numeric key present too (a disturbance with an end,
+/// every noise channel with a start and an end), so that the walks below reach every key.
+fn full() -> String {
+    let mut text = with(
+        "[[disturbance]]\nfrom = 5.0\nto = 6.0\nforce = [1.0, -2.0, 3.0]\n\n\
+         [noise.eta1]\nsigma = 0.1\nseed = 1\nfrom = 1.0\nto = 2.0\n\n\
+         [noise.eta2]\nsigma = 0.1\nseed = 2\nfrom = 1.0\nto = 2.0\n\n\
+         [noise.eta3r]\nsigma = 0.1\nseed = 3\nfrom = 1.0\nto = 2.0\n",
+    );
+    text.push('\n');
+    text
+}
+
+/// Every float of a TOML document, with its dotted key as the validator names it
+/// (`controller.kd[2]`, `terrain[1].a[0]`, `trajectory.segments[1].rate`).
+fn float_keys(value: &toml::Value, key: String, out: &mut Vec<String>) {
+    match value {
+        toml::Value::Float(_) => out.push(key),
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let sub = if key.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{key}.{k}")
+                };
+                float_keys(v, sub, out);
+            }
+        }
+        toml::Value::Array(a) => {
+            for (i, v) in a.iter().enumerate() {
+                float_keys(v, format!("{key}[{i}]"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The value at a dotted key as [`float_keys`] writes them.
+fn at<'a>(doc: &'a mut toml::Value, key: &str) -> &'a mut toml::Value {
+    let mut v = doc;
+    for part in key.split('.') {
+        let (name, indices) = match part.find('[') {
+            Some(i) => (&part[..i], &part[i..]),
+            None => (part, ""),
+        };
+        v = v.get_mut(name).expect("key exists");
+        for index in indices.split(['[', ']']).filter(|s| !s.is_empty()) {
+            v = v
+                .get_mut(index.parse::<usize>().unwrap())
+                .expect("index exists");
+        }
+    }
+    v
+}
+
+/// NaN, +inf, −inf and a value beyond every range in each float key of the scenario file, one
+/// at a time: each is refused naming that key, the value and the allowed range.
+#[test]
+fn every_float_key_refuses_nan_infinities_and_out_of_range_values_naming_key_value_and_range() {
+    let text = full();
+    let doc: toml::Value = toml::from_str(&text).unwrap();
+    Scenario::parse(&text).expect("the full scenario is valid");
+    let mut keys = Vec::new();
+    float_keys(&doc, String::new(), &mut keys);
+    assert!(keys.len() >= 60, "only {} float keys found", keys.len());
+    for key in &keys {
+        for (value, shown) in [
+            (f64::NAN, "NaN"),
+            (f64::INFINITY, "inf"),
+            (f64::NEG_INFINITY, "-inf"),
+            (-1.0e7, "-10000000"),
+        ] {
+            let mut bad = doc.clone();
+            *at(&mut bad, key) = toml::Value::Float(value);
+            let bad_text = toml::to_string(&bad).unwrap();
+            let e = Scenario::parse(&bad_text)
+                .err()
+                .unwrap_or_else(|| panic!("{key} = {shown} accepted"));
+            let message = e.to_string();
+            assert_eq!(e.key, *key, "{key} = {shown}: {message}");
+            assert!(
+                message.contains(&format!("{shown} is out of range: allowed ")),
+                "{key} = {shown}: {message}"
+            );
+        }
+    }
+}
+
+/// The integer keys: a float, or an integer out of range, is refused naming the key.
+#[test]
+fn integer_keys_refuse_nan_and_out_of_range_values_naming_the_key() {
+    let text = full();
+    let doc: toml::Value = toml::from_str(&text).unwrap();
+    for key in [
+        "substeps",
+        "noise.eta1.seed",
+        "noise.eta2.seed",
+        "noise.eta3r.seed",
+    ] {
+        for bad_value in [toml::Value::Float(f64::NAN), toml::Value::Integer(-1)] {
+            let mut bad = doc.clone();
+            *at(&mut bad, key) = bad_value.clone();
+            let message = Scenario::parse(&toml::to_string(&bad).unwrap())
+                .expect_err("refused")
+                .to_string();
+            let last = key.rsplit('.').next().unwrap();
+            assert!(message.contains(last), "{key} = {bad_value}: {message}");
+        }
+    }
+}
+
+/// Every field of every event kind: NaN, infinities and values beyond the range are refused,
+/// naming the field, the value and the range; the range's ends are accepted.
+#[test]
+fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
+    use skidsim_model::events::{validate_events, Event, ScheduledEvent};
+    use skidsim_model::noise::{NoiseChannel, NoiseSpec};
+    use skidsim_model::terrain::Friction;
+    type Make = fn(f64) -> Event;
+    let fields: [(&str, Make, f64, f64); 6] = [
+        ("a1", |v| Event::Terrain(Friction::new(v, 0.5)), 0.0, 5.0),
+        ("a2", |v| Event::Terrain(Friction::new(0.5, v)), 0.0, 5.0),
+        ("force[0]", |v| Event::Disturbance([v, 0.0, 0.0]), -1e5, 1e5),
+        ("force[1]", |v| Event::Disturbance([0.0, v, 0.0]), -1e5, 1e5),
+        ("force[2]", |v| Event::Disturbance([0.0, 0.0, v]), -1e5, 1e5),
+        (
+            "sigma",
+            |v| Event::Noise {
+                channel: NoiseChannel::Eta2,
+                spec: NoiseSpec { sigma: v, seed: 9 },
+            },
+            0.0,
+            10.0,
+        ),
+    ];
+    for (name, make, lo, hi) in fields {
+        assert!(
+            make(lo).validate().is_ok() && make(hi).validate().is_ok(),
+            "{name}"
+        );
+        for v in [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            hi * 1.000001,
+            lo - 1.0,
+            f64::MAX,
+        ] {
+            let why = make(v).validate().expect_err(name);
+            assert!(
+                why.contains(&format!(
+                    "{name} = {v} is out of range: allowed [{lo}, {hi}]"
+                )),
+                "{name} = {v}: {why}"
+            );
+            let log = [
+                ScheduledEvent {
+                    step: 0,
+                    event: make(lo),
+                },
+                ScheduledEvent {
+                    step: 77,
+                    event: make(v),
+                },
+            ];
+            let why = validate_events(&log).expect_err("a bad log is refused");
+            assert!(
+                why.starts_with("events[1] (step 77): ") && why.contains(name),
+                "{why}"
+            );
+        }
+    }
+}

@@ -133,12 +133,15 @@ fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
 pub fn read_event_log(path: &Path) -> anyhow::Result<Vec<ScheduledEvent>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the event log {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| {
+    let events: Vec<ScheduledEvent> = serde_json::from_str(&text).with_context(|| {
         format!(
             "the event log {} is not a JSON list of events",
             path.display()
         )
-    })
+    })?;
+    skidsim_model::events::validate_events(&events)
+        .map_err(|why| anyhow::anyhow!("the event log {}: {why}", path.display()))?;
+    Ok(events)
 }
 
 /// Set by Ctrl-C (once installed; later calls share the first flag).

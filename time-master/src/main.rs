@@ -126,7 +126,11 @@ fn status<'a>(run: &'a str, master: &'a TimeMaster, dt: f64) -> Status<'a> {
 fn read_event_log(path: &PathBuf) -> Result<Vec<ScheduledEvent>, String> {
     let text =
         std::fs::read_to_string(path).map_err(|e| format!("event log {}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("event log {}: {e}", path.display()))
+    let events: Vec<ScheduledEvent> =
+        serde_json::from_str(&text).map_err(|e| format!("event log {}: {e}", path.display()))?;
+    skidsim_model::events::validate_events(&events)
+        .map_err(|why| format!("event log {}: {why}", path.display()))?;
+    Ok(events)
 }
 
 enum Inbound {
