@@ -4,8 +4,7 @@
 //!
 //! Needs the service binaries beside `skidsim` (`cargo test --workspace` builds them).
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -13,142 +12,12 @@ use skidsim_lockstep::wire::{
     decode, encode, Data, Header, JoinReply, JoinRequest, Role, StateSample, Topic,
     PROTOCOL_VERSION,
 };
-use skidsim_model::runner::InProcessRun;
-use skidsim_model::sample::RunDigest;
-use skidsim_model::scenario::Scenario;
 use tempfile::TempDir;
 use zenoh::Wait;
 
-const RUN_TIMEOUT: Duration = Duration::from_secs(180);
+mod common;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn scenario(name: &str) -> PathBuf {
-    repo().join("scenarios").join(name)
-}
-
-/// A copy of a scenario with another duration, in `dir`.
-fn shortened(name: &str, seconds: f64, dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(scenario(name)).unwrap();
-    let text: Vec<String> = text
-        .lines()
-        .map(|l| {
-            if l.starts_with("duration = ") {
-                format!("duration = {seconds}")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect();
-    let path = dir.join(name);
-    std::fs::write(&path, text.join("\n")).unwrap();
-    path
-}
-
-fn in_process_digest(path: &Path) -> String {
-    let scenario = Scenario::load(path).unwrap();
-    let mut digest = RunDigest::new();
-    InProcessRun::new(&scenario)
-        .run_to_end(|s| digest.add(s))
-        .unwrap();
-    digest.hex()
-}
-
-fn service_binary(name: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_BIN_EXE_skidsim")).with_file_name(name);
-    assert!(
-        path.exists(),
-        "{} is missing: build the workspace (cargo test --workspace)",
-        path.display()
-    );
-    path
-}
-
-/// A child process killed when dropped, so that no test leaves one behind, even when it fails.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Guard {
-    fn wait_timeout(&mut self, timeout: Duration) -> ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.0.try_wait().unwrap() {
-                return status;
-            }
-            assert!(Instant::now() < deadline, "timed out after {timeout:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-fn start_run(scenario: &Path, out: &Path, extra: &[&str]) -> Guard {
-    service_binary("time-master");
-    let child = Command::new(env!("CARGO_BIN_EXE_skidsim"))
-        .arg("run")
-        .arg(scenario)
-        .arg("--out")
-        .arg(out)
-        .arg("--quiet")
-        .args(extra)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start skidsim");
-    Guard(child)
-}
-
-struct Finished {
-    status: ExitStatus,
-    stderr: String,
-    summary: Value,
-}
-
-fn finish(mut run: Guard, out: &Path) -> Finished {
-    let status = run.wait_timeout(RUN_TIMEOUT);
-    let mut stderr = String::new();
-    if let Some(mut e) = run.0.stderr.take() {
-        use std::io::Read;
-        let _ = e.read_to_string(&mut stderr);
-    }
-    let summary = std::fs::read_to_string(out.join("summary.json"))
-        .map(|t| serde_json::from_str(&t).unwrap())
-        .unwrap_or(Value::Null);
-    Finished {
-        status,
-        stderr,
-        summary,
-    }
-}
-
-fn run_distributed(scenario: &Path, extra: &[&str]) -> (Finished, TempDir) {
-    let dir = TempDir::new().unwrap();
-    let out = dir.path().join("out");
-    let done = finish(start_run(scenario, &out, extra), &out);
-    assert!(
-        done.status.success(),
-        "distributed run failed: {}\n{}",
-        done.status,
-        done.stderr
-    );
-    assert_eq!(done.summary["mode"], "distributed");
-    (done, dir)
-}
-
-fn digest(f: &Finished) -> String {
-    f.summary["digest"]
-        .as_str()
-        .expect("summary has a digest")
-        .to_string()
-}
+use common::*;
 
 #[test]
 fn both_paper_scenarios_give_the_in_process_digest() {
@@ -205,24 +74,6 @@ fn two_runs_at_once_do_not_disturb_each_other() {
     );
     assert_eq!(digest(&done_a), in_process_digest(&a));
     assert_eq!(digest(&done_b), in_process_digest(&b));
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn client_session(port: u16) -> zenoh::Session {
-    let network = skidsim_lockstep::network::NetworkOptions {
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        lowlatency: false,
-        config_file: None,
-    };
-    zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
 }
 
 /// A hostile peer on loopback: during the run it sends, on the data keys, malformed bytes,

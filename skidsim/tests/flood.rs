@@ -7,8 +7,6 @@
 //!
 //! Needs the service binaries beside `skidsim` (`cargo test --workspace` builds them).
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -23,9 +21,6 @@ use skidsim_model::controller::{Controller, ControllerInput, FrictionEstimate, G
 use skidsim_model::core::Core;
 use skidsim_model::params::Constants;
 use skidsim_model::plant::Environment;
-use skidsim_model::runner::InProcessRun;
-use skidsim_model::sample::RunDigest;
-use skidsim_model::scenario::Scenario;
 use skidsim_model::state::State;
 use skidsim_model::terrain::Friction;
 use skidsim_model::trajectory::Reference;
@@ -36,73 +31,9 @@ use zenoh::Wait;
 const MAX_MESSAGES: usize = 20_000;
 const MAX_FLOOD: Duration = Duration::from_secs(10);
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod common;
 
-fn in_process_digest(path: &Path) -> String {
-    let scenario = Scenario::load(path).unwrap();
-    let mut digest = RunDigest::new();
-    InProcessRun::new(&scenario)
-        .run_to_end(|s| digest.add(s))
-        .unwrap();
-    digest.hex()
-}
-
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn start_run(scenario: &Path, out: &Path, run_id: &str, port: u16) -> Guard {
-    let time_master = Path::new(env!("CARGO_BIN_EXE_skidsim")).with_file_name("time-master");
-    assert!(time_master.exists(), "build the workspace first");
-    Guard(
-        Command::new(env!("CARGO_BIN_EXE_skidsim"))
-            .arg("run")
-            .arg(scenario)
-            .arg("--out")
-            .arg(out)
-            .args(["--quiet", "--run-id", run_id, "--port", &port.to_string()])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start skidsim"),
-    )
-}
-
-fn finish(mut run: Guard, out: &Path) -> (ExitStatus, String, Value) {
-    let deadline = Instant::now() + Duration::from_secs(180);
-    let status = loop {
-        if let Some(s) = run.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the run did not end");
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut stderr = String::new();
-    if let Some(mut e) = run.0.stderr.take() {
-        use std::io::Read;
-        let _ = e.read_to_string(&mut stderr);
-    }
-    let summary = std::fs::read_to_string(out.join("summary.json"))
-        .map(|t| serde_json::from_str(&t).unwrap())
-        .unwrap_or(Value::Null);
-    (status, stderr, summary)
-}
+use common::{finish, free_port, in_process_digest, repo, start_run, Finished};
 
 /// What the flood sent and what came back from the inject queryable.
 #[derive(Debug, Default)]
@@ -289,8 +220,17 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
     // The undisturbed run, for the digest and the step rate.
     let calm_out = dir.path().join("calm");
     let calm_id = format!("calm-{}", std::process::id());
-    let (status, stderr, calm) = finish(
-        start_run(&scenario, &calm_out, &calm_id, free_port()),
+    let calm_port = free_port().to_string();
+    let Finished {
+        status,
+        stderr,
+        summary: calm,
+    } = finish(
+        start_run(
+            &scenario,
+            &calm_out,
+            &["--run-id", &calm_id, "--port", &calm_port],
+        ),
         &calm_out,
     );
     assert!(status.success(), "undisturbed run failed: {stderr}");
@@ -299,13 +239,21 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
     // The same run under the flood.
     let out = dir.path().join("flooded");
     let (port, run_id) = (free_port(), format!("flood-{}", std::process::id()));
-    let run = start_run(&scenario, &out, &run_id, port);
+    let run = start_run(
+        &scenario,
+        &out,
+        &["--run-id", &run_id, "--port", &port.to_string()],
+    );
     let stop = Arc::new(AtomicBool::new(false));
     let flooder = {
         let (stop, run_id) = (stop.clone(), run_id.clone());
         std::thread::spawn(move || flood(port, &run_id, &stop))
     };
-    let (status, stderr, summary) = finish(run, &out);
+    let Finished {
+        status,
+        stderr,
+        summary,
+    } = finish(run, &out);
     stop.store(true, Ordering::Relaxed);
     let f = flooder.join().unwrap();
     assert!(status.success(), "the flooded run failed: {stderr}");
