@@ -17,7 +17,6 @@ const KIND: ServiceKind = ServiceKind {
     about: "skidsim controller service: the paper's kinematic and sliding-mode control law (MODEL.md §8) in lockstep.",
     role: Role::Controller,
     inputs: &[(Topic::State, "plant"), (Topic::Reference, "trajectory")],
-    outputs: &[Topic::Control, Topic::ControlRecord],
 };
 
 fn main() -> ExitCode {

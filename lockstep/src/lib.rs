@@ -2,6 +2,7 @@
 //! envelope, the key expressions of a run, the time-master as a pure state machine, and the
 //! participant runtime every service uses.
 
+pub mod access;
 pub mod batch;
 pub mod inject;
 pub mod keys;

@@ -4,6 +4,8 @@
 
 use zenoh::Config;
 
+use crate::access::Credentials;
+
 /// Where a participant listens and whom it connects to.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct NetworkOptions {
@@ -13,8 +15,11 @@ pub struct NetworkOptions {
     pub connect: Vec<String>,
     /// Zenoh's low-latency transport; every peer of the run must agree on it.
     pub lowlatency: bool,
-    /// A Zenoh JSON5 configuration file to start from (access control, TLS, …).
+    /// A Zenoh JSON5 configuration file to start from.
     pub config_file: Option<std::path::PathBuf>,
+    /// Run secured with the credentials in this folder ([`crate::access`]): mutual TLS on every
+    /// endpoint and the run's access control.
+    pub credentials: Option<std::path::PathBuf>,
 }
 
 /// A setting Zenoh refused.
@@ -32,6 +37,16 @@ fn json_list(items: &[String]) -> String {
 }
 
 impl NetworkOptions {
+    /// Refuses to run as `name` with another identity's credentials.
+    pub fn check_identity(&self, name: &str) -> Result<(), String> {
+        match &self.credentials {
+            Some(dir) => Credentials::open(dir)
+                .map_err(|e| e.to_string())?
+                .check_name(name),
+            None => Ok(()),
+        }
+    }
+
     /// The Zenoh configuration for these options.
     pub fn zenoh_config(&self) -> Result<Config, ConfigError> {
         let mut config = match &self.config_file {
@@ -42,6 +57,17 @@ impl NetworkOptions {
             })?,
             None => Config::default(),
         };
+        let credentials = self
+            .credentials
+            .as_deref()
+            .map(Credentials::open)
+            .transpose()?;
+        let endpoints = |list: &[String]| -> Vec<String> {
+            match credentials {
+                Some(_) => list.iter().map(|e| Credentials::endpoint(e)).collect(),
+                None => list.to_vec(),
+            }
+        };
         let mut settings = vec![
             ("mode", "\"peer\"".to_string()),
             ("scouting/multicast/enabled", "false".to_string()),
@@ -51,8 +77,8 @@ impl NetworkOptions {
                 "scouting/gossip/autoconnect_strategy",
                 "{peer: {to_router: \"always\", to_peer: \"greater-zid\"}}".to_string(),
             ),
-            ("listen/endpoints", json_list(&self.listen)),
-            ("connect/endpoints", json_list(&self.connect)),
+            ("listen/endpoints", json_list(&endpoints(&self.listen))),
+            ("connect/endpoints", json_list(&endpoints(&self.connect))),
             // Retry soon: services may start before the endpoint they connect to listens.
             (
                 "connect/retry",
@@ -69,6 +95,9 @@ impl NetworkOptions {
                 value,
                 reason: e.to_string(),
             })?;
+        }
+        if let Some(credentials) = &credentials {
+            credentials.apply(&mut config)?;
         }
         Ok(config)
     }

@@ -1,5 +1,8 @@
 //! A raw Zenoh round trip with the run's settings (same endpoints, Block, express): the bound a
-//! lockstep step cannot beat, as one step costs one plant↔controller round trip.
+//! lockstep step cannot beat, as one step costs one plant↔controller round trip. The ping puts
+//! the state key and the pong the control key, as the plant and the controller do, so that a
+//! secured round trip (the plant's and the controller's credentials) passes the same access
+//! control as the loop.
 
 use std::time::{Duration, Instant};
 
@@ -8,6 +11,7 @@ use zenoh::{Session, Wait};
 
 use crate::keys::Keys;
 use crate::network::NetworkOptions;
+use crate::wire::Topic;
 
 fn open(network: &NetworkOptions) -> Result<Session, String> {
     let config = network.zenoh_config().map_err(|e| e.to_string())?;
@@ -18,11 +22,11 @@ fn open(network: &NetworkOptions) -> Result<Session, String> {
 pub fn pong(network: &NetworkOptions, keys: &Keys) -> Result<(), String> {
     let session = open(network)?;
     let ping = session
-        .declare_subscriber(format!("skidsim/{}/bench/ping", keys.run()))
+        .declare_subscriber(keys.data(Topic::State))
         .wait()
         .map_err(|e| e.to_string())?;
     let publisher = session
-        .declare_publisher(format!("skidsim/{}/bench/pong", keys.run()))
+        .declare_publisher(keys.data(Topic::Control))
         .congestion_control(CongestionControl::Block)
         .express(true)
         .wait()
@@ -53,11 +57,11 @@ pub fn ping(
 ) -> Result<Vec<Duration>, String> {
     let session = open(network)?;
     let pong = session
-        .declare_subscriber(format!("skidsim/{}/bench/pong", keys.run()))
+        .declare_subscriber(keys.data(Topic::Control))
         .wait()
         .map_err(|e| e.to_string())?;
     let publisher = session
-        .declare_publisher(format!("skidsim/{}/bench/ping", keys.run()))
+        .declare_publisher(keys.data(Topic::State))
         .congestion_control(CongestionControl::Block)
         .express(true)
         .wait()

@@ -9,6 +9,7 @@ use clap::Args;
 
 use skidsim_model::scenario::Scenario;
 
+use crate::access::outputs;
 use crate::network::NetworkOptions;
 use crate::participant::{Participant, ParticipantSpec, Stop};
 use crate::wire::{Role, Topic};
@@ -37,9 +38,14 @@ pub struct ServiceArgs {
     /// Use Zenoh's low-latency transport (every peer of the run must agree).
     #[arg(long, env = "SKIDSIM_LOWLATENCY")]
     pub lowlatency: bool,
-    /// A Zenoh JSON5 configuration file to start from (access control, TLS).
+    /// A Zenoh JSON5 configuration file to start from.
     #[arg(long, env = "SKIDSIM_ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
+    /// Run secured: this process's credentials folder (made by `skidsim credentials`, one folder
+    /// per identity). Every endpoint is then TLS with client certificates (tcp/ is read as tls/)
+    /// and the run's access control applies.
+    #[arg(long, env = "SKIDSIM_CREDENTIALS", value_name = "DIR")]
+    pub credentials: Option<PathBuf>,
     /// Seconds to wait for the time-master to answer and for the readiness barrier.
     #[arg(long, env = "SKIDSIM_JOIN_TIMEOUT", default_value_t = 30.0)]
     pub join_timeout: f64,
@@ -52,6 +58,7 @@ impl ServiceArgs {
             connect: self.connect.clone(),
             lowlatency: self.lowlatency,
             config_file: self.zenoh_config.clone(),
+            credentials: self.credentials.clone(),
         }
     }
 
@@ -94,7 +101,9 @@ pub fn run_participant(
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
     body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
 ) -> Result<(), Stop> {
-    let mut participant = Participant::join(&args.network(), &args.run_id, spec)?;
+    let network = args.network();
+    network.check_identity(&spec.name).map_err(Stop::Refused)?;
+    let mut participant = Participant::join(&network, &args.run_id, spec)?;
     let scenario = Scenario::parse(&participant.config().scenario_toml).map_err(|e| {
         Stop::Refused(format!(
             "the time-master's scenario does not parse here: {e}"
@@ -117,14 +126,13 @@ pub fn spec(
     name: &str,
     role: Role,
     inputs: &[(Topic, &str)],
-    outputs: &[Topic],
 ) -> ParticipantSpec {
     ParticipantSpec {
         name: name.to_string(),
         role,
         blocking: false,
         inputs: inputs.iter().map(|(t, s)| (*t, s.to_string())).collect(),
-        outputs: outputs.to_vec(),
+        outputs: outputs(role).to_vec(),
         join_timeout: args.join_timeout(),
         stall_timeout: Duration::from_secs(30),
     }
@@ -141,13 +149,13 @@ pub struct ParticipantCli {
     pub name: Option<String>,
 }
 
-/// What a participant service is: its binary, its `--help` headline, its role and topics.
+/// What a participant service is: its binary, its `--help` headline, its role and inputs (its
+/// outputs are its role's, [`outputs`], the keys the access control lets it put).
 pub struct ServiceKind {
     pub binary: &'static str,
     pub about: &'static str,
     pub role: Role,
     pub inputs: &'static [(Topic, &'static str)],
-    pub outputs: &'static [Topic],
 }
 
 /// The whole `main` of a participant service: its command line, logging, the run
@@ -168,6 +176,6 @@ pub fn serve_participant(
         .name
         .clone()
         .unwrap_or_else(|| kind.role.name().to_string());
-    let spec = spec(&cli.service, &name, kind.role, kind.inputs, kind.outputs);
+    let spec = spec(&cli.service, &name, kind.role, kind.inputs);
     exit_with(&name, run_participant(&cli.service, spec, prepare, body))
 }

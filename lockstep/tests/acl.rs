@@ -1,18 +1,21 @@
-//! Zenoh's user/password authentication and access control (ACL) as skidsim would use them, on
-//! loopback with the features this workspace builds (`auth_usrpwd`): the time-master's session
-//! refuses a link without credentials or with a wrong password, lets an authenticated user
-//! without the right to inject read the status but not inject, and lets an injector inject.
+//! Zenoh's mutual TLS and access control (ACL) as a secured skidsim run uses them
+//! (`skidsim_lockstep::access`), on loopback with the features this workspace builds
+//! (`transport_tls`): the time-master's session refuses a peer without a certificate, with one
+//! of another authority, or speaking plain TCP; lets an observer read the status but not inject;
+//! lets an injector inject.
 //!
-//! It also pins the constraint any design for a peer-to-peer run must respect: Zenoh's
-//! user/password authentication is one-way (the side that opens a link proves who it is to the
-//! side that accepts it), so on a link the ACL-enforcing side opened itself the remote has no
-//! username and only the default permission applies: an injector reached that way is refused.
+//! It also pins the fact the design rests on: with mutual TLS, a link the ACL-enforcing side
+//! opened itself (as gossip autoconnect opens about half the links of a run's mesh) carries the
+//! remote's certificate name too, so the injector is known on it. Zenoh's user/password
+//! authentication was one-way (only the side that opens a link proves its name), which is why a
+//! secured run uses certificates: this workspace no longer builds `auth_usrpwd`.
 //!
-//! Credentials here are made up per test in a temporary folder; none is in the repository.
+//! Credentials here are made per test in a temporary folder; none is in the repository.
 
 use std::path::Path;
 use std::time::Duration;
 
+use skidsim_lockstep::access::write_credentials;
 use zenoh::{Config, Session, Wait};
 
 fn port() -> u16 {
@@ -23,31 +26,47 @@ fn port() -> u16 {
         .port()
 }
 
-/// Only injectors may query `inject`; observers (and injectors) may query `status`.
+/// Only injectors may query `inject`; observers (and injectors) may query `status`; the
+/// time-master may declare the queryables and reply.
 const ACL: &str = r#"{
   enabled: true,
   default_permission: "deny",
   rules: [
-    { id: "inject", messages: ["query", "reply", "declare_queryable"],
-      flows: ["ingress", "egress"], permission: "allow", key_exprs: ["skidsim/acl/inject"] },
-    { id: "status", messages: ["query", "reply", "declare_queryable"],
-      flows: ["ingress", "egress"], permission: "allow", key_exprs: ["skidsim/acl/status"] },
+    { id: "inject", messages: ["query"], flows: ["ingress"], permission: "allow",
+      key_exprs: ["skidsim/acl/inject"] },
+    { id: "status", messages: ["query"], flows: ["ingress"], permission: "allow",
+      key_exprs: ["skidsim/acl/status"] },
+    { id: "master", messages: ["declare_queryable", "reply"], flows: ["ingress"],
+      permission: "allow", key_exprs: ["skidsim/acl/*"] },
+    { id: "deliver", messages: ["query", "reply", "declare_queryable"], flows: ["egress"],
+      permission: "allow", key_exprs: ["skidsim/acl/*"] },
   ],
   subjects: [
-    { id: "injectors", usernames: ["injector"] },
-    { id: "observers", usernames: ["observer", "injector"] },
+    { id: "injectors", cert_common_names: ["injector"] },
+    { id: "observers", cert_common_names: ["observer", "injector"] },
+    { id: "master", cert_common_names: ["time-master"] },
+    { id: "members", cert_common_names: ["observer", "injector", "time-master"] },
   ],
   policies: [
     { rules: ["inject"], subjects: ["injectors"] },
     { rules: ["status"], subjects: ["observers"] },
+    { rules: ["master"], subjects: ["master"] },
+    { rules: ["deliver"], subjects: ["members"] },
   ],
 }"#;
+
+/// How a peer speaks: plain TCP, TLS without a client certificate, or mutual TLS as an identity
+/// of a credentials folder.
+enum Tls<'a> {
+    Plain,
+    NoCertificate(&'a Path),
+    Identity(&'a Path),
+}
 
 struct Peer<'a> {
     listen: &'a [String],
     connect: &'a [String],
-    user: Option<(&'a str, &'a str)>,
-    dictionary: Option<&'a Path>,
+    tls: Tls<'a>,
     acl: bool,
 }
 
@@ -57,17 +76,34 @@ fn open(p: Peer<'_>) -> Session {
     set("mode", "\"peer\"".into());
     set("scouting/multicast/enabled", "false".into());
     set("scouting/gossip/enabled", "false".into());
-    set("listen/endpoints", format!("{:?}", p.listen));
-    set("connect/endpoints", format!("{:?}", p.connect));
-    if let Some((user, password)) = p.user {
-        set("transport/auth/usrpwd/user", format!("{user:?}"));
-        set("transport/auth/usrpwd/password", format!("{password:?}"));
-    }
-    if let Some(d) = p.dictionary {
-        set(
-            "transport/auth/usrpwd/dictionary_file",
-            format!("{:?}", d.display().to_string()),
-        );
+    let scheme = |e: &String| match p.tls {
+        Tls::Plain => e.clone(),
+        _ => e.replacen("tcp/", "tls/", 1),
+    };
+    let listen: Vec<String> = p.listen.iter().map(scheme).collect();
+    let connect: Vec<String> = p.connect.iter().map(scheme).collect();
+    set("listen/endpoints", format!("{listen:?}"));
+    set("connect/endpoints", format!("{connect:?}"));
+    let file = |dir: &Path, f: &str| format!("{:?}", dir.join(f).display().to_string());
+    match p.tls {
+        Tls::Plain => {}
+        Tls::NoCertificate(dir) => {
+            set(
+                "transport/link/tls/root_ca_certificate",
+                file(dir, "ca.pem"),
+            );
+            set("transport/link/tls/verify_name_on_connect", "false".into());
+        }
+        Tls::Identity(dir) => {
+            let tls = "transport/link/tls/";
+            set(&format!("{tls}root_ca_certificate"), file(dir, "ca.pem"));
+            for side in ["listen", "connect"] {
+                set(&format!("{tls}{side}_certificate"), file(dir, "cert.pem"));
+                set(&format!("{tls}{side}_private_key"), file(dir, "key.pem"));
+            }
+            set(&format!("{tls}enable_mtls"), "true".into());
+            set(&format!("{tls}verify_name_on_connect"), "false".into());
+        }
     }
     if p.acl {
         set("access_control", ACL.into());
@@ -103,12 +139,11 @@ fn refused(s: &Session, key: &str) -> bool {
     ask_within(s, key, 7).is_none()
 }
 
-fn master(listen: &[String], connect: &[String], dictionary: &Path) -> Session {
+fn master(listen: &[String], connect: &[String], credentials: &Path) -> Session {
     let s = open(Peer {
         listen,
         connect,
-        user: Some(("time-master", "tm-secret")),
-        dictionary: Some(dictionary),
+        tls: Tls::Identity(&credentials.join("time-master")),
         acl: true,
     });
     for (key, answer) in [
@@ -127,28 +162,29 @@ fn master(listen: &[String], connect: &[String], dictionary: &Path) -> Session {
     s
 }
 
+fn credentials(dir: &Path, name: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    write_credentials(&path, &[], 1).expect("credentials are written");
+    path
+}
+
 #[test]
-fn only_authenticated_injectors_inject_on_links_the_master_accepted() {
+fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accepted() {
     let dir = tempfile::tempdir().unwrap();
-    let dictionary = dir.path().join("users.txt");
-    std::fs::write(
-        &dictionary,
-        "time-master:tm-secret\nobserver:obs-secret\ninjector:inj-secret\n",
-    )
-    .unwrap();
+    let run = credentials(dir.path(), "run");
+    let foreign = credentials(dir.path(), "foreign");
     let endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
-    let _master = master(&endpoint, &[], &dictionary);
-    let client = |user| {
+    let _master = master(&endpoint, &[], &run);
+    let client = |tls| {
         open(Peer {
             listen: &[],
             connect: &endpoint,
-            user,
-            dictionary: None,
+            tls,
             acl: false,
         })
     };
 
-    let injector = client(Some(("injector", "inj-secret")));
+    let injector = client(Tls::Identity(&run.join("injector")));
     assert_eq!(
         ask(&injector, "skidsim/acl/status").as_deref(),
         Some("running")
@@ -158,7 +194,7 @@ fn only_authenticated_injectors_inject_on_links_the_master_accepted() {
         Some("injected")
     );
 
-    let observer = client(Some(("observer", "obs-secret")));
+    let observer = client(Tls::Identity(&run.join("observer")));
     assert_eq!(
         ask(&observer, "skidsim/acl/status").as_deref(),
         Some("running")
@@ -168,66 +204,70 @@ fn only_authenticated_injectors_inject_on_links_the_master_accepted() {
         "an observer injected"
     );
 
-    let anonymous = client(None);
-    assert_eq!(
-        ask(&anonymous, "skidsim/acl/status"),
-        None,
-        "no credentials"
-    );
-    assert_eq!(
-        ask(&anonymous, "skidsim/acl/inject"),
-        None,
-        "no credentials"
-    );
-
-    let impostor = client(Some(("injector", "guessed")));
-    assert_eq!(
-        ask(&impostor, "skidsim/acl/inject"),
-        None,
-        "a wrong password"
-    );
+    for (why, tls) in [
+        ("plain TCP", Tls::Plain),
+        (
+            "no client certificate",
+            Tls::NoCertificate(&run.join("injector")),
+        ),
+        (
+            "a certificate of another authority",
+            Tls::Identity(&foreign.join("injector")),
+        ),
+    ] {
+        let stranger = client(tls);
+        assert_eq!(
+            ask_within(&stranger, "skidsim/acl/status", 10),
+            None,
+            "{why}"
+        );
+        assert!(
+            stranger.info().peers_zid().wait().next().is_none(),
+            "{why}: a link came up"
+        );
+    }
 }
 
 #[test]
-fn a_link_the_master_opened_carries_no_username_so_the_default_permission_applies() {
+fn a_link_the_master_opened_carries_the_certificate_name_so_the_injector_is_known() {
     let dir = tempfile::tempdir().unwrap();
-    let dictionary = dir.path().join("users.txt");
-    std::fs::write(&dictionary, "time-master:tm-secret\ninjector:inj-secret\n").unwrap();
-    let injector_dictionary = dir.path().join("injector-users.txt");
-    std::fs::write(&injector_dictionary, "time-master:tm-secret\n").unwrap();
+    let run = credentials(dir.path(), "run");
     // The injector listens and the master connects to it (as gossip autoconnect would).
     let injector_endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
     let injector = open(Peer {
         listen: &injector_endpoint,
         connect: &[],
-        user: Some(("injector", "inj-secret")),
-        dictionary: Some(&injector_dictionary),
+        tls: Tls::Identity(&run.join("injector")),
         acl: false,
     });
-    let master_session = master(
+    let _master = master(
         &[format!("tcp/127.0.0.1:{}", port())],
         &injector_endpoint,
-        &dictionary,
+        &run,
     );
-    // The link is up (the master lists the injector among its peers) before the refusal is
-    // tested, so that silence means the ACL, not a missing route.
-    let injector_id = injector.zid();
-    let mut linked = false;
-    for _ in 0..150 {
-        if master_session
-            .info()
-            .peers_zid()
-            .wait()
-            .any(|z| z == injector_id)
-        {
-            linked = true;
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(linked, "the master never connected to the injector");
+    assert_eq!(
+        ask(&injector, "skidsim/acl/inject").as_deref(),
+        Some("injected"),
+        "the ACL did not know the injector on a link the master opened"
+    );
+    let observer_endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
+    let observer = open(Peer {
+        listen: &observer_endpoint,
+        connect: &[],
+        tls: Tls::Identity(&run.join("observer")),
+        acl: false,
+    });
+    let _master2 = master(
+        &[format!("tcp/127.0.0.1:{}", port())],
+        &observer_endpoint,
+        &run,
+    );
+    assert_eq!(
+        ask(&observer, "skidsim/acl/status").as_deref(),
+        Some("running")
+    );
     assert!(
-        refused(&injector, "skidsim/acl/inject"),
-        "a username was known on a link the ACL side opened"
+        refused(&observer, "skidsim/acl/inject"),
+        "an observer injected on a link the master opened"
     );
 }

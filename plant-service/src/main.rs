@@ -18,7 +18,6 @@ const KIND: ServiceKind = ServiceKind {
     about: "skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.",
     role: Role::Plant,
     inputs: &[(Topic::Control, "controller")],
-    outputs: &[Topic::State, Topic::StateRecord],
 };
 
 /// With a force federate in the run, its samples are an input of every step.

@@ -3,7 +3,7 @@
 //! ratio says how close the lockstep comes to the bound the middleware sets (one step costs one
 //! plant↔controller round trip).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -19,7 +19,7 @@ use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::{BenchArgs, PingArgs, PongArgs};
-use crate::network::{default_bin_dir, run_network, Launch, Recorded};
+use crate::network::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
 use crate::placement::pin_command;
 
 /// The figures `--json` writes.
@@ -38,6 +38,8 @@ struct Figures {
     digests_match: bool,
     cpu: Option<usize>,
     lowlatency: bool,
+    /// Mutual TLS and access control on the distributed run and the round trip.
+    secure: bool,
 }
 
 pub fn bench(args: &BenchArgs) -> ExitCode {
@@ -67,6 +69,7 @@ pub fn bench(args: &BenchArgs) -> ExitCode {
                 figures.ratio_to_rtt_bound
             );
             println!("digests match            {:>10}", figures.digests_match);
+            println!("secured (mTLS + ACL)     {:>10}", figures.secure);
             if let Some(path) = &args.json {
                 let text = serde_json::to_string_pretty(&figures).expect("figures serialise");
                 if let Err(e) = std::fs::write(path, text + "\n") {
@@ -98,6 +101,8 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     run.run_to_end(|s| in_process_digest.add(s))?;
     let in_process = scenario.steps as f64 / t.elapsed().as_secs_f64();
 
+    let credentials = args.secure.then(RunCredentials::temporary).transpose()?;
+    let root = credentials.as_ref().map(|c| c.root().to_path_buf());
     let logs = tempfile_dir()?;
     let launch = Launch {
         bin_dir: default_bin_dir(),
@@ -109,6 +114,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
         port: None,
+        credentials: root.clone(),
     };
     let mut distributed_digest = RunDigest::new();
     let outcome = run_network(
@@ -133,7 +139,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let _ = std::fs::remove_dir_all(&logs);
 
     let message_bytes = sample_message_size(&scenario);
-    let mut rtts = round_trips(args, message_bytes)?;
+    let mut rtts = round_trips(args, message_bytes, root.as_deref())?;
     rtts.sort();
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     let median = us(rtts[rtts.len() / 2]);
@@ -150,6 +156,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         digests_match: distributed_digest.hex() == in_process_digest.hex(),
         cpu,
         lowlatency: args.placement.lowlatency,
+        secure: args.secure,
     })
 }
 
@@ -181,18 +188,27 @@ fn sample_message_size(scenario: &Scenario) -> usize {
 /// Round trips between a ping and a pong child process, placed as the loop's plant and
 /// controller are (a process of their own each: a Zenoh runtime keeps the placement of the
 /// thread that started it, so this process, which recorded the distributed run, would not do).
-fn round_trips(args: &BenchArgs, size: usize) -> anyhow::Result<Vec<Duration>> {
+/// The raw round trip between two processes, secured with the plant's and the controller's
+/// credentials in `credentials` (the ping and the pong put those two's data keys).
+fn round_trips(
+    args: &BenchArgs,
+    size: usize,
+    credentials: Option<&Path>,
+) -> anyhow::Result<Vec<Duration>> {
     let run = format!("bench-{}", std::process::id());
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let exe = std::env::current_exe()?;
-    let child = |args_: &[&str]| -> Command {
+    let child = |args_: &[&str], identity: &str| -> Command {
         let mut cmd = Command::new(&exe);
         cmd.args(args_)
             .args(["--run-id", &run])
             .stdin(Stdio::null());
+        if let Some(dir) = credentials {
+            cmd.arg("--credentials").arg(dir.join(identity));
+        }
         if args.placement.lowlatency {
             cmd.arg("--lowlatency");
         }
@@ -202,20 +218,23 @@ fn round_trips(args: &BenchArgs, size: usize) -> anyhow::Result<Vec<Duration>> {
         cmd
     };
     let count = args.round_trips.max(100).to_string();
-    let mut ping = child(&[
-        "ping",
-        "--listen",
-        &endpoint,
-        "--size",
-        &size.to_string(),
-        "--count",
-        &count,
-    ]);
+    let mut ping = child(
+        &[
+            "ping",
+            "--listen",
+            &endpoint,
+            "--size",
+            &size.to_string(),
+            "--count",
+            &count,
+        ],
+        "plant",
+    );
     let ping = ping
         .stdout(Stdio::piped())
         .spawn()
         .context("starting the ping process")?;
-    let mut pong = child(&["pong", "--connect", &endpoint])
+    let mut pong = child(&["pong", "--connect", &endpoint], "controller")
         .spawn()
         .context("starting the pong process")?;
     let output = ping.wait_with_output();
@@ -237,6 +256,7 @@ pub fn ping_command(args: &PingArgs) -> ExitCode {
         connect: vec![],
         lowlatency: args.lowlatency,
         config_file: None,
+        credentials: args.credentials.clone(),
     };
     let result = Keys::new(&args.run_id)
         .map_err(|e| e.to_string())
@@ -264,6 +284,7 @@ pub fn pong(args: &PongArgs) -> ExitCode {
         connect: vec![args.connect.clone()],
         lowlatency: args.lowlatency,
         config_file: None,
+        credentials: args.credentials.clone(),
     };
     let result = Keys::new(&args.run_id)
         .map_err(|e| e.to_string())

@@ -20,6 +20,10 @@ pub enum Command {
     Record(RecordArgs),
     /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
     Bench(BenchArgs),
+    /// Make the credentials of secured runs: a certificate authority and, in DIR/<identity>/,
+    /// a certificate, key and access control for every participant, the time-master and the
+    /// `injector` and `observer` clients.
+    Credentials(CredentialsArgs),
     /// The far end of the bench's Zenoh round trip (started by `skidsim bench`).
     #[command(hide = true)]
     Pong(PongArgs),
@@ -66,6 +70,24 @@ pub struct PlacementArgs {
     pub lowlatency: bool,
 }
 
+/// Whether a local run is secured (mutual TLS and access control).
+#[derive(Args, Clone)]
+pub struct SecureArgs {
+    /// Secure the run with credentials made for it in a private temporary folder, removed at the
+    /// end (clients cannot join: use --credentials for that).
+    #[arg(long, conflicts_with_all = ["credentials", "in_process"])]
+    pub secure: bool,
+    /// Secure the run with these credentials (`skidsim credentials DIR`), e.g. to let clients
+    /// join with DIR/injector or DIR/observer.
+    #[arg(
+        long,
+        value_name = "DIR",
+        env = "SKIDSIM_RUN_CREDENTIALS",
+        conflicts_with = "in_process"
+    )]
+    pub credentials: Option<PathBuf>,
+}
+
 impl PlacementArgs {
     pub fn cpu(&self) -> Option<usize> {
         (!self.no_pin).then_some(self.cpu)
@@ -98,6 +120,20 @@ pub struct RunArgs {
     pub output: OutputArgs,
     #[command(flatten)]
     pub placement: PlacementArgs,
+    #[command(flatten)]
+    pub security: SecureArgs,
+}
+
+impl SecureArgs {
+    /// The run's credentials: none, the given ones, or temporary ones made now.
+    pub fn credentials(&self) -> anyhow::Result<Option<crate::network::RunCredentials>> {
+        use crate::network::RunCredentials;
+        Ok(match (&self.credentials, self.secure) {
+            (Some(dir), _) => Some(RunCredentials::Given(dir.clone())),
+            (None, true) => Some(RunCredentials::temporary()?),
+            (None, false) => None,
+        })
+    }
 }
 
 /// Where the cores of a run execute.
@@ -138,12 +174,35 @@ pub struct BenchArgs {
     pub json: Option<PathBuf>,
     #[command(flatten)]
     pub placement: PlacementArgs,
+    /// Measure secured runs: mutual TLS and access control, with credentials made for the bench.
+    #[arg(long)]
+    pub secure: bool,
+}
+
+#[derive(Args)]
+pub struct CredentialsArgs {
+    /// The folder to create (owner-only; it must not exist). Keep it out of the repository.
+    pub dir: PathBuf,
+    /// The participants of the runs these credentials are for, as NAME=ROLE (as the
+    /// time-master's --participants).
+    #[arg(
+        long,
+        env = "SKIDSIM_PARTICIPANTS",
+        value_delimiter = ',',
+        default_value = skidsim_lockstep::access::DEFAULT_PARTICIPANTS
+    )]
+    pub participants: Vec<String>,
+    /// Days the certificates are valid.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=3650))]
+    pub days: u32,
 }
 
 #[derive(Args)]
 pub struct PingArgs {
     #[arg(long)]
     pub run_id: String,
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
     #[arg(long)]
     pub listen: String,
     #[arg(long)]
@@ -158,6 +217,8 @@ pub struct PingArgs {
 pub struct PongArgs {
     #[arg(long)]
     pub run_id: String,
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
     #[arg(long)]
     pub connect: String,
     #[arg(long)]

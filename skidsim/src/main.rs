@@ -5,6 +5,7 @@
 
 mod bench;
 mod cli;
+mod credentials;
 mod csv;
 mod network;
 mod placement;
@@ -23,6 +24,7 @@ fn main() -> ExitCode {
         cli::Command::Run(args) => run::run(&args),
         cli::Command::Record(args) => run::record(&args),
         cli::Command::Bench(args) => bench::bench(&args),
+        cli::Command::Credentials(args) => credentials::credentials(&args),
         cli::Command::Pong(args) => bench::pong(&args),
         cli::Command::Ping(args) => bench::ping_command(&args),
     }

@@ -13,6 +13,9 @@ use std::sync::mpsc::{sync_channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
+use skidsim_lockstep::access::{
+    parse_participants, write_credentials, Credentials, DEFAULT_PARTICIPANTS,
+};
 use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::NetworkOptions;
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
@@ -51,6 +54,53 @@ pub struct Launch {
     pub run_id: Option<String>,
     /// The time-master's loopback port, or a free one.
     pub port: Option<u16>,
+    /// Secure the run with the credentials in this folder, one sub-folder per identity
+    /// (`skidsim credentials`): each service gets its own.
+    pub credentials: Option<PathBuf>,
+}
+
+/// The credentials of a secured local run: given, or made for this one run in a private
+/// temporary folder that is removed when this is dropped.
+pub enum RunCredentials {
+    Given(PathBuf),
+    Temporary(PathBuf),
+}
+
+impl RunCredentials {
+    /// Credentials for the default participants (those `skidsim run` starts), valid a day.
+    pub fn temporary() -> anyhow::Result<Self> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!(
+            "skidsim-credentials-{}-{nanos}",
+            std::process::id()
+        ));
+        let participants = parse_participants(&DEFAULT_PARTICIPANTS.split(',').collect::<Vec<_>>())
+            .map_err(|e| anyhow!(e))?;
+        write_credentials(&dir, &participants, 1)?;
+        Ok(RunCredentials::Temporary(dir))
+    }
+
+    pub fn root(&self) -> &Path {
+        match self {
+            RunCredentials::Given(dir) | RunCredentials::Temporary(dir) => dir,
+        }
+    }
+}
+
+impl Drop for RunCredentials {
+    fn drop(&mut self) {
+        if let RunCredentials::Temporary(dir) = self {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+/// The identity (participant name) of a service started here: its name without `-service`.
+fn identity(service: &str) -> &str {
+    service.strip_suffix("-service").unwrap_or(service)
 }
 
 /// Where the service binaries are: `$SKIDSIM_BIN_DIR`, else beside this executable (or one
@@ -173,9 +223,12 @@ enum FromRecorder {
 }
 
 /// The recorder participant's specification.
+/// The recorder's participant name.
+const RECORDER_NAME: &str = "recorder";
+
 fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
     ParticipantSpec {
-        name: "recorder".into(),
+        name: RECORDER_NAME.into(),
         role: Role::Recorder,
         blocking: false,
         inputs: RECORDER_INPUTS
@@ -208,6 +261,10 @@ pub fn record_run(
     mut source: Source<'_>,
     mut on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
 ) -> anyhow::Result<NetworkOutcome> {
+    source
+        .network
+        .check_identity(RECORDER_NAME)
+        .map_err(|e| anyhow!(e))?;
     let (tx, rx) = sync_channel::<FromRecorder>(1 << 16);
     let (network, run, spec, cpu) = (
         source.network.clone(),
@@ -356,7 +413,14 @@ pub fn run_network(
         None => free_port()?,
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    println!("run {run}: time-master on {endpoint}");
+    match &launch.credentials {
+        Some(dir) => println!(
+            "run {run}: time-master on {} (secured: clients use {})",
+            Credentials::endpoint(&endpoint),
+            dir.join("{injector,observer}").display()
+        ),
+        None => println!("run {run}: time-master on {endpoint}"),
+    }
     let mut children = Children {
         children: Vec::new(),
     };
@@ -376,6 +440,7 @@ pub fn run_network(
         connect: vec![endpoint],
         lowlatency: launch.lowlatency,
         config_file: None,
+        credentials: launch.credentials.as_ref().map(|d| d.join(RECORDER_NAME)),
     };
     let source = Source {
         network,
@@ -421,9 +486,14 @@ fn spawn(
     let mut cmd = Command::new(&bin);
     cmd.arg("--run-id")
         .arg(run)
+        // Only the credentials given here count, not some left in this environment.
+        .env_remove("SKIDSIM_CREDENTIALS")
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log);
+    if let Some(dir) = &launch.credentials {
+        cmd.arg("--credentials").arg(dir.join(identity(service)));
+    }
     if service == "time-master" {
         cmd.arg("--listen")
             .arg(endpoint)

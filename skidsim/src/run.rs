@@ -171,6 +171,7 @@ fn record_distributed(
     dir: &Path,
     started: Instant,
 ) -> anyhow::Result<Summary> {
+    let credentials = args.security.credentials()?;
     let mut recorder = Recorder::create(scenario, dir, args.output.every)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
     let launch = Launch {
@@ -183,6 +184,7 @@ fn record_distributed(
         aux_cpu: args.placement.aux_cpu(),
         run_id: args.run_id.clone(),
         port: args.port,
+        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
     };
     let interrupted = interrupt_flag();
     let outcome = run_network(

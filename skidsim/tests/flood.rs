@@ -95,6 +95,7 @@ fn flood(port: u16, run_id: &str, stop: &AtomicBool) -> Flood {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         lowlatency: false,
         config_file: None,
+        credentials: None,
     };
     let session = zenoh::open(network.zenoh_config().unwrap()).wait().unwrap();
     let keys = Keys::new(run_id).unwrap();

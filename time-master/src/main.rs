@@ -8,12 +8,13 @@ use std::sync::mpsc::{channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use skidsim_lockstep::access::{parse_participants, Credentials, DEFAULT_PARTICIPANTS};
 use skidsim_lockstep::inject::{handle_inject, Status};
 use skidsim_lockstep::keys::{Keys, MASTER_NAME};
 use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
 use skidsim_lockstep::service::{init_logging, ServiceArgs, EXIT_CODES};
 use skidsim_lockstep::wire::{
-    decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, Role, RunConfig,
+    decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, RunConfig,
     PROTOCOL_VERSION,
 };
 use skidsim_model::events::ScheduledEvent;
@@ -53,21 +54,9 @@ struct Cli {
         long,
         env = "SKIDSIM_PARTICIPANTS",
         value_delimiter = ',',
-        default_value = "plant=plant,controller=controller,trajectory=trajectory,recorder=recorder"
+        default_value = DEFAULT_PARTICIPANTS
     )]
     participants: Vec<String>,
-}
-
-fn parse_role(s: &str) -> Option<Role> {
-    [
-        Role::Plant,
-        Role::Controller,
-        Role::Trajectory,
-        Role::Recorder,
-        Role::Federate,
-    ]
-    .into_iter()
-    .find(|r| r.name() == s)
 }
 
 /// Everything the run's configuration needs, or the message that says what is wrong.
@@ -80,14 +69,11 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64), String> {
         Some(path) => read_event_log(path)?,
         None => scenario.events.clone(),
     };
-    let mut expected = Vec::new();
-    for p in &cli.participants {
-        let (name, role) = p
-            .split_once('=')
-            .ok_or_else(|| format!("--participants: `{p}` is not NAME=ROLE"))?;
-        let role = parse_role(role).ok_or_else(|| format!("--participants: `{role}` is not a role (plant, controller, trajectory, recorder, federate)"))?;
-        Keys::new(name).map_err(|_| format!("--participants: `{name}` is not a valid name"))?;
-        expected.push((name.to_string(), role));
+    let expected = parse_participants(&cli.participants).map_err(|e| format!("--{e}"))?;
+    if let Some(dir) = &cli.service.credentials {
+        let credentials = Credentials::open(dir).map_err(|e| e.to_string())?;
+        credentials.check_name(MASTER_NAME)?;
+        credentials.check_participants(&expected)?;
     }
     let run = RunConfig {
         scenario_toml,

@@ -15,7 +15,6 @@ const KIND: ServiceKind = ServiceKind {
         "skidsim trajectory service: the desired path and arm reference (MODEL.md §7) in lockstep.",
     role: Role::Trajectory,
     inputs: &[],
-    outputs: &[Topic::Reference],
 };
 
 fn main() -> ExitCode {

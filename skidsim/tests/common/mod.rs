@@ -159,6 +159,7 @@ pub fn client_session(port: u16) -> zenoh::Session {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         lowlatency: false,
         config_file: None,
+        credentials: None,
     };
     zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
 }

@@ -15,6 +15,7 @@ from .client import Run, RunResult, SampleStream, Status
 from .errors import (
     AfterEnd,
     FederateError,
+    InjectionForbidden,
     InjectionRejected,
     InvalidValue,
     JoinRefused,
@@ -53,6 +54,7 @@ __all__ = [
     "SkidsimError",
     "WireError",
     "RunNotFound",
+    "InjectionForbidden",
     "InjectionRejected",
     "MalformedInjection",
     "UnknownTarget",

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 import threading
 import time
@@ -42,6 +43,7 @@ import zenoh
 
 from . import wire
 from .errors import (
+    InjectionForbidden,
     InvalidValue,
     MalformedInjection,
     RunNotFound,
@@ -337,10 +339,21 @@ class _Injector:
             if answer.get("accepted") is True:
                 return int(answer["step"])
             raise rejection_for_kind(str(answer.get("kind")), str(answer.get("error")))
+        if self._answers_status(timeout):
+            raise InjectionForbidden(
+                f"the time-master answers {self.keys.status} but not the injection on "
+                f"{self.keys.inject}: the run's access control refused it (these credentials "
+                "have no right to inject; use an injector's or a federate's)"
+            )
         raise RunNotFound(
             f"no time-master answered the injection on {self.keys.inject} within {timeout} s "
             "(has the run ended?)"
         )
+
+    def _answers_status(self, timeout: float) -> bool:
+        """Whether the time-master answers a status query: it tells an injection the access
+        control dropped (Zenoh says nothing to the sender) from a run that is gone."""
+        return any(r.ok is not None for r in self.session.get(self.keys.status, timeout=timeout))
 
     def inject(self, event: Mapping[str, Any], *, at_time: Optional[float] = None,
                at_step: Optional[int] = None) -> int:
@@ -418,18 +431,24 @@ class Run(_Injector):
         lowlatency: Zenoh's low-latency transport (every peer of the run must agree).
         query_timeout: seconds to wait for the time-master to answer a query.
         session: an open Zenoh session to use instead of opening one (it is not closed here).
+        credentials: for a secured run, this client's credentials folder (``DIR/injector`` to
+            inject, ``DIR/observer`` to only read; see :mod:`skidsim.net`).
+        config_file: a Zenoh JSON5 file to start the session's configuration from.
 
     Use it as a context manager, or call :meth:`close`.
     """
 
     def __init__(self, run_id: str, endpoint: Endpoints, *,
                  listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
-                 query_timeout: float = 5.0, session: Optional[zenoh.Session] = None) -> None:
+                 query_timeout: float = 5.0, session: Optional[zenoh.Session] = None,
+                 credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
+                 config_file: Optional[str] = None) -> None:
         self.keys = Keys(run_id)
         self.query_timeout = query_timeout
         self._owns_session = session is None
         self.session = session if session is not None else open_session(
-            endpoint, listen, lowlatency=lowlatency
+            endpoint, listen, lowlatency=lowlatency, credentials=credentials,
+            config_file=config_file,
         )
         self._cond = threading.Condition()
         self._progress: Dict[str, Progress] = {}

@@ -11,7 +11,9 @@ Everything the package raises on purpose derives from :class:`SkidsimError`::
     │   ├── InvalidValue (also ValueError)    kind "invalid": NaN, infinite or out of range
     │   ├── StepInPast                        kind "past": that step is already granted
     │   ├── AfterEnd                          kind "after_end": beyond the run's last step
-    │   └── NotRunning                        kind "not_running": the run finished or failed
+    │   ├── NotRunning                        kind "not_running": the run finished or failed
+    │   └── InjectionForbidden                kind "forbidden": a secured run's access control
+    │                                         dropped it (no right to inject)
     └── FederateError                         a federate's life in the lockstep
         ├── JoinRefused                       the time-master refused the join or the ready
         ├── RunAborted                        the time-master aborted the run
@@ -37,6 +39,7 @@ __all__ = [
     "StepInPast",
     "AfterEnd",
     "NotRunning",
+    "InjectionForbidden",
     "FederateError",
     "JoinRefused",
     "RunAborted",
@@ -115,6 +118,14 @@ class NotRunning(InjectionRejected):
     """The run has finished or failed: nothing can be injected."""
 
     kind = "not_running"
+
+
+class InjectionForbidden(InjectionRejected):
+    """A secured run's access control dropped the injection: these credentials have no right
+    to inject (e.g. an observer's). Zenoh drops a refused query without a word to its sender, so
+    the client concludes it when the time-master answers its status but not the injection."""
+
+    kind = "forbidden"
 
 
 _KINDS = {

@@ -21,6 +21,7 @@ waits for it at every step and applies it on the platform rows.
 from __future__ import annotations
 
 import math
+import os
 import re
 import threading
 import time
@@ -124,7 +125,10 @@ class Federate(_Injector):
         join_timeout: seconds to wait for the time-master's answer and for the barrier.
         stall_timeout: seconds without any news before a wait gives up.
         query_timeout: seconds to wait for a reply to an injection.
-        listen, lowlatency: the Zenoh session's settings (:func:`skidsim.net.zenoh_config`).
+        listen, lowlatency, config_file: the Zenoh session's settings
+            (:func:`skidsim.net.zenoh_config`).
+        credentials: for a secured run, the folder of this federate's identity
+            (``DIR/<name>`` of ``skidsim credentials DIR``); a federate may inject.
         session: an open Zenoh session to use (not closed here).
 
     Use ``with Federate(...) as fed:`` (joins and passes the barrier; leaves with
@@ -137,7 +141,9 @@ class Federate(_Injector):
                  outputs: Sequence[Union[Topic, str]] = (), join_timeout: float = 30.0,
                  stall_timeout: float = 30.0, query_timeout: float = 5.0,
                  listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
-                 session: Optional[zenoh.Session] = None) -> None:
+                 session: Optional[zenoh.Session] = None,
+                 credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
+                 config_file: Optional[str] = None) -> None:
         self.name = check_name(name, "federate name")
         self.keys = Keys(run)
         self.blocking = bool(blocking)
@@ -157,6 +163,8 @@ class Federate(_Injector):
         self._endpoint = endpoint
         self._listen = listen
         self._lowlatency = lowlatency
+        self._credentials = credentials
+        self._config_file = config_file
         self._given_session = session
         self.session: zenoh.Session = session  # type: ignore[assignment]
         self._prefix = HeaderPrefix(run, self.name)
@@ -359,7 +367,10 @@ class Federate(_Injector):
         if self._joined:
             return self.config
         if self.session is None:
-            self.session = open_session(self._endpoint, self._listen, lowlatency=self._lowlatency)
+            self.session = open_session(
+                self._endpoint, self._listen, lowlatency=self._lowlatency,
+                credentials=self._credentials, config_file=self._config_file,
+            )
         try:
             self._subs.append(self.session.liveliness().declare_subscriber(
                 self.keys.master_alive,

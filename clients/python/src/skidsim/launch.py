@@ -204,6 +204,10 @@ class LocalRun:
         lowlatency: Zenoh's low-latency transport for every child.
         env: extra environment variables for the children (e.g. ``ZENOH_RUNTIME``).
         bin_dir: where the binaries are (see :func:`find_binary`).
+        secure: secure the run (mutual TLS and access control) with credentials made at
+            :meth:`start` by ``skidsim credentials`` in ``work_dir/credentials`` for this run's
+            participants; clients then pass :meth:`credentials_for` ``("injector")``,
+            ``("observer")`` or a federate's name.
     """
 
     def __init__(self, scenario: Union[str, Path], work_dir: Union[str, Path], *,
@@ -213,7 +217,7 @@ class LocalRun:
                  window: Optional[int] = None, heartbeat_timeout_ms: Optional[int] = None,
                  join_timeout: float = 30.0, cpu: Optional[int] = None, lowlatency: bool = False,
                  env: Optional[Mapping[str, str]] = None,
-                 bin_dir: Optional[Union[str, Path]] = None) -> None:
+                 bin_dir: Optional[Union[str, Path]] = None, secure: bool = False) -> None:
         self.scenario = Path(scenario).resolve()
         self.work_dir = Path(work_dir)
         self.federates = list(federates)
@@ -234,11 +238,21 @@ class LocalRun:
         self.out_dir = self.work_dir / "out"
         self.event_log_path = self.work_dir / "events.json"
         self.log_dir = self.work_dir / "logs"
+        self.secure = secure
+        self.credentials_dir = self.work_dir / "credentials"
 
     @property
     def endpoint(self) -> str:
         """The time-master's endpoint, where clients connect."""
         return f"tcp/127.0.0.1:{self.port}"
+
+    def credentials_for(self, identity: str) -> Optional[Path]:
+        """The credentials folder of an identity of a secured run (None when not secured)."""
+        return self.credentials_dir / identity if self.secure else None
+
+    def _credentials_args(self, identity: str) -> List[str]:
+        folder = self.credentials_for(identity)
+        return [] if folder is None else ["--credentials", str(folder)]
 
     def _participants(self) -> str:
         parts = [f"{s}={s}" for s in self.services]
@@ -251,6 +265,8 @@ class LocalRun:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / f"{name}.log", "wb")
         env = dict(os.environ)
+        # Only the credentials given on the command line count.
+        env.pop("SKIDSIM_CREDENTIALS", None)
         env.setdefault("RUST_LOG", "info,zenoh=warn")
         env.update(self.env)
         if self.cpu is not None and shutil.which("taskset"):
@@ -271,6 +287,10 @@ class LocalRun:
         then the other children; returns self. A :class:`skidsim.Run` or a federate then knows
         when the run answers."""
         self.work_dir.mkdir(parents=True, exist_ok=True)
+        if self.secure and not self.credentials_dir.exists():
+            subprocess.run([str(find_binary("skidsim", self.bin_dir)), "credentials",
+                            str(self.credentials_dir), "--participants", self._participants(),
+                            "--days", "1"], check=True, stdout=subprocess.DEVNULL)
         common = ["--run-id", self.run_id, "--join-timeout", str(self.join_timeout)]
         if self.lowlatency:
             common.append("--lowlatency")
@@ -280,7 +300,8 @@ class LocalRun:
                 master = [str(find_binary("time-master", self.bin_dir)), *common,
                           "--listen", self.endpoint, "--scenario", str(self.scenario),
                           "--participants", self._participants(),
-                          "--event-log", str(self.event_log_path)]
+                          "--event-log", str(self.event_log_path),
+                          *self._credentials_args("time-master")]
                 if self.force_federate:
                     master += ["--force-federate", self.force_federate]
                 if self.events is not None:
@@ -308,11 +329,12 @@ class LocalRun:
             for service in SERVICES[1:]:
                 if _ROLE_OF_SERVICE[service] in self.services:
                     self._spawn(service, [str(find_binary(service, self.bin_dir)), *common,
-                                          *connect])
+                                          *connect,
+                                          *self._credentials_args(_ROLE_OF_SERVICE[service])])
             if self.recorder:
                 self._spawn("recorder", [str(find_binary("skidsim", self.bin_dir)), "record",
                                          *common, *connect, "--out", str(self.out_dir),
-                                         "--quiet"])
+                                         "--quiet", *self._credentials_args("recorder")])
         except BaseException:
             self.close()
             raise

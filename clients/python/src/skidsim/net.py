@@ -2,16 +2,23 @@
 (``lockstep/src/network.rs``): peer mode, multicast scouting off, gossip on with the same
 one-sided autoconnect, explicit endpoints. A client connects to the time-master's endpoint and
 listens on a free loopback port; gossip then connects it directly to the other peers, which is
-what routes data between peers (peers do not forward for each other)."""
+what routes data between peers (peers do not forward for each other).
+
+A secured run (``lockstep/src/access.rs``) takes the credentials folder of one identity, made by
+``skidsim credentials DIR``: ``DIR/injector`` may inject, ``DIR/observer`` may only read, and a
+federate uses the folder of its participant name. With credentials every endpoint is TLS with
+client certificates (``tcp/`` is read as ``tls/``), and the run's access control applies to
+what this peer receives too, as on every peer."""
 
 from __future__ import annotations
 
 import json
+import os
 from typing import Optional, Sequence, Union
 
 import zenoh
 
-__all__ = ["zenoh_config", "open_session", "Endpoints"]
+__all__ = ["zenoh_config", "open_session", "secure_settings", "Endpoints"]
 
 Endpoints = Union[str, Sequence[str]]
 
@@ -22,12 +29,48 @@ def _list(endpoints: Endpoints) -> list[str]:
     return list(endpoints)
 
 
+def _tls(endpoint: str) -> str:
+    return "tls/" + endpoint[4:] if endpoint.startswith("tcp/") else endpoint
+
+
+def secure_settings(credentials: Union[str, "os.PathLike[str]"]) -> list[tuple[str, str]]:
+    """The Zenoh settings (key, JSON5 value) of a secured peer with the identity in the folder
+    ``credentials``: mutual TLS with its certificate, names not checked against addresses (peers
+    are told apart by their certificate's common name; gossip connects them by addresses no
+    certificate could list), and the run's access control from the folder."""
+    folder = os.path.abspath(os.fspath(credentials))
+    for name in ("ca.pem", "cert.pem", "key.pem", "access.json5"):
+        if not os.path.isfile(os.path.join(folder, name)):
+            raise FileNotFoundError(
+                f"{folder} has no {name}: make credentials with `skidsim credentials DIR` and "
+                "give the folder of one identity (DIR/injector, DIR/observer, DIR/<federate>)"
+            )
+    with open(os.path.join(folder, "access.json5"), encoding="utf-8") as f:
+        access = f.read()
+
+    def path(name: str) -> str:
+        return json.dumps(os.path.join(folder, name))
+
+    tls = "transport/link/tls/"
+    return [
+        (tls + "root_ca_certificate", path("ca.pem")),
+        (tls + "listen_certificate", path("cert.pem")),
+        (tls + "listen_private_key", path("key.pem")),
+        (tls + "connect_certificate", path("cert.pem")),
+        (tls + "connect_private_key", path("key.pem")),
+        (tls + "enable_mtls", "true"),
+        (tls + "verify_name_on_connect", "false"),
+        ("access_control", access),
+    ]
+
+
 def zenoh_config(
     connect: Endpoints,
     listen: Endpoints = ("tcp/127.0.0.1:0",),
     *,
     lowlatency: bool = False,
     config_file: Optional[str] = None,
+    credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
 ) -> zenoh.Config:
     """The Zenoh configuration of a skidsim peer.
 
@@ -36,9 +79,14 @@ def zenoh_config(
         listen: endpoint(s) to listen on (port 0: any free port), so gossip can connect the
             other peers to this one.
         lowlatency: Zenoh's low-latency transport; every peer of the run must agree.
-        config_file: a Zenoh JSON5 file to start from (access control, TLS).
+        config_file: a Zenoh JSON5 file to start from.
+        credentials: for a secured run, the folder of this client's identity
+            (:func:`secure_settings`); its endpoints are then TLS.
     """
     config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    connect, listen = _list(connect), _list(listen)
+    if credentials is not None:
+        connect, listen = [_tls(e) for e in connect], [_tls(e) for e in listen]
     settings = [
         ("mode", '"peer"'),
         ("scouting/multicast/enabled", "false"),
@@ -47,8 +95,8 @@ def zenoh_config(
             "scouting/gossip/autoconnect_strategy",
             '{peer: {to_router: "always", to_peer: "greater-zid"}}',
         ),
-        ("listen/endpoints", json.dumps(_list(listen))),
-        ("connect/endpoints", json.dumps(_list(connect))),
+        ("listen/endpoints", json.dumps(listen)),
+        ("connect/endpoints", json.dumps(connect)),
         ("connect/retry", "{period_init_ms: 20, period_max_ms: 500, period_increase_factor: 2}"),
     ]
     if lowlatency:
@@ -56,6 +104,8 @@ def zenoh_config(
             ("transport/unicast/lowlatency", "true"),
             ("transport/unicast/qos/enabled", "false"),
         ]
+    if credentials is not None:
+        settings += secure_settings(credentials)
     for key, value in settings:
         config.insert_json5(key, value)
     return config
@@ -67,8 +117,12 @@ def open_session(
     *,
     lowlatency: bool = False,
     config_file: Optional[str] = None,
+    credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
 ) -> zenoh.Session:
     """Opens a Zenoh session configured by :func:`zenoh_config`."""
     return zenoh.open(
-        zenoh_config(connect, listen, lowlatency=lowlatency, config_file=config_file)
+        zenoh_config(
+            connect, listen, lowlatency=lowlatency, config_file=config_file,
+            credentials=credentials,
+        )
     )
