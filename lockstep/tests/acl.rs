@@ -12,7 +12,7 @@
 //!
 //! Credentials here are made per test in a temporary folder; none is in the repository.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use skidsim_lockstep::access::write_credentials;
@@ -57,16 +57,16 @@ const ACL: &str = r#"{
 
 /// How a peer speaks: plain TCP, TLS without a client certificate, or mutual TLS as an identity
 /// of a credentials folder.
-enum Tls<'a> {
+enum Tls {
     Plain,
-    NoCertificate(&'a Path),
-    Identity(&'a Path),
+    NoCertificate(PathBuf),
+    Identity(PathBuf),
 }
 
 struct Peer<'a> {
     listen: &'a [String],
     connect: &'a [String],
-    tls: Tls<'a>,
+    tls: Tls,
     acl: bool,
 }
 
@@ -85,7 +85,7 @@ fn open(p: Peer<'_>) -> Session {
     set("listen/endpoints", format!("{listen:?}"));
     set("connect/endpoints", format!("{connect:?}"));
     let file = |dir: &Path, f: &str| format!("{:?}", dir.join(f).display().to_string());
-    match p.tls {
+    match &p.tls {
         Tls::Plain => {}
         Tls::NoCertificate(dir) => {
             set(
@@ -143,7 +143,7 @@ fn master(listen: &[String], connect: &[String], credentials: &Path) -> Session 
     let s = open(Peer {
         listen,
         connect,
-        tls: Tls::Identity(&credentials.join("time-master")),
+        tls: Tls::Identity(credentials.join("time-master")),
         acl: true,
     });
     for (key, answer) in [
@@ -162,7 +162,7 @@ fn master(listen: &[String], connect: &[String], credentials: &Path) -> Session 
     s
 }
 
-fn credentials(dir: &Path, name: &str) -> std::path::PathBuf {
+fn credentials(dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
     write_credentials(&path, &[], 1).expect("credentials are written");
     path
@@ -184,7 +184,7 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
         })
     };
 
-    let injector = client(Tls::Identity(&run.join("injector")));
+    let injector = client(Tls::Identity(run.join("injector")));
     assert_eq!(
         ask(&injector, "skidsim/acl/status").as_deref(),
         Some("running")
@@ -194,7 +194,7 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
         Some("injected")
     );
 
-    let observer = client(Tls::Identity(&run.join("observer")));
+    let observer = client(Tls::Identity(run.join("observer")));
     assert_eq!(
         ask(&observer, "skidsim/acl/status").as_deref(),
         Some("running")
@@ -208,11 +208,11 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
         ("plain TCP", Tls::Plain),
         (
             "no client certificate",
-            Tls::NoCertificate(&run.join("injector")),
+            Tls::NoCertificate(run.join("injector")),
         ),
         (
             "a certificate of another authority",
-            Tls::Identity(&foreign.join("injector")),
+            Tls::Identity(foreign.join("injector")),
         ),
     ] {
         let stranger = client(tls);
@@ -237,7 +237,7 @@ fn a_link_the_master_opened_carries_the_certificate_name_so_the_injector_is_know
     let injector = open(Peer {
         listen: &injector_endpoint,
         connect: &[],
-        tls: Tls::Identity(&run.join("injector")),
+        tls: Tls::Identity(run.join("injector")),
         acl: false,
     });
     let _master = master(
@@ -254,7 +254,7 @@ fn a_link_the_master_opened_carries_the_certificate_name_so_the_injector_is_know
     let observer = open(Peer {
         listen: &observer_endpoint,
         connect: &[],
-        tls: Tls::Identity(&run.join("observer")),
+        tls: Tls::Identity(run.join("observer")),
         acl: false,
     });
     let _master2 = master(

@@ -226,6 +226,7 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
         status,
         stderr,
         summary: calm,
+        ..
     } = finish(
         start_run(
             &scenario,
@@ -254,6 +255,7 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
         status,
         stderr,
         summary,
+        ..
     } = finish(run, &out);
     stop.store(true, Ordering::Relaxed);
     let f = flooder.join().unwrap();

@@ -103,22 +103,29 @@ pub fn start_run(scenario: &Path, out: &Path, extra: &[&str]) -> Guard {
 
 pub struct Finished {
     pub status: ExitStatus,
+    pub stdout: String,
     pub stderr: String,
     pub summary: Value,
 }
 
 pub fn finish(mut run: Guard, out: &Path) -> Finished {
     let status = run.wait_timeout(RUN_TIMEOUT);
-    let mut stderr = String::new();
-    if let Some(mut e) = run.0.stderr.take() {
+    let (mut stdout, mut stderr) = (String::new(), String::new());
+    {
         use std::io::Read;
-        let _ = e.read_to_string(&mut stderr);
+        if let Some(mut o) = run.0.stdout.take() {
+            let _ = o.read_to_string(&mut stdout);
+        }
+        if let Some(mut e) = run.0.stderr.take() {
+            let _ = e.read_to_string(&mut stderr);
+        }
     }
     let summary = std::fs::read_to_string(out.join("summary.json"))
         .map(|t| serde_json::from_str(&t).unwrap())
         .unwrap_or(Value::Null);
     Finished {
         status,
+        stdout,
         stderr,
         summary,
     }
@@ -154,12 +161,34 @@ pub fn free_port() -> u16 {
 }
 
 pub fn client_session(port: u16) -> zenoh::Session {
+    client_session_as(port, None)
+}
+
+/// A client session to the time-master on `port`, secured with the identity in `credentials`
+/// (a folder of `skidsim credentials`) if given.
+pub fn client_session_as(port: u16, credentials: Option<&Path>) -> zenoh::Session {
     let network = skidsim_lockstep::network::NetworkOptions {
         listen: vec!["tcp/127.0.0.1:0".into()],
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         lowlatency: false,
         config_file: None,
-        credentials: None,
+        credentials: credentials.map(Path::to_path_buf),
     };
     zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
+}
+
+/// Makes credentials with `skidsim credentials DIR` (and these participants, if given).
+pub fn make_credentials(dir: &Path, participants: Option<&str>) -> PathBuf {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_skidsim"));
+    cmd.arg("credentials").arg(dir).stdout(Stdio::null());
+    if let Some(p) = participants {
+        cmd.args(["--participants", p]);
+    }
+    let output = cmd.output().expect("run skidsim credentials");
+    assert!(
+        output.status.success(),
+        "skidsim credentials: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    dir.to_path_buf()
 }
