@@ -10,9 +10,10 @@
 //!   request), while its forged samples are dropped like the observer's.
 //!
 //! The run shows it: the same digest, no rejection counted by any participant (nothing
-//! reached them), no forged abort or vanished participant; the time-master logs the injector's
-//! request and nothing of the others, as Zenoh drops what the access control refuses without a
-//! report to anyone (it logs each refusal only at trace level).
+//! reached them), no forged abort or vanished participant; the time-master logs the links
+//! refused at the TLS handshake (Zenoh's TLS link warns) and the injector's request, and nothing
+//! of the observer's and injector's forgeries: Zenoh drops what the access control refuses
+//! without a report to anyone (it logs each refusal at trace level only).
 //!
 //! Needs the service binaries beside `skidsim` (`cargo test --workspace` builds them).
 
@@ -221,9 +222,17 @@ fn a_secured_run_refuses_what_credentials_do_not_allow_and_keeps_its_digest() {
         "the time-master saw an injection other than the injector's:\n{master_log}"
     );
     assert!(
-        !master_log.contains("not understood"),
-        "a forged message reached the time-master:\n{master_log}"
+        !master_log.contains("progress of `plant`"),
+        "a forged progress report reached the time-master:\n{master_log}"
     );
+    // The links refused at the TLS handshake are what the time-master's log shows (Zenoh's TLS
+    // link warns): the stranger's plain TCP, the impostor's certificate of another authority.
+    for refusal in ["InvalidContentType", "received fatal alert"] {
+        assert!(
+            master_log.contains(refusal),
+            "the time-master's log does not show the refused link ({refusal}):\n{master_log}"
+        );
+    }
 }
 
 /// `skidsim run --secure` makes credentials for the run alone, in a private temporary folder
