@@ -5,6 +5,14 @@
 #     docker/build-images.sh                  # here: base image by debootstrap + docker import
 #     docker/build-images.sh --public-base    # a machine that can pull: debian:bookworm-slim, python:3.11-slim
 #
+# The run is secured (mutual TLS, access control: README.md, "Secured runs"): make its
+# credentials first, outside the repository, for the participants of the run, and say where:
+#     target/release/skidsim credentials ~/.skidsim/compose \
+#         --participants plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate
+#     export SKIDSIM_CREDENTIALS_DIR=~/.skidsim/compose
+# Each container mounts only its own identity's folder, read-only; the time-master refuses to
+# start if the credentials were made for other participants than SKIDSIM_PARTICIPANTS.
+#
 # Run the experiment to completion; the command exits with the run's status:
 #     docker compose up --exit-code-from time-master       # Compose v2 plugin
 #     docker-compose up --exit-code-from time-master       # Compose v1 (1.29), as on this machine
@@ -28,7 +36,9 @@
 #   SKIDSIM_SCENARIO_DIR [./scenarios]     the folder SKIDSIM_SCENARIO is looked up in
 #   SKIDSIM_HOST_PORT   [7447]             host port of the time-master's Zenoh endpoint
 #   SKIDSIM_HOST_ADDR   [127.0.0.1]        host address it is published on (0.0.0.0: every
-#                                          interface; Zenoh has no access control here)
+#                                          interface; only holders of the run's credentials
+#                                          get a link)
+#   SKIDSIM_CREDENTIALS_DIR (required)     the folder `skidsim credentials` made
 #   SKIDSIM_CPU         [0]                cpuset of the plant and the controller (the lockstep
 #                                          round trip: cheapest with both on one core)
 #   SKIDSIM_AUX_CPU     [1]                cpuset of the time-master, trajectory, recorder and
@@ -53,7 +63,8 @@
 #     SKIDSIM_RUN_ID=run2 SKIDSIM_HOST_PORT=7448 docker compose -p run2 up --exit-code-from time-master
 #
 # A client on the host joins the running experiment through the published port, e.g. a Python
-# client with eclipse-zenoh connecting to tcp/127.0.0.1:7447 and the run id as key prefix
+# client with eclipse-zenoh connecting to tls/127.0.0.1:7447 with the credentials
+# $SKIDSIM_CREDENTIALS_DIR/observer (read only) or .../injector, and the run id as key prefix
 # (skidsim/<run id>/...); gossip then also tells it the containers' addresses, which a Linux host
 # reaches directly on the bridge network.
 
@@ -70,6 +81,7 @@ x-service: &service
     SKIDSIM_JOIN_TIMEOUT: ${SKIDSIM_JOIN_TIMEOUT:-60}
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
     ZENOH_RUNTIME: ${ZENOH_RUNTIME:-()}
+    SKIDSIM_CREDENTIALS: /credentials
 
 # Every participant connects to the time-master by service name and listens on a free port of
 # its own container address, which Zenoh gossip passes on so that the participants connect to
@@ -79,15 +91,15 @@ x-participant: &participant
   depends_on: [time-master]
   environment:
     <<: *environment
-    SKIDSIM_CONNECT: tcp/time-master:7447
-    SKIDSIM_LISTEN: tcp/0.0.0.0:0
+    SKIDSIM_CONNECT: tls/time-master:7447
+    SKIDSIM_LISTEN: tls/0.0.0.0:0
 
 services:
   time-master:
     <<: *service
     command:
       - time-master
-      - --listen=tcp/0.0.0.0:7447
+      - --listen=tls/0.0.0.0:7447
       - --scenario=/scenarios/${SKIDSIM_SCENARIO:-paper-clients}.toml
       - --event-log=/out/events.json
       # More slack than the default 1.5 s: containers on a loaded two-core machine.
@@ -100,20 +112,27 @@ services:
     volumes:
       - ${SKIDSIM_SCENARIO_DIR:-./scenarios}:/scenarios:ro
       - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
+      - ${SKIDSIM_CREDENTIALS_DIR:?make credentials with skidsim credentials DIR and set SKIDSIM_CREDENTIALS_DIR}/time-master:/credentials:ro
 
   plant:
     <<: *participant
     cpuset: "${SKIDSIM_CPU:-0}"
     command: [plant-service, --name=plant]
+    volumes:
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/plant:/credentials:ro
 
   controller:
     <<: *participant
     cpuset: "${SKIDSIM_CPU:-0}"
     command: [controller-service, --name=controller]
+    volumes:
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/controller:/credentials:ro
 
   trajectory:
     <<: *participant
     command: [trajectory-service, --name=trajectory]
+    volumes:
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/trajectory:/credentials:ro
 
   recorder:
     <<: *participant
@@ -122,15 +141,18 @@ services:
       - skidsim
       - record
       - --run-id=${SKIDSIM_RUN_ID:-compose}
-      - --connect=tcp/time-master:7447
-      - --listen=tcp/0.0.0.0:0
+      - --connect=tls/time-master:7447
+      - --listen=tls/0.0.0.0:0
       - --out=/out
+      - --credentials=/credentials
     volumes:
       - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/recorder:/credentials:ro
 
   # The Python clients of the paper's disturbed experiment (MODEL.md §9): the terrain change at
   # 40 s and the noise on eta1, eta2 and eta3r, injected through the time-master by two blocking
-  # federates at exact steps, so the run is deterministic: with the default scenario
+  # federates at exact steps, so the run is deterministic (a federate may inject: each mounts its
+  # own identity, terrain/ or noise/, of the credentials): with the default scenario
   # (paper-clients: paper.toml without either) it equals scenarios/paper-disturbed.toml.
   # Another scenario that schedules its own disturbances runs without them:
   #     SKIDSIM_SCENARIO=paper SKIDSIM_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder \
@@ -142,22 +164,30 @@ services:
     networks: [lockstep]
     restart: "no"
     depends_on: [time-master]
+    environment:
+      SKIDSIM_CREDENTIALS: /credentials
     volumes:
       - ./clients/python/examples:/examples:ro
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/terrain:/credentials:ro
     command:
       - python3
       - /examples/experiment_client.py
       - terrain
-      - --endpoint=tcp/time-master:7447
+      - --endpoint=tls/time-master:7447
+      - --listen=tls/0.0.0.0:0
       - --run-id=${SKIDSIM_RUN_ID:-compose}
 
   noise:
     <<: *client
+    volumes:
+      - ./clients/python/examples:/examples:ro
+      - ${SKIDSIM_CREDENTIALS_DIR:?}/noise:/credentials:ro
     command:
       - python3
       - /examples/experiment_client.py
       - noise
-      - --endpoint=tcp/time-master:7447
+      - --endpoint=tls/time-master:7447
+      - --listen=tls/0.0.0.0:0
       - --run-id=${SKIDSIM_RUN_ID:-compose}
 
 networks:

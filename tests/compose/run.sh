@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # End-to-end test of compose.yaml. Builds the images from nothing (docker/build-images.sh), then
-#   1. runs a scenario under docker compose (its own project name, run id, host port and output
-#      folder), while a client on the host asks the run's status through the published port;
+#   1. runs a scenario under docker compose (its own project name, run id, host port, output
+#      folder and credentials, made for its participants by `skidsim credentials` in the test's
+#      temporary folder), while a client on the host with observer credentials asks the run's
+#      status through the published port and sees its injection refused;
 #   2. runs the Python package's terrain-change example from the host against a second compose
 #      project: a federate that injects the paper's terrain change into the running experiment;
 # and checks for each run that `up --exit-code-from time-master` returned 0, every container
@@ -89,6 +91,9 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
+# compose.yaml needs the credentials folder for any command; each run sets its own for `up`.
+export SKIDSIM_CREDENTIALS_DIR=$WORK/no-credentials
+COMPOSE_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate
 
 json() { python3 -c 'import json,sys; v=json.load(open(sys.argv[1])).get(sys.argv[2]); print("" if v is None else v)' "$1" "$2"; }
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
@@ -129,11 +134,15 @@ compose_run() {
     port=$(free_port)
     RUN_OUT=$WORK/$name/$run_id
     mkdir -p "$RUN_OUT"
+    # The run's credentials, for its participants, outside the repository (removed with $WORK).
+    "$SKIDSIM" credentials "$WORK/$name/credentials" --days 1 \
+        --participants "${SKIDSIM_PARTICIPANTS:-$COMPOSE_PARTICIPANTS}" >/dev/null \
+        || fail "run '$name': skidsim credentials failed"
     PROJECTS+=("$project")
     say "run '$name': project $project, run id $run_id, scenario $dir/$scenario.toml, host port $port"
     t=$(date +%s)
     SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$dir SKIDSIM_SCENARIO=$scenario \
-        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port \
+        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
         timeout "$TIMEOUT" "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$project" up --no-color \
         --exit-code-from time-master "${services[@]}" >"$WORK/$name/compose-up.log" 2>&1 &
     up_pid=$!
@@ -195,16 +204,18 @@ check_digest() { # name
 if python3 -c 'import zenoh, numpy' 2>/dev/null; then
     HOST_PY=(env "PYTHONPATH=$REPO/clients/python/src${PYTHONPATH:+:$PYTHONPATH}" python3)
 else
-    HOST_PY=(docker run --rm --network host -v "$HERE:$HERE:ro" -v "$REPO/clients/python:$REPO/clients/python:ro"
+    HOST_PY=(docker run --rm --network host -v "$HERE:$HERE:ro" -v "$REPO/clients/python:$REPO/clients/python:ro" -v "$WORK:$WORK:ro"
              "skidsim/python:$TAG" python)
 fi
 
-# Run 1: the scenario, all services of compose.yaml; the client only reads the status.
+# Run 1: the scenario, all services of compose.yaml; the client, an observer, reads the status
+# and tries to inject, which the run's access control must refuse.
 status_client() { # endpoint, run id, dir
     local answer
-    answer=$(timeout 120 "${HOST_PY[@]}" "$HERE/host_client.py" --endpoint "$1" --run-id "$2" --timeout 90 2>"$3/host-client.log") \
+    answer=$(timeout 120 "${HOST_PY[@]}" "$HERE/host_client.py" --endpoint "$1" --run-id "$2" --timeout 90 \
+            --credentials "$3/credentials/observer" --try-inject 2>"$3/host-client.log") \
         || { cat "$3/host-client.log" >&2; say "the host client could not reach the run through $1"; return 1; }
-    say "host client via $1: $answer"
+    say "host client via $1: $answer; $(grep -m1 'injection' "$3/host-client.log")"
 }
 mkdir -p "$WORK/run1"
 mapfile -t SERVICES < <(compose skidsim-test-$$-config config --services)
@@ -245,6 +256,7 @@ EXAMPLES=$REPO/clients/python/examples
 if [ $INJECT = 1 ] && [ -f "$EXAMPLES/terrain_change.py" ] && [ -f "$EXAMPLES/paper-no-terrain-change.toml" ]; then
     inject_client() { # endpoint, run id, dir
         timeout "$TIMEOUT" "${HOST_PY[@]}" "$EXAMPLES/terrain_change.py" --endpoint "$1" --run-id "$2" --name injector \
+            --credentials "$3/credentials/injector" \
             >"$3/host-client.log" 2>&1 || { tail -n 20 "$3/host-client.log" >&2; return 1; }
         say "host client: $(grep -m1 'terrain change' "$3/host-client.log")"
     }

@@ -16,6 +16,7 @@ client as NAME=federate among its participants.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from skidsim import Federate
@@ -31,8 +32,12 @@ def main() -> int:
     ap.add_argument("--name", help="the federate's name [default: WHAT]")
     ap.add_argument("--listen", default="tcp/0.0.0.0:0",
                     help="where this client listens (reachable by the other peers)")
+    ap.add_argument("--credentials", default=os.environ.get("SKIDSIM_CREDENTIALS"),
+                    help="a secured run: this federate's credentials folder "
+                         "[default: $SKIDSIM_CREDENTIALS]")
     args = ap.parse_args()
-    with Federate(args.name or args.what, args.run_id, args.endpoint, listen=(args.listen,)) as fed:
+    with Federate(args.name or args.what, args.run_id, args.endpoint, listen=(args.listen,),
+                  credentials=args.credentials) as fed:
         if args.what == "terrain":
             step = fed.inject_terrain(0.6, 0.4, at_time=40.0)
             print(f"terrain change to a = (0.6, 0.4) at step {step}", flush=True)

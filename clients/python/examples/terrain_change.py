@@ -17,6 +17,7 @@ the change (run in-process for the comparison).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -36,6 +37,9 @@ def main() -> int:
     ap.add_argument("--endpoint", help="join this run instead of starting one")
     ap.add_argument("--run-id")
     ap.add_argument("--name", default="injector", help="the federate's name")
+    ap.add_argument("--credentials", default=os.environ.get("SKIDSIM_CREDENTIALS"),
+                    help="a secured run (with --endpoint): this federate's credentials folder "
+                         "[default: $SKIDSIM_CREDENTIALS]")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="skidsim-terrain-"))
@@ -52,7 +56,8 @@ def main() -> int:
         endpoint, run_id = args.endpoint, args.run_id
     try:
         t0 = time.monotonic()
-        with Federate(args.name, run_id, endpoint) as fed:
+        with Federate(args.name, run_id, endpoint,
+                      credentials=args.credentials if local is None else None) as fed:
             step = fed.inject_terrain(0.6, 0.4, at_time=args.at_time)
             print(f"terrain change to a = (0.6, 0.4) at t = {args.at_time} s: step {step}")
             fed.advance_to(fed.steps)  # let the run go to its end; leaving waits for it
