@@ -38,7 +38,7 @@ def secure_settings(credentials: Union[str, "os.PathLike[str]"]) -> list[tuple[s
     ``credentials``: mutual TLS with its certificate, names not checked against addresses (peers
     are told apart by their certificate's common name; gossip connects them by addresses no
     certificate could list), and the run's access control from the folder."""
-    folder = os.path.abspath(os.fspath(credentials))
+    folder = os.path.abspath(os.path.expanduser(os.fspath(credentials)))
     for name in ("ca.pem", "cert.pem", "key.pem", "access.json5"):
         if not os.path.isfile(os.path.join(folder, name)):
             raise FileNotFoundError(
