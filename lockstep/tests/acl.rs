@@ -228,40 +228,31 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
     }
 }
 
+/// A client with `identity` that listens, and a master that connects to it (as gossip
+/// autoconnect would): the link is the master's.
+fn linked_by_the_master(run: &Path, identity: &str) -> (Session, Session) {
+    let endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
+    let client = open(Peer {
+        listen: &endpoint,
+        connect: &[],
+        tls: Tls::Identity(run.join(identity)),
+        acl: false,
+    });
+    let master = master(&[format!("tcp/127.0.0.1:{}", port())], &endpoint, run);
+    (client, master)
+}
+
 #[test]
 fn a_link_the_master_opened_carries_the_certificate_name_so_the_injector_is_known() {
     let dir = tempfile::tempdir().unwrap();
     let run = credentials(dir.path(), "run");
-    // The injector listens and the master connects to it (as gossip autoconnect would).
-    let injector_endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
-    let injector = open(Peer {
-        listen: &injector_endpoint,
-        connect: &[],
-        tls: Tls::Identity(run.join("injector")),
-        acl: false,
-    });
-    let _master = master(
-        &[format!("tcp/127.0.0.1:{}", port())],
-        &injector_endpoint,
-        &run,
-    );
+    let (injector, _master) = linked_by_the_master(&run, "injector");
     assert_eq!(
         ask(&injector, "skidsim/acl/inject").as_deref(),
         Some("injected"),
         "the ACL did not know the injector on a link the master opened"
     );
-    let observer_endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
-    let observer = open(Peer {
-        listen: &observer_endpoint,
-        connect: &[],
-        tls: Tls::Identity(run.join("observer")),
-        acl: false,
-    });
-    let _master2 = master(
-        &[format!("tcp/127.0.0.1:{}", port())],
-        &observer_endpoint,
-        &run,
-    );
+    let (observer, _master) = linked_by_the_master(&run, "observer");
     assert_eq!(
         ask(&observer, "skidsim/acl/status").as_deref(),
         Some("running")

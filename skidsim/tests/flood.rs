@@ -33,7 +33,7 @@ const MAX_FLOOD: Duration = Duration::from_secs(10);
 
 mod common;
 
-use common::{finish, free_port, in_process_digest, repo, start_run, Finished};
+use common::{finish, free_port, in_process_digest, rejections, repo, start_run, Finished};
 
 /// What the flood sent and what came back from the inject queryable.
 #[derive(Debug, Default)]
@@ -262,12 +262,7 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
     assert!(status.success(), "the flooded run failed: {stderr}");
 
     let rejected = &summary["network"]["rejected"];
-    let total: u64 = rejected
-        .as_object()
-        .expect("summary.json lists the rejections")
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let total = rejections(&summary);
     let (calm_rate, flood_rate) = (
         number(&calm["steps_per_second"], "steps_per_second"),
         number(&summary["steps_per_second"], "steps_per_second"),

@@ -30,7 +30,7 @@ mod common;
 
 use common::{
     client_session, client_session_as, digest, finish, free_port, in_process_digest,
-    make_credentials, run_distributed, scenario, shortened, start_run,
+    make_credentials, rejections, run_distributed, scenario, shortened, start_run,
 };
 
 /// The first reply to a query on `key`, if one comes within `timeout`.

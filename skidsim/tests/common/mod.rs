@@ -152,6 +152,16 @@ pub fn digest(f: &Finished) -> String {
         .to_string()
 }
 
+/// The messages every participant rejected (summary.json's `network.rejected`), added up.
+pub fn rejections(summary: &Value) -> u64 {
+    summary["network"]["rejected"]
+        .as_object()
+        .expect("summary.json lists the rejections")
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum()
+}
+
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
