@@ -54,7 +54,7 @@
 #   SKIDSIM_USER        [0:0]              uid:gid the containers run as (e.g. "$(id -u):$(id -g)",
 #                                          with the output folder created beforehand)
 #   SKIDSIM_HEARTBEAT_TIMEOUT_MS [5000]    a participant silent this long has hung: the run fails
-#   RUST_LOG            [info,zenoh=warn]
+#   RUST_LOG            [info,zenoh=warn,zenoh_link_tls::utils=error]
 #   ZENOH_RUNTIME       [()]               Zenoh's runtime threads (RON), e.g.
 #                                          '(rx:(worker_threads:1),tx:(worker_threads:1))'
 #
@@ -79,7 +79,7 @@ x-service: &service
     SKIDSIM_RUN_ID: ${SKIDSIM_RUN_ID:-compose}
     SKIDSIM_LOWLATENCY: ${SKIDSIM_LOWLATENCY:-false}
     SKIDSIM_JOIN_TIMEOUT: ${SKIDSIM_JOIN_TIMEOUT:-60}
-    RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+    RUST_LOG: ${RUST_LOG:-info,zenoh=warn,zenoh_link_tls::utils=error}
     ZENOH_RUNTIME: ${ZENOH_RUNTIME:-()}
     SKIDSIM_CREDENTIALS: /credentials
 

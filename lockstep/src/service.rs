@@ -67,10 +67,12 @@ impl ServiceArgs {
     }
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info).
+/// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's warnings, but not the TLS
+/// link's warning on each link of a secured run that names are not checked: that is by design,
+/// see [`crate::access`]; its refused handshakes still show).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| "info,zenoh=warn".into());
+        .unwrap_or_else(|_| "info,zenoh=warn,zenoh_link_tls::utils=error".into());
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -267,7 +267,7 @@ class LocalRun:
         env = dict(os.environ)
         # Only the credentials given on the command line count.
         env.pop("SKIDSIM_CREDENTIALS", None)
-        env.setdefault("RUST_LOG", "info,zenoh=warn")
+        env.setdefault("RUST_LOG", "info,zenoh=warn,zenoh_link_tls::utils=error")
         env.update(self.env)
         if self.cpu is not None and shutil.which("taskset"):
             cmd = ["taskset", "-c", str(self.cpu), *cmd]
