@@ -200,16 +200,11 @@ fn a_secured_run_refuses_what_credentials_do_not_allow_and_keeps_its_digest() {
     );
     assert_eq!(digest(&done), expected, "the clients changed the run");
     assert_eq!(done.summary["steps"], 100_000);
-    let rejected = &done.summary["network"]["rejected"];
-    let counted: u64 = rejected
-        .as_object()
-        .expect("summary.json lists the rejections")
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
     assert_eq!(
-        counted, 0,
-        "forged messages reached participants: {rejected}"
+        rejections(&done.summary),
+        0,
+        "forged messages reached participants: {}",
+        done.summary["network"]["rejected"]
     );
     let master_log = std::fs::read_to_string(out.join("logs/time-master.log")).unwrap();
     assert!(
