@@ -5,11 +5,13 @@
 use std::process::ExitCode;
 
 use skidsim_lockstep::batch::Batcher;
-use skidsim_lockstep::participant::Stop;
+use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
+use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{AnySample, Role, Topic};
-use skidsim_model::controller::ControllerInput;
+use skidsim_model::controller::{Controller, ControllerInput, ControllerOutput};
 use skidsim_model::core::Core;
+use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
 
 const KIND: ServiceKind = ServiceKind {
@@ -20,41 +22,55 @@ const KIND: ServiceKind = ServiceKind {
     outputs: &[Topic::Control, Topic::ControlRecord],
 };
 
+struct ControllerService {
+    controller: Controller,
+    record: Batcher<ControllerOutput>,
+}
+
+impl Stepper for ControllerService {
+    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+        for e in events {
+            self.controller.apply(&e.event);
+        }
+        let AnySample::State(state) = p.receive(Topic::State, k)? else {
+            unreachable!("state topic carries states")
+        };
+        let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
+            unreachable!("reference topic carries references")
+        };
+        let out = self.controller.step(
+            k,
+            &ControllerInput {
+                measured: state.measured(),
+                reference,
+            },
+        );
+        p.publish(Topic::Control, k, &out)?;
+        self.record.push(p, k, out)
+    }
+
+    fn flush(&mut self, p: &mut Participant) -> Result<(), Stop> {
+        self.record.flush(p)
+    }
+
+    fn snapshot(&mut self) -> Vec<u8> {
+        encode_snapshot(&self.controller.snapshot())
+    }
+
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        self.controller.restore(&decode_snapshot(snapshot)?);
+        self.record.discard();
+        Ok(())
+    }
+}
+
 fn main() -> ExitCode {
     serve_participant(
         &KIND,
         |_| Ok(()),
-        |p, scenario| {
-            let Cores { mut controller, .. } = Cores::new(scenario);
-            let mut record = Batcher::new(Topic::ControlRecord);
-            // What was computed reaches the recorders, also when the run stops early.
-            let mut steps = || -> Result<(), Stop> {
-                for k in 0..scenario.steps {
-                    for e in p.begin_step(k)? {
-                        controller.apply(&e.event);
-                    }
-                    let AnySample::State(state) = p.receive(Topic::State, k)? else {
-                        unreachable!("state topic carries states")
-                    };
-                    let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
-                        unreachable!("reference topic carries references")
-                    };
-                    let out = controller.step(
-                        k,
-                        &ControllerInput {
-                            measured: state.measured(),
-                            reference,
-                        },
-                    );
-                    p.publish(Topic::Control, k, &out)?;
-                    record.push(p, k, out)?;
-                }
-                Ok(())
-            };
-            let result = steps();
-            record.flush(p)?;
-            result?;
-            Ok((scenario.steps, None))
+        |_, scenario| ControllerService {
+            controller: Cores::new(scenario).controller,
+            record: Batcher::new(Topic::ControlRecord),
         },
     )
 }

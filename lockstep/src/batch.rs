@@ -39,6 +39,11 @@ impl<T: Serialize> Batcher<T> {
         Ok(())
     }
 
+    /// Drops what is waiting (after a restore, it is computed again).
+    pub fn discard(&mut self) {
+        self.items.clear();
+    }
+
     /// Publishes what is waiting.
     pub fn flush(&mut self, p: &Participant) -> Result<(), Stop> {
         p.publish_batch(self.topic, self.first, &self.items)?;

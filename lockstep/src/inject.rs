@@ -159,9 +159,13 @@ pub fn handle_inject(
 #[derive(Clone, Debug, Serialize)]
 pub struct Status<'a> {
     pub run: &'a str,
-    /// "barrier", "running", "finished" or "failed".
+    /// "barrier", "running", "recovering", "restoring", "finished" or "failed".
     pub phase: &'static str,
     pub failure: Option<&'a str>,
+    /// One more after each restore from a checkpoint.
+    pub epoch: u64,
+    /// The participants lost and not yet replaced.
+    pub lost: Vec<crate::wire::Lost>,
     pub steps: u64,
     pub dt: f64,
     /// Steps below this are granted.

@@ -77,16 +77,38 @@ impl Keys {
         self.key("status")
     }
 
-    /// Liveliness token of a live participant.
-    pub fn alive(&self, name: &str) -> String {
-        self.key(&format!("alive/{name}"))
+    /// A participant's snapshots at checkpoints, for the time-master's store.
+    pub fn checkpoint(&self, name: &str) -> String {
+        self.key(&format!("ctl/checkpoint/{name}"))
+    }
+
+    pub fn checkpoint_all(&self) -> String {
+        self.key("ctl/checkpoint/*")
+    }
+
+    /// Liveliness token of a live participant's instance (a replacement has the same name and
+    /// another instance, so the end of the one is not taken for the end of the other).
+    pub fn alive(&self, name: &str, instance: u64) -> String {
+        self.key(&format!("alive/{name}/{instance:016x}"))
+    }
+
+    /// The tokens of every instance of `name`.
+    pub fn alive_of(&self, name: &str) -> String {
+        self.key(&format!("alive/{name}/*"))
     }
 
     pub fn alive_all(&self) -> String {
-        self.key("alive/*")
+        self.key("alive/*/*")
     }
 
-    /// The name in a key of [`Keys::alive_all`] or [`Keys::progress_all`]: its last chunk.
+    /// The name and instance in a key of [`Keys::alive_all`].
+    pub fn parse_alive(key: &str) -> Option<(&str, u64)> {
+        let mut chunks = key.rsplit('/');
+        let instance = u64::from_str_radix(chunks.next()?, 16).ok()?;
+        Some((chunks.next()?, instance))
+    }
+
+    /// The name in a key of [`Keys::progress_all`] or [`Keys::checkpoint_all`]: its last chunk.
     pub fn last_chunk(key: &str) -> &str {
         key.rsplit('/').next().unwrap_or(key)
     }
@@ -109,5 +131,13 @@ mod tests {
             Keys::new("r1").unwrap().data(Topic::State),
             "skidsim/r1/data/state"
         );
+        let alive = Keys::new("r1").unwrap().alive("plant", 0xab);
+        assert_eq!(alive, "skidsim/r1/alive/plant/00000000000000ab");
+        assert_eq!(Keys::parse_alive(&alive), Some(("plant", 0xab)));
+        assert_eq!(Keys::parse_alive("skidsim/r1/alive/plant/zz"), None);
+        let alive = Keys::new("r1").unwrap().alive("plant", 0xab);
+        assert_eq!(alive, "skidsim/r1/alive/plant/00000000000000ab");
+        assert_eq!(Keys::parse_alive(&alive), Some(("plant", 0xab)));
+        assert_eq!(Keys::parse_alive("skidsim/r1/alive/plant/zz"), None);
     }
 }

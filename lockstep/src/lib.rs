@@ -3,6 +3,7 @@
 //! participant runtime every service uses.
 
 pub mod batch;
+pub mod drive;
 pub mod inject;
 pub mod keys;
 pub mod master;

@@ -1,16 +1,27 @@
 //! The time-master as a pure state machine: joins, the readiness barrier, conservative grants,
-//! progress and heartbeats, the event log, end of run. The `time-master` service feeds it what
-//! arrives over Zenoh and publishes what it returns; time is passed in, never read.
+//! progress and heartbeats, the event log, coordinated checkpoints, recovery from a lost
+//! participant, end of run. The `time-master` service feeds it what arrives over Zenoh and
+//! publishes what it returns; time is passed in, never read.
 //!
 //! Grants follow HELICS's conservative time request/grant: the horizon is the lowest step any
 //! blocking participant asked for, and never more than `window` steps beyond the slowest
 //! participant, so buffers stay bounded and injected events have a place to land.
+//!
+//! Checkpoints are a consistent cut "everyone at step K": the horizon stops at K until every
+//! participant has sent its snapshot of K. When a participant vanishes or hangs, the master
+//! stops granting, waits for a replacement to join, sends everyone the last complete checkpoint
+//! in a new epoch, and resumes from its step after a new readiness barrier; the samples from K
+//! on are computed again, identically.
 
 use std::collections::BTreeMap;
 
+use serde::{Deserialize, Serialize};
 use skidsim_model::events::{Event, ScheduledEvent};
 
-use crate::wire::{JoinReply, MasterMessage, Progress, Report, Role, RunConfig, PROTOCOL_VERSION};
+use crate::wire::{
+    JoinReply, Lost, MasterMessage, Progress, Report, RestorePoint, Role, RunConfig,
+    PROTOCOL_VERSION,
+};
 
 /// Where the run is.
 #[derive(Clone, Debug, PartialEq)]
@@ -18,6 +29,10 @@ pub enum Phase {
     /// Waiting for every expected participant to join and be ready.
     Barrier,
     Running,
+    /// Participants were lost: waiting for their replacements to join.
+    Recovering,
+    /// Everyone was told to restore the last checkpoint: waiting for them to be ready again.
+    Restoring,
     Finished,
     Failed(String),
 }
@@ -28,9 +43,32 @@ struct Member {
     joined: bool,
     blocking: bool,
     ready: bool,
+    instance: u64,
     progress: Progress,
     /// When it was last heard from, in the caller's milliseconds.
     last_heard_ms: u64,
+    /// Why it was lost, until its replacement joins.
+    lost: Option<Lost>,
+}
+
+/// Every participant's snapshot at one step: what a restore starts from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    pub step: u64,
+    pub snapshots: BTreeMap<String, Vec<u8>>,
+}
+
+/// What a time-master needs to resume a run in a new process: the run's configuration (the
+/// scenario among it), its event log and its last complete checkpoint. Written to disk at every
+/// checkpoint and every accepted injection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SavedRun {
+    pub run: RunConfig,
+    /// The event log when it was written (events injected after the checkpoint included).
+    pub events: Vec<ScheduledEvent>,
+    pub checkpoint: Checkpoint,
+    /// The epoch the run was in.
+    pub epoch: u64,
 }
 
 /// The master's configuration.
@@ -41,6 +79,8 @@ pub struct MasterConfig {
     pub expected: Vec<(String, Role)>,
     /// A participant not heard from for this long has hung.
     pub heartbeat_timeout_ms: u64,
+    /// How long to wait for the replacement of a lost participant before failing the run.
+    pub recovery_timeout_ms: u64,
 }
 
 /// Why an injection was refused.
@@ -65,6 +105,18 @@ pub struct TimeMaster {
     /// How many of `log` the participants have been sent (the scenario's are sent at join).
     delivered: usize,
     grant_pending: bool,
+    epoch: u64,
+    /// The checkpoint being gathered: the horizon stops at its step until it is complete.
+    cut: Option<u64>,
+    gathering: BTreeMap<String, Vec<u8>>,
+    /// The last complete checkpoint.
+    last: Option<Checkpoint>,
+    /// While restoring: what every participant was told.
+    restoring: Option<RestorePoint>,
+    /// When recovery began, in the caller's milliseconds.
+    recovering_since_ms: u64,
+    /// How many restores the run went through.
+    restores: u64,
 }
 
 impl TimeMaster {
@@ -78,6 +130,7 @@ impl TimeMaster {
                     joined: false,
                     blocking: false,
                     ready: false,
+                    instance: 0,
                     progress: Progress {
                         next_step: 0,
                         request: None,
@@ -86,12 +139,14 @@ impl TimeMaster {
                         digest: None,
                     },
                     last_heard_ms: 0,
+                    lost: None,
                 };
                 (name.clone(), member)
             })
             .collect();
         let log = config.run.events.clone();
         let delivered = log.len();
+        let cut = config.run.is_checkpoint(0).then_some(0);
         TimeMaster {
             config,
             members,
@@ -100,7 +155,30 @@ impl TimeMaster {
             log,
             delivered,
             grant_pending: false,
+            epoch: 0,
+            cut,
+            gathering: BTreeMap::new(),
+            last: None,
+            restoring: None,
+            recovering_since_ms: 0,
+            restores: 0,
         }
+    }
+
+    /// A master that continues a saved run: after the readiness barrier, everyone restores its
+    /// checkpoint (in the next epoch) instead of starting from step 0.
+    pub fn resume(config: MasterConfig, saved: SavedRun) -> Self {
+        let mut master = TimeMaster::new(MasterConfig {
+            run: RunConfig {
+                events: saved.events,
+                ..config.run
+            },
+            ..config
+        });
+        master.epoch = saved.epoch;
+        master.last = Some(saved.checkpoint);
+        master.cut = None;
+        master
     }
 
     pub fn phase(&self) -> &Phase {
@@ -115,18 +193,48 @@ impl TimeMaster {
         self.granted
     }
 
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    /// How many times the run went back to a checkpoint.
+    pub fn restores(&self) -> u64 {
+        self.restores
+    }
+
     /// The run's event log so far.
     pub fn event_log(&self) -> &[ScheduledEvent] {
         &self.log
     }
 
-    /// A participant asks to join.
+    /// What a new time-master would need to resume the run now, once a checkpoint exists.
+    pub fn saved_run(&self) -> Option<SavedRun> {
+        Some(SavedRun {
+            run: self.config.run.clone(),
+            events: self.log.clone(),
+            checkpoint: self.last.clone()?,
+            epoch: self.epoch,
+        })
+    }
+
+    /// The participants lost and not yet replaced.
+    pub fn lost(&self) -> Vec<Lost> {
+        self.members
+            .values()
+            .filter_map(|m| m.lost.clone())
+            .collect()
+    }
+
+    /// A participant asks to join. During recovery, the replacement of a lost participant
+    /// joins this way too.
+    #[allow(clippy::too_many_arguments)]
     pub fn join(
         &mut self,
         name: &str,
         protocol: u32,
         role: Role,
         blocking: bool,
+        instance: u64,
         now_ms: u64,
     ) -> JoinReply {
         if protocol != PROTOCOL_VERSION {
@@ -134,11 +242,7 @@ impl TimeMaster {
                 "protocol version {protocol} of `{name}` is incompatible with the time-master's version {PROTOCOL_VERSION}"
             ));
         }
-        if self.phase != Phase::Barrier {
-            return JoinReply::Refused(format!(
-                "`{name}` cannot join: the run has already started"
-            ));
-        }
+        let phase = self.phase.clone();
         let Some(member) = self.members.get_mut(name) else {
             let expected: Vec<&str> = self.members.keys().map(String::as_str).collect();
             return JoinReply::Refused(format!(
@@ -146,6 +250,12 @@ impl TimeMaster {
                 expected.join(", ")
             ));
         };
+        let replacing = phase == Phase::Recovering && member.lost.is_some();
+        if phase != Phase::Barrier && !replacing {
+            return JoinReply::Refused(format!(
+                "`{name}` cannot join: the run has already started"
+            ));
+        }
         if member.role != role {
             return JoinReply::Refused(format!(
                 "`{name}` joins as {}, the run expects it as {}",
@@ -155,12 +265,24 @@ impl TimeMaster {
         }
         member.joined = true;
         member.blocking = blocking;
+        member.instance = instance;
         member.last_heard_ms = now_ms;
+        member.lost = None;
+        if replacing && self.members.values().all(|m| m.lost.is_none()) {
+            self.start_restore(now_ms);
+        }
         JoinReply::Accepted(self.config.run.clone())
     }
 
-    /// A participant has heard every input it needs; returns an error text for an unknown one.
-    pub fn ready(&mut self, name: &str, now_ms: u64) -> Result<(), String> {
+    /// A participant has heard every input it needs (in `epoch`); returns an error text for an
+    /// unknown one or a report from another epoch.
+    pub fn ready(&mut self, name: &str, epoch: u64, now_ms: u64) -> Result<(), String> {
+        if epoch != self.epoch {
+            return Err(format!(
+                "`{name}` is ready in epoch {epoch}, the run is in epoch {}",
+                self.epoch
+            ));
+        }
         let member = self
             .members
             .get_mut(name)
@@ -168,51 +290,205 @@ impl TimeMaster {
             .ok_or_else(|| format!("`{name}` has not joined"))?;
         member.ready = true;
         member.last_heard_ms = now_ms;
-        if self.phase == Phase::Barrier && self.members.values().all(|m| m.ready) {
-            self.phase = Phase::Running;
-            self.grant_pending = true;
+        let waiting = matches!(self.phase, Phase::Barrier | Phase::Restoring);
+        if waiting && self.members.values().all(|m| m.ready) {
+            if self.phase == Phase::Barrier && self.last.is_some() {
+                // A resumed run: everyone restores the saved checkpoint first.
+                self.start_restore(now_ms);
+            } else {
+                self.phase = Phase::Running;
+                self.restoring = None;
+                self.grant_pending = true;
+            }
         }
         Ok(())
     }
 
-    /// A progress report (also the heartbeat); reports of unknown participants are ignored.
-    pub fn progress(&mut self, name: &str, progress: Progress, now_ms: u64) {
-        if let Some(member) = self.members.get_mut(name).filter(|m| m.joined) {
+    /// A progress report (also the heartbeat); reports of unknown or lost participants and from
+    /// another epoch are ignored.
+    pub fn progress(&mut self, name: &str, epoch: u64, progress: Progress, now_ms: u64) {
+        if epoch != self.epoch {
+            return;
+        }
+        if let Some(member) = self
+            .members
+            .get_mut(name)
+            .filter(|m| m.joined && m.lost.is_none())
+        {
             member.progress = progress;
             member.last_heard_ms = now_ms;
         }
     }
 
+    /// A participant's snapshot at checkpoint `step`; returns the checkpoint once complete (for
+    /// the caller to store), or why the snapshot was not taken.
+    pub fn checkpoint(
+        &mut self,
+        name: &str,
+        epoch: u64,
+        step: u64,
+        state: Vec<u8>,
+    ) -> Result<Option<&Checkpoint>, String> {
+        if epoch != self.epoch || self.phase != Phase::Running {
+            return Err(format!(
+                "snapshot of `{name}` at step {step} in epoch {epoch}: the run is {:?} in epoch {}",
+                self.phase, self.epoch
+            ));
+        }
+        if self.cut != Some(step) {
+            return Err(format!(
+                "snapshot of `{name}` at step {step}: the checkpoint being taken is {:?}",
+                self.cut
+            ));
+        }
+        if !self.members.get(name).is_some_and(|m| m.joined) {
+            return Err(format!("snapshot of `{name}`, which has not joined"));
+        }
+        self.gathering.insert(name.to_string(), state);
+        if self.gathering.len() < self.members.len() {
+            return Ok(None);
+        }
+        self.last = Some(Checkpoint {
+            step,
+            snapshots: std::mem::take(&mut self.gathering),
+        });
+        self.cut = self.next_cut(step);
+        self.grant_pending = true;
+        Ok(self.last.as_ref())
+    }
+
+    /// The checkpoint after the one at `step`, if the run has one.
+    fn next_cut(&self, step: u64) -> Option<u64> {
+        let every = self.config.run.checkpoint_every;
+        let next = step.checked_add(every)?;
+        self.config.run.is_checkpoint(next).then_some(next)
+    }
+
     /// A participant's liveliness token disappeared.
-    pub fn vanished(&mut self, name: &str) {
+    pub fn vanished(&mut self, name: &str, instance: u64, now_ms: u64) {
         let Some(member) = self.members.get(name) else {
             return;
         };
-        let running = matches!(self.phase, Phase::Barrier | Phase::Running);
-        if running && member.joined && !member.progress.finished {
-            self.phase = Phase::Failed(format!(
-                "`{name}` vanished at step {}",
-                member.progress.next_step
-            ));
+        if member.instance != instance || !member.joined || member.progress.finished {
+            return;
+        }
+        let why = format!("vanished at step {}", member.progress.next_step);
+        self.lose(name, why, now_ms);
+    }
+
+    /// Takes a participant out of the run: recovery begins if a checkpoint allows it, else the
+    /// run fails.
+    fn lose(&mut self, name: &str, why: String, now_ms: u64) {
+        let recoverable = self.last.is_some() && self.config.recovery_timeout_ms > 0;
+        let phase = self.phase.clone();
+        let Some(member) = self.members.get_mut(name) else {
+            return;
+        };
+        match phase {
+            Phase::Barrier => {
+                // Not started yet: a replacement may simply join.
+                member.joined = false;
+                member.ready = false;
+            }
+            Phase::Running | Phase::Recovering | Phase::Restoring if recoverable => {
+                tracing::warn!("time-master: `{name}` {why}: recovering from the last checkpoint");
+                member.joined = false;
+                member.ready = false;
+                member.lost = Some(Lost {
+                    name: name.to_string(),
+                    instance: member.instance,
+                    why,
+                });
+                if phase != Phase::Recovering {
+                    self.recovering_since_ms = now_ms;
+                }
+                self.phase = Phase::Recovering;
+                self.restoring = None;
+            }
+            Phase::Running | Phase::Recovering | Phase::Restoring => {
+                self.phase = Phase::Failed(format!("`{name}` {why}"));
+            }
+            Phase::Finished | Phase::Failed(_) => {}
         }
     }
 
-    /// Fails the run if a participant has not been heard from within the heartbeat timeout.
-    pub fn check_heartbeats(&mut self, now_ms: u64) {
-        if self.phase != Phase::Running {
+    /// Everyone goes back to the last checkpoint, in a new epoch.
+    fn start_restore(&mut self, now_ms: u64) {
+        let Some(checkpoint) = self.last.clone() else {
             return;
+        };
+        self.epoch += 1;
+        self.restores += 1;
+        self.granted = checkpoint.step;
+        self.delivered = self.log.len();
+        self.cut = self.next_cut(checkpoint.step);
+        self.gathering.clear();
+        for member in self.members.values_mut() {
+            member.ready = false;
+            member.last_heard_ms = now_ms;
+            member.progress = Progress {
+                next_step: checkpoint.step,
+                request: None,
+                finished: false,
+                rejected: member.progress.rejected,
+                digest: None,
+            };
         }
-        let timeout = self.config.heartbeat_timeout_ms;
-        if let Some((name, m)) = self
+        let instances = self
             .members
             .iter()
-            .find(|(_, m)| !m.progress.finished && now_ms.saturating_sub(m.last_heard_ms) > timeout)
-        {
-            self.phase = Phase::Failed(format!(
-                "`{name}` hung: no heartbeat for {} ms (last step {})",
-                now_ms - m.last_heard_ms,
-                m.progress.next_step
-            ));
+            .map(|(n, m)| (n.clone(), m.instance))
+            .collect();
+        self.restoring = Some(RestorePoint {
+            epoch: self.epoch,
+            step: checkpoint.step,
+            events: self.log.clone(),
+            snapshots: checkpoint.snapshots.into_iter().collect(),
+            instances,
+        });
+        self.recovering_since_ms = now_ms;
+        self.phase = Phase::Restoring;
+    }
+
+    /// Checks the clocks: a participant not heard from within the heartbeat timeout has hung
+    /// (and is lost); a recovery that found no replacement within its timeout fails the run.
+    pub fn check_timeouts(&mut self, now_ms: u64) {
+        match self.phase {
+            Phase::Running => {
+                let timeout = self.config.heartbeat_timeout_ms;
+                let hung = self.members.iter().find(|(_, m)| {
+                    !m.progress.finished && now_ms.saturating_sub(m.last_heard_ms) > timeout
+                });
+                if let Some((name, m)) = hung {
+                    let why = format!(
+                        "hung: no heartbeat for {} ms (last step {})",
+                        now_ms - m.last_heard_ms,
+                        m.progress.next_step
+                    );
+                    let name = name.clone();
+                    self.lose(&name, why, now_ms);
+                }
+            }
+            Phase::Recovering | Phase::Restoring => {
+                let waited = now_ms.saturating_sub(self.recovering_since_ms);
+                if waited > self.config.recovery_timeout_ms {
+                    let lost: Vec<String> = self
+                        .lost()
+                        .iter()
+                        .map(|l| format!("`{}` {}", l.name, l.why))
+                        .collect();
+                    let step = self.last.as_ref().map_or(0, |c| c.step);
+                    let what = if lost.is_empty() {
+                        "the participants did not become ready again".to_string()
+                    } else {
+                        format!("{}; no replacement joined", lost.join(", "))
+                    };
+                    self.phase = Phase::Failed(format!(
+                        "{what} within {waited} ms; the last checkpoint is at step {step}"
+                    ));
+                }
+            }
+            _ => {}
         }
     }
 
@@ -263,16 +539,19 @@ impl TimeMaster {
         for m in active.filter(|m| m.blocking) {
             h = h.min(m.progress.request.unwrap_or(m.progress.next_step));
         }
+        if let Some(cut) = self.cut {
+            h = h.min(cut);
+        }
         h.max(self.granted)
     }
 
     /// What to publish now, if anything: a grant when the horizon moved or events are waiting,
-    /// the end of the run, or its failure (each once).
+    /// a restore when one begins, the end of the run, or its failure (each once).
     pub fn poll(&mut self) -> Option<MasterMessage> {
         match &self.phase {
-            Phase::Barrier => None,
+            Phase::Barrier | Phase::Recovering | Phase::Finished => None,
+            Phase::Restoring => None,
             Phase::Failed(reason) => Some(MasterMessage::Abort(reason.clone())),
-            Phase::Finished => None,
             Phase::Running if self.members.values().all(|m| m.progress.finished) => {
                 self.phase = Phase::Finished;
                 Some(MasterMessage::Finished(self.reports()))
@@ -293,6 +572,20 @@ impl TimeMaster {
                     events,
                 })
             }
+        }
+    }
+
+    /// What to repeat while the run waits (at the barrier, for replacements, for a restore), so
+    /// that late subscribers and supervisors hear it.
+    pub fn waiting_message(&self) -> Option<MasterMessage> {
+        match self.phase {
+            Phase::Barrier => Some(MasterMessage::Barrier),
+            Phase::Recovering => Some(MasterMessage::Recovering(self.lost())),
+            Phase::Restoring => self
+                .restoring
+                .clone()
+                .map(|r| MasterMessage::Restore(Box::new(r))),
+            _ => None,
         }
     }
 
@@ -321,6 +614,7 @@ mod tests {
             steps: 100,
             window,
             force_from: None,
+            checkpoint_every: 0,
         };
         TimeMaster::new(MasterConfig {
             run,
@@ -329,6 +623,7 @@ mod tests {
                 ("fed".into(), Role::Federate),
             ],
             heartbeat_timeout_ms: 1000,
+            recovery_timeout_ms: 5000,
         })
     }
 
@@ -344,23 +639,24 @@ mod tests {
 
     fn start(m: &mut TimeMaster, fed_blocking: bool) {
         assert!(matches!(
-            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 0),
+            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0),
             JoinReply::Accepted(_)
         ));
         assert!(matches!(
-            m.join("fed", PROTOCOL_VERSION, Role::Federate, fed_blocking, 0),
+            m.join("fed", PROTOCOL_VERSION, Role::Federate, fed_blocking, 2, 0),
             JoinReply::Accepted(_)
         ));
-        m.ready("plant", 0).unwrap();
+        m.ready("plant", 0, 0).unwrap();
         assert_eq!(m.poll(), None, "no grant before everyone is ready");
-        m.ready("fed", 0).unwrap();
+        m.ready("fed", 0, 0).unwrap();
         assert_eq!(*m.phase(), Phase::Running);
     }
 
     #[test]
     fn refuses_other_protocol_versions_strangers_and_wrong_roles() {
         let mut m = master(10);
-        let JoinReply::Refused(why) = m.join("plant", PROTOCOL_VERSION + 1, Role::Plant, false, 0)
+        let JoinReply::Refused(why) =
+            m.join("plant", PROTOCOL_VERSION + 1, Role::Plant, false, 1, 0)
         else {
             panic!()
         };
@@ -370,14 +666,14 @@ mod tests {
             "{why}"
         );
         assert!(matches!(
-            m.join("mallory", PROTOCOL_VERSION, Role::Plant, false, 0),
+            m.join("mallory", PROTOCOL_VERSION, Role::Plant, false, 1, 0),
             JoinReply::Refused(_)
         ));
         assert!(matches!(
-            m.join("plant", PROTOCOL_VERSION, Role::Controller, false, 0),
+            m.join("plant", PROTOCOL_VERSION, Role::Controller, false, 1, 0),
             JoinReply::Refused(_)
         ));
-        assert!(m.ready("plant", 0).is_err(), "ready before join");
+        assert!(m.ready("plant", 0, 0).is_err(), "ready before join");
     }
 
     #[test]
@@ -389,20 +685,20 @@ mod tests {
             Some(MasterMessage::Grant { horizon: 10, .. })
         ));
         assert_eq!(m.poll(), None, "nothing new");
-        m.progress("plant", progress(7, None, false), 1);
+        m.progress("plant", 0, progress(7, None, false), 1);
         assert_eq!(m.poll(), None, "the federate at 0 holds the horizon");
-        m.progress("fed", progress(5, None, false), 1);
+        m.progress("fed", 0, progress(5, None, false), 1);
         assert!(matches!(
             m.poll(),
             Some(MasterMessage::Grant { horizon: 15, .. })
         ));
-        m.progress("plant", progress(100, None, true), 2);
-        m.progress("fed", progress(98, None, false), 2);
+        m.progress("plant", 0, progress(100, None, true), 2);
+        m.progress("fed", 0, progress(98, None, false), 2);
         assert!(
             matches!(m.poll(), Some(MasterMessage::Grant { horizon: 100, .. })),
             "capped at the run's end"
         );
-        m.progress("fed", progress(100, None, true), 3);
+        m.progress("fed", 0, progress(100, None, true), 3);
         assert!(matches!(m.poll(), Some(MasterMessage::Finished(r)) if r.len() == 2));
         assert_eq!(*m.phase(), Phase::Finished);
     }
@@ -415,7 +711,7 @@ mod tests {
             matches!(m.poll(), Some(MasterMessage::Grant { horizon: 0, .. })),
             "no request yet: hold at its step"
         );
-        m.progress("fed", progress(0, Some(40), false), 1);
+        m.progress("fed", 0, progress(0, Some(40), false), 1);
         assert!(matches!(
             m.poll(),
             Some(MasterMessage::Grant { horizon: 40, .. })
@@ -453,11 +749,11 @@ mod tests {
     fn vanishing_or_hanging_fails_the_run_naming_the_participant() {
         let mut m = master(10);
         start(&mut m, false);
-        m.progress("plant", progress(3, None, false), 500);
-        m.progress("fed", progress(3, None, false), 1400);
-        m.check_heartbeats(1400);
+        m.progress("plant", 0, progress(3, None, false), 500);
+        m.progress("fed", 0, progress(3, None, false), 1400);
+        m.check_timeouts(1400);
         assert_eq!(*m.phase(), Phase::Running);
-        m.check_heartbeats(1600);
+        m.check_timeouts(1600);
         let Phase::Failed(why) = m.phase().clone() else {
             panic!()
         };
@@ -466,11 +762,157 @@ mod tests {
 
         let mut m = master(10);
         start(&mut m, false);
-        m.progress("fed", progress(9, None, false), 1);
-        m.vanished("fed");
+        m.progress("fed", 0, progress(9, None, false), 1);
+        m.vanished("fed", 2, 10);
         let Phase::Failed(why) = m.phase().clone() else {
             panic!()
         };
         assert!(why.contains("fed") && why.contains("step 9"), "{why}");
+    }
+
+    fn checkpointing_master(every: u64) -> TimeMaster {
+        let mut m = master(50);
+        m.config.run.checkpoint_every = every;
+        m.cut = Some(0);
+        m
+    }
+
+    fn snapshot_all(m: &mut TimeMaster, step: u64) {
+        assert_eq!(m.checkpoint("plant", m.epoch(), step, vec![1]), Ok(None));
+        let done = m.checkpoint("fed", m.epoch(), step, vec![2]).unwrap();
+        assert_eq!(done.map(|c| c.step), Some(step), "complete");
+    }
+
+    #[test]
+    fn the_horizon_stops_at_a_checkpoint_until_every_snapshot_is_in() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 0, .. })
+        ));
+        assert!(
+            m.checkpoint("plant", 0, 5, vec![]).is_err(),
+            "not the checkpoint being taken"
+        );
+        assert!(m.checkpoint("plant", 1, 0, vec![]).is_err(), "other epoch");
+        snapshot_all(&mut m, 0);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 20, .. })
+        ));
+        m.progress("plant", 0, progress(20, None, false), 1);
+        m.progress("fed", 0, progress(20, None, false), 1);
+        assert_eq!(m.poll(), None, "held at the checkpoint of step 20");
+        snapshot_all(&mut m, 20);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 40, .. })
+        ));
+        let saved = m.saved_run().unwrap();
+        assert_eq!(saved.checkpoint.step, 20);
+        assert_eq!(saved.checkpoint.snapshots["fed"], vec![2]);
+    }
+
+    #[test]
+    fn a_lost_participant_is_replaced_and_everyone_restores_the_last_checkpoint() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        m.poll();
+        m.progress("plant", 0, progress(20, None, false), 1);
+        m.progress("fed", 0, progress(20, None, false), 1);
+        snapshot_all(&mut m, 20);
+        m.poll();
+        m.progress("plant", 0, progress(31, None, false), 2);
+        m.vanished("plant", 99, 3);
+        assert_eq!(*m.phase(), Phase::Running, "another instance's token");
+        m.vanished("plant", 1, 3);
+        assert_eq!(*m.phase(), Phase::Recovering);
+        assert_eq!(m.poll(), None, "no grants while recovering");
+        let Some(MasterMessage::Recovering(lost)) = m.waiting_message() else {
+            panic!()
+        };
+        assert_eq!(lost[0].name, "plant");
+        assert!(lost[0].why.contains("step 31"), "{}", lost[0].why);
+        assert!(matches!(
+            m.join("fed", PROTOCOL_VERSION, Role::Federate, false, 7, 4),
+            JoinReply::Refused(_)
+        ));
+        assert!(matches!(
+            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 3, 5),
+            JoinReply::Accepted(_)
+        ));
+        assert_eq!(*m.phase(), Phase::Restoring);
+        let Some(MasterMessage::Restore(point)) = m.waiting_message() else {
+            panic!()
+        };
+        assert_eq!((point.epoch, point.step), (1, 20));
+        assert_eq!(point.snapshot_of("plant"), Some(&[1u8][..]));
+        assert_eq!(point.instance_of("plant"), Some(3));
+        assert!(m.ready("plant", 0, 6).is_err(), "ready of the old epoch");
+        m.ready("plant", 1, 6).unwrap();
+        m.ready("fed", 1, 6).unwrap();
+        assert_eq!(*m.phase(), Phase::Running);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 40, .. })
+        ));
+        assert_eq!(m.restores(), 1);
+    }
+
+    #[test]
+    fn no_replacement_in_time_or_no_checkpoint_fails_the_run() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        m.progress("fed", 0, progress(4, None, false), 1100);
+        m.check_timeouts(1200);
+        assert_eq!(*m.phase(), Phase::Recovering, "plant hung");
+        assert!(m.lost()[0].why.contains("hung"));
+        m.check_timeouts(1200 + 5001);
+        let Phase::Failed(why) = m.phase().clone() else {
+            panic!()
+        };
+        assert!(
+            why.contains("plant") && why.contains("checkpoint is at step 0"),
+            "{why}"
+        );
+
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.vanished("plant", 1, 1);
+        assert!(
+            matches!(m.phase(), Phase::Failed(_)),
+            "before the first checkpoint is complete"
+        );
+    }
+
+    #[test]
+    fn a_resumed_run_restores_its_checkpoint_after_the_barrier() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        m.poll();
+        m.inject(Some(30), Event::Disturbance([1.0, 0.0, 0.0]))
+            .unwrap();
+        let saved = m.saved_run().unwrap();
+        let mut r = TimeMaster::resume(m.config.clone(), saved);
+        start_epoch(&mut r);
+        let Some(MasterMessage::Restore(point)) = r.waiting_message() else {
+            panic!("{:?}", r.phase())
+        };
+        assert_eq!((point.epoch, point.step), (1, 0));
+        assert_eq!(point.events.len(), 1, "the injected event is kept");
+    }
+
+    fn start_epoch(m: &mut TimeMaster) {
+        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0);
+        m.join("fed", PROTOCOL_VERSION, Role::Federate, false, 2, 0);
+        m.ready("plant", m.epoch(), 0).unwrap();
+        m.ready("fed", m.epoch(), 0).unwrap();
     }
 }

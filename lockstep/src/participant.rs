@@ -8,6 +8,7 @@
 //! its source and counted; the run goes on with the valid samples.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::hash::{BuildHasher, Hasher};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
@@ -26,8 +27,9 @@ use crate::keys::{Keys, MASTER_NAME};
 use crate::network::NetworkOptions;
 use crate::validate::check_sample;
 use crate::wire::{
-    decode, decode_data, encode, AnySample, Data, Header, JoinReply, JoinRequest, MasterMessage,
-    Progress, Report, Role, RunConfig, Topic, PROTOCOL_VERSION,
+    decode, decode_data, encode, AnySample, Data, Header, JoinReply, JoinRequest, Lost,
+    MasterMessage, Progress, Report, RestorePoint, Role, RunConfig, Snapshot, Topic,
+    PROTOCOL_VERSION,
 };
 
 /// How often hellos, and progress reports, are sent.
@@ -54,6 +56,12 @@ pub enum Stop {
     Stalled(Duration, String),
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// The run goes back to a checkpoint: the participant's runtime has been reset to it, and
+    /// its service restores its snapshot ([`Participant::take_restored`]) and goes on from there.
+    #[error("the run goes back to the checkpoint of step {0}")]
+    Restoring(u64),
+    #[error("replaced: the run continues with another instance of `{0}`")]
+    Replaced(String),
 }
 
 impl Stop {
@@ -95,6 +103,7 @@ enum Inbound {
 /// What the heartbeat thread reports.
 #[derive(Default)]
 struct Shared {
+    epoch: AtomicU64,
     next_step: AtomicU64,
     request: AtomicU64,
     finished: AtomicBool,
@@ -131,6 +140,21 @@ enum Refusal {
     Invalid(String),
 }
 
+/// A number no other process is likely to pick: the instance id of this participant.
+fn random_instance() -> u64 {
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos()),
+    );
+    h.write_u32(std::process::id());
+    h.finish()
+}
+
+/// Called with the lost participants while the run waits for their replacements.
+pub type RecoveryHook = Box<dyn FnMut(&[Lost]) + Send>;
+
 impl Refusal {
     /// The reason's name in the rejection counts.
     fn kind(&self) -> &'static str {
@@ -162,6 +186,12 @@ pub struct Participant {
     horizon: u64,
     events: VecDeque<ScheduledEvent>,
     next_event_index: u64,
+    /// The epoch this participant is in: messages of other epochs are not used.
+    epoch: u64,
+    instance: u64,
+    /// The checkpoint the run went back to, until the service takes its snapshot.
+    restored: Option<(u64, Vec<u8>)>,
+    on_recovering: Option<RecoveryHook>,
     shared: Arc<Shared>,
     rejections: Rejections,
     /// The reports the time-master sent with the end of the run.
@@ -187,7 +217,7 @@ impl Participant {
         let (tx, inbox) = channel();
 
         let master_gone = tx.clone();
-        let master_key = keys.alive(MASTER_NAME);
+        let master_key = keys.alive_of(MASTER_NAME);
         let master_watch = session
             .liveliness()
             .declare_subscriber(&master_key)
@@ -221,9 +251,10 @@ impl Participant {
                 .wait()
                 .map_err(zerr)?,
         );
+        let instance = random_instance();
         let token = session
             .liveliness()
-            .declare_token(keys.alive(&spec.name))
+            .declare_token(keys.alive(&spec.name, instance))
             .wait()
             .map_err(zerr)?;
 
@@ -232,12 +263,14 @@ impl Participant {
             run: run.to_string(),
             source: spec.name.clone(),
             step: 0,
+            epoch: 0,
         };
         let request = encode(
             &header,
             &JoinRequest {
                 role: spec.role,
                 blocking: spec.blocking,
+                instance,
             },
         );
         let config = query_until_answered(&session, &keys.join(), &request, run, spec.join_timeout)
@@ -278,6 +311,10 @@ impl Participant {
             horizon: 0,
             events,
             next_event_index,
+            epoch: 0,
+            instance,
+            restored: None,
+            on_recovering: None,
             shared,
             rejections: Rejections::new(),
             final_reports: Vec::new(),
@@ -314,16 +351,24 @@ impl Participant {
         &self.spec.name
     }
 
+    /// Calls `hook` with the lost participants whenever the time-master says it waits for their
+    /// replacements (a supervisor restarts them).
+    pub fn on_recovering(&mut self, hook: RecoveryHook) {
+        self.on_recovering = Some(hook);
+    }
+
     /// The readiness barrier: sends hellos on every output until the first grant, and tells the
     /// time-master it is ready once a hello arrived on every input and the master's barrier
-    /// message arrived (so every route this participant depends on exists).
+    /// message arrived (so every route this participant depends on exists). After a restore
+    /// (or one that arrives meanwhile) it is passed again in the new epoch, where the master's
+    /// repeated restore message stands for its barrier message.
     pub fn barrier(&mut self) -> Result<(), Stop> {
         let mut heard: BTreeSet<Topic> = BTreeSet::new();
         let mut heard_master = false;
         let mut reported = false;
-        let deadline = Instant::now() + self.spec.join_timeout;
-        let hello_header = self.header(0);
+        let mut deadline = Instant::now() + self.spec.join_timeout;
         loop {
+            let hello_header = self.header(0);
             for p in self.publishers.values() {
                 p.put(encode(&hello_header, &Data::<()>::Hello))
                     .wait()
@@ -337,10 +382,20 @@ impl Participant {
                             heard.insert(topic);
                         }
                     }
-                    Inbound::Master(bytes) => match self.accept_master(&bytes)? {
-                        Some(MasterMessage::Barrier) => heard_master = true,
-                        Some(MasterMessage::Grant { .. }) => return Ok(()),
-                        _ => {}
+                    Inbound::Master(bytes) => match self.accept_master(&bytes) {
+                        Ok(Some(MasterMessage::Barrier | MasterMessage::Restore(_))) => {
+                            heard_master = true
+                        }
+                        Ok(Some(MasterMessage::Grant { .. })) => return Ok(()),
+                        Ok(_) => {}
+                        Err(Stop::Restoring(_)) => {
+                            // A new epoch: everything heard so far was of the old one.
+                            heard.clear();
+                            heard_master = true;
+                            reported = false;
+                            deadline = Instant::now() + self.spec.join_timeout;
+                        }
+                        Err(stop) => return Err(stop),
                     },
                     Inbound::MasterGone => return Err(Stop::MasterGone),
                 }
@@ -355,8 +410,14 @@ impl Participant {
                     self.keys.run(),
                     self.spec.join_timeout,
                 )?;
-                ack.map_err(Stop::Refused)?;
-                reported = true;
+                match ack {
+                    Ok(()) => reported = true,
+                    // Ready in an epoch the master has left: its restore is on the way.
+                    Err(why) if why.contains("epoch") => {
+                        tracing::info!(participant = %self.spec.name, "{why}")
+                    }
+                    Err(why) => return Err(Stop::Refused(why)),
+                }
             }
             if Instant::now() > deadline {
                 let missing: Vec<&str> = self
@@ -371,12 +432,30 @@ impl Participant {
         }
     }
 
+    /// The checkpoint the run went back to and this participant's snapshot of it, once.
+    pub fn take_restored(&mut self) -> Option<(u64, Vec<u8>)> {
+        self.restored.take()
+    }
+
+    /// Sends this participant's snapshot at checkpoint step k to the time-master's store.
+    pub fn checkpoint(&self, k: u64, state: Vec<u8>) -> Result<(), Stop> {
+        self.session
+            .put(
+                self.keys.checkpoint(&self.spec.name),
+                encode(&self.header(k), &Snapshot { state }),
+            )
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zerr)
+    }
+
     fn header(&self, step: u64) -> Header {
         Header {
             protocol: PROTOCOL_VERSION,
             run: self.keys.run().to_string(),
             source: self.spec.name.clone(),
             step,
+            epoch: self.epoch,
         }
     }
 
@@ -406,6 +485,20 @@ impl Participant {
                 return None;
             }
         };
+        if header.epoch != self.epoch {
+            // Sent before a restore (or by a replaced instance): computed again in this epoch.
+            self.reject(
+                "other epoch",
+                &format!(
+                    "epoch {} on {} from `{}`, this participant is in epoch {}",
+                    header.epoch,
+                    topic.name(),
+                    header.source,
+                    self.epoch
+                ),
+            );
+            return None;
+        }
         let expected = self
             .spec
             .inputs
@@ -461,10 +554,10 @@ impl Participant {
         check_sample(sample).map_err(Refusal::Invalid)
     }
 
-    /// Decodes a master message and applies a grant.
+    /// Decodes a master message and applies a grant or a restore.
     fn accept_master(&mut self, bytes: &[u8]) -> Result<Option<MasterMessage>, Stop> {
-        let msg: MasterMessage = match decode::<MasterMessage>(bytes, self.keys.run()) {
-            Ok((h, m)) if h.source == MASTER_NAME => m,
+        let (epoch, msg) = match decode::<MasterMessage>(bytes, self.keys.run()) {
+            Ok((h, m)) if h.source == MASTER_NAME => (h.epoch, m),
             Ok((h, _)) => {
                 self.reject(
                     "unexpected source",
@@ -483,6 +576,16 @@ impl Participant {
                 first_event,
                 events,
             } => {
+                if epoch < self.epoch {
+                    // Sent before the restore this participant already made.
+                    return Ok(None);
+                }
+                if epoch > self.epoch {
+                    return Err(Stop::Aborted(format!(
+                        "a grant of epoch {epoch} reached `{}` in epoch {}: a restore was missed",
+                        self.spec.name, self.epoch
+                    )));
+                }
                 if *first_event != self.next_event_index {
                     return Err(Stop::Aborted(format!(
                         "event log out of order: expected event {}, the grant starts at {first_event}",
@@ -502,9 +605,56 @@ impl Participant {
                 return Err(Stop::Finished);
             }
             MasterMessage::Abort(why) => return Err(Stop::Aborted(why.clone())),
-            MasterMessage::Barrier => {}
+            MasterMessage::Recovering(lost) => {
+                if let Some(hook) = self.on_recovering.as_mut() {
+                    hook(lost);
+                }
+            }
+            MasterMessage::Restore(point) if point.epoch > self.epoch => {
+                self.restore(point)?;
+                return Err(Stop::Restoring(point.step));
+            }
+            MasterMessage::Restore(_) | MasterMessage::Barrier => {}
         }
         Ok(Some(msg))
+    }
+
+    /// Resets the runtime to a checkpoint in the restore's epoch: nothing buffered is kept (it
+    /// is sent again), inputs are consumed up to the checkpoint, and the events from its step
+    /// on are due again.
+    fn restore(&mut self, point: &RestorePoint) -> Result<(), Stop> {
+        if point.instance_of(&self.spec.name) != Some(self.instance) {
+            return Err(Stop::Replaced(self.spec.name.clone()));
+        }
+        let k = point.step;
+        tracing::info!(participant = %self.spec.name, "restoring the checkpoint of step {k} (epoch {})", point.epoch);
+        self.epoch = point.epoch;
+        self.shared.epoch.store(point.epoch, Ordering::Relaxed);
+        self.shared.next_step.store(k, Ordering::Relaxed);
+        self.shared.request.store(u64::MAX, Ordering::Relaxed);
+        self.shared.finished.store(false, Ordering::Relaxed);
+        self.buffers.clear();
+        for consumed in self.consumed.values_mut() {
+            *consumed = k;
+        }
+        self.horizon = k;
+        let mut events: Vec<ScheduledEvent> = point
+            .events
+            .iter()
+            .filter(|e| e.step >= k)
+            .copied()
+            .collect();
+        events.sort_by_key(|e| e.step);
+        self.events = events.into();
+        self.next_event_index = point.events.len() as u64;
+        let snapshot = point.snapshot_of(&self.spec.name).ok_or_else(|| {
+            Stop::Aborted(format!(
+                "the checkpoint of step {k} has no snapshot of `{}`",
+                self.spec.name
+            ))
+        })?;
+        self.restored = Some((k, snapshot.to_vec()));
+        Ok(())
     }
 
     /// Handles one inbound message or times out at `deadline`.
@@ -623,8 +773,9 @@ impl Participant {
     }
 
     /// Reports the end of its work (with a digest, for the recorder) and waits for the master to
-    /// end the run; returns every participant's final report.
-    pub fn finish(mut self, steps_done: u64, digest: Option<String>) -> Result<Vec<Report>, Stop> {
+    /// end the run; returns every participant's final report. A restore may still come (another
+    /// participant was lost before it finished): then [`Stop::Restoring`].
+    pub fn finish(&mut self, steps_done: u64, digest: Option<String>) -> Result<Vec<Report>, Stop> {
         self.shared.next_step.store(steps_done, Ordering::Relaxed);
         *self.shared.digest.lock().expect("digest lock") = digest;
         self.shared.finished.store(true, Ordering::Relaxed);
@@ -634,15 +785,13 @@ impl Participant {
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(zerr)?;
-        let result = loop {
+        loop {
             match self.pump(Instant::now() + TICK) {
                 Ok(_) => continue,
-                Err(Stop::Finished) => break Ok(std::mem::take(&mut self.final_reports)),
-                Err(other) => break Err(other),
+                Err(Stop::Finished) => return Ok(std::mem::take(&mut self.final_reports)),
+                Err(other) => return Err(other),
             }
-        };
-        self.close();
-        result
+        }
     }
 
     /// Stops the heartbeat and closes the session (also done on drop).
@@ -692,6 +841,7 @@ fn spawn_heartbeat(
                 let progress = shared.progress();
                 let header = Header {
                     step: progress.next_step,
+                    epoch: shared.epoch.load(Ordering::Relaxed),
                     ..header.clone()
                 };
                 if publisher.put(encode(&header, &progress)).wait().is_err() {

@@ -1,9 +1,15 @@
 //! The recorder: a participant that subscribes every data topic and rebuilds, step by step, the
 //! same [`Sample`] the in-process runner records, so both give the same digest.
+//!
+//! After a restore the steps from the checkpoint on arrive a second time: they are not handed
+//! over again but compared with what was recorded the first time, so a recovery that would
+//! change the result is caught at the step where it differs.
 
+use skidsim_model::events::ScheduledEvent;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
 
+use crate::drive::{decode_snapshot, encode_snapshot, Stepper};
 use crate::participant::{Participant, Stop};
 use crate::wire::{AnySample, Topic};
 
@@ -14,36 +20,100 @@ pub const RECORDER_INPUTS: [(Topic, &str); 3] = [
     (Topic::ControlRecord, "controller"),
 ];
 
-/// Records every step of the run in order, handing each sample to `on_sample`; returns the
-/// steps recorded and their digest. On a stop, what was recorded so far has been handed over.
-pub fn record(
-    participant: &mut Participant,
-    scenario: &Scenario,
-    digest: &mut RunDigest,
-    mut on_sample: impl FnMut(&Sample),
-) -> Result<u64, Stop> {
-    for k in 0..scenario.steps {
-        participant.begin_step(k)?;
-        let AnySample::State(state) = participant.receive(Topic::StateRecord, k)? else {
+/// Records every step of the run in order, handing each sample to `on_sample` once.
+pub struct Recorder<F: FnMut(&Sample)> {
+    scenario: Scenario,
+    digest: RunDigest,
+    /// Steps below this have been handed over.
+    recorded: u64,
+    /// The samples since the checkpoint before the last one (a restore goes back to the last
+    /// complete checkpoint, which may be either), to compare with their second computation.
+    kept: std::collections::VecDeque<Sample>,
+    /// The step of the last checkpoint this recorder passed.
+    last_checkpoint: u64,
+    on_sample: F,
+}
+
+impl<F: FnMut(&Sample)> Recorder<F> {
+    pub fn new(scenario: &Scenario, on_sample: F) -> Self {
+        Recorder {
+            scenario: scenario.clone(),
+            digest: RunDigest::new(),
+            recorded: 0,
+            kept: Default::default(),
+            last_checkpoint: 0,
+            on_sample,
+        }
+    }
+}
+
+impl<F: FnMut(&Sample)> Stepper for Recorder<F> {
+    fn step(&mut self, p: &mut Participant, k: u64, _: &[ScheduledEvent]) -> Result<(), Stop> {
+        let AnySample::State(state) = p.receive(Topic::StateRecord, k)? else {
             unreachable!("state topic")
         };
-        let AnySample::Reference(reference) = participant.receive(Topic::Reference, k)? else {
+        let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
             unreachable!("reference topic")
         };
-        let AnySample::Control(control) = participant.receive(Topic::ControlRecord, k)? else {
+        let AnySample::Control(control) = p.receive(Topic::ControlRecord, k)? else {
             unreachable!("control topic")
         };
         let sample = Sample {
             step: k,
-            t: scenario.time_of(k),
+            t: self.scenario.time_of(k),
             state: state.truth,
             measured_eta: state.measured_eta,
             reference,
             control: *control,
             env: state.env,
         };
-        digest.add(&sample);
-        on_sample(&sample);
+        if k < self.recorded {
+            let first = self.kept.iter().find(|s| s.step == k);
+            let same = |a: &Sample| {
+                a.values()
+                    .iter()
+                    .zip(sample.values())
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            };
+            if first.is_some_and(|first| !same(first)) {
+                return Err(Stop::Aborted(format!(
+                    "step {k}, computed again after a restore, differs from its first computation"
+                )));
+            }
+            return Ok(());
+        }
+        self.digest.add(&sample);
+        (self.on_sample)(&sample);
+        self.kept.push_back(sample);
+        self.recorded = k + 1;
+        Ok(())
     }
-    Ok(scenario.steps)
+
+    fn flush(&mut self, _: &mut Participant) -> Result<(), Stop> {
+        Ok(())
+    }
+
+    fn snapshot(&mut self) -> Vec<u8> {
+        let before_last = self.last_checkpoint;
+        while self.kept.front().is_some_and(|s| s.step < before_last) {
+            self.kept.pop_front();
+        }
+        self.last_checkpoint = self.recorded;
+        encode_snapshot(&self.recorded)
+    }
+
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        let step: u64 = decode_snapshot(snapshot)?;
+        if step > self.recorded {
+            return Err(format!(
+                "the checkpoint of step {step} is beyond the {} steps recorded here",
+                self.recorded
+            ));
+        }
+        Ok(())
+    }
+
+    fn digest(&self) -> Option<String> {
+        Some(self.digest.hex())
+    }
 }

@@ -9,6 +9,7 @@ use clap::Args;
 
 use skidsim_model::scenario::Scenario;
 
+use crate::drive::{drive, Stepper};
 use crate::network::NetworkOptions;
 use crate::participant::{Participant, ParticipantSpec, Stop};
 use crate::wire::{Role, Topic};
@@ -85,14 +86,13 @@ pub fn exit_with(service: &str, result: Result<(), Stop>) -> ExitCode {
 }
 
 /// Joins the run as `spec`, reads the scenario the time-master sent, lets `prepare` add inputs
-/// the run's configuration reveals, passes the barrier, runs `body` over the steps and reports
-/// the end: the whole life of a participant service.
-/// `body` returns the number of steps done and, for the recorder, a digest.
-pub fn run_participant(
+/// the run's configuration reveals, builds the service's [`Stepper`] with `make` and
+/// [drives](drive) it to the end of the run: the whole life of a participant service.
+pub fn run_participant<S: Stepper>(
     args: &ServiceArgs,
     spec: ParticipantSpec,
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
-    body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
+    make: impl FnOnce(&Participant, &Scenario) -> S,
 ) -> Result<(), Stop> {
     let mut participant = Participant::join(&args.network(), &args.run_id, spec)?;
     let scenario = Scenario::parse(&participant.config().scenario_toml).map_err(|e| {
@@ -101,14 +101,9 @@ pub fn run_participant(
         ))
     })?;
     prepare(&mut participant)?;
-    participant.barrier()?;
-    tracing::info!(
-        "{}: past the readiness barrier, {} steps",
-        participant.name(),
-        scenario.steps
-    );
-    let (steps, digest) = body(&mut participant, &scenario)?;
-    participant.finish(steps, digest).map(drop)
+    let mut stepper = make(&participant, &scenario);
+    tracing::info!("{}: joined, {} steps", participant.name(), scenario.steps);
+    drive(&mut participant, &mut stepper, scenario.steps).map(drop)
 }
 
 /// The specification of a service participant with the usual timeouts.
@@ -152,10 +147,10 @@ pub struct ServiceKind {
 
 /// The whole `main` of a participant service: its command line, logging, the run
 /// ([`run_participant`]) and the exit code.
-pub fn serve_participant(
+pub fn serve_participant<S: Stepper>(
     kind: &ServiceKind,
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
-    body: impl FnOnce(&mut Participant, &Scenario) -> Result<(u64, Option<String>), Stop>,
+    make: impl FnOnce(&Participant, &Scenario) -> S,
 ) -> ExitCode {
     use clap::{CommandFactory, FromArgMatches};
     let matches = ParticipantCli::command()
@@ -169,5 +164,5 @@ pub fn serve_participant(
         .clone()
         .unwrap_or_else(|| kind.role.name().to_string());
     let spec = spec(&cli.service, &name, kind.role, kind.inputs, kind.outputs);
-    exit_with(&name, run_participant(&cli.service, spec, prepare, body))
+    exit_with(&name, run_participant(&cli.service, spec, prepare, make))
 }

@@ -17,7 +17,7 @@ use skidsim_model::state::State;
 use skidsim_model::trajectory::Reference;
 
 /// The protocol version this build speaks; a peer with another is refused.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest message a decoder accepts (and so the most it can allocate).
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
@@ -39,6 +39,9 @@ pub struct Header {
     pub source: String,
     /// The step the message belongs to (0 where it has none).
     pub step: u64,
+    /// The run's epoch the sender is in: 0 from the start, one more after each restore from a
+    /// checkpoint, so a message sent before a restore is told from one sent after it.
+    pub epoch: u64,
 }
 
 /// Why a message was not accepted.
@@ -279,6 +282,9 @@ pub struct JoinRequest {
     pub role: Role,
     /// A blocking participant holds the grants at the steps it requests (a federate).
     pub blocking: bool,
+    /// Chosen at random by the process: tells a replacement from the instance it replaces
+    /// (the name is the same), also in its liveliness token's key.
+    pub instance: u64,
 }
 
 /// The time-master's answer to a join.
@@ -301,6 +307,58 @@ pub struct RunConfig {
     pub window: u64,
     /// The federate whose force samples the plant applies as ε at every step, if any.
     pub force_from: Option<String>,
+    /// Every participant sends a snapshot at the steps that are multiples of this (0: no
+    /// checkpoints, a lost participant fails the run).
+    pub checkpoint_every: u64,
+}
+
+impl RunConfig {
+    /// Whether step k is a checkpoint: everyone snapshots there before computing it.
+    pub fn is_checkpoint(&self, k: u64) -> bool {
+        self.checkpoint_every > 0 && k % self.checkpoint_every == 0 && k < self.steps
+    }
+}
+
+/// A participant's snapshot at a checkpoint step (on `ctl/checkpoint/<name>`; the header's step
+/// is the checkpoint's). Taken before the step is computed, after every output below it was
+/// published and every input below it consumed, so no message is in flight across the cut and
+/// the snapshot needs no pending inputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// The participant's state, encoded by its service.
+    pub state: Vec<u8>,
+}
+
+/// The time-master's instruction to go back to a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RestorePoint {
+    /// The epoch the run continues in.
+    pub epoch: u64,
+    /// The checkpoint's step: every participant continues from it.
+    pub step: u64,
+    /// The whole event log: the events from `step` on apply again.
+    pub events: Vec<ScheduledEvent>,
+    /// Every participant's snapshot at `step`, by name.
+    pub snapshots: Vec<(String, Vec<u8>)>,
+    /// The instance of each participant that continues the run; any other instance of the same
+    /// name has been replaced and must stop.
+    pub instances: Vec<(String, u64)>,
+}
+
+impl RestorePoint {
+    pub fn snapshot_of(&self, name: &str) -> Option<&[u8]> {
+        self.snapshots
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, s)| s.as_slice())
+    }
+
+    pub fn instance_of(&self, name: &str) -> Option<u64> {
+        self.instances
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, i)| *i)
+    }
 }
 
 /// Messages of the time-master on `ctl/grant`.
@@ -319,6 +377,21 @@ pub enum MasterMessage {
     Finished(Vec<Report>),
     /// The run failed; every participant stops.
     Abort(String),
+    /// Participants were lost (named, with why): no grants until their replacements joined.
+    /// Sent periodically while waiting, so supervisors can restart them.
+    Recovering(Vec<Lost>),
+    /// Go back to a checkpoint (sent periodically until every participant is ready again).
+    Restore(Box<RestorePoint>),
+}
+
+/// A participant the run lost, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Lost {
+    pub name: String,
+    /// Its instance that was lost.
+    pub instance: u64,
+    /// What happened ("vanished at step 1234", "hung: no heartbeat for 1500 ms").
+    pub why: String,
 }
 
 /// A participant's progress (on `ctl/progress`, periodically: it is also the heartbeat).

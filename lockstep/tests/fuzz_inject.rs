@@ -47,15 +47,17 @@ fn running_master() -> TimeMaster {
             steps: STEPS,
             window: WINDOW,
             force_from: None,
+            checkpoint_every: 0,
         },
         expected: vec![("plant".into(), Role::Plant)],
         heartbeat_timeout_ms: 1000,
+        recovery_timeout_ms: 0,
     });
     assert!(matches!(
-        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 0),
+        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0),
         JoinReply::Accepted(_)
     ));
-    m.ready("plant", 0).unwrap();
+    m.ready("plant", 0, 0).unwrap();
     assert_eq!(*m.phase(), Phase::Running);
     assert!(matches!(m.poll(), Some(MasterMessage::Grant { .. })));
     assert_eq!(m.granted(), WINDOW);

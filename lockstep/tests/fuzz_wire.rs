@@ -15,9 +15,10 @@ use std::time::{Duration, Instant};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
 use serde::Serialize;
+use skidsim_lockstep::master::SavedRun;
 use skidsim_lockstep::wire::{
     decode, decode_data, decode_header, encode, Data, Header, JoinReply, JoinRequest,
-    MasterMessage, Progress, Role, StateSample, Topic, WireError, MAX_MESSAGE_BYTES,
+    MasterMessage, Progress, Role, Snapshot, StateSample, Topic, WireError, MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION,
 };
 use skidsim_model::controller::ControllerOutput;
@@ -94,6 +95,7 @@ fn header(step: u64) -> Header {
         run: RUN.into(),
         source: "plant".into(),
         step,
+        epoch: 0,
     }
 }
 
@@ -166,6 +168,10 @@ fn all_decoders(bytes: &[u8]) -> Result<usize, TestCaseError> {
         n += check_result("ready report", bytes, r)? as usize;
         let a = decode::<Result<(), String>>(bytes, RUN);
         n += check_result("ready answer", bytes, a)? as usize;
+        let c = decode::<Snapshot>(bytes, RUN);
+        n += check_result("snapshot", bytes, c)? as usize;
+        let saved = decode::<SavedRun>(bytes, RUN);
+        n += check_result("checkpoint file", bytes, saved)? as usize;
         Ok(n)
     });
     prop_assert!(
@@ -296,9 +302,10 @@ fn every_golden_message_decodes_with_its_type_and_re_encodes_exactly() {
             "force sample" => decode_data(Topic::Force, &bytes, RUN).is_ok(),
             "join request" => decode::<JoinRequest>(&bytes, RUN).is_ok(),
             "join accepted" | "join refused" => decode::<JoinReply>(&bytes, RUN).is_ok(),
-            "barrier" | "grant" | "finished" | "abort" => {
+            "barrier" | "grant" | "finished" | "abort" | "recovering" | "restore in epoch 3" => {
                 decode::<MasterMessage>(&bytes, RUN).is_ok()
             }
+            "snapshot in epoch 3" => decode::<Snapshot>(&bytes, RUN).is_ok(),
             "progress" | "final progress" => decode::<Progress>(&bytes, RUN).is_ok(),
             other => panic!("golden message {other} has no decoder here"),
         };
@@ -367,6 +374,8 @@ fn huge_declared_lengths_are_refused_quickly_with_bounded_allocation() {
                     decode::<MasterMessage>(bytes, RUN).map(drop),
                     decode::<JoinReply>(bytes, RUN).map(drop),
                     decode::<Progress>(bytes, RUN).map(drop),
+                    decode::<Snapshot>(bytes, RUN).map(drop),
+                    decode::<SavedRun>(bytes, RUN).map(drop),
                 ])
                 .map(|r| {
                     r.expect_err("a truncated message cannot decode")
@@ -427,12 +436,13 @@ fn integers_in_wider_varint_forms_are_refused_as_non_canonical() {
         &JoinRequest {
             role: Role::Federate,
             blocking: true,
+            instance: 0,
         },
     );
-    let body = join.len() - 2;
-    assert_eq!(&join[body..], &[4, 1]);
+    let body = join.len() - 3;
+    assert_eq!(&join[body..], &[4, 1, 0]);
     let mut wide = join[..body].to_vec();
-    wide.extend([0xfb, 4, 0, 1]);
+    wide.extend([0xfb, 4, 0, 1, 0]);
     assert_eq!(
         decode::<JoinRequest>(&wide, RUN).unwrap_err(),
         WireError::NonCanonical("body")

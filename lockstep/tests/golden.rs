@@ -6,8 +6,8 @@
 use serde::Serialize;
 use serde_json::{json, Value};
 use skidsim_lockstep::wire::{
-    encode, Data, Header, JoinReply, JoinRequest, MasterMessage, Progress, Report, Role, RunConfig,
-    StateSample, PROTOCOL_VERSION,
+    encode, Data, Header, JoinReply, JoinRequest, Lost, MasterMessage, Progress, Report,
+    RestorePoint, Role, RunConfig, Snapshot, StateSample, PROTOCOL_VERSION,
 };
 use skidsim_model::controller::{Controller, ControllerInput, FrictionEstimate, Gains};
 use skidsim_model::core::Core;
@@ -26,6 +26,7 @@ fn entry<B: Serialize>(name: &str, step: u64, body: &B) -> Value {
         run: "golden-run".into(),
         source: "plant".into(),
         step,
+        epoch: if name.contains("epoch") { 3 } else { 0 },
     };
     json!({
         "name": name,
@@ -120,7 +121,8 @@ fn messages() -> Value {
             0,
             &JoinRequest {
                 role: Role::Federate,
-                blocking: true
+                blocking: true,
+                instance: 0x0123_4567_89ab_cdef,
             }
         ),
         entry(
@@ -132,6 +134,7 @@ fn messages() -> Value {
                 steps: 100_000,
                 window: 4096,
                 force_from: Some("pyfed".into()),
+                checkpoint_every: 10_000,
             })
         ),
         entry(
@@ -146,7 +149,7 @@ fn messages() -> Value {
             &MasterMessage::Grant {
                 horizon: 4096,
                 first_event: 3,
-                events
+                events: events.clone()
             }
         ),
         entry(
@@ -176,6 +179,33 @@ fn messages() -> Value {
             ])
         ),
         entry("progress", 70_000, &progress),
+        entry(
+            "snapshot in epoch 3",
+            20_000,
+            &Snapshot {
+                state: vec![0, 1, 254, 255],
+            }
+        ),
+        entry(
+            "recovering",
+            0,
+            &MasterMessage::Recovering(vec![Lost {
+                name: "plant".into(),
+                instance: u64::MAX,
+                why: "vanished at step 20417".into(),
+            }])
+        ),
+        entry(
+            "restore in epoch 3",
+            20_000,
+            &MasterMessage::Restore(Box::new(RestorePoint {
+                epoch: 3,
+                step: 20_000,
+                events: events.clone(),
+                snapshots: vec![("pyfed".into(), vec![7, 0, 200])],
+                instances: vec![("pyfed".into(), 300)],
+            }))
+        ),
         entry("final progress", 100_000, &done),
     ])
 }

@@ -63,6 +63,15 @@ struct ScenarioFile {
     disturbance: Vec<DisturbanceFile>,
     #[serde(default)]
     noise: NoiseFile,
+    /// Seconds between coordinated checkpoints of a distributed run (0: none).
+    #[serde(default = "default_checkpoint_every")]
+    checkpoint_every: f64,
+}
+
+/// A checkpoint every 10 simulated seconds: ten cuts in the paper's run, each a pause of about
+/// one round trip to the time-master, so recovery costs at most 10 s of recomputation.
+fn default_checkpoint_every() -> f64 {
+    10.0
 }
 
 #[derive(Deserialize)]
@@ -162,6 +171,8 @@ pub struct Scenario {
     pub segments: Vec<SegmentSpec>,
     /// Events after the initial conditions, in step order (stable for equal steps).
     pub events: Vec<ScheduledEvent>,
+    /// Steps between coordinated checkpoints of a distributed run; 0 for none.
+    pub checkpoint_every: u64,
 }
 
 /// Allowed ranges, in one place so that messages and checks agree.
@@ -277,6 +288,16 @@ impl ScenarioFile {
             check_range(key, t, 0.0, MAX_DURATION, " s")?;
             Ok(step_of(t, self.dt))
         };
+        let checkpoint_every = time("checkpoint_every", self.checkpoint_every)?;
+        if self.checkpoint_every > 0.0 && checkpoint_every == 0 {
+            return Err(err(
+                "checkpoint_every",
+                format!(
+                    "{} s is shorter than one step of dt = {} s (0 switches checkpoints off)",
+                    self.checkpoint_every, self.dt
+                ),
+            ));
+        }
 
         check_all(
             "initial.q",
@@ -455,6 +476,7 @@ impl ScenarioFile {
             arm_reference: self.trajectory.arm,
             segments,
             events,
+            checkpoint_every,
         })
     }
 

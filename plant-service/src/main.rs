@@ -5,13 +5,17 @@
 
 use std::process::ExitCode;
 
+use serde::{Deserialize, Serialize};
 use skidsim_lockstep::batch::Batcher;
+use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{AnySample, Role, StateSample, Topic};
 use skidsim_model::core::Core;
-use skidsim_model::events::Event;
+use skidsim_model::events::{Event, ScheduledEvent};
+use skidsim_model::plant::{Plant, PlantSnapshot};
 use skidsim_model::runner::Cores;
+use skidsim_model::sensor::{Sensor, SensorSnapshot};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "plant-service",
@@ -20,6 +24,73 @@ const KIND: ServiceKind = ServiceKind {
     inputs: &[(Topic::Control, "controller")],
     outputs: &[Topic::State, Topic::StateRecord],
 };
+
+struct PlantService {
+    plant: Plant,
+    sensor: Sensor,
+    /// Whether a federate's force is an input of every step.
+    forced: bool,
+    record: Batcher<StateSample>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PlantServiceSnapshot {
+    plant: PlantSnapshot,
+    sensor: SensorSnapshot,
+}
+
+impl Stepper for PlantService {
+    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+        for e in events {
+            self.plant.apply(&e.event);
+            self.sensor.apply(&e.event);
+        }
+        if self.forced {
+            let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
+                unreachable!("force topic carries forces")
+            };
+            self.plant.apply(&Event::Disturbance(force));
+        }
+        let truth = *self.plant.state();
+        if !truth.is_finite() {
+            return Err(Stop::Aborted(format!(
+                "the plant state is no longer finite at step {k}: the closed loop diverged"
+            )));
+        }
+        let measured = self.sensor.step(k, &truth);
+        let sample = StateSample {
+            truth,
+            measured_eta: [measured.zeta[0], measured.zeta[1]],
+            env: *self.plant.environment(),
+        };
+        p.publish(Topic::State, k, &sample)?;
+        self.record.push(p, k, sample)?;
+        let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
+            unreachable!("control topic carries controls")
+        };
+        self.plant.step(k, &control.terms.u);
+        Ok(())
+    }
+
+    fn flush(&mut self, p: &mut Participant) -> Result<(), Stop> {
+        self.record.flush(p)
+    }
+
+    fn snapshot(&mut self) -> Vec<u8> {
+        encode_snapshot(&PlantServiceSnapshot {
+            plant: self.plant.snapshot(),
+            sensor: self.sensor.snapshot(),
+        })
+    }
+
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        let s: PlantServiceSnapshot = decode_snapshot(snapshot)?;
+        self.plant.restore(&s.plant);
+        self.sensor.restore(&s.sensor);
+        self.record.discard();
+        Ok(())
+    }
+}
 
 /// With a force federate in the run, its samples are an input of every step.
 fn subscribe_force(p: &mut Participant) -> Result<(), Stop> {
@@ -31,50 +102,12 @@ fn subscribe_force(p: &mut Participant) -> Result<(), Stop> {
 
 fn main() -> ExitCode {
     serve_participant(&KIND, subscribe_force, |p, scenario| {
-        let force_from = p.config().force_from.clone();
-        let Cores {
-            mut plant,
-            mut sensor,
-            ..
-        } = Cores::new(scenario);
-        let mut record = Batcher::new(Topic::StateRecord);
-        // What was computed reaches the recorders, also when the run stops early.
-        let mut steps = || -> Result<(), Stop> {
-            for k in 0..scenario.steps {
-                for e in p.begin_step(k)? {
-                    plant.apply(&e.event);
-                    sensor.apply(&e.event);
-                }
-                if force_from.is_some() {
-                    let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
-                        unreachable!("force topic carries forces")
-                    };
-                    plant.apply(&Event::Disturbance(force));
-                }
-                let truth = *plant.state();
-                if !truth.is_finite() {
-                    return Err(Stop::Aborted(format!(
-                        "the plant state is no longer finite at step {k}: the closed loop diverged"
-                    )));
-                }
-                let measured = sensor.step(k, &truth);
-                let sample = StateSample {
-                    truth,
-                    measured_eta: [measured.zeta[0], measured.zeta[1]],
-                    env: *plant.environment(),
-                };
-                p.publish(Topic::State, k, &sample)?;
-                record.push(p, k, sample)?;
-                let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
-                    unreachable!("control topic carries controls")
-                };
-                plant.step(k, &control.terms.u);
-            }
-            Ok(())
-        };
-        let result = steps();
-        record.flush(p)?;
-        result?;
-        Ok((scenario.steps, None))
+        let Cores { plant, sensor, .. } = Cores::new(scenario);
+        PlantService {
+            plant,
+            sensor,
+            forced: p.config().force_from.is_some(),
+            record: Batcher::new(Topic::StateRecord),
+        }
     })
 }

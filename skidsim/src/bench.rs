@@ -109,6 +109,10 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
         port: None,
+        checkpoint_file: None,
+        resume: false,
+        restarts: 0,
+        faults: vec![],
     };
     let mut distributed_digest = RunDigest::new();
     let outcome = run_network(
@@ -166,6 +170,7 @@ fn sample_message_size(scenario: &Scenario) -> usize {
         run: "bench-run-id-of-typical-length".into(),
         source: "plant".into(),
         step: 50_000,
+        epoch: 0,
     };
     let sample = StateSample {
         truth: scenario.initial,

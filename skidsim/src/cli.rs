@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::faults::{Fault, FaultKind};
 use clap::{Args, Parser, Subcommand};
 
 #[derive(Parser)]
@@ -95,9 +96,46 @@ pub struct RunArgs {
     #[arg(long, value_name = "PORT", conflicts_with = "in_process")]
     pub port: Option<u16>,
     #[command(flatten)]
+    pub recovery: RecoveryArgs,
+    #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
     pub placement: PlacementArgs,
+}
+
+/// Recovery from lost services, and faults inflicted on purpose to exercise it.
+#[derive(Args, Clone)]
+pub struct RecoveryArgs {
+    /// How often each service may be restarted after it died or hung; the run then goes back
+    /// to its last checkpoint (the scenario's `checkpoint_every`). 0: a lost service fails the
+    /// run at once.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 3,
+        conflicts_with = "in_process"
+    )]
+    pub restarts: u32,
+    /// Send SIGKILL to a service once the run reaches a time, e.g. plant-service@30 (repeatable).
+    #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_kill, conflicts_with = "in_process")]
+    pub kill: Vec<Fault>,
+    /// Send SIGSTOP to a service (it hangs) once the run reaches a time (repeatable).
+    #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_hang, conflicts_with = "in_process")]
+    pub hang: Vec<Fault>,
+}
+
+impl RecoveryArgs {
+    pub fn faults(&self) -> Vec<Fault> {
+        self.kill.iter().chain(&self.hang).cloned().collect()
+    }
+}
+
+fn parse_kill(text: &str) -> Result<Fault, String> {
+    Fault::parse(FaultKind::Kill, text)
+}
+
+fn parse_hang(text: &str) -> Result<Fault, String> {
+    Fault::parse(FaultKind::Hang, text)
 }
 
 /// Where the cores of a run execute.

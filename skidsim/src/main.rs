@@ -6,6 +6,7 @@
 mod bench;
 mod cli;
 mod csv;
+mod faults;
 mod network;
 mod placement;
 mod plots;

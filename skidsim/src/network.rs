@@ -1,8 +1,11 @@
 //! The distributed run on this machine: the four services as child processes on loopback with
 //! Zenoh peer-to-peer (no router, no docker), this process as the recorder.
 //!
-//! Children are placed, watched and torn down here: a child that exits early fails the run at
-//! once with its name, Ctrl-C stops them all, and dropping [`Children`] kills whatever is left.
+//! Children are placed, watched, restarted and torn down here. When the time-master reports a
+//! lost participant (it died or hung), its service is killed if still there and started again,
+//! and the run recovers from its last checkpoint; a child that exits early without a recovery
+//! fails the run with its name; Ctrl-C stops them all, and dropping [`Children`] kills whatever
+//! is left. Faults can be injected on purpose (`--kill`, `--hang`) for fault experiments.
 
 use std::fs::File;
 use std::net::TcpListener;
@@ -13,13 +16,16 @@ use std::sync::mpsc::{sync_channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
+use skidsim_lockstep::drive::drive;
 use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::NetworkOptions;
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
-use skidsim_lockstep::recorder::{record, RECORDER_INPUTS};
-use skidsim_lockstep::wire::{Report, Role};
-use skidsim_model::sample::{RunDigest, Sample};
+use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
+use skidsim_lockstep::wire::{Lost, Report, Role};
+use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
+
+use crate::faults::{Fault, FaultKind};
 
 /// The service binaries, in start order: the time-master first, as everyone connects to it.
 pub const SERVICES: [&str; 4] = [
@@ -51,6 +57,23 @@ pub struct Launch {
     pub run_id: Option<String>,
     /// The time-master's loopback port, or a free one.
     pub port: Option<u16>,
+    /// Where the time-master keeps the last checkpoint, for `skidsim resume`.
+    pub checkpoint_file: Option<PathBuf>,
+    /// Resume the run saved in `checkpoint_file` instead of starting it.
+    pub resume: bool,
+    /// How often each service may be restarted after it was lost (0: a lost service fails the
+    /// run).
+    pub restarts: u32,
+    /// Faults to inject into the run's processes.
+    pub faults: Vec<Fault>,
+}
+
+/// The service binary of a participant name.
+fn service_of(participant: &str) -> Option<&'static str> {
+    SERVICES
+        .iter()
+        .copied()
+        .find(|s| s.strip_suffix("-service") == Some(participant))
 }
 
 /// Where the service binaries are: `$SKIDSIM_BIN_DIR`, else beside this executable (or one
@@ -67,9 +90,16 @@ pub fn default_bin_dir() -> PathBuf {
     dir.parent().map(Path::to_path_buf).unwrap_or(dir)
 }
 
-/// The children of a run; those still running are killed on drop.
+/// The children of a run, and what it takes to start one again; those still running are killed
+/// on drop.
 pub struct Children {
     children: Vec<(&'static str, Child)>,
+    launch: Launch,
+    run: String,
+    endpoint: String,
+    scenario: PathBuf,
+    /// Restarts so far, by service.
+    restarted: std::collections::BTreeMap<&'static str, u32>,
 }
 
 impl Children {
@@ -81,6 +111,66 @@ impl Children {
                 Ok(Some(status)) if !status.success() => Some((*name, status)),
                 _ => None,
             })
+    }
+
+    fn start(&mut self, service: &'static str) -> anyhow::Result<()> {
+        let child = spawn(
+            service,
+            &self.launch,
+            &self.run,
+            &self.endpoint,
+            &self.scenario,
+        )?;
+        self.children.retain(|(name, _)| *name != service);
+        self.children.push((service, child));
+        Ok(())
+    }
+
+    /// Kills `service` if it is still there (a hung one) and starts it again; an error once it
+    /// was restarted as often as allowed.
+    fn restart(&mut self, service: &'static str, why: &str) -> anyhow::Result<()> {
+        let count = self.restarted.entry(service).or_default();
+        if *count >= self.launch.restarts {
+            anyhow::bail!(
+                "{service} was lost ({why}) after {count} restart(s), the most allowed (--restarts {})",
+                self.launch.restarts
+            );
+        }
+        *count += 1;
+        let count = *count;
+        if let Some((_, child)) = self.children.iter_mut().find(|(n, _)| *n == service) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        eprintln!(
+            "{service} {why}: restarting it (restart {count} of at most {})",
+            self.launch.restarts
+        );
+        self.start(service)
+    }
+
+    /// Applies a fault to a service: SIGKILL or SIGSTOP.
+    fn inflict(&mut self, fault: &Fault) {
+        let Some((_, child)) = self.children.iter_mut().find(|(n, _)| *n == fault.service) else {
+            return;
+        };
+        eprintln!("fault: {fault}");
+        match fault.kind {
+            FaultKind::Kill => {
+                let _ = child.kill();
+            }
+            FaultKind::Hang => {
+                let _ = Command::new("kill")
+                    .arg("-STOP")
+                    .arg(child.id().to_string())
+                    .status();
+            }
+        }
+    }
+
+    /// Restarts in all.
+    fn restarts(&self) -> u32 {
+        self.restarted.values().sum()
     }
 
     /// Kills every child still running.
@@ -158,6 +248,8 @@ pub struct NetworkOutcome {
     /// Every participant's final report (rejected messages, the recorder's digest), when the
     /// run ended normally.
     pub reports: Vec<Report>,
+    /// Services restarted after they were lost.
+    pub restarts: u32,
 }
 
 /// What the recorder thread hands to the main thread.
@@ -170,6 +262,7 @@ pub enum Recorded<'a> {
 enum FromRecorder {
     Started(Box<Scenario>),
     Sample(Box<Sample>),
+    Recovering(Vec<Lost>),
 }
 
 /// The recorder participant's specification.
@@ -191,6 +284,8 @@ fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
 /// Where a recorded run comes from and what may stop it.
 pub struct Source<'a> {
     pub network: NetworkOptions,
+    /// Faults to inject into the children when the recorder reaches their time.
+    pub faults: Vec<Fault>,
     pub run_id: String,
     pub join_timeout: Duration,
     /// Pin the recorder (and its Zenoh threads) to this CPU.
@@ -226,13 +321,15 @@ pub fn record_run(
                     "the time-master's scenario does not parse here: {e}"
                 ))
             })?;
-            p.barrier()?;
+            let notices = tx.clone();
+            p.on_recovering(Box::new(move |lost| {
+                let _ = notices.try_send(FromRecorder::Recovering(lost.to_vec()));
+            }));
             let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone())));
-            let mut digest = RunDigest::new();
-            let steps = record(&mut p, &scenario, &mut digest, |s| {
+            let mut recorder = Recorder::new(&scenario, |s| {
                 let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
-            })?;
-            p.finish(steps, Some(digest.hex()))
+            });
+            drive(&mut p, &mut recorder, scenario.steps)
         },
     )?;
 
@@ -244,13 +341,48 @@ pub fn record_run(
     let mut child_failure: Option<(String, Instant)> = None;
     let mut first_sample: Option<Instant> = None;
     let mut last_step = None;
+    let mut faults = std::mem::take(&mut source.faults);
+    let mut fault_steps: Vec<u64> = Vec::new();
+    // The losses already acted on, by participant and instance (the notice repeats).
+    let mut handled: std::collections::BTreeSet<(String, u64)> = Default::default();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(FromRecorder::Started(scenario)) => on_event(Recorded::Started(&scenario))?,
+            Ok(FromRecorder::Started(scenario)) => {
+                fault_steps = faults.iter().map(|f| scenario.step_of(f.at)).collect();
+                on_event(Recorded::Started(&scenario))?
+            }
             Ok(FromRecorder::Sample(sample)) => {
                 first_sample.get_or_insert_with(Instant::now);
                 last_step = Some(sample.step);
                 on_event(Recorded::Sample(&sample))?;
+                if let Some(children) = source.children.as_mut() {
+                    while let Some(i) = fault_steps.iter().position(|s| *s <= sample.step) {
+                        fault_steps.remove(i);
+                        children.inflict(&faults.remove(i));
+                    }
+                }
+            }
+            Ok(FromRecorder::Recovering(lost)) => {
+                let Some(children) = source.children.as_mut() else {
+                    continue;
+                };
+                for l in lost {
+                    if !handled.insert((l.name.clone(), l.instance)) {
+                        continue;
+                    }
+                    let Some(service) = service_of(&l.name) else {
+                        continue;
+                    };
+                    if let Err(e) = children.restart(service, &l.why) {
+                        child_failure = Some((format!("{e:#}"), Instant::now()));
+                    } else if child_failure
+                        .as_ref()
+                        .is_some_and(|(m, _)| m.starts_with(service))
+                    {
+                        // Its exit is what the recovery is for, not a failure.
+                        child_failure = None;
+                    }
+                }
             }
             Err(RecvTimeoutError::Disconnected) => {
                 recorder_ended = true;
@@ -301,6 +433,7 @@ pub fn record_run(
             loop_seconds,
             run_id,
             reports: vec![],
+            restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
         });
     }
     let result = recorder
@@ -336,6 +469,7 @@ pub fn record_run(
         loop_seconds,
         run_id,
         reports,
+        restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
     })
 }
 
@@ -359,12 +493,14 @@ pub fn run_network(
     println!("run {run}: time-master on {endpoint}");
     let mut children = Children {
         children: Vec::new(),
+        launch: launch.clone(),
+        run: run.clone(),
+        endpoint: endpoint.clone(),
+        scenario: scenario_path.to_path_buf(),
+        restarted: Default::default(),
     };
     for service in SERVICES {
-        children.children.push((
-            service,
-            spawn(service, launch, &run, &endpoint, scenario_path)?,
-        ));
+        children.start(service)?;
         if service == "time-master" {
             // The others listen on ports the system picks: one of them must not be handed the
             // time-master's before it binds it.
@@ -379,6 +515,7 @@ pub fn run_network(
     };
     let source = Source {
         network,
+        faults: launch.faults.clone(),
         run_id: run,
         join_timeout: Duration::from_secs(30),
         cpu: launch.aux_cpu,
@@ -417,7 +554,11 @@ fn spawn(
     scenario: &Path,
 ) -> anyhow::Result<Child> {
     let bin = launch.bin_dir.join(service);
-    let log = File::create(launch.log_dir.join(format!("{service}.log")))?;
+    // Appended to: a restarted service's log follows its predecessor's.
+    let log = File::options()
+        .create(true)
+        .append(true)
+        .open(launch.log_dir.join(format!("{service}.log")))?;
     let mut cmd = Command::new(&bin);
     cmd.arg("--run-id")
         .arg(run)
@@ -425,11 +566,18 @@ fn spawn(
         .stdout(log.try_clone()?)
         .stderr(log);
     if service == "time-master" {
-        cmd.arg("--listen")
-            .arg(endpoint)
-            .arg("--scenario")
-            .arg(scenario);
-        if let Some(events) = &launch.events {
+        cmd.arg("--listen").arg(endpoint);
+        match (&launch.checkpoint_file, launch.resume) {
+            (Some(file), true) => cmd.arg("--resume").arg(file),
+            _ => cmd.arg("--scenario").arg(scenario),
+        };
+        if let Some(file) = &launch.checkpoint_file {
+            cmd.arg("--checkpoint-file").arg(file);
+        }
+        if launch.restarts == 0 {
+            cmd.arg("--recovery-timeout-ms").arg("0");
+        }
+        if let Some(events) = launch.events.as_ref().filter(|_| !launch.resume) {
             cmd.arg("--events").arg(events);
         }
         if let Some(log) = &launch.event_log {

@@ -74,6 +74,8 @@ pub struct NetworkReport {
     pub run_id: String,
     /// Messages each participant rejected (malformed, wrong version or run, duplicate, past…).
     pub rejected: std::collections::BTreeMap<String, u64>,
+    /// Services restarted after they died or hung (the run went back to a checkpoint each time).
+    pub restarts: u32,
 }
 
 pub struct Recorder {

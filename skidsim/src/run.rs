@@ -58,6 +58,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
     let interrupted = interrupt_flag();
     let source = Source {
         network: args.service.network(),
+        faults: vec![],
         run_id: args.service.run_id.clone(),
         join_timeout: args.service.join_timeout(),
         cpu: None,
@@ -183,6 +184,10 @@ fn record_distributed(
         aux_cpu: args.placement.aux_cpu(),
         run_id: args.run_id.clone(),
         port: args.port,
+        checkpoint_file: Some(dir.join("checkpoint.bin")),
+        resume: false,
+        restarts: args.recovery.restarts,
+        faults: args.recovery.faults(),
     };
     let interrupted = interrupt_flag();
     let outcome = run_network(
@@ -220,6 +225,7 @@ fn finish_network(
         network: Some(NetworkReport {
             run_id: outcome.run_id,
             rejected,
+            restarts: outcome.restarts,
         }),
     })
 }

@@ -103,6 +103,7 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
         run: run.into(),
         source: source.into(),
         step,
+        epoch: 0,
     };
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut sent = 0;
@@ -208,10 +209,12 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
             run: run_id.clone(),
             source: "plant".into(),
             step: 0,
+            epoch: 0,
         },
         &JoinRequest {
             role: Role::Plant,
             blocking: false,
+            instance: 1,
         },
     );
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -243,7 +246,7 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
 }
 
 /// The pid of a service of a run, from /proc (the run id is on its command line).
-fn pid_of(service: &str, run_id: &str) -> Option<i32> {
+pub fn pid_of(service: &str, run_id: &str) -> Option<i32> {
     std::fs::read_dir("/proc")
         .ok()?
         .flatten()
@@ -259,13 +262,18 @@ fn pid_of(service: &str, run_id: &str) -> Option<i32> {
         })
 }
 
-/// Starts a long run, waits until samples flow, signals one service, and checks that the run
-/// fails within a few seconds naming it, with every recorded sample kept.
+/// Starts a long run without recovery (`--restarts 0`), waits until samples flow, signals one
+/// service, and checks that the run fails within a few seconds naming it, with every recorded
+/// sample kept. (tests/recovery.rs has the same faults with recovery.)
 fn fault(service: &str, signal: i32, expect: &str) {
     let dir = TempDir::new().unwrap();
     let run_id = format!("fault-{service}-{}", std::process::id());
     let out = dir.path().join("out");
-    let mut run = start_run(&scenario("paper.toml"), &out, &["--run-id", &run_id]);
+    let mut run = start_run(
+        &scenario("paper.toml"),
+        &out,
+        &["--run-id", &run_id, "--restarts", "0"],
+    );
     let deadline = Instant::now() + Duration::from_secs(60);
     let csv = out.join("samples.csv");
     while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {

@@ -106,6 +106,7 @@ fn flood(port: u16, run_id: &str, stop: &AtomicBool) -> Flood {
         run: run_id.to_string(),
         source: source.to_string(),
         step,
+        epoch: 0,
     };
     let (state, reference, control) = poisoned();
     let mut f = Flood::default();

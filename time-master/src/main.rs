@@ -1,6 +1,7 @@
 //! The time-master service: reads the scenario, admits the participants, holds them at the
-//! readiness barrier, grants steps conservatively, keeps the event log, watches liveliness and
-//! heartbeats, and ends the run. The decisions are [`TimeMaster`]'s; this is its Zenoh shell.
+//! readiness barrier, grants steps conservatively, keeps the event log and the checkpoints,
+//! watches liveliness and heartbeats, recovers from a lost participant, and ends the run. The
+//! decisions are [`TimeMaster`]'s; this is its Zenoh shell and its checkpoint file.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,11 +11,11 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use skidsim_lockstep::inject::{handle_inject, Status};
 use skidsim_lockstep::keys::{Keys, MASTER_NAME};
-use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
+use skidsim_lockstep::master::{MasterConfig, Phase, SavedRun, TimeMaster};
 use skidsim_lockstep::service::{init_logging, ServiceArgs, EXIT_CODES};
 use skidsim_lockstep::wire::{
     decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, Role, RunConfig,
-    PROTOCOL_VERSION,
+    Snapshot, PROTOCOL_VERSION,
 };
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::scenario::Scenario;
@@ -30,8 +31,20 @@ struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
     /// The scenario file (TOML) that configures the whole run.
-    #[arg(long, env = "SKIDSIM_SCENARIO")]
-    scenario: PathBuf,
+    #[arg(long, env = "SKIDSIM_SCENARIO", required_unless_present = "resume")]
+    scenario: Option<PathBuf>,
+    /// Keep the last checkpoint (and the event log) in this file, rewritten at every checkpoint
+    /// and injection, so that a run whose time-master died can be resumed with --resume.
+    #[arg(long, env = "SKIDSIM_CHECKPOINT_FILE")]
+    checkpoint_file: Option<PathBuf>,
+    /// Resume the run saved in this checkpoint file (its scenario and events; --scenario and
+    /// --events are not used): everyone restores its last checkpoint after the barrier.
+    #[arg(long, conflicts_with = "events")]
+    resume: Option<PathBuf>,
+    /// How long (ms) to wait for the replacement of a lost participant (0: a lost participant
+    /// fails the run at once).
+    #[arg(long, env = "SKIDSIM_RECOVERY_TIMEOUT_MS", default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(0..=3_600_000))]
+    recovery_timeout_ms: u64,
     /// Replay this event log (JSON, as written by --event-log) instead of the scenario's events.
     #[arg(long)]
     events: Option<PathBuf>,
@@ -70,15 +83,27 @@ fn parse_role(s: &str) -> Option<Role> {
     .find(|r| r.name() == s)
 }
 
-/// Everything the run's configuration needs, or the message that says what is wrong.
-fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64), String> {
+/// Everything the run's configuration needs (and the saved run to resume), or the message that
+/// says what is wrong.
+fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64, Option<SavedRun>), String> {
     let keys = Keys::new(&cli.service.run_id).map_err(|e| e.to_string())?;
-    let scenario = Scenario::load(&cli.scenario).map_err(|e| e.to_string())?;
-    let scenario_toml = std::fs::read_to_string(&cli.scenario)
-        .map_err(|e| format!("{}: {e}", cli.scenario.display()))?;
-    let events = match &cli.events {
-        Some(path) => read_event_log(path)?,
-        None => scenario.events.clone(),
+    let saved = cli
+        .resume
+        .as_ref()
+        .map(|path| read_saved_run(path, keys.run()))
+        .transpose()?;
+    let scenario_toml = match (&saved, &cli.scenario) {
+        (Some(saved), _) => saved.run.scenario_toml.clone(),
+        (None, Some(path)) => {
+            std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?
+        }
+        (None, None) => return Err("--scenario or --resume is needed".into()),
+    };
+    let scenario = Scenario::parse(&scenario_toml).map_err(|e| e.to_string())?;
+    let events = match (&saved, &cli.events) {
+        (Some(saved), _) => saved.events.clone(),
+        (None, Some(path)) => read_event_log(path)?,
+        (None, None) => scenario.events.clone(),
     };
     let mut expected = Vec::new();
     for p in &cli.participants {
@@ -95,19 +120,46 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64), String> {
         steps: scenario.steps,
         window: cli.window,
         force_from: cli.force_federate.clone(),
+        checkpoint_every: scenario.checkpoint_every,
     };
     let config = MasterConfig {
         run,
         expected,
         heartbeat_timeout_ms: cli.heartbeat_timeout_ms,
+        recovery_timeout_ms: cli.recovery_timeout_ms,
     };
-    Ok((keys, config, scenario.dt))
+    Ok((keys, config, scenario.dt, saved))
+}
+
+/// Reads a checkpoint file written by --checkpoint-file for the same run id.
+fn read_saved_run(path: &PathBuf, run: &str) -> Result<SavedRun, String> {
+    let bytes =
+        std::fs::read(path).map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
+    let (_, saved): (Header, SavedRun) =
+        decode(&bytes, run).map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
+    skidsim_model::events::validate_events(&saved.events)
+        .map_err(|why| format!("checkpoint file {}: {why}", path.display()))?;
+    Ok(saved)
+}
+
+/// Writes the run's state for --resume: to a temporary file, then renamed over the old one, so
+/// a crash while writing leaves the previous checkpoint whole.
+fn write_saved_run(path: &PathBuf, header: &Header, master: &TimeMaster) -> Result<(), String> {
+    let Some(saved) = master.saved_run() else {
+        return Ok(());
+    };
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, encode(header, &saved))
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| format!("checkpoint file {}: {e}", path.display()))
 }
 
 fn status<'a>(run: &'a str, master: &'a TimeMaster, dt: f64) -> Status<'a> {
     let (phase, failure) = match master.phase() {
         Phase::Barrier => ("barrier", None),
         Phase::Running => ("running", None),
+        Phase::Recovering => ("recovering", None),
+        Phase::Restoring => ("restoring", None),
         Phase::Finished => ("finished", None),
         Phase::Failed(why) => ("failed", Some(why.as_str())),
     };
@@ -115,6 +167,8 @@ fn status<'a>(run: &'a str, master: &'a TimeMaster, dt: f64) -> Status<'a> {
         run,
         phase,
         failure,
+        epoch: master.epoch(),
+        lost: master.lost(),
         steps: master.steps(),
         dt,
         granted: master.granted(),
@@ -137,7 +191,8 @@ enum Inbound {
     Join(Query),
     Ready(Query),
     Progress(String, Vec<u8>),
-    Alive(String, bool),
+    Checkpoint(String, Vec<u8>),
+    Alive(String, u64, bool),
     Inject(Query),
     Status(Query),
 }
@@ -145,14 +200,14 @@ enum Inbound {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let (keys, config, dt) = match configure(&cli) {
+    let (keys, config, dt, saved) = match configure(&cli) {
         Ok(c) => c,
         Err(e) => {
             tracing::error!("time-master: {e}");
             return ExitCode::from(2);
         }
     };
-    match serve(&cli, keys, config, dt) {
+    match serve(&cli, keys, config, dt, saved) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
@@ -163,7 +218,13 @@ fn main() -> ExitCode {
 }
 
 /// Runs the master until the run ends; true if it completed.
-fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, String> {
+fn serve(
+    cli: &Cli,
+    keys: Keys,
+    config: MasterConfig,
+    dt: f64,
+    saved: Option<SavedRun>,
+) -> Result<bool, String> {
     let zconfig = cli
         .service
         .network()
@@ -183,14 +244,28 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
         .wait()
         .map_err(|e| e.to_string())?;
     let t = tx.clone();
+    let _checkpoints = session
+        .declare_subscriber(keys.checkpoint_all())
+        .callback(move |s| {
+            let _ = t.send(Inbound::Checkpoint(
+                Keys::last_chunk(s.key_expr().as_str()).to_string(),
+                s.payload().to_bytes().into_owned(),
+            ));
+        })
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let t = tx.clone();
     let _alive = session
         .liveliness()
         .declare_subscriber(keys.alive_all())
         .callback(move |s| {
-            let _ = t.send(Inbound::Alive(
-                Keys::last_chunk(s.key_expr().as_str()).to_string(),
-                s.kind() == SampleKind::Put,
-            ));
+            if let Some((name, instance)) = Keys::parse_alive(s.key_expr().as_str()) {
+                let _ = t.send(Inbound::Alive(
+                    name.to_string(),
+                    instance,
+                    s.kind() == SampleKind::Put,
+                ));
+            }
         })
         .wait()
         .map_err(|e| e.to_string())?;
@@ -226,7 +301,7 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
         .map_err(|e| e.to_string())?;
     let _token = session
         .liveliness()
-        .declare_token(keys.alive(MASTER_NAME))
+        .declare_token(keys.alive(MASTER_NAME, std::process::id().into()))
         .wait()
         .map_err(|e| e.to_string())?;
 
@@ -236,14 +311,25 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
         run: run.clone(),
         source: MASTER_NAME.to_string(),
         step: 0,
+        epoch: 0,
     };
     let join_deadline = Duration::from_secs_f64(cli.service.join_timeout);
     let expected: Vec<String> = config.expected.iter().map(|(n, _)| n.clone()).collect();
-    let mut master = TimeMaster::new(config);
+    let mut master = match saved {
+        Some(saved) => {
+            tracing::info!(
+                "time-master: resuming from the checkpoint of step {}",
+                saved.checkpoint.step
+            );
+            TimeMaster::resume(config, saved)
+        }
+        None => TimeMaster::new(config),
+    };
     let start = Instant::now();
     let now_ms = || start.elapsed().as_millis() as u64;
     let mut next_tick = Instant::now();
-    let mut alive: std::collections::BTreeSet<String> = Default::default();
+    let mut alive: std::collections::BTreeSet<(String, u64)> = Default::default();
+    let mut waiting_sent: Option<MasterMessage> = None;
     tracing::info!(
         "time-master: run `{run}` on {:?}, waiting for {}",
         cli.service.listen,
@@ -258,8 +344,14 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
                     .map(|p| decode::<JoinRequest>(&p.to_bytes(), &run))
                 {
                     Some(Ok((h, req))) => {
-                        let reply =
-                            master.join(&h.source, h.protocol, req.role, req.blocking, now_ms());
+                        let reply = master.join(
+                            &h.source,
+                            h.protocol,
+                            req.role,
+                            req.blocking,
+                            req.instance,
+                            now_ms(),
+                        );
                         match &reply {
                             JoinReply::Accepted(_) => tracing::info!(
                                 "time-master: `{}` joined as {}",
@@ -282,7 +374,7 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
             Ok(Inbound::Ready(q)) => {
                 let answer: Result<(), String> =
                     match q.payload().map(|p| decode::<()>(&p.to_bytes(), &run)) {
-                        Some(Ok((h, ()))) => master.ready(&h.source, now_ms()),
+                        Some(Ok((h, ()))) => master.ready(&h.source, h.epoch, now_ms()),
                         Some(Err(e)) => Err(format!("ready report not understood: {e}")),
                         None => Err("ready report without payload".into()),
                     };
@@ -291,12 +383,31 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
                     .wait();
             }
             Ok(Inbound::Progress(name, bytes)) => match decode::<Progress>(&bytes, &run) {
-                Ok((h, p)) if h.source == name => master.progress(&name, p, now_ms()),
+                Ok((h, p)) if h.source == name => master.progress(&name, h.epoch, p, now_ms()),
                 Ok((h, _)) => tracing::warn!(
                     "time-master: progress of `{name}` sent by `{}`: ignored",
                     h.source
                 ),
                 Err(e) => tracing::warn!("time-master: progress of `{name}` not understood: {e}"),
+            },
+            Ok(Inbound::Checkpoint(name, bytes)) => match decode::<Snapshot>(&bytes, &run) {
+                Ok((h, snapshot)) if h.source == name => {
+                    match master.checkpoint(&name, h.epoch, h.step, snapshot.state) {
+                        Ok(Some(checkpoint)) => {
+                            tracing::debug!("time-master: checkpoint of step {}", checkpoint.step);
+                            if let Some(path) = &cli.checkpoint_file {
+                                write_saved_run(path, &header, &master)?;
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(why) => tracing::warn!("time-master: {why}: ignored"),
+                    }
+                }
+                Ok((h, _)) => tracing::warn!(
+                    "time-master: snapshot of `{name}` sent by `{}`: ignored",
+                    h.source
+                ),
+                Err(e) => tracing::warn!("time-master: snapshot of `{name}` not understood: {e}"),
             },
             Ok(Inbound::Inject(q)) => {
                 let payload = q
@@ -306,7 +417,10 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
                 let (reply, placed) = handle_inject(&mut master, dt, &payload);
                 match placed {
                     Some(e) => {
-                        tracing::info!("time-master: injected {:?} at step {}", e.event, e.step)
+                        tracing::info!("time-master: injected {:?} at step {}", e.event, e.step);
+                        if let Some(path) = &cli.checkpoint_file {
+                            write_saved_run(path, &header, &master)?;
+                        }
                     }
                     None => tracing::warn!(
                         "time-master: refused an injection: {}",
@@ -321,30 +435,41 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
                     serde_json::to_vec(&status(&run, &master, dt)).expect("status serialises");
                 let _ = q.reply(q.key_expr().clone(), json).wait();
             }
-            Ok(Inbound::Alive(name, true)) => {
-                alive.insert(name);
+            Ok(Inbound::Alive(name, instance, true)) => {
+                alive.insert((name, instance));
             }
-            Ok(Inbound::Alive(name, false)) => {
-                alive.remove(&name);
-                master.vanished(&name);
+            Ok(Inbound::Alive(name, instance, false)) => {
+                alive.remove(&(name.clone(), instance));
+                master.vanished(&name, instance, now_ms());
             }
             Err(RecvTimeoutError::Timeout) => {
                 next_tick = Instant::now() + Duration::from_millis(20);
-                if *master.phase() == Phase::Barrier {
-                    let _ = grants.put(encode(&header, &MasterMessage::Barrier)).wait();
-                    if start.elapsed() > join_deadline {
-                        master.fail(format!(
-                            "the readiness barrier was not reached within {join_deadline:?}"
-                        ));
-                    }
+                if *master.phase() == Phase::Barrier && start.elapsed() > join_deadline {
+                    master.fail(format!(
+                        "the readiness barrier was not reached within {join_deadline:?}"
+                    ));
                 }
-                master.check_heartbeats(now_ms());
+                master.check_timeouts(now_ms());
+                waiting_sent = None;
             }
             Err(RecvTimeoutError::Disconnected) => break false,
+        }
+        // What the run waits for goes out at every tick, and at once when it changes.
+        let waiting = master.waiting_message();
+        if waiting.is_some() && waiting != waiting_sent {
+            let header = Header {
+                epoch: master.epoch(),
+                ..header.clone()
+            };
+            let _ = grants
+                .put(encode(&header, waiting.as_ref().unwrap()))
+                .wait();
+            waiting_sent = waiting;
         }
         while let Some(msg) = master.poll() {
             let header = Header {
                 step: master.granted(),
+                epoch: master.epoch(),
                 ..header.clone()
             };
             grants
@@ -371,6 +496,12 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
         let text = serde_json::to_string_pretty(master.event_log()).expect("events serialise");
         std::fs::write(path, text).map_err(|e| format!("event log {}: {e}", path.display()))?;
     }
+    if master.restores() > 0 {
+        tracing::info!(
+            "time-master: the run went back to a checkpoint {} time(s)",
+            master.restores()
+        );
+    }
     for report in master.reports() {
         let p = &report.progress;
         tracing::info!(
@@ -388,9 +519,11 @@ fn serve(cli: &Cli, keys: Keys, config: MasterConfig, dt: f64) -> Result<bool, S
     }
     // Let the participants read the end before the session closes.
     let linger = Instant::now() + Duration::from_secs(2);
-    while alive.iter().any(|n| n != MASTER_NAME) && Instant::now() < linger {
-        if let Ok(Inbound::Alive(name, false)) = rx.recv_timeout(Duration::from_millis(50)) {
-            alive.remove(&name);
+    while alive.iter().any(|(n, _)| n != MASTER_NAME) && Instant::now() < linger {
+        if let Ok(Inbound::Alive(name, instance, false)) =
+            rx.recv_timeout(Duration::from_millis(50))
+        {
+            alive.remove(&(name, instance));
         }
     }
     let _ = session.close().wait();

@@ -4,10 +4,14 @@
 use std::process::ExitCode;
 
 use skidsim_lockstep::batch::Batcher;
+use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
+use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{Role, Topic};
 use skidsim_model::core::Core;
+use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
+use skidsim_model::trajectory::{Reference, Trajectory};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "trajectory-service",
@@ -18,25 +22,46 @@ const KIND: ServiceKind = ServiceKind {
     outputs: &[Topic::Reference],
 };
 
+struct TrajectoryService {
+    trajectory: Trajectory,
+    batch: Batcher<Reference>,
+}
+
+impl Stepper for TrajectoryService {
+    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+        for e in events {
+            self.trajectory.apply(&e.event);
+        }
+        self.batch.push(p, k, self.trajectory.step(k, &()))?;
+        // The next step needs a grant: whatever waits goes out before waiting.
+        if k + 1 >= p.horizon() {
+            self.batch.flush(p)?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self, p: &mut Participant) -> Result<(), Stop> {
+        self.batch.flush(p)
+    }
+
+    fn snapshot(&mut self) -> Vec<u8> {
+        encode_snapshot(&self.trajectory.snapshot())
+    }
+
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        self.trajectory.restore(&decode_snapshot(snapshot)?);
+        self.batch.discard();
+        Ok(())
+    }
+}
+
 fn main() -> ExitCode {
     serve_participant(
         &KIND,
         |_| Ok(()),
-        |p, scenario| {
-            let Cores { mut trajectory, .. } = Cores::new(scenario);
-            let mut batch = Batcher::new(Topic::Reference);
-            for k in 0..scenario.steps {
-                for e in p.begin_step(k)? {
-                    trajectory.apply(&e.event);
-                }
-                batch.push(p, k, trajectory.step(k, &()))?;
-                // The next step needs a grant: whatever waits goes out before waiting.
-                if k + 1 >= p.horizon() {
-                    batch.flush(p)?;
-                }
-            }
-            batch.flush(p)?;
-            Ok((scenario.steps, None))
+        |_, scenario| TrajectoryService {
+            trajectory: Cores::new(scenario).trajectory,
+            batch: Batcher::new(Topic::Reference),
         },
     )
 }

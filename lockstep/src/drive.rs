@@ -1,0 +1,101 @@
+//! The step loop every participant runs: steps its service's cores in order, takes the
+//! snapshots of the checkpoints, goes back to a checkpoint when the time-master restores one,
+//! and reports the end. A service only says how to compute a step and how to snapshot and
+//! restore itself ([`Stepper`]).
+
+use skidsim_model::events::ScheduledEvent;
+
+use crate::participant::{Participant, Stop};
+use crate::wire::Report;
+
+/// A service's cores behind the lockstep.
+pub trait Stepper {
+    /// Computes step k: takes its inputs from `p`, publishes its outputs. `events` are those
+    /// that apply from step k on, in order.
+    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop>;
+
+    /// Publishes whatever waits in batches: before a checkpoint (nothing may be in flight
+    /// across the cut) and at the end, also an early one (what was computed reaches the
+    /// recorders).
+    fn flush(&mut self, p: &mut Participant) -> Result<(), Stop>;
+
+    /// The service's state at a checkpoint, after [`Stepper::flush`].
+    fn snapshot(&mut self) -> Vec<u8>;
+
+    /// Goes back to a snapshot of [`Stepper::snapshot`]; whatever waits unpublished is dropped
+    /// (it is computed again).
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String>;
+
+    /// At the end: the digest of what it recorded (the recorder).
+    fn digest(&self) -> Option<String> {
+        None
+    }
+}
+
+/// Encodes a snapshot (bincode, as the wire).
+pub fn encode_snapshot<T: serde::Serialize>(state: &T) -> Vec<u8> {
+    bincode::serde::encode_to_vec(state, bincode::config::standard()).expect("snapshots encode")
+}
+
+/// Decodes a snapshot of [`encode_snapshot`]; it comes from the network, so it may be anything.
+pub fn decode_snapshot<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
+    let config = bincode::config::standard().with_limit::<{ crate::wire::MAX_MESSAGE_BYTES }>();
+    match bincode::serde::decode_from_slice(bytes, config) {
+        Ok((state, used)) if used == bytes.len() => Ok(state),
+        Ok((_, used)) => Err(format!("{} trailing bytes", bytes.len() - used)),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Passes the barrier and runs the steps of the run to the end, through any number of restores;
+/// returns every participant's final report.
+pub fn drive(
+    p: &mut Participant,
+    stepper: &mut impl Stepper,
+    steps: u64,
+) -> Result<Vec<Report>, Stop> {
+    let mut from = 0;
+    loop {
+        p.barrier()?;
+        if let Some((step, snapshot)) = p.take_restored() {
+            stepper.restore(&snapshot).map_err(|why| {
+                Stop::Aborted(format!(
+                    "`{}` cannot restore its snapshot of step {step}: {why}",
+                    p.name()
+                ))
+            })?;
+            from = step;
+        }
+        let ended =
+            run_steps(p, stepper, from, steps).and_then(|()| p.finish(steps, stepper.digest()));
+        match ended {
+            Err(Stop::Restoring(_)) => continue,
+            other => return other,
+        }
+    }
+}
+
+/// Steps `from..steps`, snapshotting at checkpoints; flushes at the end unless a restore
+/// interrupted (what waits is then computed again).
+fn run_steps(
+    p: &mut Participant,
+    stepper: &mut impl Stepper,
+    from: u64,
+    steps: u64,
+) -> Result<(), Stop> {
+    let result = (from..steps).try_for_each(|k| {
+        if p.config().is_checkpoint(k) {
+            stepper.flush(p)?;
+            p.checkpoint(k, stepper.snapshot())?;
+        }
+        let events = p.begin_step(k)?;
+        stepper.step(p, k, &events)
+    });
+    match result {
+        Err(restoring @ Stop::Restoring(_)) => Err(restoring),
+        result => {
+            let flushed = stepper.flush(p);
+            result.and(flushed)
+        }
+    }
+}
