@@ -21,8 +21,10 @@ def test_the_documented_hierarchy() -> None:
     for cls in [E.MalformedInjection, E.UnknownTarget, E.InvalidValue, E.StepInPast, E.AfterEnd,
                 E.NotRunning]:
         assert issubclass(cls, E.InjectionRejected)
-    for cls in [E.JoinRefused, E.RunAborted, E.MasterGone, E.Timeout]:
+    for cls in [E.JoinRefused, E.RunAborted, E.MasterGone, E.Replaced, E.RunRestored, E.Timeout]:
         assert issubclass(cls, E.FederateError)
+    restored = E.RunRestored(1000, 2)
+    assert (restored.step, restored.epoch) == (1000, 2) and "step 1000" in str(restored)
     assert issubclass(E.WireError, ValueError) and issubclass(E.InvalidValue, ValueError)
     assert issubclass(E.UnknownTarget, ValueError) and issubclass(E.Timeout, TimeoutError)
     kinds = {"malformed": E.MalformedInjection, "unknown_target": E.UnknownTarget,
@@ -34,7 +36,8 @@ def test_the_documented_hierarchy() -> None:
     other = E.rejection_for_kind("something_new", "why")
     assert type(other) is E.InjectionRejected and other.kind == "something_new"
     # Everything is exported at the top level too.
-    for name in ["RunNotFound", "InvalidValue", "StepInPast", "JoinRefused", "RunAborted"]:
+    for name in ["RunNotFound", "InvalidValue", "StepInPast", "JoinRefused", "RunAborted",
+                 "RunRestored", "Replaced"]:
         assert getattr(skidsim, name) is getattr(E, name)
 
 
@@ -69,7 +72,9 @@ def test_misuse_raises_clear_errors() -> None:
 
 def test_a_dead_service_aborts_the_run_for_the_federate(
         launch: Callable[..., LocalRun], scenarios: dict) -> None:
-    lr = launch(scenarios["no_change"], federates=["fed"], recorder=False)
+    # No recovery: a lost participant fails the run at once (else the time-master waits for a
+    # replacement and restores the last checkpoint, see test_recovery.py).
+    lr = launch(scenarios["no_change"], federates=["fed"], recorder=False, recovery_timeout_ms=0)
     with Run(lr.run_id, lr.endpoint) as run:
         fed = Federate("fed", lr.run_id, lr.endpoint)
         try:
@@ -96,7 +101,7 @@ def test_a_force_federate_without_force_federate_flag_is_refused(
 def test_an_exception_in_the_force_function_is_raised_and_fails_the_run(
         launch: Callable[..., LocalRun], scenarios: dict) -> None:
     lr = launch(scenarios["no_change"], federates=["pyforce"], force_federate="pyforce",
-                recorder=False)
+                recorder=False, recovery_timeout_ms=0)
 
     def force(k: int, state: object) -> tuple:
         if k == 100:

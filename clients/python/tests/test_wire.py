@@ -12,6 +12,7 @@ import pytest
 
 from skidsim import wire
 from skidsim.errors import WireError
+from skidsim.keys import Keys
 from skidsim.timing import step_of, time_of
 
 from conftest import GOLDEN
@@ -32,6 +33,9 @@ CODECS = {
     "force sample": wire.FORCE,
     "progress": wire.PROGRESS,
     "final progress": wire.PROGRESS,
+    "snapshot in epoch 3": wire.SNAPSHOT,
+    "recovering": wire.MASTER_MESSAGE,
+    "restore in epoch 3": wire.MASTER_MESSAGE,
 }
 
 
@@ -54,8 +58,8 @@ def same_json(a: Any, b: Any) -> bool:
 
 def test_every_golden_message_has_a_codec() -> None:
     names = {m["name"] for m in golden()}
-    assert names <= set(CODECS), names - set(CODECS)
-    assert len(golden()) >= 14
+    assert names == set(CODECS), names ^ set(CODECS)
+    assert len(golden()) >= 18
 
 
 @pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
@@ -88,15 +92,15 @@ def test_every_truncation_and_extension_is_refused(message: Dict[str, Any]) -> N
 def test_typed_values_of_the_state_sample() -> None:
     m = next(m for m in golden() if m["name"] == "state sample")
     header, s = wire.decode(bytes.fromhex(m["hex"]), wire.STATE)
-    assert header == wire.Header(1, "golden-run", "plant", 7)
+    assert header == wire.Header(2, "golden-run", "plant", 7, 0)
     assert isinstance(s, wire.StateSample)
     assert s.truth.zeta[3] == 1e-300
     assert s.env.friction == wire.Friction(0.9, 0.1)
     arr = s.as_array()
     assert arr.shape == (19,) and arr[0] == -10.0 and arr[-1] == 200000.0
     # The fast path of the force federate agrees with the codec.
-    step, values = wire.decode_state_fast(bytes.fromhex(m["hex"]), "golden-run", "plant")
-    assert step == 7 and wire.state_sample_from_values(values) == s
+    step, epoch, values = wire.decode_state_fast(bytes.fromhex(m["hex"]), "golden-run", "plant")
+    assert (step, epoch) == (7, 0) and wire.state_sample_from_values(values) == s
 
 
 def test_typed_values_of_the_grant_and_join() -> None:
@@ -109,6 +113,71 @@ def test_typed_values_of_the_grant_and_join() -> None:
     m = next(m for m in golden() if m["name"] == "join accepted")
     _, r = wire.decode(bytes.fromhex(m["hex"]), wire.JOIN_REPLY)
     assert isinstance(r, wire.JoinAccepted) and r.config.force_from == "pyfed"
+    assert r.config.checkpoint_every == 10000
+    m = next(m for m in golden() if m["name"] == "join request")
+    _, j = wire.decode(bytes.fromhex(m["hex"]), wire.JOIN_REQUEST)
+    assert j == wire.JoinRequest(wire.Role.FEDERATE, True, 0x0123_4567_89AB_CDEF)
+
+
+def test_typed_values_of_the_checkpoint_messages() -> None:
+    m = next(m for m in golden() if m["name"] == "snapshot in epoch 3")
+    h, snap = wire.decode(bytes.fromhex(m["hex"]), wire.SNAPSHOT)
+    assert (h.step, h.epoch) == (20000, 3) and snap == wire.Snapshot(bytes([0, 1, 254, 255]))
+    m = next(m for m in golden() if m["name"] == "recovering")
+    _, rec = wire.decode(bytes.fromhex(m["hex"]), wire.MASTER_MESSAGE)
+    assert rec == wire.Recovering([wire.Lost("plant", 2**64 - 1, "vanished at step 20417")])
+    m = next(m for m in golden() if m["name"] == "restore in epoch 3")
+    h, msg = wire.decode(bytes.fromhex(m["hex"]), wire.MASTER_MESSAGE)
+    assert isinstance(msg, wire.Restore) and h.epoch == 3
+    point = msg.point
+    assert (point.epoch, point.step, len(point.events)) == (3, 20000, 3)
+    assert point.snapshot_of("pyfed") == bytes([7, 0, 200]) and point.snapshot_of("plant") is None
+    assert point.instance_of("pyfed") == 300 and point.instance_of("plant") is None
+
+
+def _round_trip(codec: wire.Codec[Any], body: Any, epoch: int = 0) -> None:
+    header = wire.Header(wire.PROTOCOL_VERSION, "r", "s", 12, epoch)
+    data = wire.encode(header, body, codec)
+    assert wire.decode(data, codec, run="r") == (header, body)
+    assert codec.from_json(json.loads(json.dumps(codec.to_json(body)))) == body
+    for n in range(len(data)):
+        with pytest.raises(WireError):
+            wire.decode(data[:n], codec)
+
+
+@pytest.mark.parametrize("epoch", [0, 1, 250, 251, 2**16, 2**64 - 1])
+def test_the_new_messages_round_trip(epoch: int) -> None:
+    events = [wire.ScheduledEvent(5, wire.Disturbance((1.0, -2.0, 0.5)))]
+    _round_trip(wire.SNAPSHOT, wire.Snapshot(b""), epoch)
+    _round_trip(wire.SNAPSHOT, wire.Snapshot(bytes(range(256)) * 3), epoch)
+    _round_trip(wire.MASTER_MESSAGE, wire.Recovering([]), epoch)
+    _round_trip(wire.MASTER_MESSAGE, wire.Recovering(
+        [wire.Lost("plant", 0, "hung: no heartbeat for 1500 ms"), wire.Lost("fed", 2**63, "é")]),
+        epoch)
+    point = wire.RestorePoint(epoch, 1000, events, [("plant", b"\x00\xff" * 300), ("fed", b"")],
+                              [("plant", 2**64 - 1), ("fed", 7)])
+    _round_trip(wire.MASTER_MESSAGE, wire.Restore(point), epoch)
+    _round_trip(wire.MASTER_MESSAGE, wire.Restore(wire.RestorePoint(epoch, 0, [], [], [])), epoch)
+    _round_trip(wire.JOIN_REQUEST, wire.JoinRequest(wire.Role.FEDERATE, False, 2**64 - 1), epoch)
+    config = wire.RunConfig("dt = 0.001", events, 2000, 64, None, 500)
+    _round_trip(wire.JOIN_REPLY, wire.JoinAccepted(config), epoch)
+
+
+def test_checkpoint_steps_of_the_run_config() -> None:
+    config = wire.RunConfig("", [], 2000, 64, None, 500)
+    assert [k for k in range(2001) if config.is_checkpoint(k)] == [0, 500, 1000, 1500]
+    assert [config.next_checkpoint(k) for k in (0, 1, 500, 1501, 2000)] == [0, 500, 500, None, None]
+    off = wire.RunConfig("", [], 2000, 64, None, 0)
+    assert not any(off.is_checkpoint(k) for k in range(2000)) and off.next_checkpoint(0) is None
+
+
+def test_bytes_fields_are_strict() -> None:
+    with pytest.raises(TypeError):
+        wire.SNAPSHOT.encode_body(wire.Snapshot("text"))  # type: ignore[arg-type]
+    with pytest.raises(TypeError):
+        wire.SNAPSHOT.from_json({"state": [0, 256]})
+    with pytest.raises(WireError, match="cannot fit"):
+        wire.SNAPSHOT.decode_body(b"\x05\x00\x01")
 
 
 def test_force_fast_path_equals_the_codec() -> None:
@@ -118,7 +187,7 @@ def test_force_fast_path_equals_the_codec() -> None:
 
 
 def test_ready_reply_and_unit_request() -> None:
-    h = wire.Header(1, "r", "time-master", 0)
+    h = wire.Header(2, "r", "time-master", 0, 0)
     ok = wire.encode(h, wire.ReadyReply(None), wire.READY_REPLY)
     assert ok.endswith(b"\x00") and wire.decode(ok, wire.READY_REPLY)[1].ok
     err = wire.encode(h, wire.ReadyReply("no"), wire.READY_REPLY)
@@ -127,7 +196,7 @@ def test_ready_reply_and_unit_request() -> None:
     assert unit == wire.HEADER.encode_body(h)
 
 
-HEADER = wire.HEADER.encode_body(wire.Header(1, "r", "s", 0))
+HEADER = wire.HEADER.encode_body(wire.Header(2, "r", "s", 0, 0))
 
 
 @pytest.mark.parametrize(
@@ -135,7 +204,8 @@ HEADER = wire.HEADER.encode_body(wire.Header(1, "r", "s", 0))
     [
         (b"\x03", wire.STATE, "unknown variant 3"),
         (b"\x02\x05", wire.REFERENCE, "cannot fit"),
-        (b"\x04", wire.MASTER_MESSAGE, "unknown variant 4"),
+        (b"\x06", wire.MASTER_MESSAGE, "unknown variant 6"),
+        (b"\x05\x01\x00\x00\x00\x01", wire.MASTER_MESSAGE, "cannot fit"),
         (b"\x04\x02", wire.JOIN_REQUEST, "not a bool"),
         (b"\x05\x01", wire.JOIN_REQUEST, "unknown variant 5"),
         (b"\x00\x02\x00\x00\x00", wire.PROGRESS, "option tag 2"),
@@ -155,10 +225,11 @@ def test_malformed_bodies_are_refused_with_a_clear_error(body: bytes, codec: wir
 
 
 def test_header_checks() -> None:
-    msg = wire.encode(wire.Header(2, "r", "s", 0), wire.HELLO, wire.STATE)
-    with pytest.raises(WireError, match="protocol version 2"):
-        wire.decode(msg, wire.STATE)
-    msg = wire.encode(wire.Header(1, "other", "s", 0), wire.HELLO, wire.STATE)
+    for other in (1, 3):
+        msg = wire.encode(wire.Header(other, "r", "s", 0, 0), wire.HELLO, wire.STATE)
+        with pytest.raises(WireError, match=f"protocol version {other}"):
+            wire.decode(msg, wire.STATE)
+    msg = wire.encode(wire.Header(2, "other", "s", 0, 0), wire.HELLO, wire.STATE)
     with pytest.raises(WireError, match="run `other`"):
         wire.decode(msg, wire.STATE, run="r")
     with pytest.raises(WireError, match="exceeds"):
@@ -221,21 +292,41 @@ def test_batches_of_consecutive_steps() -> None:
 def test_the_state_fast_path_agrees_with_the_codec_at_every_step_width() -> None:
     sample = wire.StateSample(wire.State(tuple(float(i) for i in range(7)), (0.5,) * 5),
                               (0.1, 0.2), wire.Environment(wire.Friction(0.9, 0.1), (1.0, 2.0, 3.0)))
-    for step in [0, 250, 251, 65535, 65536, 2**32, 2**64 - 1]:
-        msg = wire.encode(wire.Header(1, "r", "plant", step), sample, wire.STATE)
-        k, values = wire.decode_state_fast(msg, "r", "plant")
-        assert k == step and wire.state_sample_from_values(values) == sample
-        hello = wire.encode(wire.Header(1, "r", "plant", step), wire.HELLO, wire.STATE)
-        assert wire.decode_state_fast(hello, "r", "plant") == (step, None)
+    for step, epoch in [(0, 0), (250, 1), (251, 250), (65535, 251), (65536, 3), (2**32, 0),
+                        (2**64 - 1, 2**64 - 1), (7, 70000)]:
+        msg = wire.encode(wire.Header(2, "r", "plant", step, epoch), sample, wire.STATE)
+        k, e, values = wire.decode_state_fast(msg, "r", "plant")
+        assert (k, e) == (step, epoch) and wire.state_sample_from_values(values) == sample
+        assert msg == wire.HeaderPrefix("r", "plant", epoch).message(
+            step, wire.STATE.encode_body(sample))
+        hello = wire.encode(wire.Header(2, "r", "plant", step, epoch), wire.HELLO, wire.STATE)
+        assert wire.decode_state_fast(hello, "r", "plant") == (step, epoch, None)
         for n in range(len(msg)):
             with pytest.raises(WireError):
                 wire.decode_state_fast(msg[:n], "r", "plant")
+        for n in range(len(hello)):
+            with pytest.raises(WireError):
+                wire.decode_state_fast(hello[:n], "r", "plant")
     prefix = wire.HeaderPrefix("r", "plant").header(0)[:-1]
     with pytest.raises(WireError, match="non-canonical"):
-        wire.decode_state_fast(prefix + b"\xfb\x05\x00\x00", "r", "plant")
+        wire.decode_state_fast(prefix + b"\xfb\x05\x00\x00\x00", "r", "plant")
     with pytest.raises(WireError, match="expected `plant`"):
-        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "mallory", 3), sample, wire.STATE),
-                               "r", "plant")
+        wire.decode_state_fast(wire.encode(wire.Header(2, "r", "mallory", 3, 0), sample,
+                                           wire.STATE), "r", "plant")
     with pytest.raises(WireError, match="run `r`"):
-        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "plant", 3), sample, wire.STATE),
+        wire.decode_state_fast(wire.encode(wire.Header(2, "r", "plant", 3, 0), sample, wire.STATE),
                                "other", "plant")
+
+
+def test_keys_of_protocol_2() -> None:
+    keys = Keys("r1")
+    assert keys.alive("plant", 0xAB) == "skidsim/r1/alive/plant/00000000000000ab"
+    assert Keys.parse_alive(keys.alive("plant", 2**64 - 1)) == ("plant", 2**64 - 1)
+    assert keys.master_alive == "skidsim/r1/alive/time-master/*"
+    assert keys.alive_all == "skidsim/r1/alive/*/*"
+    assert keys.checkpoint("fed") == "skidsim/r1/ctl/checkpoint/fed"
+    for bad in ["skidsim/r1/alive/plant/zz", "plant", "skidsim/r1/alive/plant/"]:
+        with pytest.raises(ValueError):
+            Keys.parse_alive(bad)
+    with pytest.raises(ValueError):
+        keys.alive("plant", -1)

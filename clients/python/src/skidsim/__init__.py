@@ -3,8 +3,9 @@
 * :class:`Run` observes a run (status, progress, samples, the end and its digest) and injects
   terrain changes, sensor noise and force disturbances through the time-master.
 * :class:`Federate` joins the lockstep as a (blocking) member: it advances the run step by step,
-  injects events at exact steps, reads every sample, publishes its own; :class:`ForceFederate`
-  publishes a disturbance force at every step.
+  injects events at exact steps, reads every sample, publishes its own, sends its snapshots at
+  the run's checkpoints and goes back to one when the run recovers from a lost participant;
+  :class:`ForceFederate` publishes a disturbance force at every step.
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule.
@@ -21,8 +22,10 @@ from .errors import (
     MalformedInjection,
     MasterGone,
     NotRunning,
+    Replaced,
     RunAborted,
     RunNotFound,
+    RunRestored,
     SkidsimError,
     StepInPast,
     Timeout,
@@ -64,5 +67,7 @@ __all__ = [
     "JoinRefused",
     "RunAborted",
     "MasterGone",
+    "Replaced",
+    "RunRestored",
     "Timeout",
 ]

@@ -14,6 +14,10 @@ Each call returns the step at which the event applies, or raises the
 An injection from a client that is not a blocking federate lands wherever the run happens to be
 when it arrives: the run stays reproducible from its event log (``skidsim run --events LOG``),
 not from the scenario alone. For an exact step, inject from a :class:`skidsim.Federate`.
+
+When the run goes back to a checkpoint (a participant was lost and replaced), the samples from
+the checkpoint's step on are published again, in the next epoch (``header.epoch``): an observer
+sees those steps twice. :attr:`Run.epoch` and :attr:`Run.lost` follow the recovery.
 """
 
 from __future__ import annotations
@@ -51,14 +55,17 @@ from .errors import (
     rejection_for_kind,
 )
 from .keys import Keys
-from .net import Endpoints, open_session
+from .net import Endpoints, open_session, query_until_answered, undeclare_all
 from .wire import (
     Abort,
     Finished,
     Grant,
     Header,
+    Lost,
     Progress,
+    Recovering,
     Report,
+    Restore,
     ScheduledEvent,
     Topic,
 )
@@ -88,9 +95,14 @@ class Status:
     """The time-master's ``status`` reply."""
 
     run: str
-    #: "barrier", "running", "finished" or "failed".
+    #: "barrier", "running", "recovering" (waiting for the replacement of a lost participant),
+    #: "restoring" (everyone goes back to the last checkpoint), "finished" or "failed".
     phase: str
     failure: Optional[str]
+    #: One more after each restore from a checkpoint (0 from the start).
+    epoch: int
+    #: The participants lost and not yet replaced.
+    lost: List[Lost]
     steps: int
     dt: float
     #: Steps below this are granted.
@@ -108,7 +120,9 @@ class Status:
             return Status(
                 run=str(value["run"]),
                 phase=str(value["phase"]),
-                failure=value.get("failure"),
+                failure=value["failure"],
+                epoch=int(value["epoch"]),
+                lost=[wire.LOST.from_json(x) for x in value["lost"]],
                 steps=int(value["steps"]),
                 dt=float(value["dt"]),
                 granted=int(value["granted"]),
@@ -170,7 +184,7 @@ class SampleStream:
             return
         for k, item in wire.samples_of(header, body):
             h = header if k == header.step else wire.Header(header.protocol, header.run,
-                                                            header.source, k)
+                                                            header.source, k, header.epoch)
             if self._callback is not None:
                 self._callback(h, item)
             else:
@@ -286,6 +300,16 @@ def disturbance_event(force: Sequence[float]) -> Dict[str, Any]:
     }
 
 
+def _payload(request: Union[bytes, str, Mapping[str, Any]]) -> bytes:
+    """The bytes of an inject request (a mapping as JSON, keys sorted: equal requests give
+    equal bytes)."""
+    if isinstance(request, Mapping):
+        return json.dumps(request, allow_nan=False, sort_keys=True).encode()
+    if isinstance(request, str):
+        return request.encode()
+    return bytes(request)
+
+
 class _Injector:
     """The injections, shared by :class:`Run` and :class:`skidsim.Federate`."""
 
@@ -298,6 +322,14 @@ class _Injector:
 
     def _check_at(self, at_step: Optional[int]) -> None:
         """A hook: a federate refuses steps below its grant before asking."""
+
+    def _replayed(self, payload: bytes) -> Optional[int]:
+        """A hook: the step of an injection this client already made that ``payload`` repeats
+        (a federate's loop running again after a restore), or None to send it."""
+        return None
+
+    def _injected(self, payload: bytes, step: int) -> None:
+        """A hook: the injection ``payload`` was accepted at ``step``."""
 
     def inject_raw(self, request: Union[bytes, str, Mapping[str, Any]], *,
                    timeout: Optional[float] = None) -> int:
@@ -313,12 +345,13 @@ class _Injector:
             RunNotFound: no time-master answered.
             InjectionRejected: a subclass per rejection kind.
         """
-        if isinstance(request, Mapping):
-            payload = json.dumps(request, allow_nan=False).encode()
-        elif isinstance(request, str):
-            payload = request.encode()
-        else:
-            payload = bytes(request)
+        payload = _payload(request)
+        replayed = self._replayed(payload)
+        if replayed is not None:
+            return replayed
+        return self._send_injection(payload, timeout)
+
+    def _send_injection(self, payload: bytes, timeout: Optional[float]) -> int:
         timeout = self.query_timeout if timeout is None else timeout
         self._ensure_route(timeout)
         # One query only: a retry could inject the event twice.
@@ -335,7 +368,9 @@ class _Injector:
             if not isinstance(answer, dict):
                 raise WireError(f"inject reply is not a JSON object: {answer!r}")
             if answer.get("accepted") is True:
-                return int(answer["step"])
+                step = int(answer["step"])
+                self._injected(payload, step)
+                return step
             raise rejection_for_kind(str(answer.get("kind")), str(answer.get("error")))
         raise RunNotFound(
             f"no time-master answered the injection on {self.keys.inject} within {timeout} s "
@@ -348,8 +383,12 @@ class _Injector:
         ``{"noise": {...}}`` or ``{"disturbance": {"force": [..]}}``); returns its step."""
         request: Dict[str, Any] = {"event": dict(event)}
         request.update(_when(at_time, at_step))
+        payload = _payload(request)
+        replayed = self._replayed(payload)
+        if replayed is not None:
+            return replayed
         self._check_at(request.get("at_step"))
-        return self.inject_raw(request)
+        return self._send_injection(payload, None)
 
     def inject_terrain(self, a1: float, a2: float, *, at_time: Optional[float] = None,
                        at_step: Optional[int] = None) -> int:
@@ -433,8 +472,11 @@ class Run(_Injector):
         )
         self._cond = threading.Condition()
         self._progress: Dict[str, Progress] = {}
+        self._progress_epoch: Dict[str, int] = {}
         self._granted = 0
         self._grants = 0
+        self._epoch = 0
+        self._lost: List[Lost] = []
         self._end: Optional[Union[Finished, Abort]] = None
         self._log: List[ScheduledEvent] = []
         self._log_from_grants: Dict[int, ScheduledEvent] = {}
@@ -458,7 +500,18 @@ class Run(_Injector):
         if header.source != wire.MASTER_NAME:
             return
         with self._cond:
-            if isinstance(msg, Grant):
+            if isinstance(msg, Restore) and msg.point.epoch > self._epoch:
+                # The run goes back to a checkpoint: grants start again from its step.
+                self._epoch = msg.point.epoch
+                self._granted = msg.point.step
+                self._lost = []
+                if len(msg.point.events) >= len(self._log):
+                    self._log = list(msg.point.events)
+            elif isinstance(msg, Recovering):
+                self._lost = list(msg.lost)
+            elif isinstance(msg, Grant) and header.epoch >= self._epoch:
+                if header.epoch > self._epoch:
+                    self._epoch, self._granted = header.epoch, msg.horizon
                 self._granted = max(self._granted, msg.horizon)
                 self._grants += 1
                 for i, e in enumerate(msg.events):
@@ -476,22 +529,13 @@ class Run(_Injector):
         if header.source != name:
             return
         with self._cond:
+            if header.epoch < self._progress_epoch.get(name, 0):
+                return  # sent before a restore this participant already made
+            self._progress_epoch[name] = header.epoch
             self._progress[name] = p
             self._cond.notify_all()
 
     # -- queries --
-
-    def _query_json(self, key: str, timeout: float) -> Optional[Dict[str, Any]]:
-        for reply in self.session.get(key, timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                value = json.loads(reply.ok.payload.to_bytes())
-            except ValueError as e:
-                raise WireError(f"reply on {key} is not JSON: {e}") from None
-            if isinstance(value, dict):
-                return value
-        return None
 
     def status(self, timeout: Optional[float] = None) -> Status:
         """The run's status from the time-master, retrying until it answers.
@@ -499,26 +543,28 @@ class Run(_Injector):
         Raises:
             RunNotFound: no time-master answered within ``timeout`` s (default
                 :attr:`query_timeout`).
+            WireError: the reply is not a status.
         """
         timeout = self.query_timeout if timeout is None else timeout
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            value = self._query_json(self.keys.status, max(0.05, min(1.0, left)))
-            if value is not None:
-                status = Status.from_json(value)
-                with self._cond:
-                    self._routed = True
-                    if len(status.events) >= len(self._log):
-                        self._log = list(status.events)
-                    self._granted = max(self._granted, status.granted)
-                return status
-            if time.monotonic() >= deadline:
-                raise RunNotFound(
-                    f"no time-master of run `{self.keys.run}` answered on {self.keys.status} "
-                    f"within {timeout} s (is it running, with this run id and endpoint?)"
-                )
-            time.sleep(0.02)
+        data = query_until_answered(self.session, self.keys.status, run=self.keys.run,
+                                    timeout=timeout,
+                                    refused=lambda text: WireError(f"status refused: {text}"))
+        try:
+            value = json.loads(data)
+        except ValueError as e:
+            raise WireError(f"reply on {self.keys.status} is not JSON: {e}") from None
+        if not isinstance(value, dict):
+            raise WireError(f"reply on {self.keys.status} is not a JSON object: {value!r}")
+        status = Status.from_json(value)
+        with self._cond:
+            self._routed = True
+            if len(status.events) >= len(self._log):
+                self._log = list(status.events)
+            if status.epoch > self._epoch:
+                self._epoch, self._granted = status.epoch, status.granted
+            elif status.epoch == self._epoch:
+                self._granted = max(self._granted, status.granted)
+        return status
 
     def _ensure_route(self, timeout: float) -> None:
         if not self._routed:
@@ -555,9 +601,23 @@ class Run(_Injector):
 
     @property
     def granted(self) -> int:
-        """The latest grant horizon heard (steps below it may be computed)."""
+        """The latest grant horizon heard (steps below it may be computed; after a restore, it
+        starts again from the checkpoint's step)."""
         with self._cond:
             return self._granted
+
+    @property
+    def epoch(self) -> int:
+        """The run's epoch as heard: one more after each restore from a checkpoint."""
+        with self._cond:
+            return self._epoch
+
+    @property
+    def lost(self) -> List[Lost]:
+        """The participants the time-master last said it waits to replace (empty once the
+        restore began)."""
+        with self._cond:
+            return list(self._lost)
 
     def event_log(self, timeout: Optional[float] = None) -> List[ScheduledEvent]:
         """The run's event log, from the time-master's status."""
@@ -607,11 +667,7 @@ class Run(_Injector):
 
     def close(self) -> None:
         """Undeclares the subscriptions and closes the session if this client opened it."""
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:  # noqa: BLE001 - closing twice or after the session
-                pass
+        undeclare_all(self._subs)
         self._subs = []
         if self._owns_session and not self.session.is_closed():
             self.session.close()

@@ -16,6 +16,8 @@ Everything the package raises on purpose derives from :class:`SkidsimError`::
         ├── JoinRefused                       the time-master refused the join or the ready
         ├── RunAborted                        the time-master aborted the run
         ├── MasterGone                        the time-master's liveliness token vanished
+        ├── Replaced                          a restore named another instance of this federate
+        ├── RunRestored                       the run went back to a checkpoint: loop from .step
         └── Timeout (also TimeoutError)       a wait ran out of time
 
 Client-side checks (NaN, infinities, ranges, unknown noise channels) raise the same classes as
@@ -41,6 +43,8 @@ __all__ = [
     "JoinRefused",
     "RunAborted",
     "MasterGone",
+    "Replaced",
+    "RunRestored",
     "Timeout",
     "rejection_for_kind",
 ]
@@ -147,6 +151,25 @@ class RunAborted(FederateError):
 
 class MasterGone(FederateError):
     """The time-master's liveliness token disappeared before the end of the run."""
+
+
+class Replaced(FederateError):
+    """The time-master restored the run with another instance of this federate's name (this one
+    was taken for lost and replaced): it must stop."""
+
+
+class RunRestored(FederateError):
+    """The run went back to the checkpoint of step :attr:`step` (in epoch :attr:`epoch`), after
+    the federate restored its snapshot there (its ``restore`` hook) and passed the readiness
+    barrier again. Raised by :meth:`skidsim.Federate.receive` to a loop of its own: continue it
+    from ``step`` (every input is delivered again from there; :meth:`~skidsim.Federate.steps_iter`
+    does this by itself)."""
+
+    def __init__(self, step: int, epoch: int) -> None:
+        super().__init__(f"the run went back to the checkpoint of step {step} (epoch {epoch}): "
+                         f"continue the step loop from step {step}")
+        self.step = step
+        self.epoch = epoch
 
 
 class Timeout(FederateError, TimeoutError):

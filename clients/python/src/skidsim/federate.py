@@ -2,8 +2,8 @@
 
 A :class:`Federate` joins a run as a member (the time-master must expect it:
 ``--participants ...,NAME=federate``), passes the readiness barrier, reports its progress every
-50 ms from a background thread (that is also its heartbeat: a participant silent for 1.5 s fails
-the run), and leaves with :meth:`Federate.finish`.
+50 ms from a background thread (that is also its heartbeat: a participant silent for 1.5 s is
+taken for lost), and leaves with :meth:`Federate.finish`.
 
 A **blocking** federate (the default) holds every grant at the step it requests: after the
 barrier the run waits at step 0 until :meth:`Federate.advance_to` asks for more. Events it
@@ -12,16 +12,52 @@ every repetition of the run (the run stays bit-deterministic); the time-master r
 its event log like any other.
 
 A federate may subscribe to data topics (``inputs``) and read every sample of every step in order
-(:meth:`Federate.receive`, :meth:`Federate.steps`), and publish on ``outputs``. A
+(:meth:`Federate.receive`, :meth:`Federate.steps_iter`), and publish on ``outputs``. A
 :class:`ForceFederate` publishes a disturbance force ε for every step, computed in Python from
 the previous step's state: the plant of a time-master started with ``--force-federate NAME``
 waits for it at every step and applies it on the platform rows.
+
+Checkpoints and restores (protocol version 2)
+---------------------------------------------
+
+When the run has checkpoints (the scenario's ``checkpoint_every``), every participant sends a
+snapshot of its state at every checkpoint step K *before it computes K*, and the time-master
+holds the grants at K until it has all of them. A federate sends the bytes its
+:meth:`Federate.snapshot` hook returns (default ``b""``: a federate whose behaviour depends on
+the step alone has nothing to keep). It is "at K" once it consumed every input below K (with
+inputs), once its :meth:`Federate.steps_iter` loop asks for K (without inputs), or once the
+grant reached K (a federate driven by :meth:`Federate.advance_to` alone, or one that finished).
+A federate with its own :meth:`Federate.snapshot` sends it from its own thread, in whichever
+call of it waits (``advance_to``, ``wait_grant``, ``receive``, ``steps_iter``, ``finish``): keep
+calling into the federate, or the run stops at the checkpoint. With the default hook the
+heartbeat thread sends it.
+
+When a participant is lost and replaced, the time-master sends every participant the last
+complete checkpoint, in a new epoch. The federate then drops every sample it holds, goes back
+to the checkpoint's step K, passes the readiness barrier again, calls :meth:`Federate.restore`
+with its snapshot and then :meth:`Federate.on_restore` with K (both on the thread that was in
+the federate's call), and counts it in :attr:`Federate.restores`. What a user's loop sees:
+
+* :meth:`Federate.steps_iter` yields K again (and every step after it, with the samples computed
+  again): the loop body runs again from K, on the state :meth:`Federate.restore` set back.
+* :meth:`Federate.advance_to` goes on by itself: it returns once the grant reached the step it
+  asked for, in the new epoch. A federate driven by ``advance_to`` alone (it injects events at
+  steps, without inputs) needs nothing else: the run computes again from K, identically, with
+  every event it injected (the time-master's log keeps them).
+* :meth:`Federate.receive` in a loop of its own raises :class:`~skidsim.errors.RunRestored`
+  (once): continue the loop from its ``step``.
+
+An injection is never made twice: the federate remembers what it injected from which step of
+its loop, and after a restore an identical request from the same step (its loop running again
+from K) is not sent again; the call returns the step of the first injection.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import secrets
+import struct
 import threading
 import time
 from typing import (
@@ -35,6 +71,7 @@ from typing import (
     Sequence,
     Set,
     Tuple,
+    TypeVar,
     Union,
 )
 
@@ -44,28 +81,34 @@ from . import wire
 from .client import MAX_FORCE, _Injector
 from .errors import (
     FederateError,
+    InvalidValue,
     JoinRefused,
     MasterGone,
+    Replaced,
     RunAborted,
-    RunNotFound,
+    RunRestored,
     StepInPast,
     Timeout,
-    InvalidValue,
     WireError,
 )
 from .keys import Keys, check_name
-from .net import Endpoints, open_session
+from .net import Endpoints, open_session, query_until_answered, undeclare_all
 from .wire import (
     Abort,
     Barrier,
     Finished,
     Grant,
     HeaderPrefix,
+    Lost,
     Progress,
+    Recovering,
     Report,
+    Restore,
+    RestorePoint,
     Role,
     RunConfig,
     ScheduledEvent,
+    Snapshot,
     Topic,
 )
 
@@ -85,6 +128,8 @@ HEARTBEAT_SECONDS = 0.05
 _BATCH_SLACK = 1024
 #: How often hellos are sent at the barrier.
 _TICK = 0.02
+
+R = TypeVar("R")
 
 
 def _dt_of(scenario_toml: str) -> Optional[float]:
@@ -130,6 +175,9 @@ class Federate(_Injector):
     Use ``with Federate(...) as fed:`` (joins and passes the barrier; leaves with
     :meth:`finish` on a normal exit, or just closes on an exception, which fails the run) or call
     :meth:`start` and :meth:`finish` / :meth:`close` yourself.
+
+    Override :meth:`snapshot`, :meth:`restore` and :meth:`on_restore` in a subclass for a
+    federate with state of its own (see the module's documentation on checkpoints).
     """
 
     def __init__(self, name: str, run: str, endpoint: Endpoints, blocking: bool = True, *,
@@ -159,12 +207,18 @@ class Federate(_Injector):
         self._lowlatency = lowlatency
         self._given_session = session
         self.session: zenoh.Session = session  # type: ignore[assignment]
-        self._prefix = HeaderPrefix(run, self.name)
+        #: This process's instance of the name (random), in the join and the liveliness token.
+        self.instance = secrets.randbits(64)
+        # The header of this federate's messages in its epoch (replaced, never mutated).
+        self._prefix = HeaderPrefix(run, self.name, 0)
+        # A federate that keeps no state snapshots from its heartbeat thread.
+        self._stateless = type(self).snapshot is Federate.snapshot
 
         self._cond = threading.Condition()
         self._config: Optional[RunConfig] = None
+        self._epoch = 0
         self._horizon = 0
-        self._grants = 0
+        self._grants = 0  # grants heard in this epoch
         self._barrier_heard = False
         self._events: List[ScheduledEvent] = []
         self._next_event_index = 0
@@ -176,6 +230,19 @@ class Federate(_Injector):
         self._consumed: Dict[Topic, int] = {t: 0 for t in self.inputs}
         self._last_news = time.monotonic()
         self._rejections: Dict[str, int] = {}
+        self._lost: List[Lost] = []
+
+        # Checkpoints and restores.
+        self._next_checkpoint: Optional[int] = None
+        self._at_step: Optional[int] = None  # the step a steps_iter loop without inputs is at
+        self._loop_epoch = 0  # the epoch the receiving loop's position belongs to
+        self._restore_pending: Optional[Tuple[RestorePoint, bytes]] = None
+        self._restores = 0
+        self._restored_step: Optional[int] = None
+        # Injections by (loop position, request): their steps; and how many of each were
+        # requested again in this epoch.
+        self._injected_steps: Dict[Tuple[int, bytes], List[int]] = {}
+        self._requests_in_epoch: Dict[Tuple[int, bytes], int] = {}
 
         # What the heartbeat reports (plain attributes: each read is atomic under the GIL).
         self._next_step = 0
@@ -185,6 +252,7 @@ class Federate(_Injector):
 
         self._publishers: Dict[Topic, zenoh.Publisher] = {}
         self._progress_pub: Optional[zenoh.Publisher] = None
+        self._checkpoint_pub: Optional[zenoh.Publisher] = None
         self._subs: List[Any] = []
         self._token: Optional[zenoh.LivelinessToken] = None
         self._stop = threading.Event()
@@ -192,6 +260,29 @@ class Federate(_Injector):
         self._joined = False
         self._started = False
         self._closed = False
+
+    # ------------------------------------------------------------------------------------
+    # Hooks
+
+    def snapshot(self) -> bytes:
+        """The federate's state at a checkpoint, as bytes (at most about 1 MiB); override it in a
+        federate with state of its own. Called on the federate's own thread, at the checkpoint
+        step K before the federate computes K (after its loop body of step K − 1 ran). The
+        default, ``b""``, is for a federate whose behaviour depends on the step alone."""
+        return b""
+
+    def restore(self, state: bytes) -> None:
+        """Sets the federate's state back to a :meth:`snapshot` (the run went back to its
+        checkpoint); override it with :meth:`snapshot`. The default accepts only ``b""``."""
+        if state:
+            raise FederateError(
+                f"`{self.name}` got a snapshot of {len(state)} bytes to restore and has no "
+                "restore() to take it: override snapshot() and restore() together"
+            )
+
+    def on_restore(self, step: int) -> None:
+        """Called after :meth:`restore` once the run goes on from the checkpoint of ``step`` in
+        a new epoch (:attr:`epoch`); the default does nothing."""
 
     # ------------------------------------------------------------------------------------
     # Properties
@@ -215,20 +306,45 @@ class Federate(_Injector):
 
     @property
     def horizon(self) -> int:
-        """The latest grant: steps below it may be computed by the run's participants."""
+        """The latest grant: steps below it may be computed by the run's participants (after a
+        restore, from the checkpoint's step again)."""
         with self._cond:
             return self._horizon
 
     @property
+    def epoch(self) -> int:
+        """The epoch this federate is in: 0 from the start, one more after each restore."""
+        with self._cond:
+            return self._epoch
+
+    @property
+    def restores(self) -> int:
+        """How many times this federate went back to a checkpoint."""
+        with self._cond:
+            return self._restores
+
+    @property
+    def restored_step(self) -> Optional[int]:
+        """The step of the checkpoint of the latest restore (None before any)."""
+        with self._cond:
+            return self._restored_step
+
+    @property
+    def lost(self) -> List[Lost]:
+        """The participants the time-master last said it waits to replace."""
+        with self._cond:
+            return list(self._lost)
+
+    @property
     def events(self) -> List[ScheduledEvent]:
         """Every event of the run's log known so far (the scenario's, then those the grants
-        delivered), in log order."""
+        delivered; after a restore, the restore's whole log), in log order."""
         with self._cond:
             return list(self._events)
 
     @property
     def rejected(self) -> Dict[str, int]:
-        """Messages rejected so far, by reason."""
+        """Messages rejected so far, by reason ("other epoch": sent before a restore)."""
         with self._cond:
             return dict(self._rejections)
 
@@ -254,23 +370,84 @@ class Federate(_Injector):
             if isinstance(msg, Barrier):
                 self._barrier_heard = True
             elif isinstance(msg, Grant):
-                if msg.first_event != self._next_event_index:
-                    self._error = self._error or RunAborted(
-                        f"event log out of order: expected event {self._next_event_index}, "
-                        f"the grant starts at {msg.first_event}"
-                    )
-                else:
-                    self._next_event_index += len(msg.events)
-                    self._events.extend(msg.events)
-                self._horizon = max(self._horizon, msg.horizon)
-                self._grants += 1
-                if not self.inputs:
-                    # Nothing to compute per step: every granted step is done.
-                    self._next_step = max(self._next_step, self._horizon)
+                self._apply_grant(header.epoch, msg)
+            elif isinstance(msg, Restore):
+                if msg.point.epoch > self._epoch:
+                    self._apply_restore(msg.point)
+                elif msg.point.epoch == self._epoch:
+                    # Repeated until everyone is ready again: it stands for the barrier message.
+                    self._barrier_heard = True
+            elif isinstance(msg, Recovering):
+                self._lost = list(msg.lost)
             elif isinstance(msg, (Finished, Abort)):
                 if self._end is None:
                     self._end = msg
             self._cond.notify_all()
+
+    def _apply_grant(self, epoch: int, msg: Grant) -> None:
+        """A grant (lock held)."""
+        if epoch < self._epoch:
+            return  # sent before the restore this federate already made
+        if epoch > self._epoch:
+            self._error = self._error or RunAborted(
+                f"a grant of epoch {epoch} reached `{self.name}` in epoch {self._epoch}: "
+                "a restore was missed"
+            )
+            return
+        if msg.first_event != self._next_event_index:
+            self._error = self._error or RunAborted(
+                f"event log out of order: expected event {self._next_event_index}, "
+                f"the grant starts at {msg.first_event}"
+            )
+            return
+        self._next_event_index += len(msg.events)
+        self._events.extend(msg.events)
+        self._horizon = max(self._horizon, msg.horizon)
+        self._grants += 1
+        if not self.inputs:
+            # Nothing to compute per step: every granted step is done.
+            self._next_step = max(self._next_step, self._horizon)
+
+    def _apply_restore(self, point: RestorePoint) -> None:
+        """Resets the runtime to a checkpoint in the restore's epoch (lock held): nothing
+        buffered is kept (it is sent again), inputs are consumed up to the checkpoint; the
+        federate's own thread then passes the barrier again and calls the hooks."""
+        if point.instance_of(self.name) != self.instance:
+            self._error = self._error or Replaced(
+                f"the run continues with another instance of `{self.name}` "
+                f"({point.instance_of(self.name)!r}, this one is {self.instance}): this "
+                "federate was taken for lost and replaced"
+            )
+            return
+        state = point.snapshot_of(self.name)
+        if state is None:
+            self._error = self._error or RunAborted(
+                f"the checkpoint of step {point.step} has no snapshot of `{self.name}`"
+            )
+            return
+        k = point.step
+        self._epoch = point.epoch
+        self._prefix = self._prefix.in_epoch(point.epoch)
+        self._horizon = k
+        self._grants = 0
+        self._barrier_heard = True  # the restore message stands for the barrier's
+        self._heard.clear()
+        for t in self._buffers:
+            self._buffers[t].clear()
+            self._consumed[t] = k
+        self._next_step = k
+        if self._at_step is not None:
+            self._at_step = k
+        self._events = list(point.events)
+        self._next_event_index = len(point.events)
+        # The checkpoint of K is in the time-master's store: the next one is due.
+        self._next_checkpoint = self.config.next_checkpoint(k + 1)
+        self._lost = []
+        self._restore_pending = (point, state)
+        self._restore_started()
+
+    def _restore_started(self) -> None:
+        """A hook for subclasses, called (lock held, on Zenoh's thread) when a restore begins."""
 
     def _on_master_alive(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
@@ -291,6 +468,9 @@ class Federate(_Injector):
                 return
             with self._cond:
                 self._last_news = time.monotonic()
+                if header.epoch != self._epoch:
+                    self._reject("other epoch")
+                    return
                 if header.source != source:
                     self._reject("unexpected source")
                     return
@@ -322,31 +502,24 @@ class Federate(_Injector):
     # ------------------------------------------------------------------------------------
     # Joining and the barrier
 
-    def _query_until_answered(self, key: str, payload: bytes, codec: wire.Codec[Any],
-                              timeout: float) -> Any:
-        deadline = time.monotonic() + timeout
-        while True:
-            for reply in self.session.get(key, payload=payload, timeout=0.5):
-                if reply.ok is None:
-                    err = reply.err
-                    raise JoinRefused(err.payload.to_string() if err is not None else "error reply")
-                try:
-                    return wire.decode(reply.ok.payload.to_bytes(), codec, self.keys.run)[1]
-                except WireError as e:
-                    raise FederateError(f"reply on {key}: {e}") from None
-            if time.monotonic() >= deadline:
-                raise RunNotFound(
-                    f"no time-master of run `{self.keys.run}` answered on {key} within "
-                    f"{timeout} s (is it running, with the same run id and endpoint?)"
-                )
-            time.sleep(_TICK)
-
     def _declare_inputs(self) -> None:
         for topic in self.inputs:
             self._subs.append(self.session.declare_subscriber(
                 self.keys.data(topic),
                 zenoh.handlers.Callback(self._data_callback(topic), indirect=True),
             ))
+
+    def _query(self, key: str, body: Any, codec: wire.Codec[Any], reply_codec: wire.Codec[R],
+               timeout: float) -> R:
+        """Asks the time-master (with a header of this federate's epoch) until it answers."""
+        with self._cond:
+            header = wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0, self._epoch)
+        data = query_until_answered(self.session, key, run=self.keys.run, timeout=timeout,
+                                    payload=wire.encode(header, body, codec), refused=JoinRefused)
+        try:
+            return wire.decode(data, reply_codec, self.keys.run)[1]
+        except WireError as e:
+            raise FederateError(f"reply on {key}: {e}") from None
 
     def join(self) -> RunConfig:
         """Opens the session, subscribes, declares the liveliness token and joins; returns the
@@ -369,14 +542,11 @@ class Federate(_Injector):
             self._subs.append(self.session.declare_subscriber(
                 self.keys.grant, zenoh.handlers.Callback(self._on_grant, indirect=True)
             ))
-            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
-            request = wire.encode(
-                wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0),
-                wire.JoinRequest(Role.FEDERATE, self.blocking),
-                wire.JOIN_REQUEST,
-            )
-            reply = self._query_until_answered(self.keys.join, request, wire.JOIN_REPLY,
-                                               self.join_timeout)
+            self._token = self.session.liveliness().declare_token(
+                self.keys.alive(self.name, self.instance))
+            reply = self._query(self.keys.join,
+                                wire.JoinRequest(Role.FEDERATE, self.blocking, self.instance),
+                                wire.JOIN_REQUEST, wire.JOIN_REPLY, self.join_timeout)
             if isinstance(reply, wire.JoinRefusedReply):
                 raise JoinRefused(reply.reason)
             config: RunConfig = reply.config
@@ -384,6 +554,7 @@ class Federate(_Injector):
                 self._config = config
                 self._events = list(config.events)
                 self._next_event_index = len(config.events)
+                self._next_checkpoint = config.next_checkpoint(0)
             for topic in self.outputs:
                 self._publishers[topic] = self.session.declare_publisher(
                     self.keys.data(topic),
@@ -395,6 +566,12 @@ class Federate(_Injector):
             self._progress_pub = self.session.declare_publisher(
                 self.keys.progress(self.name),
                 congestion_control=zenoh.CongestionControl.DROP,
+                express=True,
+            )
+            # A snapshot must arrive: the run waits for it at its checkpoint.
+            self._checkpoint_pub = self.session.declare_publisher(
+                self.keys.checkpoint(self.name),
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 express=True,
             )
             self._joined = True
@@ -424,17 +601,23 @@ class Federate(_Injector):
         while not self._stop.is_set():
             try:
                 self._publish_progress()
+                if self._stateless:
+                    with self._cond:
+                        due = self._take_due_checkpoint() if self._started else None
+                    if due is not None:
+                        self._put_snapshot(*due, b"")
             except Exception:  # noqa: BLE001 - the session is closing
                 break
             self._stop.wait(HEARTBEAT_SECONDS)
 
-    def _raise_if_over(self) -> None:
-        """Raises if the run ended, failed, or the master is gone (call with the lock held)."""
+    def _raise_if_over(self, end_expected: bool = False) -> None:
+        """Raises if the run ended (unless ``end_expected``), failed, or the master is gone
+        (call with the lock held)."""
         if self._error is not None:
             raise self._error
         if isinstance(self._end, Abort):
             raise RunAborted(f"the run was aborted: {self._end.reason}")
-        if isinstance(self._end, Finished):
+        if isinstance(self._end, Finished) and not end_expected:
             raise FederateError("the run has already ended")
         if self._master_gone:
             raise MasterGone("the time-master is gone")
@@ -442,6 +625,8 @@ class Federate(_Injector):
     def barrier(self, timeout: Optional[float] = None) -> None:
         """Passes the readiness barrier: publishes hellos on every output until the first grant,
         and reports ready once the master's barrier message and a hello of every input arrived.
+        If the run goes back to a checkpoint meanwhile (a resumed time-master), the federate
+        restores it (:meth:`restore`) before this returns.
 
         Raises:
             Timeout: the barrier was not passed within ``timeout`` (default ``join_timeout``).
@@ -451,44 +636,94 @@ class Federate(_Injector):
         if self._started:
             return
         self.join()
-        timeout = self.join_timeout if timeout is None else timeout
+        self._pass_barrier(self.join_timeout if timeout is None else timeout)
+        self._started = True
+        with self._cond:
+            restoring = self._restore_pending is not None
+        if restoring:
+            self._complete_restore()
+        else:
+            self._on_started()
+
+    def _pass_barrier(self, timeout: float) -> None:
+        """The readiness barrier in the federate's epoch, again in a newer one if a restore
+        arrives meanwhile; returns at the first grant of the epoch."""
         deadline = time.monotonic() + timeout
-        hello = {t: self._prefix.message(0, wire.DATA_CODECS[t].encode_body(wire.HELLO))
-                 for t in self.outputs}
-        reported = False
+        reported: Optional[int] = None  # the epoch whose ready report the master took
         while True:
+            with self._cond:
+                epoch, prefix = self._epoch, self._prefix
             for t, pub in self._publishers.items():
-                pub.put(hello[t])
+                pub.put(prefix.message(0, wire.DATA_CODECS[t].encode_body(wire.HELLO)))
             with self._cond:
                 end = time.monotonic() + _TICK
-                while self._grants == 0 and time.monotonic() < end:
+                while self._grants == 0 and self._epoch == epoch and time.monotonic() < end:
                     self._raise_if_over()
                     self._cond.wait(max(0.0, end - time.monotonic()))
                 self._raise_if_over()
+                if self._epoch != epoch:
+                    # A restore: everything heard so far was of the old epoch.
+                    deadline = time.monotonic() + timeout
+                    continue
                 if self._grants > 0:
-                    break
+                    return
                 ready = self._barrier_heard and all(t in self._heard for t in self.inputs)
-            if ready and not reported:
-                msg = wire.encode(wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0),
-                                  None, wire.READY_REQUEST)
-                ack = self._query_until_answered(self.keys.ready, msg, wire.READY_REPLY,
-                                                 max(0.5, deadline - time.monotonic()))
-                if not ack.ok:
+            if ready and reported != epoch:
+                ack = self._query(self.keys.ready, None, wire.READY_REQUEST, wire.READY_REPLY,
+                                  max(0.5, deadline - time.monotonic()))
+                if ack.ok:
+                    reported = epoch
+                elif ack.error is not None and "epoch" in ack.error:
+                    pass  # ready in an epoch the master has left: its restore is on the way
+                else:
                     raise JoinRefused(f"ready refused: {ack.error}")
-                reported = True
             if time.monotonic() > deadline:
                 with self._cond:
                     missing = [t.value for t in self.inputs if t not in self._heard]
                     heard_master = self._barrier_heard
                 raise Timeout(
-                    f"`{self.name}` did not pass the readiness barrier within {timeout} s "
-                    f"(inputs not heard: {missing}, master heard: {heard_master})"
+                    f"`{self.name}` did not pass the readiness barrier of epoch {epoch} within "
+                    f"{timeout} s (inputs not heard: {missing}, master heard: {heard_master})"
                 )
-        self._started = True
-        self._on_started()
 
     def _on_started(self) -> None:
-        """A hook for subclasses, called once right after the barrier."""
+        """A hook for subclasses, called once right after the first barrier (unless the run
+        was restored there)."""
+
+    def _complete_restore(self) -> None:
+        """The federate's side of a restore the callback began: passes the barrier in the new
+        epoch (again if yet another restore comes), then calls the hooks."""
+        while True:
+            with self._cond:
+                pending, epoch = self._restore_pending, self._epoch
+            if pending is None:
+                return
+            self._publish_progress()  # the master resets progress at a restore
+            self._pass_barrier(self.join_timeout)
+            with self._cond:
+                if self._epoch != epoch or self._restore_pending is not pending:
+                    continue  # a newer restore came meanwhile
+                self._restore_pending = None
+                self._restores += 1
+                self._restored_step = pending[0].step
+                self._requests_in_epoch.clear()
+            point, state = pending
+            self._restore_state(state)
+            self._after_restore(point)
+            self.on_restore(point.step)
+
+    def _restore_state(self, state: bytes) -> None:
+        """Hands the snapshot to :meth:`restore` (a subclass may keep a part of it)."""
+        self.restore(state)
+
+    def _after_restore(self, point: RestorePoint) -> None:
+        """A hook for subclasses, called on the federate's thread after :meth:`restore`."""
+        if self._finished and self.outputs:
+            raise FederateError(
+                f"the run went back to step {point.step} after `{self.name}` finished: its "
+                f"outputs ({', '.join(t.value for t in self.outputs)}) would have to be "
+                "published again from there; finish only at the end of the run"
+            )
 
     def start(self) -> "Federate":
         """:meth:`join` then :meth:`barrier`; returns self."""
@@ -497,24 +732,81 @@ class Federate(_Injector):
         return self
 
     # ------------------------------------------------------------------------------------
+    # Checkpoints
+
+    def _position(self) -> int:
+        """The next step of the federate's loop (lock held): with inputs, the first not
+        consumed; in a steps_iter loop without inputs, its step; else the grant."""
+        if self.inputs:
+            return min(self._consumed.values())
+        return self._at_step if self._at_step is not None else self._horizon
+
+    def _snapshot_position(self) -> int:
+        """The step the federate's state is at, for its snapshots (lock held)."""
+        return self.config.steps if self._finished else self._position()
+
+    def _take_due_checkpoint(self) -> Optional[Tuple[int, HeaderPrefix]]:
+        """The checkpoint to snapshot now, if one is due, marked as sent (lock held)."""
+        c = self._next_checkpoint
+        if c is None or self._restore_pending is not None or self._horizon < c \
+                or self._snapshot_position() < c:
+            return None
+        self._next_checkpoint = self.config.next_checkpoint(c + 1)
+        return c, self._prefix
+
+    def _put_snapshot(self, step: int, prefix: HeaderPrefix, state: bytes) -> None:
+        if not isinstance(state, (bytes, bytearray)):
+            raise TypeError(f"`{self.name}`: snapshot() must return bytes, not "
+                            f"{type(state).__name__}")
+        message = prefix.message(step, wire.SNAPSHOT.encode_body(Snapshot(bytes(state))))
+        if len(message) > wire.MAX_MESSAGE_BYTES:
+            raise FederateError(f"`{self.name}`: the snapshot of step {step} takes "
+                                f"{len(message)} bytes, more than {wire.MAX_MESSAGE_BYTES}")
+        assert self._checkpoint_pub is not None
+        self._checkpoint_pub.put(message)
+
+    # ------------------------------------------------------------------------------------
     # In the run
 
-    def _wait(self, predicate: Callable[[], bool], timeout: Optional[float], what: str) -> None:
-        """Waits (lock held) until ``predicate``; Timeout after ``timeout`` s overall, or after
-        ``stall_timeout`` s without any message."""
+    def _wait(self, ready: Callable[[], bool], timeout: Optional[float], what: str, *,
+              then: Callable[[], R] = lambda: None,  # type: ignore[assignment,return-value]
+              end_expected: bool = False, stall: bool = True) -> R:
+        """Waits until ``ready()`` and returns ``then()`` (both called with the lock held).
+        Meanwhile sends the snapshots that fall due and completes a restore (on this thread).
+        Timeout after ``timeout`` s overall, or (``stall``) after ``stall_timeout`` s without any
+        message."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not predicate():
-            self._raise_if_over()
-            now = time.monotonic()
-            if deadline is not None and now >= deadline:
-                raise Timeout(f"`{self.name}`: no {what} within {timeout} s")
-            if now - self._last_news > self.stall_timeout:
-                raise Timeout(f"`{self.name}`: no message for {self.stall_timeout} s waiting for {what}")
-            self._cond.wait(0.1 if deadline is None else min(0.1, max(0.0, deadline - now)))
+        while True:
+            due = None
+            with self._cond:
+                self._raise_if_over(end_expected)
+                restoring = self._restore_pending is not None
+                if not restoring:
+                    if ready():
+                        return then()
+                    due = self._take_due_checkpoint()
+                    if due is None:
+                        now = time.monotonic()
+                        if deadline is not None and now >= deadline:
+                            raise Timeout(f"`{self.name}`: no {what} within {timeout} s")
+                        if stall and now - self._last_news > self.stall_timeout:
+                            raise Timeout(f"`{self.name}`: no message for {self.stall_timeout} s "
+                                          f"waiting for {what}")
+                        self._cond.wait(0.1 if deadline is None
+                                        else min(0.1, max(0.0, deadline - now)))
+                        continue
+            if restoring:
+                self._complete_restore()
+            elif due is not None:
+                self._put_snapshot(*due, self._snapshot_state())
+
+    def _snapshot_state(self) -> bytes:
+        return self.snapshot()
 
     def advance_to(self, step: int, timeout: Optional[float] = None) -> int:
         """Asks to be granted up to ``step`` (exclusive: steps below it may be computed) and
-        waits until a grant with a horizon >= ``step`` arrives; returns the horizon.
+        waits until a grant with a horizon >= ``step`` arrives; returns the horizon. A restore
+        meanwhile is completed on the way (the wait goes on in the new epoch).
 
         The run's last step is ``steps - 1``; ``advance_to(steps)`` lets the run go to its end.
         """
@@ -523,20 +815,21 @@ class Federate(_Injector):
         if isinstance(step, bool) or not isinstance(step, int) or step < 0:
             raise ValueError(f"step {step!r} must be an integer >= 0")
         step = min(step, self.steps)
+        self._ask(step)
+        return self._wait(lambda: self._horizon >= step, timeout, f"grant up to step {step}",
+                          then=lambda: self._horizon)
+
+    def _ask(self, step: int) -> None:
         with self._cond:
             if self._request is None or step > self._request:
                 self._request = step
         self._publish_progress()
-        with self._cond:
-            self._wait(lambda: self._horizon >= step, timeout, f"grant up to step {step}")
-            return self._horizon
 
     def wait_grant(self, step: int, timeout: Optional[float] = None) -> int:
         """Waits until step ``step`` is granted (horizon > step), without requesting anything;
         returns the horizon."""
-        with self._cond:
-            self._wait(lambda: self._horizon > step, timeout, f"a grant for step {step}")
-            return self._horizon
+        return self._wait(lambda: self._horizon > step, timeout, f"a grant for step {step}",
+                          then=lambda: self._horizon)
 
     def _check_at(self, at_step: Optional[int]) -> None:
         if at_step is not None:
@@ -551,15 +844,48 @@ class Federate(_Injector):
         if not self._joined:
             raise FederateError("call join() or start() before injecting")
 
+    def _replayed(self, payload: bytes) -> Optional[int]:
+        with self._cond:
+            key = (self._position(), payload)
+            done = self._injected_steps.get(key, [])
+            n = self._requests_in_epoch.get(key, 0)
+            if n < len(done):
+                # The loop runs again after a restore: the time-master's log has this one.
+                self._requests_in_epoch[key] = n + 1
+                return done[n]
+            return None
+
+    def _injected(self, payload: bytes, step: int) -> None:
+        with self._cond:
+            key = (self._position(), payload)
+            self._injected_steps.setdefault(key, []).append(step)
+            self._requests_in_epoch[key] = self._requests_in_epoch.get(key, 0) + 1
+
+    def _restored_error(self) -> RunRestored:
+        """The loop's position is of an older epoch: it goes on from the restore's step (lock
+        held)."""
+        self._loop_epoch = self._epoch
+        assert self._restored_step is not None
+        return RunRestored(self._restored_step, self._epoch)
+
     def receive(self, topic: Union[Topic, str], step: int, timeout: Optional[float] = None) -> Any:
         """Blocks until the sample of ``topic`` for ``step`` has arrived, and takes it (samples
-        of earlier steps not taken are dropped). Raises Timeout, RunAborted or MasterGone."""
+        of earlier steps not taken are dropped).
+
+        Raises:
+            RunRestored: the run went back to a checkpoint since the loop last received (the
+                federate restored its snapshot): continue the loop from the exception's
+                ``step``.
+            Timeout, RunAborted, MasterGone.
+        """
         t = Topic(topic)
         if t not in self.inputs:
             raise ValueError(f"{t.value} is not an input of `{self.name}`")
-        with self._cond:
-            buf = self._buffers[t]
-            self._wait(lambda: step in buf, timeout, f"{t.value} of step {step}")
+        buf = self._buffers[t]
+
+        def take() -> Any:
+            if self._loop_epoch != self._epoch:
+                raise self._restored_error()
             value = buf.pop(step)
             for k in [k for k in buf if k < step]:
                 del buf[k]
@@ -567,53 +893,89 @@ class Federate(_Injector):
             self._next_step = min(self._consumed.values())
             return value
 
+        return self._wait(lambda: self._loop_epoch != self._epoch or step in buf, timeout,
+                          f"{t.value} of step {step}", then=take)
+
+    def _enter_step(self, k: int, timeout: Optional[float]) -> None:
+        """The loop of :meth:`steps_iter` is about to compute step k: ask for grants ahead (a
+        blocking federate, without waiting for them), and without inputs wait for k's grant."""
+        with self._cond:
+            if not self.inputs:
+                self._at_step = k
+            ask = self.blocking and (self._request is None or self._request <= k)
+        if ask:
+            self._ask(min(self.steps, k + max(1, self.config.window // 2)))
+
+        def check() -> None:
+            if self._loop_epoch != self._epoch:
+                raise self._restored_error()
+
+        self._wait(lambda: self._loop_epoch != self._epoch or bool(self.inputs)
+                   or self._horizon > k, timeout, f"a grant for step {k}", then=check)
+
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:
         """Every step from ``start`` to ``stop`` (default: the run's end) with the sample of
-        each input: ``(k, {topic: sample})``. A blocking federate asks for each step first."""
+        each input: ``(k, {topic: sample})``. A blocking federate asks for grants ahead.
+
+        When the run goes back to the checkpoint of step K, the federate has restored its
+        snapshot there (:meth:`restore`) before the iterator yields K again, and then every
+        step after it: the loop body runs again from K. A K below ``start`` raises
+        :class:`~skidsim.errors.RunRestored` instead (the caller's loop must go back)."""
         stop = self.steps if stop is None else stop
-        for k in range(start, stop):
-            if self.blocking and (self._request is None or self._request <= k):
-                self.advance_to(min(self.steps, k + max(1, self.config.window // 2)), timeout)
-            yield k, {t: self.receive(t, k, timeout) for t in self.inputs}
+        k = start
+        while k < stop:
+            try:
+                self._enter_step(k, timeout)
+                samples = {t: self.receive(t, k, timeout) for t in self.inputs}
+            except RunRestored as restored:
+                if restored.step < start:
+                    raise
+                k = restored.step
+                continue
+            yield k, samples
+            k += 1
 
     def publish(self, topic: Union[Topic, str], step: int, sample: Any) -> None:
-        """Publishes the sample of ``step`` on one of this federate's outputs."""
+        """Publishes the sample of ``step`` on one of this federate's outputs (in its epoch)."""
         t = Topic(topic)
         pub = self._publishers.get(t)
         if pub is None:
             raise ValueError(f"{t.value} is not an output of `{self.name}`")
         pub.put(self._prefix.message(step, wire.DATA_CODECS[t].encode_body(sample)))
 
+    def _report_finished(self) -> None:
+        with self._cond:
+            self._finished = True
+        self._publish_progress()
+
+    def _end_reports(self) -> List[Report]:
+        """The reports of the end of the run (after a wait for it)."""
+        with self._cond:
+            end = self._end
+        if isinstance(end, Abort):
+            raise RunAborted(f"the run was aborted: {end.reason}")
+        assert isinstance(end, Finished)
+        return list(end.reports)
+
     def finish(self, timeout: float = 600.0) -> List[Report]:
         """Leaves the lockstep: reports ``finished`` and waits for the end of the run (the other
-        participants go on to the last step); returns every participant's final report.
+        participants go on to the last step; the federate's snapshots of their checkpoints,
+        and a restore meanwhile, are taken care of); returns every participant's final report.
 
         Raises:
             RunAborted: the run failed instead.
             Timeout: it did not end within ``timeout`` s.
+            FederateError: the run went back to a checkpoint and this federate has outputs
+                (they would have to be published again).
         """
         if not self._joined:
             raise FederateError("not joined")
         try:
-            with self._cond:
-                self._finished = True
-            self._publish_progress()
-            with self._cond:
-                deadline = time.monotonic() + timeout
-                while self._end is None:
-                    if self._error is not None:
-                        raise self._error
-                    if self._master_gone:
-                        raise MasterGone("the time-master is gone before the end of the run")
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise Timeout(f"`{self.name}`: the run did not end within {timeout} s")
-                    self._cond.wait(min(left, 0.1))
-                end = self._end
-            if isinstance(end, Abort):
-                raise RunAborted(f"the run was aborted: {end.reason}")
-            return list(end.reports)
+            self._report_finished()
+            self._wait(lambda: self._end is not None, timeout, "end of the run",
+                       end_expected=True, stall=False)
+            return self._end_reports()
         finally:
             self.close()
 
@@ -625,29 +987,18 @@ class Federate(_Injector):
 
     def close(self) -> None:
         """Stops the heartbeat, withdraws the liveliness token and closes the session (if
-        this federate opened it). Closing before :meth:`finish` fails the run."""
+        this federate opened it). Closing before :meth:`finish` fails the run (or, in a run
+        with checkpoints, makes the time-master wait for a replacement)."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
         if self._heartbeat is not None and self._heartbeat is not threading.current_thread():
             self._heartbeat.join(timeout=1.0)
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        publishers = list(self._publishers.values())
+        publishers += [p for p in (self._progress_pub, self._checkpoint_pub) if p is not None]
+        undeclare_all(self._subs + publishers + ([self._token] if self._token else []))
         self._subs = []
-        for p in list(self._publishers.values()) + ([self._progress_pub] if self._progress_pub else []):
-            try:
-                p.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
         if self._given_session is None and self.session is not None and not self.session.is_closed():
             self.session.close()
 
@@ -664,6 +1015,8 @@ class Federate(_Injector):
 StateArg = Any
 ForceFunction = Callable[[int, StateArg], Sequence[float]]
 
+_STATE_BYTES = struct.Struct("<19d")
+
 
 class ForceFederate(Federate):
     """A federate that publishes the disturbance force ε(k) = (ε1, ε2, ε3) [N] of every step,
@@ -674,6 +1027,12 @@ class ForceFederate(Federate):
     ``NAME=federate``); the plant then waits for its force at every step, so it never needs to
     hold the grants (it joins non-blocking). The force is published from Zenoh's thread as soon
     as the state arrives: the fastest path of the Python binding.
+
+    At a checkpoint step K its snapshot holds the state of step K − 1 (and what the
+    :meth:`snapshot` hook returns, default nothing); after a restore to K it publishes the
+    forces again from K, the first from that state: ``force`` must depend on its arguments alone
+    (or keep its state with :meth:`snapshot` / :meth:`restore`, which are then called on Zenoh's
+    thread and the federate's thread respectively).
 
     Args:
         force: the function of (step, previous state) giving the 3 components (finite, within
@@ -697,16 +1056,19 @@ class ForceFederate(Federate):
         self._force_fn = force
         self._state_mode = state
         self._direct = bool(direct)
-        self._done = threading.Event()
         self._fn_error: Optional[BaseException] = None
+        self._forcing = False
+        self._forces_done = False
         self._expect_state = 0
         self._forces = 0
         self._force_pub: Optional[zenoh.Publisher] = None
         self._steps_total = 0
+        self._resume_values: Optional[Tuple[float, ...]] = None
 
     @property
     def forces_published(self) -> int:
-        """How many force samples were published so far."""
+        """How many force samples were published so far (those published again after a
+        restore included)."""
         return self._forces
 
     def _declare_inputs(self) -> None:
@@ -724,7 +1086,9 @@ class ForceFederate(Federate):
         self._force_pub = self._publishers[Topic.FORCE]
         self._steps_total = self.config.steps
 
-    def _arg(self, values: Tuple[float, ...]) -> StateArg:
+    def _arg(self, values: Optional[Tuple[float, ...]]) -> StateArg:
+        if values is None:
+            return None
         if self._state_mode == "values":
             return values
         if self._state_mode == "array":
@@ -732,6 +1096,27 @@ class ForceFederate(Federate):
 
             return np.array(values)
         return wire.state_sample_from_values(values)
+
+    def _snapshot_position(self) -> int:
+        # Its snapshots are sent where its forces are computed (_force_step).
+        return -1
+
+    def _force_snapshot(self, values: Optional[Tuple[float, ...]]) -> bytes:
+        """The snapshot at a checkpoint K: 0, or 1 and the 19 numbers of the state of K − 1,
+        then the :meth:`snapshot` hook's bytes."""
+        head = b"\x00" if values is None else b"\x01" + _STATE_BYTES.pack(*values)
+        return head + self.snapshot()
+
+    def _restore_state(self, state: bytes) -> None:
+        n = 1 + _STATE_BYTES.size
+        if state[:1] == b"\x00":
+            self._resume_values, rest = None, state[1:]
+        elif state[:1] == b"\x01" and len(state) >= n:
+            self._resume_values, rest = _STATE_BYTES.unpack_from(state, 1), state[n:]
+        else:
+            raise FederateError(f"`{self.name}`: a snapshot of {len(state)} bytes is not a force "
+                                "federate's (0, or 1 and the 19 numbers of a state)")
+        self.restore(rest)
 
     def _publish_force(self, k: int, arg: StateArg) -> None:
         f = self._force_fn(k, arg)
@@ -745,71 +1130,110 @@ class ForceFederate(Federate):
         self._forces += 1
         self._next_step = k + 1
 
+    def _force_step(self, k: int, values: Optional[Tuple[float, ...]]) -> None:
+        """Computes and publishes the force of step k from the state of k − 1 (its snapshot
+        first at a checkpoint); on Zenoh's thread, or the federate's for the first one."""
+        try:
+            if k >= self._steps_total:
+                with self._cond:
+                    self._next_step = self._steps_total
+                    self._forces_done = True
+                    self._cond.notify_all()
+                return
+            if k == self._next_checkpoint:
+                with self._cond:
+                    due = self._next_checkpoint == k and self._restore_pending is None
+                    if due:
+                        self._next_checkpoint = self.config.next_checkpoint(k + 1)
+                    prefix = self._prefix
+                if due:
+                    self._put_snapshot(k, prefix, self._force_snapshot(values))
+            self._publish_force(k, self._arg(values))
+        except BaseException as e:  # noqa: BLE001 - handed to run()
+            with self._cond:
+                self._fn_error = e
+                self._forcing = False
+                self._cond.notify_all()
+
     def _on_state(self, sample: zenoh.Sample) -> None:
-        if self._done.is_set():
+        if self._forces_done or self._fn_error is not None:
             return
         try:
-            step, values = wire.decode_state_fast(sample.payload.to_bytes(), self.keys.run, "plant")
+            step, epoch, values = wire.decode_state_fast(sample.payload.to_bytes(), self.keys.run,
+                                                         "plant")
         except WireError:
             with self._cond:
                 self._reject("undecodable")
             return
+        self._last_news = time.monotonic()
+        if epoch != self._epoch:
+            with self._cond:
+                self._reject("other epoch")
+            return
         if values is None:
             with self._cond:
                 self._heard.add(Topic.STATE)
-                self._last_news = time.monotonic()
                 self._cond.notify_all()
             return
-        self._last_news = time.monotonic()
-        if step != self._expect_state or not self._started_forcing:
+        if step != self._expect_state or not self._forcing:
             with self._cond:
                 self._reject("out of order")
             return
         self._expect_state = step + 1
-        k = step + 1
-        if k >= self._steps_total:
-            self._next_step = self._steps_total
-            self._done.set()
-            return
-        try:
-            self._publish_force(k, self._arg(values))
-        except BaseException as e:  # noqa: BLE001 - handed to run()
-            self._fn_error = e
-            self._done.set()
+        self._force_step(step + 1, values)
 
-    _started_forcing = False
+    def _start_forcing(self, k: int, values: Optional[Tuple[float, ...]]) -> None:
+        """Publishes the force of step k from the state of k − 1, and from then on one for
+        every state that arrives."""
+        with self._cond:
+            if self._restore_pending is not None:
+                return  # a restore came: forcing starts again from its step
+            self._expect_state = k
+            self._forces_done = False
+            self._forcing = True
+        self._force_step(k, values)
 
     def _on_started(self) -> None:
-        self._started_forcing = True
-        try:
-            self._publish_force(0, None)
-        except BaseException as e:  # noqa: BLE001
-            self._fn_error = e
-            self._done.set()
+        self._start_forcing(0, None)
+
+    def _restore_started(self) -> None:
+        # Nothing more of the old epoch: the forces from the checkpoint on are computed again.
+        self._forcing = False
+
+    def _after_restore(self, point: RestorePoint) -> None:
+        with self._cond:
+            self._finished = False
+        self._start_forcing(point.step, self._resume_values)
 
     def run(self, timeout: Optional[float] = None) -> List[Report]:
         """Joins (if not yet), passes the barrier, publishes a force at every step until the
-        last state arrived, and leaves; returns every participant's final report.
+        last state arrived, and leaves; returns every participant's final report. A restore
+        meanwhile (also after the last state) makes it publish the forces again from the
+        checkpoint's step.
 
         Raises:
             Whatever ``force`` raised (after closing, which fails the run), InvalidValue for a
-            force out of range, Timeout (no state for ``stall_timeout`` s, or the whole run
+            force out of range, Timeout (no message for ``stall_timeout`` s, or the whole run
             longer than ``timeout``), RunAborted, MasterGone.
         """
+        deadline = None if timeout is None else time.monotonic() + timeout
+
+        def left() -> Optional[float]:
+            return None if deadline is None else max(0.0, deadline - time.monotonic())
+
         try:
             self.start()
-            deadline = None if timeout is None else time.monotonic() + timeout
-            while not self._done.wait(0.1):
-                with self._cond:
-                    self._raise_if_over()
-                if time.monotonic() - self._last_news > self.stall_timeout:
-                    raise Timeout(f"`{self.name}`: no state for {self.stall_timeout} s "
-                                  f"(expected step {self._expect_state})")
-                if deadline is not None and time.monotonic() > deadline:
-                    raise Timeout(f"`{self.name}`: the run did not end within {timeout} s")
-            if self._fn_error is not None:
-                raise self._fn_error
-        except BaseException:
+            while True:
+                self._wait(lambda: self._fn_error is not None or self._forces_done, left(),
+                           f"state of step {self._expect_state}")
+                if self._fn_error is not None:
+                    raise self._fn_error
+                self._report_finished()
+                # The end, unless a restore sends it back to forcing (_after_restore).
+                self._wait(lambda: self._end is not None or not self._finished,
+                           600.0 if deadline is None else left(), "end of the run",
+                           end_expected=True, stall=False)
+                if self._end is not None:
+                    return self._end_reports()
+        finally:
             self.close()
-            raise
-        return self.finish(timeout=600.0 if timeout is None else max(1.0, timeout))

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import re
+from typing import Tuple
 
 from .wire import MASTER_NAME, Topic
 
@@ -66,19 +67,45 @@ class Keys:
         """Queryable on the time-master: the run's phase, progress and event log (JSON)."""
         return f"{self._base}status"
 
-    def alive(self, name: str) -> str:
-        """Liveliness token of a live participant."""
-        return f"{self._base}alive/{name}"
+    def checkpoint(self, name: str) -> str:
+        """A participant's ``Snapshot``s at checkpoints, for the time-master's store."""
+        return f"{self._base}ctl/checkpoint/{name}"
+
+    @property
+    def checkpoint_all(self) -> str:
+        return f"{self._base}ctl/checkpoint/*"
+
+    def alive(self, name: str, instance: int) -> str:
+        """Liveliness token of a live participant's instance:
+        ``skidsim/<run>/alive/<name>/<instance as 16 lowercase hex digits>`` (a replacement has
+        the same name and another instance, so the end of the one is not taken for the end of
+        the other)."""
+        if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance < 1 << 64:
+            raise ValueError(f"instance {instance!r} must be an integer in [0, 2^64)")
+        return f"{self._base}alive/{name}/{instance:016x}"
+
+    def alive_of(self, name: str) -> str:
+        """The tokens of every instance of ``name``."""
+        return f"{self._base}alive/{name}/*"
 
     @property
     def alive_all(self) -> str:
-        return f"{self._base}alive/*"
+        return f"{self._base}alive/*/*"
 
     @property
     def master_alive(self) -> str:
-        return self.alive(MASTER_NAME)
+        """The time-master's tokens (any instance): its going away ends the run."""
+        return self.alive_of(MASTER_NAME)
+
+    @staticmethod
+    def parse_alive(key: str) -> Tuple[str, int]:
+        """The name and instance in a key of :attr:`alive_all`; ValueError for another key."""
+        parts = str(key).rsplit("/", 2)
+        if len(parts) != 3 or not re.fullmatch(r"[0-9a-f]{1,16}", parts[2]):
+            raise ValueError(f"{key!r} is not a liveliness key alive/<name>/<instance in hex>")
+        return parts[1], int(parts[2], 16)
 
     @staticmethod
     def last_chunk(key: str) -> str:
-        """The participant name in a key of :attr:`alive_all` or :attr:`progress_all`."""
+        """The participant name in a key of :attr:`progress_all` or :attr:`checkpoint_all`."""
         return str(key).rsplit("/", 1)[-1]

@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
+import threading
 import shutil
 import socket
 import subprocess
@@ -139,18 +141,24 @@ def read_event_log(path: Union[str, Path]) -> List[ScheduledEvent]:
 
 def scenario_with(source: Union[str, Path], dest: Union[str, Path], *,
                   duration: Optional[float] = None, drop_terrain_changes: bool = False,
-                  drop_noise: bool = False, append: str = "") -> Path:
+                  drop_noise: bool = False, checkpoint_every: Optional[float] = None,
+                  append: str = "") -> Path:
     """Writes a copy of a scenario file with a shorter ``duration``, without the terrain
-    changes after the first ``[[terrain]]`` entry and/or without ``[noise.*]`` tables, and with
-    ``append`` added at the end; returns ``dest``. (A line-based edit of the scenario files this
-    project ships.)"""
+    changes after the first ``[[terrain]]`` entry and/or without ``[noise.*]`` tables, with
+    ``checkpoint_every`` seconds between checkpoints (0: none; else the file's, by default
+    10 s), and with ``append`` added at the end; returns ``dest``. (A line-based edit of the
+    scenario files this project ships.)"""
     lines = Path(source).read_text().splitlines()
     out: List[str] = []
     terrain_seen = 0
     skipping = False
+    top_level = True
     for line in lines:
         s = line.strip()
-        if s.startswith("[") :
+        if s.startswith("["):
+            if top_level and checkpoint_every is not None:
+                out.append(f"checkpoint_every = {float(checkpoint_every)!r}")
+            top_level = False
             skipping = False
             if s.startswith("[[terrain]]"):
                 terrain_seen += 1
@@ -161,7 +169,11 @@ def scenario_with(source: Union[str, Path], dest: Union[str, Path], *,
             continue
         if duration is not None and s.startswith("duration") and "=" in s:
             line = f"duration = {float(duration)!r}"
+        if top_level and checkpoint_every is not None and re.match(r"checkpoint_every\s*=", s):
+            continue  # replaced above the first table
         out.append(line)
+    if top_level and checkpoint_every is not None:
+        out.append(f"checkpoint_every = {float(checkpoint_every)!r}")
     text = "\n".join(out).rstrip() + "\n"
     if append:
         text += "\n" + append.strip() + "\n"
@@ -200,6 +212,12 @@ class LocalRun:
         run_id: the run id (default: ``py-<pid>-<time>``).
         window: the time-master's ``--window``.
         heartbeat_timeout_ms: the time-master's ``--heartbeat-timeout-ms``.
+        recovery_timeout_ms: the time-master's ``--recovery-timeout-ms`` (how long it waits for
+            the replacement of a lost participant; 0: a lost participant fails the run).
+        restarts: how often each service (plant, controller, trajectory, recorder) is started
+            again after it died with a failure while the time-master runs, as ``skidsim run``
+            does (0: never); the time-master then restores the run's last checkpoint. See
+            :meth:`kill` and :attr:`restarted`.
         cpu: pin every child to this CPU (with ``taskset -c``, else ``os.sched_setaffinity``).
         lowlatency: Zenoh's low-latency transport for every child.
         env: extra environment variables for the children (e.g. ``ZENOH_RUNTIME``).
@@ -211,6 +229,7 @@ class LocalRun:
                  recorder: bool = True, services: Sequence[str] = ("plant", "controller", "trajectory"),
                  events: Optional[Union[str, Path]] = None, run_id: Optional[str] = None,
                  window: Optional[int] = None, heartbeat_timeout_ms: Optional[int] = None,
+                 recovery_timeout_ms: Optional[int] = None, restarts: int = 0,
                  join_timeout: float = 30.0, cpu: Optional[int] = None, lowlatency: bool = False,
                  env: Optional[Mapping[str, str]] = None,
                  bin_dir: Optional[Union[str, Path]] = None) -> None:
@@ -224,13 +243,27 @@ class LocalRun:
         self.run_id = run_id or f"py-{os.getpid()}-{time.time_ns() % 10**9}"
         self.window = window
         self.heartbeat_timeout_ms = heartbeat_timeout_ms
+        self.recovery_timeout_ms = recovery_timeout_ms
+        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+            raise ValueError(f"restarts = {restarts!r} must be an integer >= 0")
+        self.restarts = restarts
         self.join_timeout = join_timeout
         self.cpu = cpu
         self.lowlatency = lowlatency
         self.env = dict(env or {})
         self.bin_dir = bin_dir
         self.port = 0
+        #: The running (or last) process of each child, by start order.
         self.children: List[tuple[str, subprocess.Popen[bytes]]] = []
+        #: The processes that died and were started again (by :attr:`restarts`).
+        self.replaced: List[tuple[str, subprocess.Popen[bytes]]] = []
+        #: How often each child was started again.
+        self.restarted: Dict[str, int] = {}
+        self._commands: Dict[str, List[str]] = {}
+        self._lock = threading.Condition()  # notified when a watcher has decided
+        self._settled: Dict[str, bool] = {}  # a watcher's child exited and is not restarted
+        self._closing = False
+        self._watchers: List[threading.Thread] = []
         self.out_dir = self.work_dir / "out"
         self.event_log_path = self.work_dir / "events.json"
         self.log_dir = self.work_dir / "logs"
@@ -247,9 +280,9 @@ class LocalRun:
         parts += [f"{n}=federate" for n in self.federates]
         return ",".join(parts)
 
-    def _spawn(self, name: str, cmd: List[str]) -> None:
+    def _spawn(self, name: str, cmd: List[str], log_name: Optional[str] = None) -> subprocess.Popen[bytes]:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "wb")
+        log = open(self.log_dir / f"{log_name or name}.log", "wb")
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "info,zenoh=warn")
         env.update(self.env)
@@ -264,7 +297,50 @@ class LocalRun:
                 os.sched_setaffinity(proc.pid, {self.cpu})
             except OSError:
                 pass
+        return proc
+
+    def _start_child(self, name: str, cmd: List[str]) -> None:
+        """Starts a child; with :attr:`restarts`, a watcher starts it again when it fails."""
+        proc = self._spawn(name, cmd)
         self.children.append((name, proc))
+        if self.restarts > 0 and name != "time-master":
+            self._commands[name] = cmd
+            watcher = threading.Thread(target=self._watch, args=(name, proc),
+                                       name=f"skidsim-watch-{name}", daemon=True)
+            self._watchers.append(watcher)
+            watcher.start()
+
+    def _watch(self, name: str, proc: subprocess.Popen[bytes]) -> None:
+        """Waits for a supervised child to exit; starts it again after a failure while the
+        time-master runs, at most :attr:`restarts` times."""
+        while True:
+            code = proc.wait()
+            with self._lock:
+                master = dict(self.children).get("time-master")
+                n = self.restarted.get(name, 0)
+                if self._closing or code == 0 or n >= self.restarts or master is None \
+                        or master.poll() is not None:
+                    self._settled[name] = True
+                    self._lock.notify_all()
+                    return
+                self.restarted[name] = n + 1
+                new = self._spawn(name, self._commands[name], f"{name}.{n + 1}")
+                i = next(i for i, (c, p) in enumerate(self.children) if p is proc)
+                self.children[i] = (name, new)
+                self.replaced.append((name, proc))
+                self._lock.notify_all()
+            proc = new
+
+    def kill(self, service: str) -> None:
+        """Sends SIGKILL to a child (``plant-service``, ``recorder``, …) as a crash would; with
+        :attr:`restarts` it is started again.
+
+        Raises:
+            KeyError: no child of that name.
+        """
+        with self._lock:
+            proc = dict(self.children)[service]
+            proc.kill()
 
     def start(self) -> "LocalRun":
         """Starts the time-master, waits until it listens (another port if its own was taken),
@@ -289,7 +365,9 @@ class LocalRun:
                     master += ["--window", str(self.window)]
                 if self.heartbeat_timeout_ms is not None:
                     master += ["--heartbeat-timeout-ms", str(self.heartbeat_timeout_ms)]
-                self._spawn("time-master", master)
+                if self.recovery_timeout_ms is not None:
+                    master += ["--recovery-timeout-ms", str(self.recovery_timeout_ms)]
+                self._start_child("time-master", master)
                 # The others connect only once it listens (so no other peer can take its port).
                 proc = self.children[-1][1]
                 deadline = time.monotonic() + 20.0
@@ -307,10 +385,10 @@ class LocalRun:
             connect = ["--connect", self.endpoint]
             for service in SERVICES[1:]:
                 if _ROLE_OF_SERVICE[service] in self.services:
-                    self._spawn(service, [str(find_binary(service, self.bin_dir)), *common,
-                                          *connect])
+                    self._start_child(service, [str(find_binary(service, self.bin_dir)), *common,
+                                                *connect])
             if self.recorder:
-                self._spawn("recorder", [str(find_binary("skidsim", self.bin_dir)), "record",
+                self._start_child("recorder", [str(find_binary("skidsim", self.bin_dir)), "record",
                                          *common, *connect, "--out", str(self.out_dir),
                                          "--quiet"])
         except BaseException:
@@ -342,11 +420,28 @@ class LocalRun:
         """
         deadline = time.monotonic() + timeout
         codes: Dict[str, int] = {}
-        for name, proc in self.children:
-            try:
-                codes[name] = proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                raise Timeout(f"{name} still running after {timeout} s: {self.log_tail(name)}") from None
+        for name, _ in list(self.children):
+            # The latest process of the name (a watcher may replace it meanwhile).
+            while True:
+                with self._lock:
+                    proc = dict(self.children)[name]
+                try:
+                    code = proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    raise Timeout(f"{name} still running after {timeout} s: "
+                                  f"{self.log_tail(name)}") from None
+                with self._lock:
+                    # A supervised child: its watcher decides whether it is started again.
+                    while name in self._commands and not self._settled.get(name) \
+                            and dict(self.children)[name] is proc:
+                        left = deadline - time.monotonic()
+                        if left <= 0:
+                            raise Timeout(f"{name} exited with {code}, and was neither started "
+                                          f"again nor given up within {timeout} s")
+                        self._lock.wait(left)
+                    if dict(self.children)[name] is proc:
+                        codes[name] = code
+                        break
         return codes
 
     def wait_success(self, timeout: float = 120.0) -> None:
@@ -366,18 +461,22 @@ class LocalRun:
         return read_event_log(self.event_log_path)
 
     def close(self) -> None:
-        """Kills every child still running and reaps them all."""
-        for _, proc in self.children:
+        """Kills every child still running (none is started again) and reaps them all."""
+        with self._lock:
+            self._closing = True
+        for _, proc in self.children + self.replaced:
             if proc.poll() is None:
                 try:
                     proc.kill()
                 except OSError:
                     pass
-        for _, proc in self.children:
+        for _, proc in self.children + self.replaced:
             try:
                 proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 pass
+        for w in self._watchers:
+            w.join(timeout=10)
 
     def __enter__(self) -> "LocalRun":
         return self.start() if not self.children else self

@@ -7,11 +7,14 @@ what routes data between peers (peers do not forward for each other)."""
 from __future__ import annotations
 
 import json
-from typing import Optional, Sequence, Union
+import time
+from typing import Any, Callable, Iterable, Optional, Sequence, Union
 
 import zenoh
 
-__all__ = ["zenoh_config", "open_session", "Endpoints"]
+from .errors import RunNotFound, SkidsimError
+
+__all__ = ["zenoh_config", "open_session", "query_until_answered", "undeclare_all", "Endpoints"]
 
 Endpoints = Union[str, Sequence[str]]
 
@@ -72,3 +75,41 @@ def open_session(
     return zenoh.open(
         zenoh_config(connect, listen, lowlatency=lowlatency, config_file=config_file)
     )
+
+
+def query_until_answered(session: zenoh.Session, key: str, *, run: str, timeout: float,
+                         payload: Optional[bytes] = None,
+                         refused: Callable[[str], SkidsimError] = SkidsimError,
+                         tick: float = 0.02) -> bytes:
+    """Queries ``key`` until a reply arrives and returns its payload; a query that nobody
+    answered is repeated (the queryable may not be reachable yet) until ``timeout`` s.
+
+    Raises:
+        ``refused(text)``: the reply is an error reply.
+        RunNotFound: nobody answered within ``timeout`` s.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        for reply in session.get(key, payload=payload, timeout=max(0.05, min(0.5, left))):
+            if reply.ok is None:
+                err = reply.err
+                raise refused(err.payload.to_string() if err is not None else "error reply")
+            return bytes(reply.ok.payload.to_bytes())
+        if time.monotonic() >= deadline:
+            raise RunNotFound(
+                f"no time-master of run `{run}` answered on {key} within {timeout} s "
+                "(is it running, with the same run id and endpoint?)"
+            )
+        # Nobody answered at once (no route yet): ask again shortly, not in a tight loop.
+        time.sleep(tick)
+
+
+def undeclare_all(entities: Iterable[Any]) -> None:
+    """Undeclares subscribers, publishers and tokens; one already gone (the session closed) is
+    no error."""
+    for e in entities:
+        try:
+            e.undeclare()
+        except Exception:  # noqa: BLE001 - closing twice or after the session
+            pass

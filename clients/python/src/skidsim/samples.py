@@ -56,6 +56,13 @@ class RunDigest:
         self._h.update(_ROW.pack(step, *values))
         self.samples += 1
 
+    def copy(self) -> "RunDigest":
+        """An independent copy (e.g. kept at a checkpoint, to go back to it)."""
+        c = RunDigest()
+        c._h = self._h.copy()
+        c.samples = self.samples
+        return c
+
     def hexdigest(self) -> str:
         """The digest as 64 lowercase hex digits."""
         return self._h.hexdigest()

@@ -1,6 +1,7 @@
 """The wire format of skidsim's lockstep, in pure Python.
 
-Every message is a :class:`Header` (protocol version, run id, source, step) followed by its body,
+Every message is a :class:`Header` (protocol version, run id, source, step, epoch) followed by its
+body,
 both in bincode 2's *standard* encoding, exactly as ``lockstep/src/wire.rs`` writes them:
 
 * integers are little-endian varints: a value below 251 is one byte; below 2^16 it is ``0xfb``
@@ -11,6 +12,8 @@ both in bincode 2's *standard* encoding, exactly as ``lockstep/src/wire.rs`` wri
 * a ``String`` or ``Vec`` is its varint length then its items (UTF-8 bytes for a string);
   fixed-size arrays and nalgebra vectors are their items only;
 * ``Option`` is a byte 0 (None) or 1 followed by the value; ``()`` is nothing;
+* ``Vec<u8>`` (a snapshot's state) is its varint length then its raw bytes (a ``u8`` is always
+  one byte), here a Python :class:`bytes`; a tuple is its items in order;
 * an enum is the varint index of its variant followed by the variant's fields;
 * a struct is its fields in declaration order.
 
@@ -22,10 +25,16 @@ limited to :data:`MAX_MESSAGE_BYTES`.
 
 Each message type has a codec (:data:`STATE`, :data:`REFERENCE`, :data:`CONTROL`,
 :data:`FORCE`, :data:`JOIN_REQUEST`, :data:`JOIN_REPLY`, :data:`READY_REQUEST`,
-:data:`READY_REPLY`, :data:`MASTER_MESSAGE`, :data:`PROGRESS`), used with :func:`encode` and
+:data:`READY_REPLY`, :data:`MASTER_MESSAGE`, :data:`PROGRESS`, :data:`SNAPSHOT`), used with
+:func:`encode` and
 :func:`decode`. Codecs also convert to and from the serde JSON value Rust's ``serde_json``
 gives for the same type (``codec.to_json`` / ``codec.from_json``), which is how the time-master's
 ``status`` reply and event logs describe events.
+
+Protocol version 2 added the header's ``epoch`` (0 from the start of a run, one more after each
+restore from a checkpoint), the join request's ``instance``, the run configuration's
+``checkpoint_every``, the :class:`Snapshot` body (on ``ctl/checkpoint/<name>``) and the master
+messages :class:`Recovering` and :class:`Restore`.
 
 Data topics carry ``Data<T>``: ``Hello`` (a probe of the readiness barrier) or ``Sample(T)``;
 here a decoded ``Hello`` is :data:`HELLO`.
@@ -87,6 +96,11 @@ __all__ = [
     "Grant",
     "Finished",
     "Abort",
+    "Lost",
+    "Recovering",
+    "RestorePoint",
+    "Restore",
+    "Snapshot",
     "MasterMessage",
     "Progress",
     "Report",
@@ -105,6 +119,8 @@ __all__ = [
     "READY_REPLY",
     "MASTER_MESSAGE",
     "PROGRESS",
+    "SNAPSHOT",
+    "LOST",
     "EVENT",
     "SCHEDULED_EVENT",
     "DATA_CODECS",
@@ -124,7 +140,7 @@ __all__ = [
 ]
 
 #: The protocol version this client speaks (``lockstep::wire::PROTOCOL_VERSION``).
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 #: The largest message a decoder accepts (``lockstep::wire::MAX_MESSAGE_BYTES``).
 MAX_MESSAGE_BYTES = 1 << 20
 #: The time-master's participant name.
@@ -381,6 +397,62 @@ class _StrCodec(Codec[str]):
         if not isinstance(value, str):
             raise TypeError(f"{self.name} must be a string")
         return value
+
+
+class _BytesCodec(Codec[bytes]):
+    """``Vec<u8>``: a varint length, then the raw bytes; JSON: a list of integers 0..=255."""
+
+    def __init__(self, name: str = "bytes") -> None:
+        self.name = name
+
+    def write(self, out: bytearray, value: bytes) -> None:
+        if not isinstance(value, (bytes, bytearray, memoryview)):
+            raise TypeError(f"{self.name} must be bytes, not {type(value).__name__}")
+        b = bytes(value)
+        encode_varint(out, len(b))
+        out += b
+
+    def read(self, r: _Reader) -> bytes:
+        n = r.length(self.name, 1)
+        start = r.take(n, self.name)
+        return r.data[start : start + n]
+
+    def to_json(self, value: bytes) -> Any:
+        return list(bytes(value))
+
+    def from_json(self, value: Any) -> bytes:
+        if not isinstance(value, list) or not all(
+            isinstance(b, int) and not isinstance(b, bool) and 0 <= b < 256 for b in value
+        ):
+            raise TypeError(f"{self.name} must be a list of integers 0..=255")
+        return bytes(value)
+
+
+class _TupleCodec(Codec[Tuple[Any, ...]]):
+    """A Rust tuple: its items in order; JSON: a list."""
+
+    def __init__(self, items: Sequence[Codec[Any]], name: str) -> None:
+        self.items = list(items)
+        self.name = name
+        self.min_bytes = sum(c.min_bytes for c in self.items)
+
+    def write(self, out: bytearray, value: Tuple[Any, ...]) -> None:
+        vals = tuple(value)
+        if len(vals) != len(self.items):
+            raise ValueError(f"{self.name} has {len(self.items)} items, got {len(vals)}")
+        for c, v in zip(self.items, vals):
+            c.write(out, v)
+
+    def read(self, r: _Reader) -> Tuple[Any, ...]:
+        return tuple(c.read(r) for c in self.items)
+
+    def to_json(self, value: Tuple[Any, ...]) -> Any:
+        return [c.to_json(v) for c, v in zip(self.items, value)]
+
+    def from_json(self, value: Any) -> Tuple[Any, ...]:
+        if not isinstance(value, list) or len(value) != len(self.items):
+            raise TypeError(f"{self.name} must be a list of {len(self.items)} items")
+        return tuple(c.from_json(v) for c, v in zip(self.items, value))
 
 
 class _UnitCodec(Codec[None]):
@@ -647,6 +719,9 @@ class Header:
     source: str
     #: The step the message belongs to (0 where it has none).
     step: int
+    #: The run's epoch the sender is in: 0 from the start, one more after each restore from a
+    #: checkpoint (a message of another epoch than the receiver's is not used).
+    epoch: int
 
 
 @dataclass(frozen=True)
@@ -856,6 +931,9 @@ class JoinRequest:
     role: Role
     #: A blocking participant holds the grants at the steps it requests.
     blocking: bool
+    #: Chosen at random by the process: tells a replacement from the instance it replaces (also
+    #: in its liveliness token's key).
+    instance: int
 
 
 @dataclass(frozen=True)
@@ -871,6 +949,21 @@ class RunConfig:
     window: int
     #: The federate whose force samples the plant applies as ε at every step, if any.
     force_from: Optional[str]
+    #: Every participant sends a snapshot at the steps that are multiples of this (0: no
+    #: checkpoints, a lost participant fails the run).
+    checkpoint_every: int
+
+    def is_checkpoint(self, k: int) -> bool:
+        """Whether step k is a checkpoint: every participant snapshots there before computing
+        it (``checkpoint_every > 0``, ``k`` a multiple of it and ``k < steps``; step 0 is one)."""
+        return self.checkpoint_every > 0 and k % self.checkpoint_every == 0 and k < self.steps
+
+    def next_checkpoint(self, k: int) -> Optional[int]:
+        """The first checkpoint at or after step k, or None."""
+        if self.checkpoint_every <= 0:
+            return None
+        c = -(-k // self.checkpoint_every) * self.checkpoint_every
+        return c if self.is_checkpoint(c) else None
 
 
 @dataclass(frozen=True)
@@ -962,7 +1055,66 @@ class Abort:
     reason: str
 
 
-MasterMessage = Union[Barrier, Grant, Finished, Abort]
+@dataclass(frozen=True)
+class Lost:
+    """A participant the run lost, and why."""
+
+    name: str
+    #: Its instance that was lost.
+    instance: int
+    #: What happened ("vanished at step 1234", "hung: no heartbeat for 1500 ms").
+    why: str
+
+
+@dataclass(frozen=True)
+class Recovering:
+    """Participants were lost: no grants until their replacements joined (sent periodically
+    while the time-master waits, so supervisors can restart them)."""
+
+    lost: List[Lost]
+
+
+@dataclass(frozen=True)
+class RestorePoint:
+    """The time-master's instruction to go back to a checkpoint."""
+
+    #: The epoch the run continues in.
+    epoch: int
+    #: The checkpoint's step: every participant continues from it.
+    step: int
+    #: The whole event log: the events from ``step`` on apply again.
+    events: List[ScheduledEvent]
+    #: Every participant's snapshot at ``step``, as (name, state) pairs.
+    snapshots: List[Tuple[str, bytes]]
+    #: The instance of each participant that continues the run, as (name, instance) pairs; any
+    #: other instance of the same name has been replaced and must stop.
+    instances: List[Tuple[str, int]]
+
+    def snapshot_of(self, name: str) -> Optional[bytes]:
+        """The snapshot of ``name``, if the checkpoint has one."""
+        return next((s for n, s in self.snapshots if n == name), None)
+
+    def instance_of(self, name: str) -> Optional[int]:
+        """The instance of ``name`` that continues the run, if any."""
+        return next((i for n, i in self.instances if n == name), None)
+
+
+@dataclass(frozen=True)
+class Restore:
+    """Go back to a checkpoint (sent periodically until every participant is ready again)."""
+
+    point: RestorePoint
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A participant's state at a checkpoint step (on ``ctl/checkpoint/<name>``; the header's
+    step is the checkpoint's, its epoch the sender's)."""
+
+    state: bytes
+
+
+MasterMessage = Union[Barrier, Grant, Finished, Abort, Recovering, Restore]
 
 
 class Hello:
@@ -1092,6 +1244,7 @@ HEADER: Codec[Header] = _Struct(
         ("run", _StrCodec("header run")),
         ("source", _StrCodec("header source")),
         ("step", _UInt(64, "header step")),
+        ("epoch", _UInt(64, "header epoch")),
     ],
 )
 FRICTION: Codec[Friction] = _Struct(Friction, [("a1", _f64), ("a2", _f64)])
@@ -1153,7 +1306,8 @@ SCHEDULED_EVENT: Codec[ScheduledEvent] = _Struct(
 )
 ROLE: Codec[Role] = _UnitEnum(Role, ["Plant", "Controller", "Trajectory", "Recorder", "Federate"])
 JOIN_REQUEST: Codec[JoinRequest] = _Struct(
-    JoinRequest, [("role", ROLE), ("blocking", _BoolCodec("blocking"))]
+    JoinRequest,
+    [("role", ROLE), ("blocking", _BoolCodec("blocking")), ("instance", _UInt(64, "instance"))],
 )
 RUN_CONFIG: Codec[RunConfig] = _Struct(
     RunConfig,
@@ -1163,6 +1317,7 @@ RUN_CONFIG: Codec[RunConfig] = _Struct(
         ("steps", _u64),
         ("window", _u64),
         ("force_from", _OptionCodec(_StrCodec("force_from"), "force_from")),
+        ("checkpoint_every", _UInt(64, "checkpoint_every")),
     ],
 )
 JOIN_REPLY: Codec[JoinReply] = _Union(
@@ -1188,6 +1343,23 @@ PROGRESS: Codec[Progress] = _Struct(
 REPORT: Codec[Report] = _Struct(
     Report, [("name", _StrCodec("name")), ("role", ROLE), ("progress", PROGRESS)]
 )
+LOST: Codec[Lost] = _Struct(
+    Lost, [("name", _StrCodec("lost name")), ("instance", _u64), ("why", _StrCodec("why"))]
+)
+RESTORE_POINT: Codec[RestorePoint] = _Struct(
+    RestorePoint,
+    [
+        ("epoch", _UInt(64, "restore epoch")),
+        ("step", _UInt(64, "restore step")),
+        ("events", _Seq(SCHEDULED_EVENT, "events")),
+        ("snapshots", _Seq(_TupleCodec([_StrCodec("snapshot name"), _BytesCodec("snapshot")],
+                                       "(name, snapshot)"), "snapshots")),
+        ("instances", _Seq(_TupleCodec([_StrCodec("instance name"), _UInt(64, "instance")],
+                                       "(name, instance)"), "instances")),
+    ],
+)
+#: A participant's snapshot at a checkpoint (``Snapshot``).
+SNAPSHOT: Codec[Snapshot] = _Struct(Snapshot, [("state", _BytesCodec("snapshot state"))])
 MASTER_MESSAGE: Codec[MasterMessage] = _Union(
     "MasterMessage",
     [
@@ -1207,6 +1379,8 @@ MASTER_MESSAGE: Codec[MasterMessage] = _Union(
         ),
         _Variant("Finished", Finished, "newtype", _Seq(REPORT, "reports")),
         _Variant("Abort", Abort, "newtype", _StrCodec("abort reason")),
+        _Variant("Recovering", Recovering, "newtype", _Seq(LOST, "lost")),
+        _Variant("Restore", Restore, "newtype", RESTORE_POINT),
     ],
 )
 
@@ -1299,30 +1473,41 @@ class HeaderPrefix:
     participant that publishes a message at every step.
 
     ``prefix.message(step, body_bytes)`` equals ``encode(Header(PROTOCOL_VERSION, run, source,
-    step), body, codec)`` when ``body_bytes`` is the body's encoding.
+    step, epoch), body, codec)`` when ``body_bytes`` is the body's encoding. A prefix is
+    immutable: a participant that changes epoch makes a new one (:meth:`in_epoch`).
     """
 
-    __slots__ = ("run", "source", "_prefix")
+    __slots__ = ("run", "source", "epoch", "_prefix", "_epoch")
 
-    def __init__(self, run: str, source: str) -> None:
+    def __init__(self, run: str, source: str, epoch: int = 0) -> None:
         self.run = run
         self.source = source
+        self.epoch = _check_int(epoch, 64, "epoch")
         out = bytearray()
         _u32.write(out, PROTOCOL_VERSION)
         _str.write(out, run)
         _str.write(out, source)
         self._prefix = bytes(out)
+        out = bytearray()
+        encode_varint(out, self.epoch)
+        self._epoch = bytes(out)
+
+    def in_epoch(self, epoch: int) -> "HeaderPrefix":
+        """The prefix of the same run and source in another epoch."""
+        return HeaderPrefix(self.run, self.source, epoch)
 
     def header(self, step: int) -> bytes:
         """The encoded header of ``step``."""
         out = bytearray(self._prefix)
         encode_varint(out, step)
+        out += self._epoch
         return bytes(out)
 
     def message(self, step: int, body: bytes) -> bytes:
         """A whole message: the header of ``step`` and the encoded body."""
         out = bytearray(self._prefix)
         encode_varint(out, step)
+        out += self._epoch
         out += body
         return bytes(out)
 
@@ -1340,9 +1525,11 @@ _STATE_VALUES = struct.Struct("<19d")
 _STATE_PREFIXES: Dict[Tuple[str, str], bytes] = {}
 
 
-def decode_state_fast(data: bytes, run: str, source: str) -> Tuple[int, Optional[Tuple[float, ...]]]:
-    """Decodes a ``data/state`` message from ``source`` into (step, the 19 numbers of
-    :attr:`StateSample.COLUMNS`), or (0, None) for a hello; as strict as :func:`decode`."""
+def decode_state_fast(data: bytes, run: str,
+                      source: str) -> Tuple[int, int, Optional[Tuple[float, ...]]]:
+    """Decodes a ``data/state`` message from ``source`` into (step, epoch, the 19 numbers of
+    :attr:`StateSample.COLUMNS`), or (step, epoch, None) for a hello; as strict as
+    :func:`decode`. The caller compares the epoch with its own."""
     prefix = _STATE_PREFIXES.get((run, source))
     if prefix is None:
         prefix = _STATE_PREFIXES[(run, source)] = HeaderPrefix(run, source)._prefix
@@ -1350,27 +1537,34 @@ def decode_state_fast(data: bytes, run: str, source: str) -> Tuple[int, Optional
     first = data[p] if len(data) > p else 255
     if data[:p] == prefix and first < 252 and len(data) >= p + 3:
         # The common case, without the generic decoder: this run's and source's constant header
-        # bytes, then a step of one byte or 0xfb and a u16 (below 65 536).
+        # bytes, then a step of one byte or 0xfb and a u16 (below 65 536), then an epoch of one
+        # byte (below 251).
         if first < 251:
             step, pos = first, p + 1
         else:
             step, pos = data[p + 1] | data[p + 2] << 8, p + 3
             if step < 251:
                 raise WireError(f"header step: non-canonical varint {step} at offset {p}")
+        epoch = data[pos] if pos < len(data) else 255
+        if epoch >= 251:
+            header, pos = decode_header(data, run)
+            step, epoch = header.step, header.epoch
+        else:
+            pos += 1
     else:
         header, pos = decode_header(data, run)
         if header.source != source:
             raise WireError(f"state from `{header.source}`, expected `{source}`")
-        step = header.step
+        step, epoch = header.step, header.epoch
     n = len(data) - pos
     if n == 1 and data[pos] == 0:
-        return step, None
+        return step, epoch, None
     if n != 1 + 152 or data[pos] != 1:
         if n >= 1 and data[pos] > 1:
             raise WireError(f"Data<StateSample>: variant {data[pos]} at offset {pos} is not a "
                             "single sample")
         raise WireError(f"state sample of {n} body bytes from `{source}`, expected 153")
-    return step, cast(Tuple[float, ...], _STATE_VALUES.unpack_from(data, pos + 1))
+    return step, epoch, cast(Tuple[float, ...], _STATE_VALUES.unpack_from(data, pos + 1))
 
 
 def state_sample_from_values(values: Sequence[float]) -> StateSample:
