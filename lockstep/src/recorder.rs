@@ -45,6 +45,17 @@ impl<F: FnMut(&Sample)> Recorder<F> {
             on_sample,
         }
     }
+
+    /// A recorder that joins a resumed run: the steps below `from` were recorded by an earlier
+    /// process (and are handed to the sink from its file), so they are neither expected nor
+    /// handed over here.
+    pub fn resuming(scenario: &Scenario, from: u64, on_sample: F) -> Self {
+        Recorder {
+            recorded: from,
+            last_checkpoint: from,
+            ..Recorder::new(scenario, on_sample)
+        }
+    }
 }
 
 impl<F: FnMut(&Sample)> Stepper for Recorder<F> {

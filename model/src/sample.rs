@@ -137,11 +137,16 @@ impl RunDigest {
     }
 
     pub fn add(&mut self, sample: &Sample) {
+        self.add_values(sample.step, &sample.values());
+    }
+
+    /// Adds a sample given as its step and [`Sample::values`] (a row read back from a file).
+    pub fn add_values(&mut self, step_of_sample: u64, sample: &[f64; Sample::COLUMNS.len()]) {
         // The sample's bytes gathered first: one update of 328 bytes is cheaper than 41 of 8.
         let mut bytes = [0u8; 8 * (1 + Sample::COLUMNS.len())];
         let (step, values) = bytes.split_at_mut(8);
-        step.copy_from_slice(&sample.step.to_le_bytes());
-        for (chunk, v) in values.chunks_exact_mut(8).zip(sample.values()) {
+        step.copy_from_slice(&step_of_sample.to_le_bytes());
+        for (chunk, v) in values.chunks_exact_mut(8).zip(sample) {
             chunk.copy_from_slice(&v.to_bits().to_le_bytes());
         }
         self.hasher.update(bytes);

@@ -118,6 +118,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let outcome = run_network(
         &args.scenario,
         &scenario,
+        0,
         &launch,
         &AtomicBool::new(false),
         |event| {

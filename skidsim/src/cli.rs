@@ -19,6 +19,9 @@ pub enum Command {
     Run(RunArgs),
     /// Join a run started elsewhere (e.g. under docker compose) as its recorder.
     Record(RecordArgs),
+    /// Continue a distributed run that stopped (its time-master died, or a service could not be
+    /// replaced) from its last checkpoint, in the same output directory.
+    Resume(ResumeArgs),
     /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
     Bench(BenchArgs),
     /// The far end of the bench's Zenoh round trip (started by `skidsim bench`).
@@ -136,6 +139,20 @@ fn parse_kill(text: &str) -> Result<Fault, String> {
 
 fn parse_hang(text: &str) -> Result<Fault, String> {
     Fault::parse(FaultKind::Hang, text)
+}
+
+#[derive(Args)]
+pub struct ResumeArgs {
+    /// The output directory of the run (with its summary.json, samples.csv and
+    /// checkpoint.bin).
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub recovery: RecoveryArgs,
+    #[command(flatten)]
+    pub placement: PlacementArgs,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Where the cores of a run execute.

@@ -11,6 +11,7 @@ mod network;
 mod placement;
 mod plots;
 mod record;
+mod resume;
 mod run;
 mod summary;
 
@@ -23,6 +24,7 @@ fn main() -> ExitCode {
     match cli.command {
         cli::Command::Run(args) => run::run(&args),
         cli::Command::Record(args) => run::record(&args),
+        cli::Command::Resume(args) => resume::resume(&args),
         cli::Command::Bench(args) => bench::bench(&args),
         cli::Command::Pong(args) => bench::pong(&args),
         cli::Command::Ping(args) => bench::ping_command(&args),

@@ -286,6 +286,8 @@ pub struct Source<'a> {
     pub network: NetworkOptions,
     /// Faults to inject into the children when the recorder reaches their time.
     pub faults: Vec<Fault>,
+    /// The first step to record: 0, or a resumed run's checkpoint.
+    pub from_step: u64,
     pub run_id: String,
     pub join_timeout: Duration,
     /// Pin the recorder (and its Zenoh threads) to this CPU.
@@ -304,6 +306,7 @@ pub fn record_run(
     mut on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
 ) -> anyhow::Result<NetworkOutcome> {
     let (tx, rx) = sync_channel::<FromRecorder>(1 << 16);
+    let from_step = source.from_step;
     let (network, run, spec, cpu) = (
         source.network.clone(),
         source.run_id.clone(),
@@ -326,7 +329,7 @@ pub fn record_run(
                 let _ = notices.try_send(FromRecorder::Recovering(lost.to_vec()));
             }));
             let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone())));
-            let mut recorder = Recorder::new(&scenario, |s| {
+            let mut recorder = Recorder::resuming(&scenario, from_step, |s| {
                 let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
             });
             drive(&mut p, &mut recorder, scenario.steps)
@@ -477,6 +480,7 @@ pub fn record_run(
 pub fn run_network(
     scenario_path: &Path,
     scenario: &Scenario,
+    from_step: u64,
     launch: &Launch,
     interrupted: &AtomicBool,
     on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
@@ -516,6 +520,7 @@ pub fn run_network(
     let source = Source {
         network,
         faults: launch.faults.clone(),
+        from_step,
         run_id: run,
         join_timeout: Duration::from_secs(30),
         cpu: launch.aux_cpu,

@@ -111,12 +111,22 @@ impl Recorder {
 
     /// Records step k; samples must come in step order.
     pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
-        let values = sample.values();
-        self.digest.add(sample);
-        self.stats.add(sample.reference.segment, &values);
-        self.plot.add(&values);
-        if sample.step % self.every == 0 {
-            self.csv.push(sample.step, &values)?;
+        self.record_values(sample.step, sample.reference.segment, &sample.values())
+    }
+
+    /// Records step k given as its values (a row read back from samples.csv) and the trajectory
+    /// segment it is in.
+    pub fn record_values(
+        &mut self,
+        step: u64,
+        segment: u32,
+        values: &[f64; Sample::COLUMNS.len()],
+    ) -> io::Result<()> {
+        self.digest.add_values(step, values);
+        self.stats.add(segment, values);
+        self.plot.add(values);
+        if step % self.every == 0 {
+            self.csv.push(step, values)?;
             self.rows += 1;
         }
         Ok(())

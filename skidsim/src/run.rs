@@ -59,6 +59,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
     let source = Source {
         network: args.service.network(),
         faults: vec![],
+        from_step: 0,
         run_id: args.service.run_id.clone(),
         join_timeout: args.service.join_timeout(),
         cpu: None,
@@ -108,7 +109,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
 }
 
 /// Prints the summary and turns the run's end into the exit code.
-fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
+pub(crate) fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
     match summary {
         Ok(summary) => {
             // The files are the result; a closed stdout (`| head`) must not fail the run.
@@ -146,7 +147,7 @@ pub fn read_event_log(path: &Path) -> anyhow::Result<Vec<ScheduledEvent>> {
 }
 
 /// Set by Ctrl-C (once installed; later calls share the first flag).
-fn interrupt_flag() -> Arc<AtomicBool> {
+pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
     FLAG.get_or_init(|| {
         let flag = Arc::new(AtomicBool::new(false));
@@ -159,7 +160,7 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     .clone()
 }
 
-fn tick(bar: &ProgressBar, step: u64) {
+pub(crate) fn tick(bar: &ProgressBar, step: u64) {
     if step % PROGRESS_EVERY == 0 {
         bar.set_position(step);
     }
@@ -193,6 +194,7 @@ fn record_distributed(
     let outcome = run_network(
         &args.scenario,
         scenario,
+        0,
         &launch,
         &interrupted,
         |event| match event {
@@ -204,10 +206,24 @@ fn record_distributed(
         },
     )?;
     bar.finish_and_clear();
-    finish_network(recorder, outcome, started)
+    finish_network(recorder, resume_hint(outcome, dir), started)
 }
 
-fn finish_network(
+/// A run that stopped after its time-master saved a checkpoint can be resumed: its error says
+/// how.
+pub(crate) fn resume_hint(mut outcome: NetworkOutcome, dir: &Path) -> NetworkOutcome {
+    if let Some(error) = outcome.error.as_mut() {
+        if dir.join("checkpoint.bin").exists() {
+            error.push_str(&format!(
+                "; every sample so far is in {0}, and `skidsim resume {0}` continues the run from its last checkpoint",
+                dir.display()
+            ));
+        }
+    }
+    outcome
+}
+
+pub(crate) fn finish_network(
     recorder: Recorder,
     outcome: NetworkOutcome,
     started: Instant,
@@ -290,7 +306,7 @@ fn record_in_process(
 }
 
 /// A bar on stderr, or none with --quiet or when stderr is not a terminal.
-fn progress_bar(steps: u64, quiet: bool) -> ProgressBar {
+pub(crate) fn progress_bar(steps: u64, quiet: bool) -> ProgressBar {
     if quiet || !std::io::stderr().is_terminal() {
         return ProgressBar::hidden();
     }

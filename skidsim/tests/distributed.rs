@@ -245,23 +245,6 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
     );
 }
 
-/// The pid of a service of a run, from /proc (the run id is on its command line).
-pub fn pid_of(service: &str, run_id: &str) -> Option<i32> {
-    std::fs::read_dir("/proc")
-        .ok()?
-        .flatten()
-        .find_map(|entry| {
-            let pid: i32 = entry.file_name().to_str()?.parse().ok()?;
-            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
-            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
-            let is_it = args
-                .first()
-                .is_some_and(|a| a.ends_with(service.as_bytes()))
-                && args.contains(&run_id.as_bytes());
-            is_it.then_some(pid)
-        })
-}
-
 /// Starts a long run without recovery (`--restarts 0`), waits until samples flow, signals one
 /// service, and checks that the run fails within a few seconds naming it, with every recorded
 /// sample kept. (tests/recovery.rs has the same faults with recovery.)

@@ -162,3 +162,20 @@ pub fn client_session(port: u16) -> zenoh::Session {
     };
     zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
 }
+
+/// The pid of a service of a run, from /proc (the run id is on its command line).
+pub fn pid_of(service: &str, run_id: &str) -> Option<i32> {
+    std::fs::read_dir("/proc")
+        .ok()?
+        .flatten()
+        .find_map(|entry| {
+            let pid: i32 = entry.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+            let is_it = args
+                .first()
+                .is_some_and(|a| a.ends_with(service.as_bytes()))
+                && args.contains(&run_id.as_bytes());
+            is_it.then_some(pid)
+        })
+}

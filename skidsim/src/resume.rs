@@ -1,0 +1,160 @@
+//! `skidsim resume DIR`: continues a distributed run that stopped before its end (its
+//! time-master died, or a lost service found no replacement) from the last checkpoint the
+//! time-master saved in `DIR/checkpoint.bin`, in the same output directory, under the same run
+//! id. The samples before the checkpoint are read back from `DIR/samples.csv` (written losslessly
+//! by the first process) into the new recorder, so samples.csv, the plots, the summary and the
+//! digest cover the whole run and equal those of a run that never stopped.
+
+use std::path::Path;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use skidsim_lockstep::master::SavedRun;
+use skidsim_lockstep::wire::{decode, Header};
+use skidsim_model::core::Core;
+use skidsim_model::sample::Sample;
+use skidsim_model::scenario::Scenario;
+
+use crate::cli::ResumeArgs;
+use crate::network::{default_bin_dir, run_network, Launch, Recorded};
+use crate::record::Recorder;
+use crate::run::{finish_network, interrupt_flag, progress_bar, report, resume_hint, tick};
+use crate::summary::Summary;
+
+pub fn resume(args: &ResumeArgs) -> ExitCode {
+    let started = Instant::now();
+    report(resume_run(args, started), &args.out)
+}
+
+fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
+    let dir = &args.out;
+    let summary_path = dir.join("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&summary_path)
+            .with_context(|| format!("cannot read {}", summary_path.display()))?,
+    )
+    .with_context(|| format!("{} is not a run summary", summary_path.display()))?;
+    if summary["completed"] == true {
+        bail!(
+            "the run in {} completed: there is nothing to resume",
+            dir.display()
+        );
+    }
+    let Some(run_id) = summary["network"]["run_id"].as_str() else {
+        bail!(
+            "{} is not the summary of a distributed run",
+            summary_path.display()
+        );
+    };
+    if summary["every"] != 1 {
+        bail!(
+            "{} keeps every {}th step only: the samples before the checkpoint cannot be read back",
+            dir.join("samples.csv").display(),
+            summary["every"]
+        );
+    }
+    let checkpoint = dir.join("checkpoint.bin");
+    let bytes = std::fs::read(&checkpoint).with_context(|| {
+        format!(
+            "cannot read {} (the run stopped before its first checkpoint?)",
+            checkpoint.display()
+        )
+    })?;
+    let (_, saved): (Header, SavedRun) =
+        decode(&bytes, run_id).map_err(|e| anyhow::anyhow!("{}: {e}", checkpoint.display()))?;
+    let scenario = Scenario::parse(&saved.run.scenario_toml)
+        .with_context(|| format!("the scenario saved in {}", checkpoint.display()))?;
+    let from = saved.checkpoint.step;
+
+    let before = dir.join("samples.before-resume.csv");
+    std::fs::rename(dir.join("samples.csv"), &before)
+        .with_context(|| format!("cannot move {}", dir.join("samples.csv").display()))?;
+    let mut recorder = Recorder::create(&scenario, dir, 1)?;
+    replay_rows(&before, &scenario, from, &mut recorder)?;
+
+    let launch = Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: dir.join("logs"),
+        events: None,
+        event_log: Some(dir.join("events.json")),
+        lowlatency: args.placement.lowlatency,
+        cpu: args.placement.cpu(),
+        aux_cpu: args.placement.aux_cpu(),
+        run_id: Some(run_id.to_string()),
+        port: None,
+        checkpoint_file: Some(checkpoint.clone()),
+        resume: true,
+        restarts: args.recovery.restarts,
+        faults: args.recovery.faults(),
+    };
+    println!(
+        "resuming run {run_id} from its checkpoint of step {from} (t = {} s)",
+        scenario.time_of(from)
+    );
+    let bar = progress_bar(scenario.steps, args.quiet);
+    let outcome = run_network(
+        &checkpoint,
+        &scenario,
+        from,
+        &launch,
+        &interrupt_flag(),
+        |event| match event {
+            Recorded::Started(_) => Ok(()),
+            Recorded::Sample(sample) => {
+                tick(&bar, sample.step);
+                Ok(recorder.record(sample)?)
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    if outcome.error.is_none() {
+        std::fs::remove_file(&before)
+            .with_context(|| format!("cannot remove {}", before.display()))?;
+    }
+    finish_network(recorder, resume_hint(outcome, dir), started)
+}
+
+/// Hands the rows of steps below `until` of an earlier samples.csv to the recorder, checking
+/// that none is missing.
+fn replay_rows(
+    path: &Path,
+    scenario: &Scenario,
+    until: u64,
+    recorder: &mut Recorder,
+) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut trajectory = scenario.trajectory();
+    let mut next = 0;
+    for (line, row) in text.lines().enumerate().skip(1) {
+        if next == until {
+            break;
+        }
+        let fields: Vec<&str> = row.split(',').collect();
+        let mut values = [0.0; Sample::COLUMNS.len()];
+        let parsed = fields.len() == values.len() + 1
+            && values
+                .iter_mut()
+                .zip(&fields)
+                .all(|(v, f)| f.parse().map(|x| *v = x).is_ok());
+        let step: Option<u64> = fields.last().and_then(|f| f.parse().ok());
+        if !parsed || step != Some(next) {
+            bail!(
+                "{} line {}: expected the row of step {next}",
+                path.display(),
+                line + 1
+            );
+        }
+        let segment = trajectory.step(next, &()).segment;
+        recorder.record_values(next, segment, &values)?;
+        next += 1;
+    }
+    if next < until {
+        bail!(
+            "{} ends at step {next}, before the checkpoint of step {until}: the run cannot be resumed from it",
+            path.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,179 @@
+//! Recovery from real faults of the co-simulation: a service killed (SIGKILL) or hung (SIGSTOP)
+//! at a random time is restarted, every participant goes back to the last checkpoint, and the
+//! run ends with the digest of the run without the fault; a killed time-master ends the run
+//! with every sample on disk, and `skidsim resume` completes it to the same digest.
+//!
+//! The fault times are random (from the clock) and printed, so a failure can be replayed with
+//! the same `--kill SERVICE@T`.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use tempfile::TempDir;
+
+use common::*;
+
+/// The paper's run shortened to 30 s: checkpoints at 0, 10 and 20 s.
+const SECONDS: f64 = 30.0;
+
+/// A time in [lo, hi), different at every call.
+fn random_time(lo: f64, hi: f64) -> f64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos();
+    let x = (nanos as u64).wrapping_mul(6364136223846793005) >> 11;
+    let t = lo + (hi - lo) * (x as f64 / (1u64 << 53) as f64);
+    (t * 1000.0).round() / 1000.0
+}
+
+fn rows(out: &Path) -> u64 {
+    std::fs::read_to_string(out.join("samples.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1
+}
+
+/// Runs the shortened paper scenario with `flags`, and checks it ends with the unfaulted
+/// digest, every row in samples.csv, and `restarts` restarts reported.
+fn recovers(flags: &[&str], restarts: u64) {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", SECONDS, dir.path());
+    let reference = in_process_digest(&scenario);
+    eprintln!("faults: {flags:?}");
+    let (done, out) = run_distributed(&scenario, flags);
+    assert_eq!(digest(&done), reference, "{}", done.stderr);
+    assert_eq!(
+        done.summary["network"]["restarts"], restarts,
+        "{}",
+        done.stderr
+    );
+    assert!(done.stderr.contains("restarting"), "{}", done.stderr);
+    assert_eq!(rows(&out.path().join("out")), 30_000);
+}
+
+#[test]
+fn a_plant_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
+    let at = format!("plant-service@{}", random_time(0.0, SECONDS));
+    recovers(&["--kill", &at], 1);
+}
+
+#[test]
+fn a_controller_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
+    let at = format!("controller-service@{}", random_time(0.0, SECONDS));
+    recovers(&["--kill", &at], 1);
+}
+
+#[test]
+fn a_trajectory_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
+    let at = format!("trajectory-service@{}", random_time(0.0, SECONDS));
+    recovers(&["--kill", &at], 1);
+}
+
+#[test]
+fn two_faults_in_one_run_are_both_recovered() {
+    let first = random_time(0.0, SECONDS / 2.0);
+    let plant = format!("plant-service@{first}");
+    let controller = format!("controller-service@{}", random_time(first + 1.0, SECONDS));
+    recovers(&["--kill", &plant, "--hang", &controller], 2);
+}
+
+/// A SIGSTOP from outside (not from skidsim's own fault flags): the time-master's heartbeat
+/// timeout finds the hung service, skidsim kills it and starts another, and the run recovers.
+#[test]
+fn an_externally_hung_service_is_detected_by_its_heartbeat_and_recovered() {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", SECONDS, dir.path());
+    let reference = in_process_digest(&scenario);
+    let out = dir.path().join("out");
+    let run_id = format!("hung-{}", std::process::id());
+    let mut run = start_run(&scenario, &out, &["--run-id", &run_id]);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let csv = out.join("samples.csv");
+    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+        assert!(Instant::now() < deadline, "no samples recorded");
+        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = pid_of("controller-service", &run_id).expect("the controller is running");
+    // SAFETY: sends a signal to a child process of this test's run.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
+    let done = finish(run, &out);
+    assert!(done.status.success(), "{}", done.stderr);
+    assert!(
+        done.stderr
+            .contains("controller-service hung: no heartbeat"),
+        "{}",
+        done.stderr
+    );
+    assert_eq!(digest(&done), reference);
+    assert_eq!(done.summary["network"]["restarts"], 1);
+}
+
+/// The time-master cannot be replaced: the run ends with a clear report and every sample on
+/// disk, and `skidsim resume` continues it from the last checkpoint to the unfaulted digest.
+#[test]
+fn a_killed_time_master_ends_the_run_which_resume_completes() {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", SECONDS, dir.path());
+    let reference = in_process_digest(&scenario);
+    let out = dir.path().join("out");
+    let at = random_time(10.5, SECONDS - 1.0);
+    eprintln!("time-master killed at {at} s");
+    let done = finish(
+        start_run(&scenario, &out, &["--kill", &format!("time-master@{at}")]),
+        &out,
+    );
+    assert_eq!(done.status.code(), Some(1), "{}", done.stderr);
+    let error = done.summary["error"].as_str().unwrap().to_string();
+    assert!(
+        error.contains("time-master") && error.contains("skidsim resume"),
+        "{error}"
+    );
+    let kept = rows(&out);
+    assert_eq!(kept, done.summary["steps"].as_u64().unwrap());
+    assert!(kept as f64 >= at * 1000.0 - 1.0, "{kept} rows");
+
+    let resumed = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .arg("resume")
+        .arg(&out)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&resumed.stdout);
+    assert!(
+        resumed.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    assert!(stdout.contains("from its checkpoint of step"), "{stdout}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["digest"], reference.as_str());
+    assert_eq!(rows(&out), 30_000);
+    assert!(!out.join("samples.before-resume.csv").exists());
+}
+
+#[test]
+fn resume_refuses_a_completed_run_and_a_missing_directory_clearly() {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", 1.0, dir.path());
+    let (_, out) = run_distributed(&scenario, &[]);
+    for (path, says) in [
+        (out.path().join("out"), "nothing to resume"),
+        (dir.path().join("nowhere"), "cannot read"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+            .arg("resume")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains(says), "{stderr}");
+    }
+}
