@@ -8,7 +8,8 @@
   :class:`ForceFederate` publishes a disturbance force at every step.
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
-  seconds-to-step rule.
+  seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
+  terrains, many ``skidsim run`` at once, a table of outcomes).
 """
 
 from . import errors, wire
@@ -39,6 +40,17 @@ from .wire import NoiseChannel, Topic
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    """``skidsim.campaign`` on first use, not at import: ``python -m skidsim.campaign`` must find
+    it not yet imported (else runpy warns), and the campaign runner is not needed by clients."""
+    if name == "campaign":
+        import importlib
+
+        return importlib.import_module(".campaign", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "Run",
     "RunResult",
@@ -51,6 +63,7 @@ __all__ = [
     "Topic",
     "step_of",
     "time_of",
+    "campaign",
     "errors",
     "wire",
     "SkidsimError",
