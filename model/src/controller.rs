@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::core::Core;
 use crate::events::Event;
+use crate::faults::{Link, LinkFaults};
 use crate::noise::{NoiseChannel, NoiseSlot};
 use crate::params::Constants;
 use crate::reduced::{bstar_diag, cstar, dstar, mstar, ArmAngles};
@@ -217,9 +218,14 @@ pub struct ControllerOutput {
     pub eta3r: f64,
     /// â used in this step.
     pub ahat: Friction,
+    /// The measured state the law used: what the sensor sent, after the state link's faults.
+    pub measured: State,
+    /// The [`crate::faults::flags`] of the state link in this step.
+    pub faults: u32,
 }
 
-/// The controller core: its state is η3r, â and the n3 generator.
+/// The controller core: its state is η3r, â, the n3 generator and the state link's faults
+/// (which act on the state it reads).
 #[derive(Clone, Debug)]
 pub struct Controller {
     constants: Constants,
@@ -234,6 +240,7 @@ pub struct ControllerSnapshot {
     pub eta3r: f64,
     pub ahat: Friction,
     n3: NoiseSlot,
+    state_link: LinkFaults<State>,
 }
 
 impl Controller {
@@ -260,6 +267,7 @@ impl Controller {
                 eta3r: eta3_0,
                 ahat,
                 n3: NoiseSlot::default(),
+                state_link: LinkFaults::new(Link::State),
             },
         }
     }
@@ -270,12 +278,13 @@ impl Core for Controller {
     type Output = ControllerOutput;
     type Snapshot = ControllerSnapshot;
 
-    fn step(&mut self, _k: u64, input: &ControllerInput) -> ControllerOutput {
+    fn step(&mut self, k: u64, input: &ControllerInput) -> ControllerOutput {
         let s = &mut self.snapshot;
+        let measured = s.state_link.pass(k, input.measured);
         let terms = control_law(
             &self.constants,
             &self.gains,
-            &input.measured,
+            &measured,
             &input.reference,
             s.eta3r,
             &s.ahat,
@@ -284,6 +293,8 @@ impl Core for Controller {
             terms,
             eta3r: s.eta3r,
             ahat: s.ahat,
+            measured,
+            faults: s.state_link.flags(),
         };
         let n3 = s.n3.draw();
         s.eta3r += self.dt * (terms.eta3r_dot + n3);
@@ -291,6 +302,9 @@ impl Core for Controller {
     }
 
     fn apply(&mut self, event: &Event) {
+        if let Some((slot, fault)) = event.fault_change() {
+            self.snapshot.state_link.apply(slot, fault);
+        }
         match *event {
             Event::Terrain(a) if self.estimate == FrictionEstimate::Exact => self.snapshot.ahat = a,
             Event::Noise {

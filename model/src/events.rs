@@ -1,5 +1,6 @@
 //! Exogenous events: what may change during a run besides the dynamics (MODEL.md §9; the
-//! terrain schedule, the disturbance ε(t), the noise settings).
+//! terrain schedule, the disturbance ε(t), the noise settings, the simulated faults of
+//! [`crate::faults`]).
 //!
 //! An event scheduled at step s takes effect for the computation of step s and after. The
 //! in-process runner and the time-master deliver the same list in the same order, which is what
@@ -7,6 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::faults::{Fault, FaultSlot};
 use crate::noise::{NoiseChannel, NoiseSpec};
 use crate::terrain::Friction;
 
@@ -22,6 +24,10 @@ pub enum Event {
         channel: NoiseChannel,
         spec: NoiseSpec,
     },
+    /// A fault from this step on; it replaces an earlier fault of the same slot.
+    Fault(Fault),
+    /// Ends the fault of the slot from this step on (nothing if none is active).
+    ClearFault(FaultSlot),
 }
 
 /// An event and the step from which it applies.
@@ -55,6 +61,18 @@ impl Event {
                 .enumerate()
                 .try_for_each(|(i, v)| check(&format!("force[{i}]"), *v, -MAX_FORCE, MAX_FORCE)),
             Event::Noise { spec, .. } => check("sigma", spec.sigma, 0.0, MAX_SIGMA),
+            Event::Fault(fault) => fault.validate().map_err(|e| e.to_string()),
+            Event::ClearFault(slot) => slot.validate().map_err(|e| e.to_string()),
+        }
+    }
+
+    /// For a fault event, the slot it changes and the fault set there (None: cleared), which is
+    /// how the cores that own the faults take them.
+    pub fn fault_change(&self) -> Option<(FaultSlot, Option<&Fault>)> {
+        match self {
+            Event::Fault(fault) => Some((fault.slot(), Some(fault))),
+            Event::ClearFault(slot) => Some((*slot, None)),
+            _ => None,
         }
     }
 }

@@ -8,6 +8,7 @@
 pub mod controller;
 pub mod core;
 pub mod events;
+pub mod faults;
 pub mod inertia;
 pub mod kinematics;
 pub mod noise;

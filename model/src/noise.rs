@@ -76,6 +76,10 @@ impl NoiseSlot {
         self.0 = (spec.sigma > 0.0).then(|| GaussianNoise::new(spec));
     }
 
+    pub fn is_on(&self) -> bool {
+        self.0.is_some()
+    }
+
     /// The next sample, or 0 without drawing when the channel is off.
     pub fn draw(&mut self) -> f64 {
         self.0.as_mut().map_or(0.0, GaussianNoise::draw)

@@ -1,11 +1,14 @@
 //! The plant: the reduced equations of motion integrated with classical RK4 over N_sub equal
-//! substeps per control period, the input held (zero-order hold) (MODEL.md §6, §9).
+//! substeps per control period, the input held (zero-order hold) (MODEL.md §6, §9). The input
+//! reaches it through the control link and the actuators, with their faults
+//! ([`crate::faults`]).
 
 use nalgebra::{Matrix5, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::core::Core;
 use crate::events::Event;
+use crate::faults::{ActuatorFaults, Link, LinkFaults};
 use crate::kinematics::qdot;
 use crate::params::Constants;
 use crate::reduced::{bstar_diag, cstar, dstar, mstar, ArmAngles};
@@ -125,10 +128,24 @@ pub struct Plant {
 }
 
 /// The plant's state between two steps.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlantSnapshot {
     pub state: State,
     pub env: Environment,
+    control_link: LinkFaults<Vec5>,
+    actuators: ActuatorFaults,
+}
+
+/// What one plant step did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantOutput {
+    /// The state at t_k+1.
+    pub next: State,
+    /// The input applied over the step, (u1, u2, τ1, τ2): the controller's, after the control
+    /// link and the actuator faults.
+    pub applied: [f64; 4],
+    /// The [`crate::faults::flags`] of the control link and the actuators in this step.
+    pub faults: u32,
 }
 
 impl Plant {
@@ -146,6 +163,8 @@ impl Plant {
             snapshot: PlantSnapshot {
                 state: initial,
                 env,
+                control_link: LinkFaults::new(Link::Control),
+                actuators: ActuatorFaults::default(),
             },
         }
     }
@@ -162,39 +181,50 @@ impl Plant {
 }
 
 impl Core for Plant {
-    /// u_k, held over [t_k, t_k+1).
+    /// u_k as the controller sent it, held over [t_k, t_k+1).
     type Input = Vec5;
-    /// The state at t_k+1.
-    type Output = State;
+    type Output = PlantOutput;
     type Snapshot = PlantSnapshot;
 
-    fn step(&mut self, _k: u64, u: &Vec5) -> State {
+    fn step(&mut self, k: u64, u: &Vec5) -> PlantOutput {
+        let s = &mut self.snapshot;
+        let received = s.control_link.pass(k, *u);
+        let applied = s.actuators.actuate(&received);
         let next = integrate_period(
             &self.constants,
-            &self.snapshot.state,
-            u,
-            &self.snapshot.env,
+            &s.state,
+            &applied,
+            &s.env,
             self.dt,
             self.substeps,
         );
-        self.snapshot.state = next;
-        next
+        s.state = next;
+        PlantOutput {
+            next,
+            applied: [applied[0], applied[1], applied[3], applied[4]],
+            faults: s.control_link.flags() | s.actuators.flags(),
+        }
     }
 
     fn apply(&mut self, event: &Event) {
+        let s = &mut self.snapshot;
+        if let Some((slot, fault)) = event.fault_change() {
+            s.control_link.apply(slot, fault);
+            s.actuators.apply(slot, fault);
+        }
         match *event {
-            Event::Terrain(friction) => self.snapshot.env.friction = friction,
-            Event::Disturbance(eps) => self.snapshot.env.disturbance = eps,
-            Event::Noise { .. } => {}
+            Event::Terrain(friction) => s.env.friction = friction,
+            Event::Disturbance(eps) => s.env.disturbance = eps,
+            _ => {}
         }
     }
 
     fn snapshot(&self) -> PlantSnapshot {
-        self.snapshot
+        self.snapshot.clone()
     }
 
     fn restore(&mut self, snapshot: &PlantSnapshot) {
-        self.snapshot = *snapshot;
+        self.snapshot = snapshot.clone();
     }
 }
 

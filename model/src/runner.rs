@@ -2,7 +2,8 @@
 //! the reference for the distributed runs (same samples, same digest) and for speed.
 //!
 //! Step k: apply the events scheduled at k; the sensor reads the true state; the trajectory gives
-//! the reference; the controller computes u_k; the sample is recorded; the plant integrates to k+1.
+//! the reference; the controller computes u_k (from the state after the state link); the plant
+//! integrates to k+1 (with u_k after the control link and the actuators); the sample is recorded.
 
 use serde::{Deserialize, Serialize};
 
@@ -148,16 +149,17 @@ impl InProcessRun {
             },
         );
         let env = *self.plant.environment();
-        self.plant.step(k, &control.terms.u);
+        let plant = self.plant.step(k, &control.terms.u);
         self.next_step += 1;
         Some(Ok(Sample {
             step: k,
             t,
             state,
-            measured_eta: [measured.zeta[0], measured.zeta[1]],
             reference,
             control,
             env,
+            applied: plant.applied,
+            faults: self.sensor.faults() | plant.faults | control.faults,
         }))
     }
 

@@ -20,17 +20,21 @@ pub struct Sample {
     pub t: f64,
     /// The true plant state at t_k.
     pub state: State,
-    /// The measured η1, η2 the controller read (noisy in the disturbed scenario).
-    pub measured_eta: [f64; 2],
     pub reference: Reference,
+    /// The controller's output, with the measured state it used (`*_meas` columns).
     pub control: ControllerOutput,
     /// The environment the plant integrates step k in.
     pub env: Environment,
+    /// The input the plant applied over the step, (u1, u2, τ1, τ2) (`*_applied` columns).
+    pub applied: [f64; 4],
+    /// The [`crate::faults::flags`] of every core in this step (the `faults` column, an integer
+    /// below 2^14 stored as f64).
+    pub faults: u32,
 }
 
 impl Sample {
     /// Column names of [`Sample::values`], in order.
-    pub const COLUMNS: [&'static str; 40] = [
+    pub const COLUMNS: [&'static str; 55] = [
         "t",
         "x",
         "y",
@@ -44,8 +48,18 @@ impl Sample {
         "eta3",
         "dq1",
         "dq2",
+        "x_meas",
+        "y_meas",
+        "theta_meas",
+        "phi1_meas",
+        "phi2_meas",
+        "q1_meas",
+        "q2_meas",
         "eta1_meas",
         "eta2_meas",
+        "eta3_meas",
+        "dq1_meas",
+        "dq2_meas",
         "x_d",
         "y_d",
         "theta_d",
@@ -71,11 +85,17 @@ impl Sample {
         "eps_eta1",
         "eps_eta2",
         "eps_eta3",
+        "u1_applied",
+        "u2_applied",
+        "tau1_applied",
+        "tau2_applied",
+        "faults",
     ];
 
     /// The sample's values in [`Sample::COLUMNS`] order.
-    pub fn values(&self) -> [f64; 40] {
+    pub fn values(&self) -> [f64; 55] {
         let s = self.state.to_array();
+        let m = self.control.measured.to_array();
         let r = &self.reference;
         let c = &self.control.terms;
         let u = &c.u;
@@ -93,8 +113,18 @@ impl Sample {
             s[9],
             s[10],
             s[11],
-            self.measured_eta[0],
-            self.measured_eta[1],
+            m[0],
+            m[1],
+            m[2],
+            m[3],
+            m[4],
+            m[5],
+            m[6],
+            m[7],
+            m[8],
+            m[9],
+            m[10],
+            m[11],
             r.x_d,
             r.y_d,
             r.theta_d,
@@ -120,6 +150,11 @@ impl Sample {
             self.env.disturbance[0],
             self.env.disturbance[1],
             self.env.disturbance[2],
+            self.applied[0],
+            self.applied[1],
+            self.applied[2],
+            self.applied[3],
+            f64::from(self.faults),
         ]
     }
 }
@@ -137,7 +172,7 @@ impl RunDigest {
     }
 
     pub fn add(&mut self, sample: &Sample) {
-        // The sample's bytes gathered first: one update of 328 bytes is cheaper than 41 of 8.
+        // The sample's bytes gathered first: one update of 448 bytes is cheaper than 56 of 8.
         let mut bytes = [0u8; 8 * (1 + Sample::COLUMNS.len())];
         let (step, values) = bytes.split_at_mut(8);
         step.copy_from_slice(&sample.step.to_le_bytes());

@@ -11,6 +11,7 @@ use serde::Deserialize;
 
 use crate::controller::{FrictionEstimate, Gains};
 use crate::events::{Event, ScheduledEvent};
+use crate::faults::FaultTable;
 use crate::noise::{NoiseChannel, NoiseSpec};
 use crate::params::Constants;
 use crate::state::State;
@@ -63,6 +64,9 @@ struct ScenarioFile {
     disturbance: Vec<DisturbanceFile>,
     #[serde(default)]
     noise: NoiseFile,
+    /// `[[faults]]`: each a [`FaultTable`] with `from` and an optional `to`.
+    #[serde(default)]
+    faults: Vec<FaultTable>,
 }
 
 #[derive(Deserialize)]
@@ -440,7 +444,10 @@ impl ScenarioFile {
                 });
             }
         }
-        events.sort_by_key(|e| e.step);
+        self.faults(&time, &mut events)?;
+        // At one step, a fault's end comes before what starts there, so that a fault may follow
+        // another of its slot directly; otherwise the file's order.
+        events.sort_by_key(|e| (e.step, !matches!(e.event, Event::ClearFault(_))));
 
         Ok(Scenario {
             name: self.name,
@@ -456,6 +463,70 @@ impl ScenarioFile {
             segments,
             events,
         })
+    }
+
+    /// The `[[faults]]` as events: the fault at `from`, its clear at `to`. Two faults of one
+    /// slot must not overlap (the later would replace the earlier, and the earlier's end clear
+    /// the later).
+    fn faults(
+        &self,
+        time: &dyn Fn(&str, f64) -> Result<u64, ScenarioError>,
+        events: &mut Vec<ScheduledEvent>,
+    ) -> Result<(), ScenarioError> {
+        let mut intervals = Vec::new();
+        for (i, f) in self.faults.iter().enumerate() {
+            let key = format!("faults[{i}]");
+            let fault = f
+                .fault()
+                .map_err(|e| err(format!("{key}.{}", e.field), e.message))?;
+            let from_t = f.from.ok_or_else(|| {
+                err(
+                    format!("{key}.from"),
+                    "missing: a fault needs from (its start, in s)",
+                )
+            })?;
+            let from = time(&format!("{key}.from"), from_t)?;
+            let to = match f.to {
+                Some(to_t) => {
+                    let to = time(&format!("{key}.to"), to_t)?;
+                    if to <= from {
+                        return Err(err(
+                            format!("{key}.to"),
+                            format!("{to_t} s must be after from = {from_t} s"),
+                        ));
+                    }
+                    Some(to)
+                }
+                None => None,
+            };
+            let slot = fault.slot();
+            if let Some(j) = intervals
+                .iter()
+                .position(|&(s, a, b): &(_, u64, Option<u64>)| {
+                    s == slot && from < b.unwrap_or(u64::MAX) && a < to.unwrap_or(u64::MAX)
+                })
+            {
+                return Err(err(
+                    format!("{key}.from"),
+                    format!(
+                        "overlaps faults[{j}], a {} fault on the same target",
+                        slot.kind()
+                    ),
+                ));
+            }
+            intervals.push((slot, from, to));
+            events.push(ScheduledEvent {
+                step: from,
+                event: Event::Fault(fault),
+            });
+            if let Some(to) = to {
+                events.push(ScheduledEvent {
+                    step: to,
+                    event: Event::ClearFault(slot),
+                });
+            }
+        }
+        Ok(())
     }
 
     fn segments(

@@ -507,7 +507,7 @@ fn first_closed_loop_steps_match() {
             &entry["tau_star"],
         );
         c.vector(&format!("k={step}.u"), t.u.as_slice(), &entry["u"]);
-        let next = plant.step(step, &t.u);
+        let next = plant.step(step, &t.u).next;
         c.vector(
             &format!("k={step}.state_next"),
             &next.to_array(),
