@@ -42,7 +42,7 @@ fn main() -> ExitCode {
                     let out = controller.step(
                         k,
                         &ControllerInput {
-                            measured: state.measured(),
+                            measured: state.measured,
                             reference,
                         },
                     );

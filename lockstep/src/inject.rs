@@ -9,13 +9,29 @@
 //! {"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_time": 40.0}
 //! {"event": {"noise": {"channel": "eta1", "sigma": 0.1, "seed": 61}}, "at_step": 0}
 //! {"event": {"disturbance": {"force": [0.0, 0.0, 50.0]}}}
+//! {"event": {"fault": {"kind": "link-loss", "link": "state", "probability": 0.05, "seed": 7}}, "at_time": 50.0}
+//! {"event": {"clear_fault": {"kind": "link-loss", "link": "state"}}, "at_time": 60.0}
 //! ```
+//! A fault is written as a scenario file's `[[faults]]` table without `from` and `to`
+//! ([`skidsim_model::faults::FaultTable`]): `kind` and the kind's parameters,
+//! - `link-delay`: `link` ("state" or "control"), `steps`;
+//! - `link-loss`: `link`, `probability`, `seed`;
+//! - `sensor-stuck`: `measurement` ("x", "y", "theta", "phi1", "phi2", "q1", "q2", "eta1",
+//!   "eta2", "eta3", "dq1", "dq2");
+//! - `sensor-bias`: `measurement`, `bias`; `sensor-noise`: `measurement`, `sigma`, `seed`;
+//! - `saturation`: `limit` [N m]; `drive-loss`: `side` ("left" or "right");
+//! - `joint-limit`: `joint` (1 or 2), `limit` [N m].
+//!
+//! It lasts until a `clear_fault` of its kind and target (the same table with the target alone)
+//! or the end of the run.
+//!
 //! The reply is `{"accepted": true, "step": 40000, "time": 40.0}` or
 //! `{"accepted": false, "kind": "...", "error": "..."}` with kind one of `malformed`,
 //! `unknown_target`, `invalid`, `past`, `after_end`, `not_running`.
 
 use serde::{Deserialize, Serialize};
 use skidsim_model::events::{Event, ScheduledEvent};
+use skidsim_model::faults::FaultTable;
 use skidsim_model::noise::{NoiseChannel, NoiseSpec};
 use skidsim_model::terrain::Friction;
 
@@ -35,22 +51,49 @@ pub enum EventSpec {
         sigma: f64,
         seed: u64,
     },
+    /// A fault from the step on, as a scenario's `[[faults]]` table without `from` and `to`.
+    Fault(FaultTable),
+    /// Ends the fault of a kind and target from the step on.
+    ClearFault(FaultTable),
 }
 
 impl EventSpec {
-    pub fn to_event(&self) -> Event {
-        match *self {
-            EventSpec::Terrain { a1, a2 } => Event::Terrain(Friction::new(a1, a2)),
-            EventSpec::Disturbance { force } => Event::Disturbance(force),
+    /// The event, or why the request's fault table does not describe one.
+    pub fn to_event(&self) -> Result<Event, String> {
+        let table = |t: &FaultTable| {
+            if t.from.is_some() || t.to.is_some() {
+                Err(
+                    "from and to are for scenario files: give at_time or at_step, and end a \
+                     fault with clear_fault"
+                        .to_string(),
+                )
+            } else {
+                Ok(())
+            }
+        };
+        Ok(match self {
+            EventSpec::Terrain { a1, a2 } => Event::Terrain(Friction::new(*a1, *a2)),
+            EventSpec::Disturbance { force } => Event::Disturbance(*force),
             EventSpec::Noise {
                 channel,
                 sigma,
                 seed,
             } => Event::Noise {
-                channel,
-                spec: NoiseSpec { sigma, seed },
+                channel: *channel,
+                spec: NoiseSpec {
+                    sigma: *sigma,
+                    seed: *seed,
+                },
             },
-        }
+            EventSpec::Fault(t) => {
+                table(t)?;
+                Event::Fault(t.fault().map_err(|e| format!("fault.{e}"))?)
+            }
+            EventSpec::ClearFault(t) => {
+                table(t)?;
+                Event::ClearFault(t.slot().map_err(|e| format!("clear_fault.{e}"))?)
+            }
+        })
     }
 }
 
@@ -110,7 +153,10 @@ pub fn handle_inject(
             );
         }
     };
-    let event = request.event.to_event();
+    let event = match request.event.to_event() {
+        Ok(event) => event,
+        Err(why) => return (InjectReply::refused("invalid", why), None),
+    };
     if let Err(why) = event.validate() {
         return (InjectReply::refused("invalid", why), None);
     }

@@ -24,8 +24,8 @@ pub fn record(
 ) -> Result<u64, Stop> {
     for k in 0..scenario.steps {
         participant.begin_step(k)?;
-        let AnySample::State(state) = participant.receive(Topic::StateRecord, k)? else {
-            unreachable!("state topic")
+        let AnySample::PlantRecord(plant) = participant.receive(Topic::StateRecord, k)? else {
+            unreachable!("state record topic")
         };
         let AnySample::Reference(reference) = participant.receive(Topic::Reference, k)? else {
             unreachable!("reference topic")
@@ -36,11 +36,12 @@ pub fn record(
         let sample = Sample {
             step: k,
             t: scenario.time_of(k),
-            state: state.truth,
-            measured_eta: state.measured_eta,
+            state: plant.sample.truth,
             reference,
             control: *control,
-            env: state.env,
+            env: plant.sample.env,
+            applied: plant.applied,
+            faults: plant.faults | control.faults,
         };
         digest.add(&sample);
         on_sample(&sample);

@@ -3,21 +3,25 @@
 
 use skidsim_model::events::Event;
 
-use crate::wire::AnySample;
+use crate::wire::{AnySample, StateSample};
 
 fn all_finite(values: impl IntoIterator<Item = f64>) -> bool {
     values.into_iter().all(f64::is_finite)
 }
 
+fn state_sample_finite(s: &StateSample) -> bool {
+    all_finite(s.truth.to_array())
+        && all_finite(s.measured.to_array())
+        && all_finite([s.env.friction.a1, s.env.friction.a2])
+        && all_finite(s.env.disturbance)
+}
+
 /// Ok if every number in the sample is finite.
 pub fn check_sample(sample: &AnySample) -> Result<(), String> {
     let ok = match sample {
-        AnySample::State(s) => {
-            all_finite(s.truth.to_array())
-                && all_finite(s.measured_eta)
-                && all_finite([s.env.friction.a1, s.env.friction.a2])
-                && all_finite(s.env.disturbance)
-        }
+        AnySample::State(s) => state_sample_finite(s),
+        // The applied input may be NaN only if the controller's was, which is refused.
+        AnySample::PlantRecord(r) => state_sample_finite(&r.sample) && all_finite(r.applied),
         AnySample::Reference(r) => all_finite([
             r.x_d,
             r.y_d,
@@ -50,6 +54,7 @@ pub fn check_sample(sample: &AnySample) -> Result<(), String> {
                     c.terms.e_y,
                     c.terms.e_theta,
                 ])
+                && all_finite(c.measured.to_array())
         }
     };
     if ok {

@@ -17,7 +17,7 @@ use skidsim_model::state::State;
 use skidsim_model::trajectory::Reference;
 
 /// The protocol version this build speaks; a peer with another is refused.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest message a decoder accepts (and so the most it can allocate).
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
@@ -173,8 +173,9 @@ pub enum Topic {
     /// A federate's force ε for step k on the platform rows (N, N, N): `[f64; 3]`, published
     /// after it read the state of step k − 1 (for step 0, after the barrier).
     Force,
-    /// The plant's state samples again, in batches, for recorders and observers: off the loop's
-    /// critical path, which then sends each step's state to the controller alone.
+    /// The plant's records ([`PlantRecord`]: the state sample with what the plant applied), in
+    /// batches, for recorders and observers: off the loop's critical path, which then sends each
+    /// step's state to the controller alone.
     StateRecord,
     /// The controller's outputs again, in batches, for recorders and observers.
     ControlRecord,
@@ -216,29 +217,30 @@ pub enum Data<T> {
     Batch(Vec<T>),
 }
 
-/// The plant's sample at t_k: the true state, what the sensor measured, and the environment the
-/// plant integrates step k in.
+/// The plant's sample at t_k: the true state, what the sensor measured (the whole state: a
+/// sensor fault may act on any measurement), and the environment the plant integrates step k in.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StateSample {
     pub truth: State,
-    pub measured_eta: [f64; 2],
+    pub measured: State,
     pub env: Environment,
 }
 
-impl StateSample {
-    /// The state the controller reads: the truth with the measured η1, η2.
-    pub fn measured(&self) -> State {
-        let mut m = self.truth;
-        m.zeta[0] = self.measured_eta[0];
-        m.zeta[1] = self.measured_eta[1];
-        m
-    }
+/// The plant's record of step k, published after it integrated the step: the state sample, the
+/// input it applied (u1, u2, τ1, τ2, after the control link and the actuator faults) and the
+/// [`skidsim_model::faults::flags`] of its sensor, control link and actuators.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlantRecord {
+    pub sample: StateSample,
+    pub applied: [f64; 4],
+    pub faults: u32,
 }
 
 /// A decoded data sample of any topic.
 #[derive(Clone, Debug, PartialEq)]
 pub enum AnySample {
     State(StateSample),
+    PlantRecord(PlantRecord),
     Reference(Reference),
     Control(Box<ControllerOutput>),
     Force([f64; 3]),
@@ -266,7 +268,8 @@ pub fn decode_data(
     }
     let control = |c| AnySample::Control(Box::new(c));
     match topic {
-        Topic::State | Topic::StateRecord => typed(bytes, run, AnySample::State),
+        Topic::State => typed(bytes, run, AnySample::State),
+        Topic::StateRecord => typed(bytes, run, AnySample::PlantRecord),
         Topic::Reference => typed(bytes, run, AnySample::Reference),
         Topic::Control | Topic::ControlRecord => typed(bytes, run, control),
         Topic::Force => typed(bytes, run, AnySample::Force),

@@ -17,7 +17,7 @@ use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
 use serde::Serialize;
 use skidsim_lockstep::wire::{
     decode, decode_data, decode_header, encode, Data, Header, JoinReply, JoinRequest,
-    MasterMessage, Progress, Role, StateSample, Topic, WireError, MAX_MESSAGE_BYTES,
+    MasterMessage, PlantRecord, Progress, Role, StateSample, Topic, WireError, MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION,
 };
 use skidsim_model::controller::ControllerOutput;
@@ -139,9 +139,8 @@ fn all_decoders(bytes: &[u8]) -> Result<usize, TestCaseError> {
                     // The samples re-encode to the message, as a hello, a sample or a batch.
                     let again = match (topic, samples.as_deref()) {
                         (_, None) => encode(&h, &Data::<()>::Hello),
-                        (Topic::State | Topic::StateRecord, Some(_)) => {
-                            reencode::<StateSample>(bytes)
-                        }
+                        (Topic::State, Some(_)) => reencode::<StateSample>(bytes),
+                        (Topic::StateRecord, Some(_)) => reencode::<PlantRecord>(bytes),
                         (Topic::Reference, Some(_)) => reencode::<Reference>(bytes),
                         (Topic::Control | Topic::ControlRecord, Some(_)) => {
                             reencode::<ControllerOutput>(bytes)
@@ -293,10 +292,11 @@ fn every_golden_message_decodes_with_its_type_and_re_encodes_exactly() {
                 decode_data(Topic::Reference, &bytes, RUN).is_ok()
             }
             "control sample" => decode_data(Topic::Control, &bytes, RUN).is_ok(),
+            "plant record" => decode_data(Topic::StateRecord, &bytes, RUN).is_ok(),
             "force sample" => decode_data(Topic::Force, &bytes, RUN).is_ok(),
             "join request" => decode::<JoinRequest>(&bytes, RUN).is_ok(),
             "join accepted" | "join refused" => decode::<JoinReply>(&bytes, RUN).is_ok(),
-            "barrier" | "grant" | "finished" | "abort" => {
+            "barrier" | "grant" | "grant with faults" | "finished" | "abort" => {
                 decode::<MasterMessage>(&bytes, RUN).is_ok()
             }
             "progress" | "final progress" => decode::<Progress>(&bytes, RUN).is_ok(),

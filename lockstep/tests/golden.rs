@@ -6,12 +6,13 @@
 use serde::Serialize;
 use serde_json::{json, Value};
 use skidsim_lockstep::wire::{
-    encode, Data, Header, JoinReply, JoinRequest, MasterMessage, Progress, Report, Role, RunConfig,
-    StateSample, PROTOCOL_VERSION,
+    encode, Data, Header, JoinReply, JoinRequest, MasterMessage, PlantRecord, Progress, Report,
+    Role, RunConfig, StateSample, PROTOCOL_VERSION,
 };
 use skidsim_model::controller::{Controller, ControllerInput, FrictionEstimate, Gains};
 use skidsim_model::core::Core;
 use skidsim_model::events::{Event, ScheduledEvent};
+use skidsim_model::faults::{Fault, FaultSlot, Link, Measurement, Side};
 use skidsim_model::noise::{NoiseChannel, NoiseSpec};
 use skidsim_model::params::Constants;
 use skidsim_model::plant::Environment;
@@ -44,9 +45,12 @@ fn messages() -> Value {
         friction: Friction::new(0.9, 0.1),
         disturbance: [0.0, -1.5, 2.0e5],
     };
+    let mut measured = state;
+    measured.zeta[0] = 0.51;
+    measured.q[2] = -0.75;
     let sample = StateSample {
         truth: state,
-        measured_eta: [0.51, -0.26],
+        measured,
         env,
     };
     let reference = Reference {
@@ -96,6 +100,46 @@ fn messages() -> Value {
             event: Event::Disturbance([1.0, 2.0, 3.0]),
         },
     ];
+    // Every fault kind and a clear: what a grant carries after fault injections.
+    let faults: Vec<ScheduledEvent> = [
+        Event::Fault(Fault::LinkDelay {
+            link: Link::Control,
+            steps: 20,
+        }),
+        Event::Fault(Fault::LinkLoss {
+            link: Link::State,
+            probability: 0.05,
+            seed: 7,
+        }),
+        Event::Fault(Fault::SensorStuck {
+            measurement: Measurement::Theta,
+        }),
+        Event::Fault(Fault::SensorBias {
+            measurement: Measurement::Eta1,
+            bias: -0.25,
+        }),
+        Event::Fault(Fault::SensorNoise {
+            measurement: Measurement::Dq2,
+            sigma: 0.5,
+            seed: 300,
+        }),
+        Event::Fault(Fault::Saturation { limit: 40.0 }),
+        Event::Fault(Fault::DriveLoss { side: Side::Left }),
+        Event::Fault(Fault::JointLimit {
+            joint: 2,
+            limit: 150.0,
+        }),
+        Event::ClearFault(FaultSlot::LinkLoss(Link::State)),
+        Event::ClearFault(FaultSlot::Saturation),
+        Event::ClearFault(FaultSlot::JointLimit(1)),
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, event)| ScheduledEvent {
+        step: 50_000 + 100 * i as u64,
+        event,
+    })
+    .collect();
     let progress = Progress {
         next_step: 70_000,
         request: Some(70_001),
@@ -174,6 +218,31 @@ fn messages() -> Value {
                     ..reference
                 }
             ])
+        ),
+        entry(
+            "plant record",
+            7,
+            &Data::Batch(vec![
+                PlantRecord {
+                    sample,
+                    applied: [12.5, 0.0, -40.0, 150.0],
+                    faults: 0,
+                },
+                PlantRecord {
+                    sample,
+                    applied: [1.0, -2.0, 3.0, -4.0],
+                    faults: (1 << 13) | (1 << 9),
+                }
+            ])
+        ),
+        entry(
+            "grant with faults",
+            60_000,
+            &MasterMessage::Grant {
+                horizon: 60_000,
+                first_event: 5,
+                events: faults
+            }
         ),
         entry("progress", 70_000, &progress),
         entry("final progress", 100_000, &done),

@@ -175,11 +175,15 @@ pub const MAX_TORQUE: f64 = 1.0e5;
 pub struct FieldError {
     pub field: &'static str,
     pub message: String,
+    /// Whether the message is about the field's value (it starts with the value), which
+    /// displays as `field = message`, else `field: message`.
+    pub about_value: bool,
 }
 
 impl fmt::Display for FieldError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} = {}", self.field, self.message)
+        let separator = if self.about_value { " = " } else { ": " };
+        write!(f, "{}{separator}{}", self.field, self.message)
     }
 }
 
@@ -190,6 +194,7 @@ fn check(field: &'static str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<()
         Err(FieldError {
             field,
             message: format!("{v} is out of range: allowed [{lo}, {hi}]{unit}"),
+            about_value: true,
         })
     }
 }
@@ -201,6 +206,7 @@ fn check_int(field: &'static str, v: i64, lo: i64, hi: i64) -> Result<(), FieldE
         Err(FieldError {
             field,
             message: format!("{v} is out of range: allowed {lo} to {hi}"),
+            about_value: true,
         })
     }
 }
@@ -378,6 +384,7 @@ impl FaultTable {
                     self.kind,
                     names.join(", ")
                 ),
+                about_value: false,
             });
         };
         let allowed = allowed(params);
@@ -385,6 +392,7 @@ impl FaultTable {
             return Err(FieldError {
                 field: extra,
                 message: format!("not allowed for kind = \"{}\"", self.kind),
+                about_value: false,
             });
         }
         let given: Vec<&str> = self.given().collect();
@@ -396,6 +404,7 @@ impl FaultTable {
                     self.kind,
                     allowed.join(", ")
                 ),
+                about_value: false,
             });
         }
         Ok(())

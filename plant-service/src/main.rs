@@ -1,14 +1,15 @@
 //! The plant service: the plant and sensor cores behind the lockstep. At step k it publishes the
-//! state sample (true state, measured wheel velocities, environment) to the controller at once
-//! and to the recorders in batches, waits for u(k) and integrates to k+1. With a force federate
-//! in the run, its force for step k is ε over that step.
+//! state sample (true state, measured state, environment) to the controller, waits for u(k),
+//! integrates to k+1 and publishes its record of k (the sample, the input it applied, the active
+//! faults) to the recorders in batches. With a force federate in the run, its force for step k is
+//! ε over that step.
 
 use std::process::ExitCode;
 
 use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
-use skidsim_lockstep::wire::{AnySample, Role, StateSample, Topic};
+use skidsim_lockstep::wire::{AnySample, PlantRecord, Role, StateSample, Topic};
 use skidsim_model::core::Core;
 use skidsim_model::events::Event;
 use skidsim_model::runner::Cores;
@@ -60,15 +61,24 @@ fn main() -> ExitCode {
                 let measured = sensor.step(k, &truth);
                 let sample = StateSample {
                     truth,
-                    measured_eta: [measured.zeta[0], measured.zeta[1]],
+                    measured,
                     env: *plant.environment(),
                 };
                 p.publish(Topic::State, k, &sample)?;
-                record.push(p, k, sample)?;
                 let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
                     unreachable!("control topic carries controls")
                 };
-                plant.step(k, &control.terms.u);
+                let out = plant.step(k, &control.terms.u);
+                let faults = sensor.faults() | out.faults;
+                record.push(
+                    p,
+                    k,
+                    PlantRecord {
+                        sample,
+                        applied: out.applied,
+                        faults,
+                    },
+                )?;
             }
             Ok(())
         };

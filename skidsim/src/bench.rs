@@ -169,7 +169,7 @@ fn sample_message_size(scenario: &Scenario) -> usize {
     };
     let sample = StateSample {
         truth: scenario.initial,
-        measured_eta: [0.0; 2],
+        measured: scenario.initial,
         env: skidsim_model::plant::Environment {
             friction: scenario.initial_friction,
             disturbance: [0.0; 3],

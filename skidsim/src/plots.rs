@@ -1,5 +1,5 @@
 //! PNG plots in the manner of the paper's figures 3–6: the path against the desired path, the
-//! platform and arm errors, the inputs.
+//! platform and arm errors (with the intervals of the run's faults shaded), the inputs.
 //!
 //! The samples are decimated while they stream: each bucket of `stride` steps keeps its first
 //! sample (for the x–y path) and, per column, its minimum and maximum with their times, so that
@@ -15,6 +15,7 @@ use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
 use crate::record::column;
+use crate::summary::FaultSummary;
 
 const N: usize = Sample::COLUMNS.len();
 /// At most this many buckets, so about twice as many points per series.
@@ -148,6 +149,8 @@ struct Panel {
     heading: &'static str,
     y_desc: &'static str,
     lines: Lines,
+    /// Whether the fault intervals are shaded: on the errors, which is where a fault shows.
+    faults: bool,
 }
 
 /// The time plots, by file: one panel per chart, stacked.
@@ -162,6 +165,7 @@ const FIGURES: [(&str, &[Panel]); 3] = [
                 (column("e_y"), "e_y [m]"),
                 (column("e_theta"), "e_θ [rad]"),
             ],
+            faults: true,
         }],
     ),
     (
@@ -173,6 +177,7 @@ const FIGURES: [(&str, &[Panel]); 3] = [
                 (column("e_q1"), "e_q1 [rad]"),
                 (column("e_q2"), "e_q2 [rad]"),
             ],
+            faults: true,
         }],
     ),
     (
@@ -186,11 +191,13 @@ const FIGURES: [(&str, &[Panel]); 3] = [
                     (column("u2"), "u2 [N m]"),
                     (column("u_v"), "u_v [N] (virtual, zero)"),
                 ],
+                faults: false,
             },
             Panel {
                 heading: "arm joint torques",
                 y_desc: "τ [N m]",
                 lines: &[(column("tau1"), "τ1 [N m]"), (column("tau2"), "τ2 [N m]")],
+                faults: false,
             },
         ],
     ),
@@ -203,14 +210,28 @@ const PATH_LINES: [((usize, usize), &str); 2] = [
 
 const COLORS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), BLACK];
 const SWITCH: RGBColor = RGBColor(150, 150, 150);
+/// Fault shading, one colour per fault (kind and target), drawn translucent.
+const FAULT_COLORS: [RGBColor; 6] = [
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
 const FONT: &str = "sans-serif";
 const MARGIN: u32 = 12;
 const X_LABELS: u32 = 45;
 const Y_LABELS: u32 = 80;
 
-/// Writes path.png and the time plots into `dir`; returns a warning when there is no font, in
-/// which case the plots are drawn without text.
-pub fn render(dir: &Path, scenario: &Scenario, traces: Traces) -> anyhow::Result<Option<String>> {
+/// Writes path.png and the time plots into `dir`, the `faults` shaded on the error plots;
+/// returns a warning when there is no font, in which case the plots are drawn without text.
+pub fn render(
+    dir: &Path,
+    scenario: &Scenario,
+    traces: Traces,
+    faults: &[FaultSummary],
+) -> anyhow::Result<Option<String>> {
     let font = font();
     let text = font.is_ok();
     // Segments may start after the run's end (or after a divergence): only those inside show.
@@ -221,6 +242,24 @@ pub fn render(dir: &Path, scenario: &Scenario, traces: Traces) -> anyhow::Result
         .map(|s| s.from_time)
         .filter(|&t| t < traces.t_end())
         .collect();
+    // One colour per distinct fault (kind and target), in order of first appearance; the legend
+    // names each once.
+    let mut names: Vec<String> = Vec::new();
+    let mut shades = Vec::with_capacity(faults.len());
+    for f in faults {
+        let name = f.label();
+        let first = !names.contains(&name);
+        if first {
+            names.push(name.clone());
+        }
+        let index = names.iter().position(|n| *n == name).unwrap_or(0);
+        shades.push(Shade {
+            from: f.from,
+            to: f.to.unwrap_or(traces.t_end()),
+            color: FAULT_COLORS[index % FAULT_COLORS.len()],
+            legend: first.then_some(name),
+        });
+    }
 
     let path_file = dir.join("path.png");
     let root = BitMapBackend::new(&path_file, (900, 900)).into_drawing_area();
@@ -247,6 +286,7 @@ pub fn render(dir: &Path, scenario: &Scenario, traces: Traces) -> anyhow::Result
             let time = TimeAxis {
                 end: traces.t_end(),
                 switches: &switches,
+                shades: if panel.faults { &shades } else { &[] },
             };
             chart(
                 area,
@@ -263,10 +303,20 @@ pub fn render(dir: &Path, scenario: &Scenario, traces: Traces) -> anyhow::Result
     Ok(font.err())
 }
 
-/// A time x axis: its end and the segment switches, marked by dashed lines.
+/// A time x axis: its end, the segment switches (marked by dashed lines) and the intervals to
+/// shade.
 struct TimeAxis<'a> {
     end: f64,
     switches: &'a [f64],
+    shades: &'a [Shade],
+}
+
+/// A shaded time interval [from, to] and, for the first of its kind, its legend entry.
+struct Shade {
+    from: f64,
+    to: f64,
+    color: RGBColor,
+    legend: Option<String>,
 }
 
 /// One chart; without a time axis it is an x–y chart with equal scales.
@@ -316,6 +366,18 @@ fn chart(
     }
     mesh.draw()?;
 
+    for shade in time.iter().flat_map(|axis| axis.shades) {
+        let series = chart.draw_series([Rectangle::new(
+            [(shade.from, y.0), (shade.to, y.1)],
+            shade.color.mix(0.18).filled(),
+        )])?;
+        if let (true, Some(name)) = (text, &shade.legend) {
+            let color = shade.color;
+            series.label(format!("fault: {name}")).legend(move |(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.mix(0.4).filled())
+            });
+        }
+    }
     for &t in time.iter().flat_map(|axis| axis.switches) {
         chart.draw_series(DashedLineSeries::new(
             [(t, y.0), (t, y.1)],

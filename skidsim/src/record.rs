@@ -111,7 +111,7 @@ impl Recorder {
     pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
         let values = sample.values();
         self.digest.add(sample);
-        self.stats.add(sample.reference.segment, &values);
+        self.stats.add(sample.step, sample.reference.segment, &values);
         self.plot.add(&values);
         if sample.step % self.every == 0 {
             self.csv.push(sample.step, &values)?;
@@ -125,7 +125,9 @@ impl Recorder {
         self.csv
             .close()
             .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
-        let plot_warning = plots::render(&self.dir, &self.scenario, self.plot.finish())?;
+        let stats = self.stats.finish();
+        let plot_warning =
+            plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)?;
         let summary = Summary {
             scenario: self.scenario.name.clone(),
             completed: end.error.is_none(),
@@ -145,7 +147,7 @@ impl Recorder {
                 "in-process"
             },
             network: end.network,
-            stats: self.stats.finish(),
+            stats,
         };
         let path = self.dir.join("summary.json");
         let file =

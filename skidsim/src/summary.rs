@@ -1,10 +1,16 @@
 //! What a run achieved, accumulated while the samples stream past (no sample is kept): errors per
-//! trajectory segment, peak inputs, and the robustness condition of MODEL.md §11 for the scenario.
+//! trajectory segment, peak inputs, the faults of the run with the errors while each was active,
+//! and the robustness condition of MODEL.md §11 for the scenario.
+//!
+//! The faults are read from the samples' `faults` column, not from the scenario: so injected
+//! faults and replayed event logs are covered, and what is listed is what the cores did.
 
 use std::fmt;
 
 use serde::{Serialize, Serializer};
+use skidsim_model::faults::flags;
 use skidsim_model::robustness::RobustnessReport;
+use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
 use crate::record::columns;
@@ -16,6 +22,9 @@ const ERROR_COLUMNS: [usize; 5] = columns(ERRORS);
 const INPUTS: [&str; 5] = ["u1", "u2", "u_v", "tau1", "tau2"];
 const INPUT_COLUMNS: [usize; 5] = columns(INPUTS);
 const INPUT_UNITS: [&str; 5] = ["N m", "N m", "N", "N m", "N m"];
+const FAULTS: usize = crate::record::column("faults");
+const T: usize = crate::record::column("t");
+const N: usize = Sample::COLUMNS.len();
 /// The rows of ζ, which the robustness condition is stated on.
 const ZETA_ROWS: [&str; 5] = ["eta1", "eta2", "eta3", "dq1", "dq2"];
 
@@ -40,10 +49,42 @@ struct SegmentAccumulator {
     sum_sq: [f64; 5],
 }
 
+/// Max |error| of each of [`ERRORS`] so far.
+fn track_max(max_abs: &mut [f64; 5], values: &[f64; N]) {
+    for (m, &c) in max_abs.iter_mut().zip(&ERROR_COLUMNS) {
+        *m = m.max(values[c].abs());
+    }
+}
+
+/// One interval in which a fault bit was set.
+#[derive(Clone, Copy)]
+struct FaultAccumulator {
+    bit: u32,
+    from: f64,
+    from_step: u64,
+    /// Time and step of the first sample without the bit, once seen.
+    to: Option<(f64, u64)>,
+    samples: u64,
+    max_abs: [f64; 5],
+    lost: u64,
+}
+
+/// For a loss fault, the bit that marks a lost message.
+fn lost_bit(bit: u32) -> Option<u32> {
+    match bit {
+        flags::STATE_LOSS => Some(flags::STATE_LOST),
+        flags::CONTROL_LOSS => Some(flags::CONTROL_LOST),
+        _ => None,
+    }
+}
+
 /// The streaming accumulator.
 pub struct Stats {
     segments: Vec<SegmentAccumulator>,
     peak_abs: [f64; 5],
+    /// Closed fault intervals, then the open ones (at most one per bit).
+    faults: Vec<FaultAccumulator>,
+    open: Vec<FaultAccumulator>,
     robustness: RobustnessReport,
 }
 
@@ -62,20 +103,56 @@ impl Stats {
                 })
                 .collect(),
             peak_abs: [0.0; 5],
+            faults: Vec::new(),
+            open: Vec::new(),
             robustness: RobustnessReport::of(scenario),
         }
     }
 
-    /// Adds one sample's values; `segment` counts from 1, as in the scenario's trajectory.
-    pub fn add(&mut self, segment: u32, values: &[f64; 40]) {
+    /// Adds the values of step `step`; `segment` counts from 1, as in the scenario's trajectory.
+    pub fn add(&mut self, step: u64, segment: u32, values: &[f64; N]) {
         let acc = &mut self.segments[segment as usize - 1];
         acc.samples += 1;
-        for (i, &c) in ERROR_COLUMNS.iter().enumerate() {
-            acc.max_abs[i] = acc.max_abs[i].max(values[c].abs());
-            acc.sum_sq[i] += values[c] * values[c];
+        track_max(&mut acc.max_abs, values);
+        for (sum, &c) in acc.sum_sq.iter_mut().zip(&ERROR_COLUMNS) {
+            *sum += values[c] * values[c];
         }
         for (peak, &c) in self.peak_abs.iter_mut().zip(&INPUT_COLUMNS) {
             *peak = peak.max(values[c].abs());
+        }
+        self.add_faults(step, values);
+    }
+
+    fn add_faults(&mut self, step: u64, values: &[f64; N]) {
+        let set = values[FAULTS] as u32;
+        let (t, faults) = (values[T], &mut self.faults);
+        self.open.retain(|f| {
+            let ended = set & f.bit == 0;
+            if ended {
+                faults.push(FaultAccumulator {
+                    to: Some((t, step)),
+                    ..*f
+                });
+            }
+            !ended
+        });
+        for (bit, _, _) in flags::FAULTS {
+            if set & bit != 0 && !self.open.iter().any(|f| f.bit == bit) {
+                self.open.push(FaultAccumulator {
+                    bit,
+                    from: t,
+                    from_step: step,
+                    to: None,
+                    samples: 0,
+                    max_abs: [0.0; 5],
+                    lost: 0,
+                });
+            }
+        }
+        for f in &mut self.open {
+            f.samples += 1;
+            track_max(&mut f.max_abs, values);
+            f.lost += lost_bit(f.bit).is_some_and(|b| set & b != 0) as u64;
         }
     }
 
@@ -101,8 +178,35 @@ impl Stats {
             })
             .collect();
         let warning = robustness_warning(&self.robustness);
+        let mut faults: Vec<FaultSummary> = self
+            .faults
+            .iter()
+            .chain(&self.open)
+            .map(|f| {
+                let (_, kind, target) = flags::FAULTS
+                    .into_iter()
+                    .find(|(bit, _, _)| *bit == f.bit)
+                    .expect("intervals are opened for the bits of flags::FAULTS only");
+                FaultSummary {
+                    kind,
+                    target: (!target.is_empty()).then_some(target),
+                    from: f.from,
+                    from_step: f.from_step,
+                    to: f.to.map(|(t, _)| t),
+                    to_step: f.to.map(|(_, k)| k),
+                    samples: f.samples,
+                    max_abs: Named {
+                        names: &ERRORS,
+                        values: f.max_abs,
+                    },
+                    lost: lost_bit(f.bit).map(|_| f.lost),
+                }
+            })
+            .collect();
+        faults.sort_by_key(|f| f.from_step);
         StatsSummary {
             segments,
+            faults,
             peak_abs: Named {
                 names: &INPUTS,
                 values: self.peak_abs,
@@ -155,6 +259,36 @@ pub struct SegmentSummary {
     pub rms: Option<Named<5>>,
 }
 
+/// One interval in which a fault was active, from its samples' `faults` flags.
+#[derive(Serialize)]
+pub struct FaultSummary {
+    /// As in scenario files: "link-loss", "sensor-bias"…
+    pub kind: &'static str,
+    /// The link, side or joint; none for the sensor faults (flagged per kind) and saturation.
+    pub target: Option<&'static str>,
+    /// The time [s] and step of the first sample with the fault.
+    pub from: f64,
+    pub from_step: u64,
+    /// The time and step of the first sample without it; none when it lasted to the end.
+    pub to: Option<f64>,
+    pub to_step: Option<u64>,
+    pub samples: u64,
+    /// Max |tracking error| over the interval.
+    pub max_abs: Named<5>,
+    /// For a link loss: the messages lost in the interval.
+    pub lost: Option<u64>,
+}
+
+impl FaultSummary {
+    /// "link-loss state", "saturation".
+    pub fn label(&self) -> String {
+        match self.target {
+            Some(target) => format!("{} {target}", self.kind),
+            None => self.kind.to_string(),
+        }
+    }
+}
+
 #[derive(Serialize)]
 pub struct Robustness {
     /// Names of the rows of `bound` and `k`.
@@ -168,6 +302,8 @@ pub struct Robustness {
 #[derive(Serialize)]
 pub struct StatsSummary {
     pub segments: Vec<SegmentSummary>,
+    /// The fault intervals of the run, by start.
+    pub faults: Vec<FaultSummary>,
     /// Peak |.| of each input over the run; u_v should be zero up to round-off.
     pub peak_abs: Named<5>,
     pub robustness: Robustness,
@@ -252,6 +388,24 @@ impl fmt::Display for Summary {
             }
         }
 
+        if !self.stats.faults.is_empty() {
+            writeln!(f, "\nfaults, max |.| of the errors while active:")?;
+            write!(f, "{:>20} {:>9} {:>9}", "fault", "from [s]", "to [s]")?;
+            for name in ERRORS {
+                write!(f, " {name:>10}")?;
+            }
+            writeln!(f, " {:>8}", "lost")?;
+            for fault in &self.stats.faults {
+                let to = fault.to.map_or("end".to_string(), |t| format!("{t:.3}"));
+                write!(f, "{:>20} {:>9.3} {to:>9}", fault.label(), fault.from)?;
+                for m in fault.max_abs.values {
+                    write!(f, " {:>10}", number(m))?;
+                }
+                let lost = fault.lost.map_or(String::new(), |n| n.to_string());
+                writeln!(f, " {lost:>8}")?;
+            }
+        }
+
         write!(f, "\npeak |.| over the run:")?;
         let peak = &self.stats.peak_abs;
         for ((name, v), unit) in peak.names.iter().zip(peak.values).zip(INPUT_UNITS) {
@@ -302,11 +456,14 @@ mod tests {
     fn max_and_rms_are_per_segment_and_peaks_over_the_run() {
         let mut stats = Stats::new(&paper());
         let (e_x, tau2) = (column("e_x"), column("tau2"));
-        for (segment, ex, tau) in [(1, 3.0, 1.0), (1, -4.0, -7.0), (2, 1.0, 2.0)] {
-            let mut values = [0.0; 40];
+        for (k, (segment, ex, tau)) in [(1, 3.0, 1.0), (1, -4.0, -7.0), (2, 1.0, 2.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut values = [0.0; N];
             values[e_x] = ex;
             values[tau2] = tau;
-            stats.add(segment, &values);
+            stats.add(k as u64, segment, &values);
         }
         let summary = stats.finish();
         let s = &summary.segments;
@@ -316,6 +473,52 @@ mod tests {
         assert_eq!(s[1].rms.unwrap().values[0], 1.0);
         assert!(s[2].max_abs.is_none(), "segment 3 was not reached");
         assert_eq!(summary.peak_abs.values[4], 7.0);
+    }
+
+    #[test]
+    fn fault_intervals_come_from_the_flags_with_their_errors_and_losses() {
+        let mut stats = Stats::new(&paper());
+        let e_y = column("e_y");
+        let loss = flags::STATE_LOSS;
+        // Step: flags, e_y. A state loss over steps 2..5 (lost at 3), a left drive loss from 4
+        // to the end.
+        let steps = [
+            (0, 0.5),
+            (0, 9.0),
+            (loss, 1.0),
+            (loss | flags::STATE_LOST, -2.0),
+            (loss | flags::DRIVE_LOSS_LEFT, 0.5),
+            (flags::DRIVE_LOSS_LEFT, 3.0),
+        ];
+        for (k, (set, ey)) in steps.into_iter().enumerate() {
+            let mut values = [0.0; N];
+            values[T] = k as f64 * 0.5;
+            values[FAULTS] = f64::from(set);
+            values[e_y] = ey;
+            stats.add(k as u64, 1, &values);
+        }
+        let faults = stats.finish().faults;
+        let got: Vec<_> = faults
+            .iter()
+            .map(|f| {
+                (
+                    f.label(),
+                    f.from_step,
+                    f.to_step,
+                    f.samples,
+                    f.max_abs.values[1],
+                    f.lost,
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("link-loss state".to_string(), 2, Some(5), 3, 2.0, Some(1)),
+                ("drive-loss left".to_string(), 4, None, 2, 3.0, None),
+            ]
+        );
+        assert_eq!((faults[0].from, faults[0].to), (1.0, Some(2.5)));
     }
 
     #[test]

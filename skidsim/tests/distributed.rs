@@ -118,10 +118,10 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
         if h.source != "plant" || h.step < 3000 || h.step % 97 != 0 {
             continue;
         }
-        let past = Data::Sample(StateSample {
-            measured_eta: [1e3, -1e3],
-            ..state
-        });
+        let mut measured = state.measured;
+        measured.zeta[0] = 1e3;
+        measured.zeta[1] = -1e3;
+        let past = Data::Sample(StateSample { measured, ..state });
         for (key, msg) in [
             (Topic::State, vec![0xff, 0x00, 0x13]),
             (Topic::Control, b"not bincode at all".to_vec()),

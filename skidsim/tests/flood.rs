@@ -15,7 +15,7 @@ use serde_json::Value;
 use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::NetworkOptions;
 use skidsim_lockstep::wire::{
-    decode, encode, Data, Header, MasterMessage, StateSample, Topic, PROTOCOL_VERSION,
+    decode, encode, Data, Header, MasterMessage, PlantRecord, StateSample, Topic, PROTOCOL_VERSION,
 };
 use skidsim_model::controller::{Controller, ControllerInput, FrictionEstimate, Gains};
 use skidsim_model::core::Core;
@@ -58,13 +58,13 @@ fn poisoned() -> (
     };
     let mut sample = StateSample {
         truth: state,
-        measured_eta: [0.0, 0.0],
+        measured: state,
         env: Environment {
             friction: Friction::new(0.9, 0.1),
             disturbance: [0.0; 3],
         },
     };
-    sample.measured_eta[1] = f64::NAN;
+    sample.measured.zeta[1] = f64::NAN;
     let reference = Reference {
         x_d: f64::INFINITY,
         ..Reference::default()
@@ -153,9 +153,13 @@ fn flood(port: u16, run_id: &str, stop: &AtomicBool) -> Flood {
                 Topic::StateRecord,
                 encode(
                     &header("plant", 1 << 40),
-                    &Data::Sample(StateSample {
-                        measured_eta: [0.0; 2],
-                        ..state
+                    &Data::Sample(PlantRecord {
+                        sample: StateSample {
+                            measured: state.truth,
+                            ..state
+                        },
+                        applied: [0.0; 4],
+                        faults: 0,
                     }),
                 ),
             ),
