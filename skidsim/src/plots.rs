@@ -211,13 +211,19 @@ const PATH_LINES: [((usize, usize), &str); 2] = [
 const COLORS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), BLACK];
 const SWITCH: RGBColor = RGBColor(150, 150, 150);
 /// Fault shading, one colour per fault (kind and target), drawn translucent.
-const FAULT_COLORS: [RGBColor; 6] = [
+const FAULT_COLORS: [RGBColor; 12] = [
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
+    RGBColor(255, 187, 120),
+    RGBColor(152, 223, 138),
+    RGBColor(197, 176, 213),
+    RGBColor(158, 218, 229),
 ];
 const FONT: &str = "sans-serif";
 const MARGIN: u32 = 12;
