@@ -316,6 +316,87 @@ fn cases() -> Vec<Case> {
             "disturbance[0].to",
             &["5 s must be after from = 5 s"],
         ),
+        // Fault tables.
+        case(
+            "unknown fault kind",
+            with("[[faults]]\nkind = \"meteor\"\nfrom = 1.0\n"),
+            "faults[0].kind",
+            &["\"meteor\" is not a fault kind", "\"link-delay\"", "\"joint-limit\""],
+        ),
+        case(
+            "unknown fault key",
+            with("[[faults]]\nkind = \"saturation\"\nlimit = 5.0\nfrom = 1.0\ncolour = 2\n"),
+            "",
+            &["unknown field `colour`", "`probability`"],
+        ),
+        case(
+            "unknown link",
+            with("[[faults]]\nkind = \"link-loss\"\nlink = \"radio\"\nprobability = 0.1\nseed = 1\nfrom = 1.0\n"),
+            "",
+            &["unknown variant `radio`", "`state`", "`control`"],
+        ),
+        case(
+            "unknown measurement",
+            with("[[faults]]\nkind = \"sensor-stuck\"\nmeasurement = \"heading\"\nfrom = 1.0\n"),
+            "",
+            &["unknown variant `heading`", "`theta`"],
+        ),
+        case(
+            "fault parameter missing",
+            with("[[faults]]\nkind = \"link-loss\"\nlink = \"state\"\nprobability = 0.1\nfrom = 1.0\n"),
+            "faults[0].seed",
+            &["missing: a link-loss fault needs link, probability, seed"],
+        ),
+        case(
+            "fault target missing",
+            with("[[faults]]\nkind = \"drive-loss\"\nfrom = 1.0\n"),
+            "faults[0].side",
+            &["missing: a drive-loss fault needs side"],
+        ),
+        case(
+            "fault parameter of another kind",
+            with("[[faults]]\nkind = \"saturation\"\nlimit = 5.0\nside = \"left\"\nfrom = 1.0\n"),
+            "faults[0].side",
+            &["not allowed for kind = \"saturation\""],
+        ),
+        case(
+            "loss probability above 1",
+            with("[[faults]]\nkind = \"link-loss\"\nlink = \"state\"\nprobability = 1.5\nseed = 1\nfrom = 1.0\n"),
+            "faults[0].probability",
+            &["1.5 is out of range: allowed [0, 1]"],
+        ),
+        case(
+            "delay too long",
+            with("[[faults]]\nkind = \"link-delay\"\nlink = \"control\"\nsteps = 10001\nfrom = 1.0\n"),
+            "faults[0].steps",
+            &["10001 is out of range: allowed 0 to 10000"],
+        ),
+        case(
+            "no joint 3",
+            with("[[faults]]\nkind = \"joint-limit\"\njoint = 3\nlimit = 5.0\nfrom = 1.0\n"),
+            "faults[0].joint",
+            &["3 is out of range: allowed 1 to 2"],
+        ),
+        case(
+            "fault without a start",
+            with("[[faults]]\nkind = \"saturation\"\nlimit = 5.0\n"),
+            "faults[0].from",
+            &["missing: a fault needs from"],
+        ),
+        case(
+            "fault ending before it starts",
+            with("[[faults]]\nkind = \"saturation\"\nlimit = 5.0\nfrom = 10.0\nto = 5.0\n"),
+            "faults[0].to",
+            &["5 s must be after from = 10 s"],
+        ),
+        case(
+            "overlapping faults of one target",
+            with("[[faults]]\nkind = \"drive-loss\"\nside = \"left\"\nfrom = 10.0\nto = 20.0\n\n\
+                  [[faults]]\nkind = \"drive-loss\"\nside = \"right\"\nfrom = 15.0\n\n\
+                  [[faults]]\nkind = \"drive-loss\"\nside = \"left\"\nfrom = 19.0\n"),
+            "faults[2].from",
+            &["overlaps faults[0], a drive-loss fault on the same target"],
+        ),
     ]
 }
 
@@ -364,13 +445,27 @@ fn a_file_error_names_the_file() {
 
 /// The paper scenario with every optional numeric key present too (a disturbance with an end,
 /// every noise channel with a start and an end), so that the walks below reach every key.
+/// A fault table of every kind.
+const EVERY_FAULT: &str = "\
+    [[faults]]\nkind = \"link-delay\"\nlink = \"state\"\nsteps = 3\nfrom = 1.0\nto = 2.0\n\n\
+    [[faults]]\nkind = \"link-loss\"\nlink = \"control\"\nprobability = 0.1\nseed = 4\nfrom = 1.0\n\
+    to = 2.0\n\n\
+    [[faults]]\nkind = \"sensor-stuck\"\nmeasurement = \"x\"\nfrom = 1.0\n\n\
+    [[faults]]\nkind = \"sensor-bias\"\nmeasurement = \"theta\"\nbias = 0.1\nfrom = 1.0\nto = 2.0\n\n\
+    [[faults]]\nkind = \"sensor-noise\"\nmeasurement = \"dq1\"\nsigma = 0.1\nseed = 5\nfrom = 1.0\n\
+    to = 2.0\n\n\
+    [[faults]]\nkind = \"saturation\"\nlimit = 100.0\nfrom = 1.0\nto = 2.0\n\n\
+    [[faults]]\nkind = \"drive-loss\"\nside = \"right\"\nfrom = 1.0\nto = 2.0\n\n\
+    [[faults]]\nkind = \"joint-limit\"\njoint = 2\nlimit = 100.0\nfrom = 1.0\nto = 2.0\n";
+
 fn full() -> String {
-    let mut text = with(
+    let mut text = with(&format!(
         "[[disturbance]]\nfrom = 5.0\nto = 6.0\nforce = [1.0, -2.0, 3.0]\n\n\
          [noise.eta1]\nsigma = 0.1\nseed = 1\nfrom = 1.0\nto = 2.0\n\n\
          [noise.eta2]\nsigma = 0.1\nseed = 2\nfrom = 1.0\nto = 2.0\n\n\
-         [noise.eta3r]\nsigma = 0.1\nseed = 3\nfrom = 1.0\nto = 2.0\n",
-    );
+         [noise.eta3r]\nsigma = 0.1\nseed = 3\nfrom = 1.0\nto = 2.0\n\n\
+         {EVERY_FAULT}"
+    ));
     text.push('\n');
     text
 }
@@ -460,6 +555,10 @@ fn integer_keys_refuse_nan_and_out_of_range_values_naming_the_key() {
         "noise.eta1.seed",
         "noise.eta2.seed",
         "noise.eta3r.seed",
+        "faults[0].steps",
+        "faults[1].seed",
+        "faults[4].seed",
+        "faults[7].joint",
     ] {
         for bad_value in [toml::Value::Float(f64::NAN), toml::Value::Integer(-1)] {
             let mut bad = doc.clone();
@@ -481,7 +580,8 @@ fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
     use skidsim_model::noise::{NoiseChannel, NoiseSpec};
     use skidsim_model::terrain::Friction;
     type Make = fn(f64) -> Event;
-    let fields: [(&str, Make, f64, f64); 6] = [
+    use skidsim_model::faults::{Fault, Link, Measurement};
+    let fields: [(&str, Make, f64, f64); 11] = [
         ("a1", |v| Event::Terrain(Friction::new(v, 0.5)), 0.0, 5.0),
         ("a2", |v| Event::Terrain(Friction::new(0.5, v)), 0.0, 5.0),
         ("force[0]", |v| Event::Disturbance([v, 0.0, 0.0]), -1e5, 1e5),
@@ -495,6 +595,53 @@ fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
             },
             0.0,
             10.0,
+        ),
+        (
+            "probability",
+            |v| {
+                Event::Fault(Fault::LinkLoss {
+                    link: Link::Control,
+                    probability: v,
+                    seed: 1,
+                })
+            },
+            0.0,
+            1.0,
+        ),
+        (
+            "bias",
+            |v| {
+                Event::Fault(Fault::SensorBias {
+                    measurement: Measurement::Theta,
+                    bias: v,
+                })
+            },
+            -1e3,
+            1e3,
+        ),
+        (
+            "sigma",
+            |v| {
+                Event::Fault(Fault::SensorNoise {
+                    measurement: Measurement::Eta1,
+                    sigma: v,
+                    seed: 2,
+                })
+            },
+            0.0,
+            10.0,
+        ),
+        (
+            "limit",
+            |v| Event::Fault(Fault::Saturation { limit: v }),
+            0.0,
+            1e5,
+        ),
+        (
+            "limit",
+            |v| Event::Fault(Fault::JointLimit { joint: 2, limit: v }),
+            0.0,
+            1e5,
         ),
     ];
     for (name, make, lo, hi) in fields {
@@ -533,5 +680,29 @@ fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
                 "{why}"
             );
         }
+    }
+    // The integer fields of faults, from the network, are range-checked too.
+    use skidsim_model::faults::FaultSlot;
+    for (event, says) in [
+        (
+            Event::Fault(Fault::LinkDelay {
+                link: Link::State,
+                steps: 10_001,
+            }),
+            "steps = 10001 is out of range: allowed 0 to 10000",
+        ),
+        (
+            Event::Fault(Fault::JointLimit {
+                joint: 0,
+                limit: 1.0,
+            }),
+            "joint = 0 is out of range: allowed 1 to 2",
+        ),
+        (
+            Event::ClearFault(FaultSlot::JointLimit(3)),
+            "joint = 3 is out of range: allowed 1 to 2",
+        ),
+    ] {
+        assert_eq!(event.validate().unwrap_err(), says);
     }
 }

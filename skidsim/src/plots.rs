@@ -379,9 +379,11 @@ fn chart(
         )])?;
         if let (true, Some(name)) = (text, &shade.legend) {
             let color = shade.color;
-            series.label(format!("fault: {name}")).legend(move |(x, y)| {
-                Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.mix(0.4).filled())
-            });
+            series
+                .label(format!("fault: {name}"))
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.mix(0.4).filled())
+                });
         }
     }
     for &t in time.iter().flat_map(|axis| axis.switches) {

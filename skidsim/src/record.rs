@@ -111,7 +111,8 @@ impl Recorder {
     pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
         let values = sample.values();
         self.digest.add(sample);
-        self.stats.add(sample.step, sample.reference.segment, &values);
+        self.stats
+            .add(sample.step, sample.reference.segment, &values);
         self.plot.add(&values);
         if sample.step % self.every == 0 {
             self.csv.push(sample.step, &values)?;
