@@ -394,3 +394,43 @@ fn a_live_injection_is_logged_and_replays_in_process_to_the_same_digest() {
         "the injection changed nothing"
     );
 }
+
+/// Faults of every kind (scenarios/paper-faults.toml): the distributed run gives the in-process
+/// digest, twice, which differs from the unfaulted run's, and its summary lists the same fault
+/// intervals with the same errors and losses.
+#[test]
+fn the_fault_scenario_gives_the_in_process_digest_and_summary() {
+    let path = scenario("paper-faults.toml");
+    let dir = TempDir::new().unwrap();
+    let in_process = dir.path().join("in-process");
+    let status = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .args(["run", "--in-process", "--quiet", "--out"])
+        .arg(&in_process)
+        .arg(&path)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let expected: Value =
+        serde_json::from_slice(&std::fs::read(in_process.join("summary.json")).unwrap()).unwrap();
+    assert_ne!(expected["digest"], in_process_digest(&scenario("paper.toml")));
+    let faults = expected["faults"].as_array().unwrap();
+    let kinds: Vec<&str> = faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
+    for kind in [
+        "link-delay",
+        "link-loss",
+        "sensor-stuck",
+        "sensor-bias",
+        "sensor-noise",
+        "saturation",
+        "drive-loss",
+        "joint-limit",
+    ] {
+        assert!(kinds.contains(&kind), "{kind} not in {kinds:?}");
+    }
+    for _ in 0..2 {
+        let (done, _d) = run_distributed(&path, &[]);
+        assert_eq!(done.summary["digest"], expected["digest"]);
+        assert_eq!(done.summary["faults"], expected["faults"]);
+    }
+}

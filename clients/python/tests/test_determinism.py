@@ -49,10 +49,12 @@ def test_noise_set_by_a_client_equals_the_disturbed_scenario_and_a_python_record
         # A Python recorder: every sample of every step, in order, as the Rust recorder.
         try:
             with Federate("pyrec", lr.run_id, lr.endpoint, blocking=False,
-                          inputs=[Topic.STATE, Topic.REFERENCE, Topic.CONTROL]) as rec:
+                          inputs=[Topic.STATE_RECORD, Topic.REFERENCE,
+                                  Topic.CONTROL_RECORD]) as rec:
                 for k, s in rec.steps_iter(timeout=60):
-                    digest.add(k, sample_values(time_of(k, rec.dt or 0.001), s[Topic.STATE],
-                                                s[Topic.REFERENCE], s[Topic.CONTROL]))
+                    digest.add(k, sample_values(time_of(k, rec.dt or 0.001),
+                                                s[Topic.STATE_RECORD], s[Topic.REFERENCE],
+                                                s[Topic.CONTROL_RECORD]))
                 outcome["reports"] = rec.finish(timeout=60)
         except BaseException as e:  # noqa: BLE001 - re-raised below
             outcome["error"] = e
@@ -138,10 +140,10 @@ def test_a_non_blocking_injection_is_reproduced_by_replaying_the_event_log(
             moving.join(timeout=60)
             assert 0 <= step <= 2500
             steps, values = states.collect(200, timeout=30)
-            assert values.shape == (200, 19) and np.all(np.diff(steps.astype(np.int64)) == 1)
+            assert values.shape == (200, 29) and np.all(np.diff(steps.astype(np.int64)) == 1)
             header, control = controls.get(timeout=30)
             assert header.source == "controller" and len(control.terms.u) == 5
-            assert control.as_array().shape == (55,)  # 52 terms, then eta3r, ahat1, ahat2
+            assert control.as_array().shape == (68,)  # 52 terms, eta3r, ahat1, ahat2, measured, faults
             holder.advance_to(holder.steps, timeout=60)
             holder.finish(timeout=60)
         finally:

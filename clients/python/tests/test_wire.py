@@ -22,6 +22,8 @@ CODECS = {
     "reference sample": wire.REFERENCE,
     "reference batch": wire.REFERENCE,
     "control sample": wire.CONTROL,
+    "plant record": wire.PLANT_RECORD,
+    "grant with faults": wire.MASTER_MESSAGE,
     "join request": wire.JOIN_REQUEST,
     "join accepted": wire.JOIN_REPLY,
     "join refused": wire.JOIN_REPLY,
@@ -55,7 +57,7 @@ def same_json(a: Any, b: Any) -> bool:
 def test_every_golden_message_has_a_codec() -> None:
     names = {m["name"] for m in golden()}
     assert names <= set(CODECS), names - set(CODECS)
-    assert len(golden()) >= 14
+    assert len(golden()) >= 17
 
 
 @pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
@@ -88,12 +90,13 @@ def test_every_truncation_and_extension_is_refused(message: Dict[str, Any]) -> N
 def test_typed_values_of_the_state_sample() -> None:
     m = next(m for m in golden() if m["name"] == "state sample")
     header, s = wire.decode(bytes.fromhex(m["hex"]), wire.STATE)
-    assert header == wire.Header(1, "golden-run", "plant", 7)
+    assert header == wire.Header(wire.PROTOCOL_VERSION, "golden-run", "plant", 7)
     assert isinstance(s, wire.StateSample)
     assert s.truth.zeta[3] == 1e-300
     assert s.env.friction == wire.Friction(0.9, 0.1)
     arr = s.as_array()
-    assert arr.shape == (19,) and arr[0] == -10.0 and arr[-1] == 200000.0
+    assert arr.shape == (29,) and arr[0] == -10.0 and arr[-1] == 200000.0
+    assert s.measured.q[2] == -0.75 and s.measured.zeta[0] == 0.51
     # The fast path of the force federate agrees with the codec.
     step, values = wire.decode_state_fast(bytes.fromhex(m["hex"]), "golden-run", "plant")
     assert step == 7 and wire.state_sample_from_values(values) == s
@@ -111,6 +114,41 @@ def test_typed_values_of_the_grant_and_join() -> None:
     assert isinstance(r, wire.JoinAccepted) and r.config.force_from == "pyfed"
 
 
+def test_typed_values_of_the_fault_events_and_the_plant_record() -> None:
+    m = next(m for m in golden() if m["name"] == "grant with faults")
+    _, g = wire.decode(bytes.fromhex(m["hex"]), wire.MASTER_MESSAGE)
+    assert isinstance(g, wire.Grant)
+    assert [e.event for e in g.events] == [
+        wire.FaultEvent(wire.LinkDelay(wire.Link.CONTROL, 20)),
+        wire.FaultEvent(wire.LinkLoss(wire.Link.STATE, 0.05, 7)),
+        wire.FaultEvent(wire.SensorStuck(wire.Measurement.THETA)),
+        wire.FaultEvent(wire.SensorBias(wire.Measurement.ETA1, -0.25)),
+        wire.FaultEvent(wire.SensorNoise(wire.Measurement.DQ2, 0.5, 300)),
+        wire.FaultEvent(wire.Saturation(40.0)),
+        wire.FaultEvent(wire.DriveLoss(wire.Side.LEFT)),
+        wire.FaultEvent(wire.JointLimit(2, 150.0)),
+        wire.ClearFault(wire.FaultSlot("LinkLoss", wire.Link.STATE)),
+        wire.ClearFault(wire.FaultSlot("Saturation")),
+        wire.ClearFault(wire.FaultSlot("JointLimit", 1)),
+    ]
+    assert [e.step for e in g.events] == [50_000 + 100 * i for i in range(11)]
+    # The event log's JSON form, as the time-master writes it.
+    log = wire.scheduled_events_to_json(g.events)
+    assert log[1]["event"] == {"Fault": {"LinkLoss": {"link": "state", "probability": 0.05,
+                                                      "seed": 7}}}
+    assert log[9]["event"] == {"ClearFault": "Saturation"}
+    assert log[10]["event"] == {"ClearFault": {"JointLimit": 1}}
+    assert wire.scheduled_events_from_json(log) == g.events
+    with pytest.raises(ValueError, match="unknown variant"):
+        wire.event_from_json({"ClearFault": {"Meteor": 1}})
+    m = next(m for m in golden() if m["name"] == "plant record")
+    _, batch = wire.decode(bytes.fromhex(m["hex"]), wire.PLANT_RECORD)
+    records = batch.items
+    assert records[0].applied == (12.5, 0.0, -40.0, 150.0) and records[0].faults == 0
+    flags = wire.FAULT_FLAGS
+    assert records[1].faults == flags["control_lost"] | flags["drive_loss_left"]
+
+
 def test_force_fast_path_equals_the_codec() -> None:
     m = next(m for m in golden() if m["name"] == "force sample")
     prefix = wire.HeaderPrefix("golden-run", "plant")
@@ -118,7 +156,7 @@ def test_force_fast_path_equals_the_codec() -> None:
 
 
 def test_ready_reply_and_unit_request() -> None:
-    h = wire.Header(1, "r", "time-master", 0)
+    h = wire.Header(wire.PROTOCOL_VERSION, "r", "time-master", 0)
     ok = wire.encode(h, wire.ReadyReply(None), wire.READY_REPLY)
     assert ok.endswith(b"\x00") and wire.decode(ok, wire.READY_REPLY)[1].ok
     err = wire.encode(h, wire.ReadyReply("no"), wire.READY_REPLY)
@@ -127,7 +165,7 @@ def test_ready_reply_and_unit_request() -> None:
     assert unit == wire.HEADER.encode_body(h)
 
 
-HEADER = wire.HEADER.encode_body(wire.Header(1, "r", "s", 0))
+HEADER = wire.HEADER.encode_body(wire.Header(wire.PROTOCOL_VERSION, "r", "s", 0))
 
 
 @pytest.mark.parametrize(
@@ -155,10 +193,10 @@ def test_malformed_bodies_are_refused_with_a_clear_error(body: bytes, codec: wir
 
 
 def test_header_checks() -> None:
-    msg = wire.encode(wire.Header(2, "r", "s", 0), wire.HELLO, wire.STATE)
-    with pytest.raises(WireError, match="protocol version 2"):
+    msg = wire.encode(wire.Header(wire.PROTOCOL_VERSION + 1, "r", "s", 0), wire.HELLO, wire.STATE)
+    with pytest.raises(WireError, match=f"protocol version {wire.PROTOCOL_VERSION + 1}"):
         wire.decode(msg, wire.STATE)
-    msg = wire.encode(wire.Header(1, "other", "s", 0), wire.HELLO, wire.STATE)
+    msg = wire.encode(wire.Header(wire.PROTOCOL_VERSION, "other", "s", 0), wire.HELLO, wire.STATE)
     with pytest.raises(WireError, match="run `other`"):
         wire.decode(msg, wire.STATE, run="r")
     with pytest.raises(WireError, match="exceeds"):
@@ -220,12 +258,13 @@ def test_batches_of_consecutive_steps() -> None:
 
 def test_the_state_fast_path_agrees_with_the_codec_at_every_step_width() -> None:
     sample = wire.StateSample(wire.State(tuple(float(i) for i in range(7)), (0.5,) * 5),
-                              (0.1, 0.2), wire.Environment(wire.Friction(0.9, 0.1), (1.0, 2.0, 3.0)))
+                              wire.State(tuple(float(-i) for i in range(7)), (0.25,) * 5),
+                              wire.Environment(wire.Friction(0.9, 0.1), (1.0, 2.0, 3.0)))
     for step in [0, 250, 251, 65535, 65536, 2**32, 2**64 - 1]:
-        msg = wire.encode(wire.Header(1, "r", "plant", step), sample, wire.STATE)
+        msg = wire.encode(wire.Header(wire.PROTOCOL_VERSION, "r", "plant", step), sample, wire.STATE)
         k, values = wire.decode_state_fast(msg, "r", "plant")
         assert k == step and wire.state_sample_from_values(values) == sample
-        hello = wire.encode(wire.Header(1, "r", "plant", step), wire.HELLO, wire.STATE)
+        hello = wire.encode(wire.Header(wire.PROTOCOL_VERSION, "r", "plant", step), wire.HELLO, wire.STATE)
         assert wire.decode_state_fast(hello, "r", "plant") == (step, None)
         for n in range(len(msg)):
             with pytest.raises(WireError):
@@ -234,8 +273,8 @@ def test_the_state_fast_path_agrees_with_the_codec_at_every_step_width() -> None
     with pytest.raises(WireError, match="non-canonical"):
         wire.decode_state_fast(prefix + b"\xfb\x05\x00\x00", "r", "plant")
     with pytest.raises(WireError, match="expected `plant`"):
-        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "mallory", 3), sample, wire.STATE),
+        wire.decode_state_fast(wire.encode(wire.Header(wire.PROTOCOL_VERSION, "r", "mallory", 3), sample, wire.STATE),
                                "r", "plant")
     with pytest.raises(WireError, match="run `r`"):
-        wire.decode_state_fast(wire.encode(wire.Header(1, "r", "plant", 3), sample, wire.STATE),
+        wire.decode_state_fast(wire.encode(wire.Header(wire.PROTOCOL_VERSION, "r", "plant", 3), sample, wire.STATE),
                                "other", "plant")

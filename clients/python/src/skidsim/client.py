@@ -4,7 +4,8 @@ A :class:`Run` is a Zenoh peer of the run (it does not take part in the lockstep
 holds the run up): it reads the time-master's ``status``, follows the participants' progress and
 the grants, subscribes to the data topics, and submits events through the ``inject`` queryable.
 
-Injections (``inject_terrain``, ``inject_noise``, ``inject_disturbance``) take ``at_time``
+Injections (``inject_terrain``, ``inject_noise``, ``inject_disturbance``, ``inject_fault``,
+``clear_fault``) take ``at_time``
 (seconds) or ``at_step``, or neither: then the time-master places the event at the first step not
 yet granted, records it in the run's event log and says which. A time becomes a step once, by the
 time-master, as ``round(t / dt)`` with halves away from zero (:func:`skidsim.timing.step_of`).
@@ -286,6 +287,25 @@ def disturbance_event(force: Sequence[float]) -> Dict[str, Any]:
     }
 
 
+#: The fault kinds and their target parameter (None: saturation acts on every actuator), as a
+#: scenario's ``[[faults]]`` table names them (``model/src/faults.rs``).
+FAULT_TARGETS: Dict[str, Optional[str]] = {
+    "link-delay": "link", "link-loss": "link", "sensor-stuck": "measurement",
+    "sensor-bias": "measurement", "sensor-noise": "measurement", "saturation": None,
+    "drive-loss": "side", "joint-limit": "joint",
+}  # fmt: skip
+
+
+def _fault_kind(kind: str) -> Optional[str]:
+    """The target parameter of a fault kind; an unknown kind raises UnknownTarget."""
+    if kind not in FAULT_TARGETS:
+        raise UnknownTarget(
+            f"fault kind {kind!r} does not exist: use one of {', '.join(FAULT_TARGETS)}",
+            client_side=True,
+        )
+    return FAULT_TARGETS[kind]
+
+
 class _Injector:
     """The injections, shared by :class:`Run` and :class:`skidsim.Federate`."""
 
@@ -345,7 +365,8 @@ class _Injector:
     def inject(self, event: Mapping[str, Any], *, at_time: Optional[float] = None,
                at_step: Optional[int] = None) -> int:
         """Injects an event given as its JSON form (``{"terrain": {"a1": .., "a2": ..}}``,
-        ``{"noise": {...}}`` or ``{"disturbance": {"force": [..]}}``); returns its step."""
+        ``{"noise": {...}}``, ``{"disturbance": {"force": [..]}}``, ``{"fault": {"kind": ..,
+        ...}}`` or ``{"clear_fault": {"kind": .., <target>: ..}}``); returns its step."""
         request: Dict[str, Any] = {"event": dict(event)}
         request.update(_when(at_time, at_step))
         self._check_at(request.get("at_step"))
@@ -395,6 +416,45 @@ class _Injector:
         if end:
             self._end_event({"disturbance": {"force": [0.0, 0.0, 0.0]}}, start, end)
         return start
+
+    def inject_fault(self, kind: str, *, at_time: Optional[float] = None,
+                     at_step: Optional[int] = None, to_time: Optional[float] = None,
+                     to_step: Optional[int] = None, **params: Any) -> int:
+        """A simulated fault from a time or step on, its parameters as a scenario's
+        ``[[faults]]`` table writes them; with ``to_time`` / ``to_step`` a second event clears it
+        there. Returns the step the fault starts at. For example::
+
+            run.inject_fault("link-loss", link="state", probability=0.05, seed=7,
+                             at_time=50.0, to_time=60.0)
+            run.inject_fault("joint-limit", joint=2, limit=100.0, at_step=90_000)
+
+        Kinds and parameters: ``link-delay`` (link, steps), ``link-loss`` (link, probability,
+        seed), ``sensor-stuck`` (measurement), ``sensor-bias`` (measurement, bias),
+        ``sensor-noise`` (measurement, sigma, seed), ``saturation`` (limit), ``drive-loss``
+        (side), ``joint-limit`` (joint, limit); ``link`` is ``"state"`` or ``"control"``,
+        ``measurement`` a state entry (``"x"`` … ``"dq2"``), ``side`` ``"left"`` or ``"right"``.
+
+        Raises:
+            UnknownTarget: an unknown kind (checked before sending).
+            InvalidValue: a missing, extra or out-of-range parameter (the time-master's check).
+            MalformedInjection, StepInPast, AfterEnd, NotRunning, RunNotFound: as the others.
+        """
+        target = _fault_kind(kind)
+        end = _when(to_time, to_step, "to")
+        start = self.inject({"fault": dict(params, kind=kind)}, at_time=at_time,
+                            at_step=at_step)
+        if end:
+            clear = {"kind": kind} if target is None else {"kind": kind, target: params.get(target)}
+            self._end_event({"clear_fault": clear}, start, end)
+        return start
+
+    def clear_fault(self, kind: str, *, at_time: Optional[float] = None,
+                    at_step: Optional[int] = None, **target: Any) -> int:
+        """Ends the fault of a kind and target (``link=``, ``measurement=``, ``side=`` or
+        ``joint=``; none for ``saturation``) from a time or step on; returns its step."""
+        _fault_kind(kind)
+        return self.inject({"clear_fault": dict(target, kind=kind)}, at_time=at_time,
+                           at_step=at_step)
 
     def _end_event(self, event: Dict[str, Any], start: int, end: Dict[str, Any]) -> None:
         request: Dict[str, Any] = {"event": event}

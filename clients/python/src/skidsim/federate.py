@@ -680,8 +680,8 @@ class ForceFederate(Federate):
             ±1e5 N). An exception in it stops the federate (and so fails the run); :meth:`run`
             raises it.
         state: how ``force`` gets the state: ``"sample"`` (a :class:`~skidsim.wire.StateSample`),
-            ``"array"`` (numpy, the 19 numbers of :attr:`StateSample.COLUMNS`), ``"values"``
-            (a tuple of those 19 floats: the fastest).
+            ``"array"`` (numpy, the 29 numbers of :attr:`StateSample.COLUMNS`), ``"values"``
+            (a tuple of those 29 floats: the fastest).
         direct: run ``force`` on Zenoh's network thread (``indirect=False`` callbacks) instead
             of the binding's callback thread: one thread hop less per step, but the network
             thread then waits for Python's GIL (measure with ``bench/federate_bench.py``).

@@ -21,7 +21,7 @@ bounds and no length can make the decoder allocate more than the message's size.
 limited to :data:`MAX_MESSAGE_BYTES`.
 
 Each message type has a codec (:data:`STATE`, :data:`REFERENCE`, :data:`CONTROL`,
-:data:`FORCE`, :data:`JOIN_REQUEST`, :data:`JOIN_REPLY`, :data:`READY_REQUEST`,
+:data:`FORCE`, :data:`PLANT_RECORD`, :data:`JOIN_REQUEST`, :data:`JOIN_REPLY`, :data:`READY_REQUEST`,
 :data:`READY_REPLY`, :data:`MASTER_MESSAGE`, :data:`PROGRESS`), used with :func:`encode` and
 :func:`decode`. Codecs also convert to and from the serde JSON value Rust's ``serde_json``
 gives for the same type (``codec.to_json`` / ``codec.from_json``), which is how the time-master's
@@ -66,6 +66,7 @@ __all__ = [
     "State",
     "Environment",
     "StateSample",
+    "PlantRecord",
     "Reference",
     "ControlTerms",
     "ControllerOutput",
@@ -74,6 +75,22 @@ __all__ = [
     "Terrain",
     "Disturbance",
     "Noise",
+    "Link",
+    "Side",
+    "Measurement",
+    "LinkDelay",
+    "LinkLoss",
+    "SensorStuck",
+    "SensorBias",
+    "SensorNoise",
+    "Saturation",
+    "DriveLoss",
+    "JointLimit",
+    "Fault",
+    "FaultSlot",
+    "FaultEvent",
+    "ClearFault",
+    "FAULT_FLAGS",
     "Event",
     "ScheduledEvent",
     "Role",
@@ -96,6 +113,7 @@ __all__ = [
     "samples_of",
     "Topic",
     "STATE",
+    "PLANT_RECORD",
     "REFERENCE",
     "CONTROL",
     "FORCE",
@@ -124,7 +142,7 @@ __all__ = [
 ]
 
 #: The protocol version this client speaks (``lockstep::wire::PROTOCOL_VERSION``).
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 #: The largest message a decoder accepts (``lockstep::wire::MAX_MESSAGE_BYTES``).
 MAX_MESSAGE_BYTES = 1 << 20
 #: The time-master's participant name.
@@ -680,29 +698,44 @@ class Environment:
 
 @dataclass(frozen=True)
 class StateSample:
-    """The plant's sample at t_k: true state, measured (η1, η2), and the environment of step k."""
+    """The plant's sample at t_k: the true state, the measured state (what the sensor sends the
+    controller: a sensor fault may act on any measurement) and the environment of step k."""
 
     truth: State
-    measured_eta: Tuple[float, float]
+    measured: State
     env: Environment
 
     #: The names of :meth:`as_array`'s entries.
     COLUMNS = (
         "x", "y", "theta", "phi1", "phi2", "q1", "q2", "eta1", "eta2", "eta3", "dq1", "dq2",
-        "eta1_meas", "eta2_meas", "a1", "a2", "eps_eta1", "eps_eta2", "eps_eta3",
+        "x_meas", "y_meas", "theta_meas", "phi1_meas", "phi2_meas", "q1_meas", "q2_meas",
+        "eta1_meas", "eta2_meas", "eta3_meas", "dq1_meas", "dq2_meas",
+        "a1", "a2", "eps_eta1", "eps_eta2", "eps_eta3",
     )  # fmt: skip
 
     def as_array(self) -> "np.ndarray[Any, np.dtype[np.float64]]":
-        """The 19 numbers of :attr:`COLUMNS`: the true state (12), measured η1, η2, the true
-        friction (a1, a2) and the disturbance ε (3)."""
+        """The 29 numbers of :attr:`COLUMNS`: the true state (12), the measured state (12), the
+        true friction (a1, a2) and the disturbance ε (3)."""
         return np.array(
             self.truth.q
             + self.truth.zeta
-            + self.measured_eta
+            + self.measured.q
+            + self.measured.zeta
             + (self.env.friction.a1, self.env.friction.a2)
             + tuple(self.env.disturbance),
             dtype=np.float64,
         )
+
+
+@dataclass(frozen=True)
+class PlantRecord:
+    """The plant's record of step k on ``record/state``: the state sample, the input it applied
+    (u1, u2, τ1, τ2: the controller's after the control link and the actuator faults) and the
+    :data:`FAULT_FLAGS` of its sensor, control link and actuators."""
+
+    sample: StateSample
+    applied: Tuple[float, float, float, float]
+    faults: int
 
 
 @dataclass(frozen=True)
@@ -768,9 +801,14 @@ class ControllerOutput:
     eta3r: float
     #: â used in this step.
     ahat: Friction
+    #: The measured state the control law used: the sensor's, after the state link's faults.
+    measured: State
+    #: The :data:`FAULT_FLAGS` of the state link in this step.
+    faults: int
 
     def as_array(self) -> "np.ndarray[Any, np.dtype[np.float64]]":
-        """Every number in declaration order, flattened (terms, then η3r, â1, â2)."""
+        """Every number in declaration order, flattened (terms, then η3r, â1, â2, the measured
+        state, the fault flags)."""
         return np.array(_flatten(self), dtype=np.float64)
 
 
@@ -828,7 +866,144 @@ class Noise:
     spec: NoiseSpec
 
 
-Event = Union[Terrain, Disturbance, Noise]
+class Link(str, enum.Enum):
+    """A link of the control loop (the values are the names scenario files and JSON use)."""
+
+    #: The measured state, plant → controller.
+    STATE = "state"
+    #: The input u, controller → plant.
+    CONTROL = "control"
+
+
+class Side(str, enum.Enum):
+    """A side of the platform: the right wheels take u1, the left ones u2."""
+
+    RIGHT = "right"
+    LEFT = "left"
+
+
+class Measurement(str, enum.Enum):
+    """What the sensor measures: each entry of the state (q, ζ), named as the sample columns."""
+
+    X = "x"
+    Y = "y"
+    THETA = "theta"
+    PHI1 = "phi1"
+    PHI2 = "phi2"
+    Q1 = "q1"
+    Q2 = "q2"
+    ETA1 = "eta1"
+    ETA2 = "eta2"
+    ETA3 = "eta3"
+    DQ1 = "dq1"
+    DQ2 = "dq2"
+
+
+@dataclass(frozen=True)
+class LinkDelay:
+    """Fault: what arrives at step k was sent at k − steps."""
+
+    link: Link
+    steps: int
+
+
+@dataclass(frozen=True)
+class LinkLoss:
+    """Fault: each message lost with this probability (seeded); the receiver holds the last."""
+
+    link: Link
+    probability: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class SensorStuck:
+    """Fault: the measurement keeps the value it had before the fault."""
+
+    measurement: Measurement
+
+
+@dataclass(frozen=True)
+class SensorBias:
+    """Fault: a constant added to the measurement."""
+
+    measurement: Measurement
+    bias: float
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Fault: extra Gaussian noise of standard deviation σ on the measurement (seeded)."""
+
+    measurement: Measurement
+    sigma: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Fault: every actuator's torque clamped to ±limit [N m]."""
+
+    limit: float
+
+
+@dataclass(frozen=True)
+class DriveLoss:
+    """Fault: one side's wheels get no torque."""
+
+    side: Side
+
+
+@dataclass(frozen=True)
+class JointLimit:
+    """Fault: joint 1 or 2's torque clamped to ±limit [N m]."""
+
+    joint: int
+    limit: float
+
+
+Fault = Union[LinkDelay, LinkLoss, SensorStuck, SensorBias, SensorNoise, Saturation, DriveLoss,
+              JointLimit]
+
+
+@dataclass(frozen=True)
+class FaultSlot:
+    """What a fault acts on, and so what a :class:`ClearFault` ends: ``kind`` is the Rust
+    variant's name (``"LinkDelay"``, ``"LinkLoss"``, ``"SensorStuck"``, ``"SensorBias"``,
+    ``"SensorNoise"``, ``"Saturation"``, ``"DriveLoss"``, ``"JointLimit"``) and ``target`` its
+    :class:`Link`, :class:`Measurement`, :class:`Side`, joint number, or None (saturation)."""
+
+    kind: str
+    target: Union[Link, Measurement, Side, int, None] = None
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """Event: a fault from the step on (it replaces an earlier one of the same slot)."""
+
+    fault: Fault
+
+
+@dataclass(frozen=True)
+class ClearFault:
+    """Event: ends the fault of a slot from the step on."""
+
+    slot: FaultSlot
+
+
+#: The bits of the ``faults`` sample column and of the records' ``faults``: which faults were
+#: active at the step, and whether a link lost its message at the step
+#: (``skidsim_model::faults::flags``).
+FAULT_FLAGS: Dict[str, int] = {
+    "state_delay": 1 << 0, "state_loss": 1 << 1, "control_delay": 1 << 2,
+    "control_loss": 1 << 3, "sensor_stuck": 1 << 4, "sensor_bias": 1 << 5,
+    "sensor_noise": 1 << 6, "saturation": 1 << 7, "drive_loss_right": 1 << 8,
+    "drive_loss_left": 1 << 9, "joint1_limit": 1 << 10, "joint2_limit": 1 << 11,
+    "state_lost": 1 << 12, "control_lost": 1 << 13,
+}  # fmt: skip
+
+
+Event = Union[Terrain, Disturbance, Noise, FaultEvent, ClearFault]
 
 
 @dataclass(frozen=True)
@@ -1103,11 +1278,11 @@ ENVIRONMENT: Codec[Environment] = _Struct(
 )
 STATE_SAMPLE: Codec[StateSample] = _Struct(
     StateSample,
-    [
-        ("truth", STATE_CODEC),
-        ("measured_eta", _FloatArray(2, "measured_eta")),
-        ("env", ENVIRONMENT),
-    ],
+    [("truth", STATE_CODEC), ("measured", STATE_CODEC), ("env", ENVIRONMENT)],
+)
+PLANT_RECORD_CODEC: Codec[PlantRecord] = _Struct(
+    PlantRecord,
+    [("sample", STATE_SAMPLE), ("applied", _FloatArray(4, "applied")), ("faults", _u32)],
 )
 REFERENCE_CODEC: Codec[Reference] = _Struct(
     Reference,
@@ -1131,10 +1306,96 @@ CONTROL_TERMS: Codec[ControlTerms] = _Struct(
     ],
 )
 CONTROLLER_OUTPUT: Codec[ControllerOutput] = _Struct(
-    ControllerOutput, [("terms", CONTROL_TERMS), ("eta3r", _f64), ("ahat", FRICTION)]
+    ControllerOutput,
+    [
+        ("terms", CONTROL_TERMS),
+        ("eta3r", _f64),
+        ("ahat", FRICTION),
+        ("measured", STATE_CODEC),
+        ("faults", _UInt(32, "faults")),
+    ],
 )
 NOISE_CHANNEL: Codec[NoiseChannel] = _UnitEnum(NoiseChannel, ["eta1", "eta2", "eta3r"])
 NOISE_SPEC: Codec[NoiseSpec] = _Struct(NoiseSpec, [("sigma", _f64), ("seed", _u64)])
+LINK: Codec[Link] = _UnitEnum(Link, ["state", "control"])
+SIDE: Codec[Side] = _UnitEnum(Side, ["right", "left"])
+MEASUREMENT: Codec[Measurement] = _UnitEnum(Measurement, [m.value for m in Measurement])
+_JOINT = _UInt(32, "joint")
+FAULT: Codec[Fault] = _Union(
+    "Fault",
+    [
+        _Variant("LinkDelay", LinkDelay, "struct",
+                 _Struct(LinkDelay, [("link", LINK), ("steps", _UInt(32, "steps"))])),
+        _Variant("LinkLoss", LinkLoss, "struct",
+                 _Struct(LinkLoss, [("link", LINK), ("probability", _f64), ("seed", _u64)])),
+        _Variant("SensorStuck", SensorStuck, "struct",
+                 _Struct(SensorStuck, [("measurement", MEASUREMENT)])),
+        _Variant("SensorBias", SensorBias, "struct",
+                 _Struct(SensorBias, [("measurement", MEASUREMENT), ("bias", _f64)])),
+        _Variant("SensorNoise", SensorNoise, "struct",
+                 _Struct(SensorNoise,
+                         [("measurement", MEASUREMENT), ("sigma", _f64), ("seed", _u64)])),
+        _Variant("Saturation", Saturation, "struct", _Struct(Saturation, [("limit", _f64)])),
+        _Variant("DriveLoss", DriveLoss, "struct", _Struct(DriveLoss, [("side", SIDE)])),
+        _Variant("JointLimit", JointLimit, "struct",
+                 _Struct(JointLimit, [("joint", _JOINT), ("limit", _f64)])),
+    ],
+)  # fmt: skip
+
+
+class _FaultSlotCodec(Codec[FaultSlot]):
+    """``FaultSlot``: an enum whose variants carry their target (newtype) or nothing."""
+
+    name = "FaultSlot"
+    #: The variants in order, with the codec of their target (None: a unit variant).
+    _variants: List[Tuple[str, Optional[Codec[Any]]]] = [
+        ("LinkDelay", LINK), ("LinkLoss", LINK), ("SensorStuck", MEASUREMENT),
+        ("SensorBias", MEASUREMENT), ("SensorNoise", MEASUREMENT), ("Saturation", None),
+        ("DriveLoss", SIDE), ("JointLimit", _JOINT),
+    ]  # fmt: skip
+
+    def _index(self, value: FaultSlot) -> int:
+        if not isinstance(value, FaultSlot):
+            raise TypeError(f"expected a FaultSlot, got {type(value).__name__}")
+        for i, (kind, _) in enumerate(self._variants):
+            if kind == value.kind:
+                return i
+        raise ValueError(f"{self.name}: unknown kind {value.kind!r}")
+
+    def write(self, out: bytearray, value: FaultSlot) -> None:
+        i = self._index(value)
+        encode_varint(out, i)
+        codec = self._variants[i][1]
+        if codec is not None:
+            codec.write(out, value.target)
+
+    def read(self, r: _Reader) -> FaultSlot:
+        i = r.varint(f"{self.name} variant", 32)
+        if i >= len(self._variants):
+            raise WireError(f"{self.name}: unknown variant {i} at offset {r.pos - 1}")
+        kind, codec = self._variants[i]
+        return FaultSlot(kind, None if codec is None else codec.read(r))
+
+    def to_json(self, value: FaultSlot) -> Any:
+        kind, codec = self._variants[self._index(value)]
+        return kind if codec is None else {kind: codec.to_json(value.target)}
+
+    def from_json(self, value: Any) -> FaultSlot:
+        if isinstance(value, str):
+            kind, inner = value, None
+        elif isinstance(value, dict) and len(value) == 1:
+            ((kind, inner),) = value.items()
+        else:
+            raise ValueError(f"{self.name}: {value!r} is not an externally tagged variant")
+        for name, codec in self._variants:
+            if name == kind:
+                if (codec is None) != (inner is None):
+                    raise ValueError(f"{self.name}: variant {kind} with {inner!r}")
+                return FaultSlot(kind, None if codec is None else codec.from_json(inner))
+        raise ValueError(f"{self.name}: unknown variant {kind!r}")
+
+
+FAULT_SLOT: Codec[FaultSlot] = _FaultSlotCodec()
 EVENT: Codec[Event] = _Union(
     "Event",
     [
@@ -1146,6 +1407,8 @@ EVENT: Codec[Event] = _Union(
             "struct",
             _Struct(Noise, [("channel", NOISE_CHANNEL), ("spec", NOISE_SPEC)]),
         ),
+        _Variant("Fault", FaultEvent, "newtype", FAULT),
+        _Variant("ClearFault", ClearFault, "newtype", FAULT_SLOT),
     ],
 )
 SCHEDULED_EVENT: Codec[ScheduledEvent] = _Struct(
@@ -1212,6 +1475,8 @@ MASTER_MESSAGE: Codec[MasterMessage] = _Union(
 
 #: ``Data<StateSample>`` on ``data/state``.
 STATE: Codec[Any] = _DataCodec(STATE_SAMPLE, "StateSample")
+#: ``Data<PlantRecord>`` on ``data/record/state``.
+PLANT_RECORD: Codec[Any] = _DataCodec(PLANT_RECORD_CODEC, "PlantRecord")
 #: ``Data<Reference>`` on ``data/reference``.
 REFERENCE: Codec[Any] = _DataCodec(REFERENCE_CODEC, "Reference")
 #: ``Data<ControllerOutput>`` on ``data/control``.
@@ -1227,7 +1492,7 @@ class Topic(str, enum.Enum):
     REFERENCE = "reference"
     CONTROL = "control"
     FORCE = "force"
-    #: The plant's states again, in batches, for recorders (services that have it).
+    #: The plant's records (:class:`PlantRecord`), in batches, for recorders.
     STATE_RECORD = "record/state"
     #: The controller's outputs again, in batches, for recorders (services that have it).
     CONTROL_RECORD = "record/control"
@@ -1239,7 +1504,7 @@ DATA_CODECS: Dict[Topic, Codec[Any]] = {
     Topic.REFERENCE: REFERENCE,
     Topic.CONTROL: CONTROL,
     Topic.FORCE: FORCE,
-    Topic.STATE_RECORD: STATE,
+    Topic.STATE_RECORD: PLANT_RECORD,
     Topic.CONTROL_RECORD: CONTROL,
 }
 
@@ -1336,12 +1601,12 @@ def encode_force_body(force: Sequence[float]) -> bytes:
     return _FORCE_BODY.pack(1, float(fx), float(fy), float(fz))
 
 
-_STATE_VALUES = struct.Struct("<19d")
+_STATE_VALUES = struct.Struct("<29d")
 _STATE_PREFIXES: Dict[Tuple[str, str], bytes] = {}
 
 
 def decode_state_fast(data: bytes, run: str, source: str) -> Tuple[int, Optional[Tuple[float, ...]]]:
-    """Decodes a ``data/state`` message from ``source`` into (step, the 19 numbers of
+    """Decodes a ``data/state`` message from ``source`` into (step, the 29 numbers of
     :attr:`StateSample.COLUMNS`), or (0, None) for a hello; as strict as :func:`decode`."""
     prefix = _STATE_PREFIXES.get((run, source))
     if prefix is None:
@@ -1365,23 +1630,23 @@ def decode_state_fast(data: bytes, run: str, source: str) -> Tuple[int, Optional
     n = len(data) - pos
     if n == 1 and data[pos] == 0:
         return step, None
-    if n != 1 + 152 or data[pos] != 1:
+    if n != 1 + 8 * 29 or data[pos] != 1:
         if n >= 1 and data[pos] > 1:
             raise WireError(f"Data<StateSample>: variant {data[pos]} at offset {pos} is not a "
                             "single sample")
-        raise WireError(f"state sample of {n} body bytes from `{source}`, expected 153")
+        raise WireError(f"state sample of {n} body bytes from `{source}`, expected 233")
     return step, cast(Tuple[float, ...], _STATE_VALUES.unpack_from(data, pos + 1))
 
 
 def state_sample_from_values(values: Sequence[float]) -> StateSample:
-    """The :class:`StateSample` of the 19 numbers of :attr:`StateSample.COLUMNS`."""
+    """The :class:`StateSample` of the 29 numbers of :attr:`StateSample.COLUMNS`."""
     v = tuple(float(x) for x in values)
-    if len(v) != 19:
-        raise ValueError(f"a state sample has 19 numbers, got {len(v)}")
+    if len(v) != 29:
+        raise ValueError(f"a state sample has 29 numbers, got {len(v)}")
     return StateSample(
         truth=State(q=v[0:7], zeta=v[7:12]),
-        measured_eta=(v[12], v[13]),
-        env=Environment(friction=Friction(v[14], v[15]), disturbance=(v[16], v[17], v[18])),
+        measured=State(q=v[12:19], zeta=v[19:24]),
+        env=Environment(friction=Friction(v[24], v[25]), disturbance=(v[26], v[27], v[28])),
     )
 
 
