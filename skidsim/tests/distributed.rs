@@ -413,7 +413,10 @@ fn the_fault_scenario_gives_the_in_process_digest_and_summary() {
     assert!(status.success());
     let expected: Value =
         serde_json::from_slice(&std::fs::read(in_process.join("summary.json")).unwrap()).unwrap();
-    assert_ne!(expected["digest"], in_process_digest(&scenario("paper.toml")));
+    assert_ne!(
+        expected["digest"],
+        in_process_digest(&scenario("paper.toml"))
+    );
     let faults = expected["faults"].as_array().unwrap();
     let kinds: Vec<&str> = faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
     for kind in [
