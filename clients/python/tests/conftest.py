@@ -36,6 +36,24 @@ def bin_dir() -> Path:
         pytest.skip(f"service binaries not built: {e}")
 
 
+#: Faults of the ``faults`` scenario: a state link loss over [1, 2) s and a left drive loss from
+#: 3 s on.
+FAULT_TABLES = """
+[[faults]]
+kind = "link-loss"
+link = "state"
+probability = 0.3
+seed = 7
+from = 1.0
+to = 2.0
+
+[[faults]]
+kind = "drive-loss"
+side = "left"
+from = 3.0
+"""
+
+
 @pytest.fixture(scope="session")
 def scenarios(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Short copies of the paper's scenarios."""
@@ -58,6 +76,9 @@ def scenarios(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "disturbed_no_change": scenario_with(SCENARIOS / "paper-disturbed.toml",
                                              d / "disturbed-no-change.toml", duration=DURATION,
                                              drop_terrain_changes=True),
+        # Faults scheduled as a federate injects them in test_determinism.
+        "faults": scenario_with(paper, d / "faults.toml", duration=DURATION,
+                                drop_terrain_changes=True, append=FAULT_TABLES),
         # A constant disturbance force from step 0.
         "force_const": scenario_with(paper, d / "force-const.toml", duration=DURATION,
                                      append="[[disturbance]]\nfrom = 0.0\nforce = [20.0, -10.0, 50.0]"),

@@ -78,6 +78,22 @@ def test_noise_set_by_a_client_equals_the_disturbed_scenario_and_a_python_record
     assert {r.name: r.progress.digest for r in reports}["recorder"] == expected
 
 
+def test_faults_injected_at_exact_steps_equal_the_scenario_that_schedules_them(
+        launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
+    lr = launch(scenarios["no_change"], federates=["fed"])
+    with Federate("fed", lr.run_id, lr.endpoint) as fed:
+        assert fed.inject_fault("link-loss", link="state", probability=0.3, seed=7,
+                                at_step=1000, to_step=2000) == 1000
+        assert fed.inject_fault("drive-loss", side="left", at_step=3000) == 3000
+        fed.advance_to(fed.steps, timeout=60)
+    lr.wait_success(timeout=60)
+    expected = in_process_digest(scenarios["faults"], tmp_path / "ip", bin_dir)
+    assert expected != in_process_digest(scenarios["no_change"], tmp_path / "ip0", bin_dir)
+    assert lr.summary()["digest"] == expected
+    faults = [(f["kind"], f["target"], f["from_step"], f["to_step"]) for f in lr.summary()["faults"]]
+    assert faults == [("link-loss", "state", 1000, 2000), ("drive-loss", "left", 3000, None)]
+
+
 def test_noise_injected_before_a_scheduled_later_event_equals_the_disturbed_scenario(
         launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
     lr = launch(scenarios["paper"], federates=["fed"])
