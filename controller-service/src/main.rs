@@ -41,7 +41,7 @@ impl Stepper for ControllerService {
         let out = self.controller.step(
             k,
             &ControllerInput {
-                measured: state.measured(),
+                measured: state.measured,
                 reference,
             },
         );

@@ -55,6 +55,7 @@ pub fn drive(
     steps: u64,
 ) -> Result<Vec<Report>, Stop> {
     let mut from = 0;
+    let mut restored = None;
     loop {
         p.barrier()?;
         if let Some((step, snapshot)) = p.take_restored() {
@@ -65,9 +66,10 @@ pub fn drive(
                 ))
             })?;
             from = step;
+            restored = Some(step);
         }
-        let ended =
-            run_steps(p, stepper, from, steps).and_then(|()| p.finish(steps, stepper.digest()));
+        let ended = run_steps(p, stepper, from, restored, steps)
+            .and_then(|()| p.finish(steps, stepper.digest()));
         match ended {
             Err(Stop::Restoring(_)) => continue,
             other => return other,
@@ -75,16 +77,18 @@ pub fn drive(
     }
 }
 
-/// Steps `from..steps`, snapshotting at checkpoints; flushes at the end unless a restore
-/// interrupted (what waits is then computed again).
+/// Steps `from..steps`, snapshotting at checkpoints (but the one just restored, which the
+/// time-master has); flushes at the end unless a restore interrupted (what waits is then
+/// computed again).
 fn run_steps(
     p: &mut Participant,
     stepper: &mut impl Stepper,
     from: u64,
+    restored: Option<u64>,
     steps: u64,
 ) -> Result<(), Stop> {
     let result = (from..steps).try_for_each(|k| {
-        if p.config().is_checkpoint(k) {
+        if p.config().is_checkpoint(k) && restored != Some(k) {
             stepper.flush(p)?;
             p.checkpoint(k, stepper.snapshot())?;
         }

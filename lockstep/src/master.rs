@@ -67,8 +67,6 @@ pub struct SavedRun {
     /// The event log when it was written (events injected after the checkpoint included).
     pub events: Vec<ScheduledEvent>,
     pub checkpoint: Checkpoint,
-    /// The epoch the run was in.
-    pub epoch: u64,
 }
 
 /// The master's configuration.
@@ -166,7 +164,8 @@ impl TimeMaster {
     }
 
     /// A master that continues a saved run: after the readiness barrier, everyone restores its
-    /// checkpoint (in the next epoch) instead of starting from step 0.
+    /// checkpoint instead of starting from step 0. The epochs start again from 0, as the new
+    /// participants do: nothing of the old processes is left to tell apart.
     pub fn resume(config: MasterConfig, saved: SavedRun) -> Self {
         let mut master = TimeMaster::new(MasterConfig {
             run: RunConfig {
@@ -175,7 +174,6 @@ impl TimeMaster {
             },
             ..config
         });
-        master.epoch = saved.epoch;
         master.last = Some(saved.checkpoint);
         master.cut = None;
         master
@@ -213,7 +211,6 @@ impl TimeMaster {
             run: self.config.run.clone(),
             events: self.log.clone(),
             checkpoint: self.last.clone()?,
-            epoch: self.epoch,
         })
     }
 

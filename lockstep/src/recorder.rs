@@ -60,8 +60,8 @@ impl<F: FnMut(&Sample)> Recorder<F> {
 
 impl<F: FnMut(&Sample)> Stepper for Recorder<F> {
     fn step(&mut self, p: &mut Participant, k: u64, _: &[ScheduledEvent]) -> Result<(), Stop> {
-        let AnySample::State(state) = p.receive(Topic::StateRecord, k)? else {
-            unreachable!("state topic")
+        let AnySample::PlantRecord(plant) = p.receive(Topic::StateRecord, k)? else {
+            unreachable!("state record topic")
         };
         let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
             unreachable!("reference topic")
@@ -72,11 +72,12 @@ impl<F: FnMut(&Sample)> Stepper for Recorder<F> {
         let sample = Sample {
             step: k,
             t: self.scenario.time_of(k),
-            state: state.truth,
-            measured_eta: state.measured_eta,
+            state: plant.sample.truth,
             reference,
             control: *control,
-            env: state.env,
+            env: plant.sample.env,
+            applied: plant.applied,
+            faults: plant.faults | control.faults,
         };
         if k < self.recorded {
             let first = self.kept.iter().find(|s| s.step == k);

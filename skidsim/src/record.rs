@@ -123,7 +123,7 @@ impl Recorder {
         values: &[f64; Sample::COLUMNS.len()],
     ) -> io::Result<()> {
         self.digest.add_values(step, values);
-        self.stats.add(segment, values);
+        self.stats.add(step, segment, values);
         self.plot.add(values);
         if step % self.every == 0 {
             self.csv.push(step, values)?;
@@ -137,7 +137,9 @@ impl Recorder {
         self.csv
             .close()
             .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
-        let plot_warning = plots::render(&self.dir, &self.scenario, self.plot.finish())?;
+        let stats = self.stats.finish();
+        let plot_warning =
+            plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)?;
         let summary = Summary {
             scenario: self.scenario.name.clone(),
             completed: end.error.is_none(),
@@ -157,7 +159,7 @@ impl Recorder {
                 "in-process"
             },
             network: end.network,
-            stats: self.stats.finish(),
+            stats,
         };
         let path = self.dir.join("summary.json");
         let file =

@@ -49,10 +49,12 @@ def test_noise_set_by_a_client_equals_the_disturbed_scenario_and_a_python_record
         # A Python recorder: every sample of every step, in order, as the Rust recorder.
         try:
             with Federate("pyrec", lr.run_id, lr.endpoint, blocking=False,
-                          inputs=[Topic.STATE, Topic.REFERENCE, Topic.CONTROL]) as rec:
+                          inputs=[Topic.STATE_RECORD, Topic.REFERENCE,
+                                  Topic.CONTROL_RECORD]) as rec:
                 for k, s in rec.steps_iter(timeout=60):
-                    digest.add(k, sample_values(time_of(k, rec.dt or 0.001), s[Topic.STATE],
-                                                s[Topic.REFERENCE], s[Topic.CONTROL]))
+                    digest.add(k, sample_values(time_of(k, rec.dt or 0.001),
+                                                s[Topic.STATE_RECORD], s[Topic.REFERENCE],
+                                                s[Topic.CONTROL_RECORD]))
                 outcome["reports"] = rec.finish(timeout=60)
         except BaseException as e:  # noqa: BLE001 - re-raised below
             outcome["error"] = e
@@ -74,6 +76,22 @@ def test_noise_set_by_a_client_equals_the_disturbed_scenario_and_a_python_record
     assert lr.summary()["digest"] == expected
     assert digest.samples == 5000 and digest.hexdigest() == expected
     assert {r.name: r.progress.digest for r in reports}["recorder"] == expected
+
+
+def test_faults_injected_at_exact_steps_equal_the_scenario_that_schedules_them(
+        launch: Callable[..., LocalRun], scenarios: dict, bin_dir: Path, tmp_path: Path) -> None:
+    lr = launch(scenarios["no_change"], federates=["fed"])
+    with Federate("fed", lr.run_id, lr.endpoint) as fed:
+        assert fed.inject_fault("link-loss", link="state", probability=0.3, seed=7,
+                                at_step=1000, to_step=2000) == 1000
+        assert fed.inject_fault("drive-loss", side="left", at_step=3000) == 3000
+        fed.advance_to(fed.steps, timeout=60)
+    lr.wait_success(timeout=60)
+    expected = in_process_digest(scenarios["faults"], tmp_path / "ip", bin_dir)
+    assert expected != in_process_digest(scenarios["no_change"], tmp_path / "ip0", bin_dir)
+    assert lr.summary()["digest"] == expected
+    faults = [(f["kind"], f["target"], f["from_step"], f["to_step"]) for f in lr.summary()["faults"]]
+    assert faults == [("link-loss", "state", 1000, 2000), ("drive-loss", "left", 3000, None)]
 
 
 def test_noise_injected_before_a_scheduled_later_event_equals_the_disturbed_scenario(
@@ -138,10 +156,10 @@ def test_a_non_blocking_injection_is_reproduced_by_replaying_the_event_log(
             moving.join(timeout=60)
             assert 0 <= step <= 2500
             steps, values = states.collect(200, timeout=30)
-            assert values.shape == (200, 19) and np.all(np.diff(steps.astype(np.int64)) == 1)
+            assert values.shape == (200, 29) and np.all(np.diff(steps.astype(np.int64)) == 1)
             header, control = controls.get(timeout=30)
             assert header.source == "controller" and len(control.terms.u) == 5
-            assert control.as_array().shape == (55,)  # 52 terms, then eta3r, ahat1, ahat2
+            assert control.as_array().shape == (68,)  # 52 terms, eta3r, ahat1, ahat2, measured, faults
             holder.advance_to(holder.steps, timeout=60)
             holder.finish(timeout=60)
         finally:
