@@ -239,15 +239,6 @@ impl TimeMaster {
                 "protocol version {protocol} of `{name}` is incompatible with the time-master's version {PROTOCOL_VERSION}"
             ));
         }
-        // A new instance of a participant that is still in the run: the old one is gone (or
-        // must be fenced off), whether or not its token has vanished yet.
-        let superseded = self
-            .members
-            .get(name)
-            .is_some_and(|m| m.joined && m.instance != instance && m.role == role);
-        if superseded && matches!(self.phase, Phase::Running | Phase::Restoring) {
-            self.lose(name, "was replaced by a new instance".into(), now_ms);
-        }
         let phase = self.phase.clone();
         let Some(member) = self.members.get_mut(name) else {
             let expected: Vec<&str> = self.members.keys().map(String::as_str).collect();
@@ -866,32 +857,6 @@ mod tests {
             Some(MasterMessage::Grant { horizon: 40, .. })
         ));
         assert_eq!(m.restores(), 1);
-    }
-
-    #[test]
-    fn a_new_instance_joining_before_the_old_one_vanished_replaces_it() {
-        let mut m = checkpointing_master(20);
-        start(&mut m, false);
-        m.poll();
-        snapshot_all(&mut m, 0);
-        assert!(
-            matches!(
-                m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 5),
-                JoinReply::Refused(_)
-            ),
-            "the same instance again"
-        );
-        assert!(matches!(
-            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 8, 5),
-            JoinReply::Accepted(_)
-        ));
-        assert_eq!(*m.phase(), Phase::Restoring);
-        m.vanished("plant", 1, 6);
-        assert_eq!(
-            *m.phase(),
-            Phase::Restoring,
-            "the old token going changes nothing"
-        );
     }
 
     #[test]

@@ -19,8 +19,7 @@ use skidsim_lockstep::master::SavedRun;
 use skidsim_lockstep::wire::{
     decode, decode_data, decode_header, encode, Data, Header, JoinReply, JoinRequest,
     MasterMessage, PlantRecord, Progress, Role, Snapshot, StateSample, Topic, WireError,
-    MAX_MESSAGE_BYTES,
-    PROTOCOL_VERSION,
+    MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 use skidsim_model::controller::ControllerOutput;
 use skidsim_model::trajectory::Reference;
@@ -304,9 +303,7 @@ fn every_golden_message_decodes_with_its_type_and_re_encodes_exactly() {
             "join request" => decode::<JoinRequest>(&bytes, RUN).is_ok(),
             "join accepted" | "join refused" => decode::<JoinReply>(&bytes, RUN).is_ok(),
             "barrier" | "grant" | "grant with faults" | "finished" | "abort" | "recovering"
-            | "restore in epoch 3" => {
-                decode::<MasterMessage>(&bytes, RUN).is_ok()
-            }
+            | "restore in epoch 3" => decode::<MasterMessage>(&bytes, RUN).is_ok(),
             "snapshot in epoch 3" => decode::<Snapshot>(&bytes, RUN).is_ok(),
             "progress" | "final progress" => decode::<Progress>(&bytes, RUN).is_ok(),
             other => panic!("golden message {other} has no decoder here"),

@@ -71,7 +71,8 @@ class PyRecorder(Federate):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, blocking=False,
-                         inputs=[Topic.STATE, Topic.REFERENCE, Topic.CONTROL], **kwargs)
+                         inputs=[Topic.STATE_RECORD, Topic.REFERENCE, Topic.CONTROL_RECORD],
+                         **kwargs)
         self.digest = RunDigest()
         self.snapshots: List[int] = []
         self.restored: List[int] = []
@@ -96,8 +97,9 @@ class PyRecorder(Federate):
             self.start()
             for k, s in self.steps_iter(timeout=timeout):
                 assert k == self.digest.samples, "the steps in order, each once but after a restore"
-                self.digest.add(k, sample_values(time_of(k, self.dt or 0.001), s[Topic.STATE],
-                                                 s[Topic.REFERENCE], s[Topic.CONTROL]))
+                self.digest.add(k, sample_values(time_of(k, self.dt or 0.001),
+                                                 s[Topic.STATE_RECORD], s[Topic.REFERENCE],
+                                                 s[Topic.CONTROL_RECORD]))
             return self.finish(timeout=90)
         finally:
             self.close()

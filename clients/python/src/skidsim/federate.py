@@ -1015,7 +1015,7 @@ class Federate(_Injector):
 StateArg = Any
 ForceFunction = Callable[[int, StateArg], Sequence[float]]
 
-_STATE_BYTES = struct.Struct("<19d")
+_STATE_BYTES = struct.Struct("<29d")
 
 
 class ForceFederate(Federate):
@@ -1102,7 +1102,7 @@ class ForceFederate(Federate):
         return -1
 
     def _force_snapshot(self, values: Optional[Tuple[float, ...]]) -> bytes:
-        """The snapshot at a checkpoint K: 0, or 1 and the 19 numbers of the state of K − 1,
+        """The snapshot at a checkpoint K: 0, or 1 and the 29 numbers of the state of K − 1,
         then the :meth:`snapshot` hook's bytes."""
         head = b"\x00" if values is None else b"\x01" + _STATE_BYTES.pack(*values)
         return head + self.snapshot()
@@ -1115,7 +1115,7 @@ class ForceFederate(Federate):
             self._resume_values, rest = _STATE_BYTES.unpack_from(state, 1), state[n:]
         else:
             raise FederateError(f"`{self.name}`: a snapshot of {len(state)} bytes is not a force "
-                                "federate's (0, or 1 and the 19 numbers of a state)")
+                                "federate's (0, or 1 and the 29 numbers of a state)")
         self.restore(rest)
 
     def _publish_force(self, k: int, arg: StateArg) -> None:
