@@ -17,7 +17,8 @@
 //! What the ACL allows (every peer enforces it on what it receives; the run id is a wildcard, so
 //! credentials serve any run of the same participants):
 //! - every identity may subscribe, query liveliness and query `status`;
-//! - a participant may put only its own role's output data keys ([`outputs`]) and its progress,
+//! - a participant may put only its own role's output data keys ([`outputs`]), its progress and
+//!   its checkpoint snapshots,
 //!   and declare only its own liveliness token;
 //! - only the time-master may grant, declare the queryables and reply;
 //! - only participants may query `ctl/join` and `ctl/ready`;
@@ -165,7 +166,7 @@ pub fn access_control(participants: &[(String, Role)]) -> Value {
             ["ctl/grant", "ctl/join", "ctl/ready", "inject", "status"]
                 .iter()
                 .map(|k| key(k))
-                .chain([key(&format!("alive/{MASTER_NAME}"))])
+                .chain([key(&format!("alive/{MASTER_NAME}/*"))])
                 .collect(),
         ),
     ];
@@ -200,7 +201,8 @@ pub fn access_control(participants: &[(String, Role)]) -> Value {
             .map(|t| key(&format!("data/{}", t.name())))
             .chain([
                 key(&format!("ctl/progress/{name}")),
-                key(&format!("alive/{name}")),
+                key(&format!("ctl/checkpoint/{name}")),
+                key(&format!("alive/{name}/*")),
             ])
             .collect();
         rules.push(rule(
@@ -488,7 +490,8 @@ mod tests {
                 "skidsim/*/data/state",
                 "skidsim/*/data/record/state",
                 "skidsim/*/ctl/progress/plant",
-                "skidsim/*/alive/plant"
+                "skidsim/*/ctl/checkpoint/plant",
+                "skidsim/*/alive/plant/*"
             ])
         );
         let subject = |id: &str| {

@@ -4,6 +4,7 @@
 
 pub mod access;
 pub mod batch;
+pub mod drive;
 pub mod inject;
 pub mod keys;
 pub mod master;

@@ -11,6 +11,7 @@ use serde::Deserialize;
 
 use crate::controller::{FrictionEstimate, Gains};
 use crate::events::{Event, ScheduledEvent};
+use crate::faults::FaultTable;
 use crate::noise::{NoiseChannel, NoiseSpec};
 use crate::params::Constants;
 use crate::state::State;
@@ -63,6 +64,18 @@ struct ScenarioFile {
     disturbance: Vec<DisturbanceFile>,
     #[serde(default)]
     noise: NoiseFile,
+    /// `[[faults]]`: each a [`FaultTable`] with `from` and an optional `to`.
+    #[serde(default)]
+    faults: Vec<FaultTable>,
+    /// Seconds between coordinated checkpoints of a distributed run (0: none).
+    #[serde(default = "default_checkpoint_every")]
+    checkpoint_every: f64,
+}
+
+/// A checkpoint every 10 simulated seconds: ten cuts in the paper's run, each a pause of about
+/// one round trip to the time-master, so recovery costs at most 10 s of recomputation.
+fn default_checkpoint_every() -> f64 {
+    10.0
 }
 
 #[derive(Deserialize)]
@@ -162,6 +175,8 @@ pub struct Scenario {
     pub segments: Vec<SegmentSpec>,
     /// Events after the initial conditions, in step order (stable for equal steps).
     pub events: Vec<ScheduledEvent>,
+    /// Steps between coordinated checkpoints of a distributed run; 0 for none.
+    pub checkpoint_every: u64,
 }
 
 /// Allowed ranges, in one place so that messages and checks agree.
@@ -277,6 +292,16 @@ impl ScenarioFile {
             check_range(key, t, 0.0, MAX_DURATION, " s")?;
             Ok(step_of(t, self.dt))
         };
+        let checkpoint_every = time("checkpoint_every", self.checkpoint_every)?;
+        if self.checkpoint_every > 0.0 && checkpoint_every == 0 {
+            return Err(err(
+                "checkpoint_every",
+                format!(
+                    "{} s is shorter than one step of dt = {} s (0 switches checkpoints off)",
+                    self.checkpoint_every, self.dt
+                ),
+            ));
+        }
 
         check_all(
             "initial.q",
@@ -440,7 +465,10 @@ impl ScenarioFile {
                 });
             }
         }
-        events.sort_by_key(|e| e.step);
+        self.faults(&time, &mut events)?;
+        // At one step, a fault's end comes before what starts there, so that a fault may follow
+        // another of its slot directly; otherwise the file's order.
+        events.sort_by_key(|e| (e.step, !matches!(e.event, Event::ClearFault(_))));
 
         Ok(Scenario {
             name: self.name,
@@ -455,7 +483,72 @@ impl ScenarioFile {
             arm_reference: self.trajectory.arm,
             segments,
             events,
+            checkpoint_every,
         })
+    }
+
+    /// The `[[faults]]` as events: the fault at `from`, its clear at `to`. Two faults of one
+    /// slot must not overlap (the later would replace the earlier, and the earlier's end clear
+    /// the later).
+    fn faults(
+        &self,
+        time: &dyn Fn(&str, f64) -> Result<u64, ScenarioError>,
+        events: &mut Vec<ScheduledEvent>,
+    ) -> Result<(), ScenarioError> {
+        let mut intervals = Vec::new();
+        for (i, f) in self.faults.iter().enumerate() {
+            let key = format!("faults[{i}]");
+            let fault = f
+                .fault()
+                .map_err(|e| err(format!("{key}.{}", e.field), e.message))?;
+            let from_t = f.from.ok_or_else(|| {
+                err(
+                    format!("{key}.from"),
+                    "missing: a fault needs from (its start, in s)",
+                )
+            })?;
+            let from = time(&format!("{key}.from"), from_t)?;
+            let to = match f.to {
+                Some(to_t) => {
+                    let to = time(&format!("{key}.to"), to_t)?;
+                    if to <= from {
+                        return Err(err(
+                            format!("{key}.to"),
+                            format!("{to_t} s must be after from = {from_t} s"),
+                        ));
+                    }
+                    Some(to)
+                }
+                None => None,
+            };
+            let slot = fault.slot();
+            if let Some(j) = intervals
+                .iter()
+                .position(|&(s, a, b): &(_, u64, Option<u64>)| {
+                    s == slot && from < b.unwrap_or(u64::MAX) && a < to.unwrap_or(u64::MAX)
+                })
+            {
+                return Err(err(
+                    format!("{key}.from"),
+                    format!(
+                        "overlaps faults[{j}], a {} fault on the same target",
+                        slot.kind()
+                    ),
+                ));
+            }
+            intervals.push((slot, from, to));
+            events.push(ScheduledEvent {
+                step: from,
+                event: Event::Fault(fault),
+            });
+            if let Some(to) = to {
+                events.push(ScheduledEvent {
+                    step: to,
+                    event: Event::ClearFault(slot),
+                });
+            }
+        }
+        Ok(())
     }
 
     fn segments(

@@ -115,11 +115,16 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         run_id: None,
         port: None,
         credentials: root.clone(),
+        checkpoint_file: None,
+        resume: false,
+        restarts: 0,
+        faults: vec![],
     };
     let mut distributed_digest = RunDigest::new();
     let outcome = run_network(
         &args.scenario,
         &scenario,
+        0,
         &launch,
         &AtomicBool::new(false),
         |event| {
@@ -173,10 +178,11 @@ fn sample_message_size(scenario: &Scenario) -> usize {
         run: "bench-run-id-of-typical-length".into(),
         source: "plant".into(),
         step: 50_000,
+        epoch: 0,
     };
     let sample = StateSample {
         truth: scenario.initial,
-        measured_eta: [0.0; 2],
+        measured: scenario.initial,
         env: skidsim_model::plant::Environment {
             friction: scenario.initial_friction,
             disturbance: [0.0; 3],

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::faults::{Fault, FaultKind};
 use clap::{Args, Parser, Subcommand};
 
 #[derive(Parser)]
@@ -18,6 +19,9 @@ pub enum Command {
     Run(RunArgs),
     /// Join a run started elsewhere (e.g. under docker compose) as its recorder.
     Record(RecordArgs),
+    /// Continue a distributed run that stopped (its time-master died, or a service could not be
+    /// replaced) from its last checkpoint, in the same output directory.
+    Resume(ResumeArgs),
     /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
     Bench(BenchArgs),
     /// Make the credentials of secured runs: a certificate authority and, in DIR/<identity>/,
@@ -117,6 +121,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "PORT", conflicts_with = "in_process")]
     pub port: Option<u16>,
     #[command(flatten)]
+    pub recovery: RecoveryArgs,
+    #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
     pub placement: PlacementArgs,
@@ -134,6 +140,55 @@ impl SecureArgs {
             (None, false) => None,
         })
     }
+}
+
+/// Recovery from lost services, and faults inflicted on purpose to exercise it.
+#[derive(Args, Clone)]
+pub struct RecoveryArgs {
+    /// How often each service may be restarted after it died or hung; the run then goes back
+    /// to its last checkpoint (the scenario's `checkpoint_every`). 0: a lost service fails the
+    /// run at once.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 3,
+        conflicts_with = "in_process"
+    )]
+    pub restarts: u32,
+    /// Send SIGKILL to a service once the run reaches a time, e.g. plant-service@30 (repeatable).
+    #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_kill, conflicts_with = "in_process")]
+    pub kill: Vec<Fault>,
+    /// Send SIGSTOP to a service (it hangs) once the run reaches a time (repeatable).
+    #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_hang, conflicts_with = "in_process")]
+    pub hang: Vec<Fault>,
+}
+
+impl RecoveryArgs {
+    pub fn faults(&self) -> Vec<Fault> {
+        self.kill.iter().chain(&self.hang).cloned().collect()
+    }
+}
+
+fn parse_kill(text: &str) -> Result<Fault, String> {
+    Fault::parse(FaultKind::Kill, text)
+}
+
+fn parse_hang(text: &str) -> Result<Fault, String> {
+    Fault::parse(FaultKind::Hang, text)
+}
+
+#[derive(Args)]
+pub struct ResumeArgs {
+    /// The output directory of the run (with its summary.json, samples.csv and
+    /// checkpoint.bin).
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub recovery: RecoveryArgs,
+    #[command(flatten)]
+    pub placement: PlacementArgs,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Where the cores of a run execute.

@@ -7,10 +7,12 @@ mod bench;
 mod cli;
 mod credentials;
 mod csv;
+mod faults;
 mod network;
 mod placement;
 mod plots;
 mod record;
+mod resume;
 mod run;
 mod summary;
 
@@ -23,6 +25,7 @@ fn main() -> ExitCode {
     match cli.command {
         cli::Command::Run(args) => run::run(&args),
         cli::Command::Record(args) => run::record(&args),
+        cli::Command::Resume(args) => resume::resume(&args),
         cli::Command::Bench(args) => bench::bench(&args),
         cli::Command::Credentials(args) => credentials::credentials(&args),
         cli::Command::Pong(args) => bench::pong(&args),

@@ -74,6 +74,8 @@ pub struct NetworkReport {
     pub run_id: String,
     /// Messages each participant rejected (malformed, wrong version or run, duplicate, past…).
     pub rejected: std::collections::BTreeMap<String, u64>,
+    /// Services restarted after they died or hung (the run went back to a checkpoint each time).
+    pub restarts: u32,
 }
 
 pub struct Recorder {
@@ -109,12 +111,22 @@ impl Recorder {
 
     /// Records step k; samples must come in step order.
     pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
-        let values = sample.values();
-        self.digest.add(sample);
-        self.stats.add(sample.reference.segment, &values);
-        self.plot.add(&values);
-        if sample.step % self.every == 0 {
-            self.csv.push(sample.step, &values)?;
+        self.record_values(sample.step, sample.reference.segment, &sample.values())
+    }
+
+    /// Records step k given as its values (a row read back from samples.csv) and the trajectory
+    /// segment it is in.
+    pub fn record_values(
+        &mut self,
+        step: u64,
+        segment: u32,
+        values: &[f64; Sample::COLUMNS.len()],
+    ) -> io::Result<()> {
+        self.digest.add_values(step, values);
+        self.stats.add(step, segment, values);
+        self.plot.add(values);
+        if step % self.every == 0 {
+            self.csv.push(step, values)?;
             self.rows += 1;
         }
         Ok(())
@@ -125,7 +137,9 @@ impl Recorder {
         self.csv
             .close()
             .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
-        let plot_warning = plots::render(&self.dir, &self.scenario, self.plot.finish())?;
+        let stats = self.stats.finish();
+        let plot_warning =
+            plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)?;
         let summary = Summary {
             scenario: self.scenario.name.clone(),
             completed: end.error.is_none(),
@@ -145,7 +159,7 @@ impl Recorder {
                 "in-process"
             },
             network: end.network,
-            stats: self.stats.finish(),
+            stats,
         };
         let path = self.dir.join("summary.json");
         let file =

@@ -103,6 +103,7 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
         run: run.into(),
         source: source.into(),
         step,
+        epoch: 0,
     };
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut sent = 0;
@@ -118,10 +119,10 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
         if h.source != "plant" || h.step < 3000 || h.step % 97 != 0 {
             continue;
         }
-        let past = Data::Sample(StateSample {
-            measured_eta: [1e3, -1e3],
-            ..state
-        });
+        let mut measured = state.measured;
+        measured.zeta[0] = 1e3;
+        measured.zeta[1] = -1e3;
+        let past = Data::Sample(StateSample { measured, ..state });
         for (key, msg) in [
             (Topic::State, vec![0xff, 0x00, 0x13]),
             (Topic::Control, b"not bincode at all".to_vec()),
@@ -208,10 +209,12 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
             run: run_id.clone(),
             source: "plant".into(),
             step: 0,
+            epoch: 0,
         },
         &JoinRequest {
             role: Role::Plant,
             blocking: false,
+            instance: 1,
         },
     );
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -242,30 +245,18 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
     );
 }
 
-/// The pid of a service of a run, from /proc (the run id is on its command line).
-fn pid_of(service: &str, run_id: &str) -> Option<i32> {
-    std::fs::read_dir("/proc")
-        .ok()?
-        .flatten()
-        .find_map(|entry| {
-            let pid: i32 = entry.file_name().to_str()?.parse().ok()?;
-            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
-            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
-            let is_it = args
-                .first()
-                .is_some_and(|a| a.ends_with(service.as_bytes()))
-                && args.contains(&run_id.as_bytes());
-            is_it.then_some(pid)
-        })
-}
-
-/// Starts a long run, waits until samples flow, signals one service, and checks that the run
-/// fails within a few seconds naming it, with every recorded sample kept.
+/// Starts a long run without recovery (`--restarts 0`), waits until samples flow, signals one
+/// service, and checks that the run fails within a few seconds naming it, with every recorded
+/// sample kept. (tests/recovery.rs has the same faults with recovery.)
 fn fault(service: &str, signal: i32, expect: &str) {
     let dir = TempDir::new().unwrap();
     let run_id = format!("fault-{service}-{}", std::process::id());
     let out = dir.path().join("out");
-    let mut run = start_run(&scenario("paper.toml"), &out, &["--run-id", &run_id]);
+    let mut run = start_run(
+        &scenario("paper.toml"),
+        &out,
+        &["--run-id", &run_id, "--restarts", "0"],
+    );
     let deadline = Instant::now() + Duration::from_secs(60);
     let csv = out.join("samples.csv");
     while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
@@ -393,4 +384,47 @@ fn a_live_injection_is_logged_and_replays_in_process_to_the_same_digest() {
         in_process_digest(&path),
         "the injection changed nothing"
     );
+}
+
+/// Faults of every kind (scenarios/paper-faults.toml): the distributed run gives the in-process
+/// digest, twice, which differs from the unfaulted run's, and its summary lists the same fault
+/// intervals with the same errors and losses.
+#[test]
+fn the_fault_scenario_gives_the_in_process_digest_and_summary() {
+    let path = scenario("paper-faults.toml");
+    let dir = TempDir::new().unwrap();
+    let in_process = dir.path().join("in-process");
+    let status = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .args(["run", "--in-process", "--quiet", "--out"])
+        .arg(&in_process)
+        .arg(&path)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let expected: Value =
+        serde_json::from_slice(&std::fs::read(in_process.join("summary.json")).unwrap()).unwrap();
+    assert_ne!(
+        expected["digest"],
+        in_process_digest(&scenario("paper.toml"))
+    );
+    let faults = expected["faults"].as_array().unwrap();
+    let kinds: Vec<&str> = faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
+    for kind in [
+        "link-delay",
+        "link-loss",
+        "sensor-stuck",
+        "sensor-bias",
+        "sensor-noise",
+        "saturation",
+        "drive-loss",
+        "joint-limit",
+    ] {
+        assert!(kinds.contains(&kind), "{kind} not in {kinds:?}");
+    }
+    for _ in 0..2 {
+        let (done, _d) = run_distributed(&path, &[]);
+        assert_eq!(done.summary["digest"], expected["digest"]);
+        assert_eq!(done.summary["faults"], expected["faults"]);
+    }
 }

@@ -86,6 +86,7 @@ fn forge(s: &Session, keys: &Keys) {
         run: keys.run().to_string(),
         source: "time-master".into(),
         step: 1,
+        epoch: 0,
     };
     let abort = encode(&header, &MasterMessage::Abort("forged".into()));
     for _ in 0..20 {
@@ -100,7 +101,7 @@ fn forge(s: &Session, keys: &Keys) {
         s.put(keys.grant(), abort.clone()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(50));
     }
-    let token = s.liveliness().declare_token(keys.alive("plant")).wait();
+    let token = s.liveliness().declare_token(keys.alive("plant", 7)).wait();
     std::thread::sleep(Duration::from_millis(300));
     drop(token);
     assert_eq!(

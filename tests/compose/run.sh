@@ -6,6 +6,8 @@
 #      status through the published port and sees its injection refused;
 #   2. runs the Python package's terrain-change example from the host against a second compose
 #      project: a federate that injects the paper's terrain change into the running experiment;
+#   3. kills the plant's container mid-run (docker kill) and starts it again: the run recovers
+#      from its last checkpoint;
 # and checks for each run that `up --exit-code-from time-master` returned 0, every container
 # exited 0, and the recorder's digest (summary.json) equals the in-process digest of the same
 # scenario replaying the run's event log (so injected events count). It prints steps per second
@@ -269,6 +271,60 @@ if [ $INJECT = 1 ] && [ -f "$EXAMPLES/terrain_change.py" ] && [ -f "$EXAMPLES/pa
 elif [ $INJECT = 1 ]; then
     say "SKIPPED run 2: no clients/python/examples/terrain_change.py"
 fi
+
+# Run 3: a real fault under compose. The plant's container is killed (docker kill, SIGKILL)
+# after the first checkpoint and started again; the time-master sees it vanish, the new plant
+# joins, every participant goes back to the last checkpoint, and the run ends with the digest
+# of the run without the fault.
+fault_run() {
+    local name=run3 project=skidsim-test-$$-run3 run_id port t lines tm rec plant code
+    run_id=ctest-run3-$$-$(date +%s)
+    port=$(free_port)
+    RUN_OUT=$WORK/$name/$run_id
+    mkdir -p "$RUN_OUT"
+    local participants=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder
+    "$SKIDSIM" credentials "$WORK/$name/credentials" --days 1 --participants "$participants" >/dev/null \
+        || fail "run '$name': skidsim credentials failed"
+    PROJECTS+=("$project")
+    export SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$REPO/scenarios SKIDSIM_SCENARIO=paper \
+        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
+        SKIDSIM_PARTICIPANTS=$participants
+    say "run '$name': project $project, run id $run_id, paper.toml, the plant killed and restarted"
+    t=$(date +%s)
+    compose "$project" up -d --no-color time-master plant controller trajectory recorder \
+        >"$WORK/$name/compose-up.log" 2>&1 || { tail -n 20 "$WORK/$name/compose-up.log" >&2; fail "run '$name': up -d failed"; }
+    # Past the first checkpoint (10 s), as the recorder's file shows.
+    lines=0
+    until [ "$lines" -gt 15000 ]; do
+        [ "$(elapsed "$t")" -lt "$TIMEOUT" ] || fail "run '$name': no 15 000 samples within $TIMEOUT s"
+        lines=$(wc -l <"$RUN_OUT/samples.csv" 2>/dev/null || echo 0)
+        sleep 0.2
+    done
+    plant=$(compose "$project" ps -q plant)
+    tm=$(compose "$project" ps -q time-master)
+    rec=$(compose "$project" ps -q recorder)
+    timeout 60 docker kill "$plant" >/dev/null || fail "run '$name': docker kill failed"
+    say "run '$name': killed the plant's container at $lines recorded samples; starting it again"
+    timeout 60 docker start "$plant" >/dev/null || fail "run '$name': docker start failed"
+    code=$(timeout "$TIMEOUT" docker wait "$tm") || fail "run '$name': the time-master did not end within $TIMEOUT s"
+    timeout 60 docker logs -t "$tm" >"$WORK/$name/time-master.log" 2>&1
+    [ "$code" = 0 ] || { tail -n 20 "$WORK/$name/time-master.log" >&2; fail "run '$name': the time-master exited $code"; }
+    code=$(timeout 120 docker wait "$rec") || fail "run '$name': the recorder did not end"
+    [ "$code" = 0 ] || fail "run '$name': the recorder exited $code"
+    grep -q "went back to a checkpoint 1 time" "$WORK/$name/time-master.log" \
+        || fail "run '$name': the time-master's log shows no restore"
+    RUN_SECONDS=$(elapsed "$t")
+    unset SKIDSIM_RUN_ID SKIDSIM_SCENARIO_DIR SKIDSIM_SCENARIO SKIDSIM_OUT_ROOT SKIDSIM_HOST_PORT \
+        SKIDSIM_CREDENTIALS_DIR SKIDSIM_PARTICIPANTS
+    teardown "$project"
+    say "run '$name': recovered and completed in $RUN_SECONDS s"
+}
+mkdir -p "$WORK/run3"
+fault_run
+timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run3/in-process" "$REPO/scenarios/paper.toml" \
+    >"$WORK/run3/in-process.log" 2>&1 || fail "skidsim run --in-process paper failed"
+REF_DIGEST=$(json "$WORK/run3/in-process/summary.json" digest)
+check_digest run3
 
 # Speed
 say "$(printf '%-28s %10s' run steps/s)"

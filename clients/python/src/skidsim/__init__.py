@@ -3,11 +3,13 @@
 * :class:`Run` observes a run (status, progress, samples, the end and its digest) and injects
   terrain changes, sensor noise and force disturbances through the time-master.
 * :class:`Federate` joins the lockstep as a (blocking) member: it advances the run step by step,
-  injects events at exact steps, reads every sample, publishes its own; :class:`ForceFederate`
-  publishes a disturbance force at every step.
+  injects events at exact steps, reads every sample, publishes its own, sends its snapshots at
+  the run's checkpoints and goes back to one when the run recovers from a lost participant;
+  :class:`ForceFederate` publishes a disturbance force at every step.
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
-  seconds-to-step rule.
+  seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
+  terrains, many ``skidsim run`` at once, a table of outcomes).
 """
 
 from . import errors, wire
@@ -22,8 +24,10 @@ from .errors import (
     MalformedInjection,
     MasterGone,
     NotRunning,
+    Replaced,
     RunAborted,
     RunNotFound,
+    RunRestored,
     SkidsimError,
     StepInPast,
     Timeout,
@@ -37,6 +41,17 @@ from .wire import NoiseChannel, Topic
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    """``skidsim.campaign`` on first use, not at import: ``python -m skidsim.campaign`` must find
+    it not yet imported (else runpy warns), and the campaign runner is not needed by clients."""
+    if name == "campaign":
+        import importlib
+
+        return importlib.import_module(".campaign", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "Run",
     "RunResult",
@@ -49,6 +64,7 @@ __all__ = [
     "Topic",
     "step_of",
     "time_of",
+    "campaign",
     "errors",
     "wire",
     "SkidsimError",
@@ -66,5 +82,7 @@ __all__ = [
     "JoinRefused",
     "RunAborted",
     "MasterGone",
+    "Replaced",
+    "RunRestored",
     "Timeout",
 ]
