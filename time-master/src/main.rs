@@ -15,8 +15,8 @@ use skidsim_lockstep::keys::{Keys, MASTER_NAME};
 use skidsim_lockstep::master::{MasterConfig, Phase, SavedRun, TimeMaster};
 use skidsim_lockstep::service::{init_logging, ServiceArgs, EXIT_CODES};
 use skidsim_lockstep::wire::{
-    decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, RunConfig,
-    Snapshot, PROTOCOL_VERSION,
+    decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, RunConfig, Snapshot,
+    PROTOCOL_VERSION,
 };
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::scenario::Scenario;
@@ -442,14 +442,12 @@ fn serve(
         }
         // What the run waits for goes out at every tick, and at once when it changes.
         let waiting = master.waiting_message();
-        if waiting.is_some() && waiting != waiting_sent {
+        if let Some(message) = waiting.as_ref().filter(|_| waiting != waiting_sent) {
             let header = Header {
                 epoch: master.epoch(),
                 ..header.clone()
             };
-            let _ = grants
-                .put(encode(&header, waiting.as_ref().unwrap()))
-                .wait();
+            let _ = grants.put(encode(&header, message)).wait();
             waiting_sent = waiting;
         }
         while let Some(msg) = master.poll() {
