@@ -6,8 +6,8 @@
 #      status through the published port and sees its injection refused;
 #   2. runs the Python package's terrain-change example from the host against a second compose
 #      project: a federate that injects the paper's terrain change into the running experiment;
-#   3. kills the plant's container mid-run (docker kill) and starts it again: the run recovers
-#      from its last checkpoint;
+#   3. kills the plant's, controller's and trajectory's containers in turn mid-run (docker kill)
+#      and starts each again: the run recovers from its last checkpoint each time;
 # and checks for each run that `up --exit-code-from time-master` returned 0, every container
 # exited 0, and the recorder's digest (summary.json) equals the in-process digest of the same
 # scenario replaying the run's event log (so injected events count). It prints steps per second
@@ -272,12 +272,12 @@ elif [ $INJECT = 1 ]; then
     say "SKIPPED run 2: no clients/python/examples/terrain_change.py"
 fi
 
-# Run 3: a real fault under compose. The plant's container is killed (docker kill, SIGKILL)
-# after the first checkpoint and started again; the time-master sees it vanish, the new plant
-# joins, every participant goes back to the last checkpoint, and the run ends with the digest
-# of the run without the fault.
+# Run 3: real faults under compose. The plant's, the controller's and the trajectory's containers
+# are killed in turn (docker kill, SIGKILL), each after a new checkpoint, and started again; each
+# time the time-master sees the service vanish, the new one joins, every participant goes back to
+# the last checkpoint, and the run ends with the digest of the run without the faults.
 fault_run() {
-    local name=run3 project=skidsim-test-$$-run3 run_id port t lines tm rec plant code
+    local name=run3 project=skidsim-test-$$-run3 run_id port t lines tm rec code
     run_id=ctest-run3-$$-$(date +%s)
     port=$(free_port)
     RUN_OUT=$WORK/$name/$run_id
@@ -289,30 +289,37 @@ fault_run() {
     export SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$REPO/scenarios SKIDSIM_SCENARIO=paper \
         SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
         SKIDSIM_PARTICIPANTS=$participants
-    say "run '$name': project $project, run id $run_id, paper.toml, the plant killed and restarted"
+    say "run '$name': project $project, run id $run_id, paper.toml, each service killed and restarted"
     t=$(date +%s)
     compose "$project" up -d --no-color time-master plant controller trajectory recorder \
         >"$WORK/$name/compose-up.log" 2>&1 || { tail -n 20 "$WORK/$name/compose-up.log" >&2; fail "run '$name': up -d failed"; }
-    # Past the first checkpoint (10 s), as the recorder's file shows.
-    lines=0
-    until [ "$lines" -gt 15000 ]; do
-        [ "$(elapsed "$t")" -lt "$TIMEOUT" ] || fail "run '$name': no 15 000 samples within $TIMEOUT s"
-        lines=$(wc -l <"$RUN_OUT/samples.csv" 2>/dev/null || echo 0)
-        sleep 0.2
-    done
-    plant=$(compose "$project" ps -q plant)
     tm=$(compose "$project" ps -q time-master)
     rec=$(compose "$project" ps -q recorder)
-    timeout 60 docker kill "$plant" >/dev/null || fail "run '$name': docker kill failed"
-    say "run '$name': killed the plant's container at $lines recorded samples; starting it again"
-    timeout 60 docker start "$plant" >/dev/null || fail "run '$name': docker start failed"
+    # Each service in turn, each time past a new checkpoint (every 10 s), as the recorder's file
+    # shows: killed, then started again.
+    local service id at
+    for service in plant:15000 controller:35000 trajectory:55000; do
+        at=${service#*:} service=${service%%:*}
+        lines=0
+        until [ "$lines" -gt "$at" ]; do
+            [ "$(elapsed "$t")" -lt "$TIMEOUT" ] || fail "run '$name': no $at samples within $TIMEOUT s"
+            [ "$(docker inspect -f '{{.State.Running}}' "$tm")" = true ] \
+                || fail "run '$name': the time-master ended before $at samples ($(docker logs --tail 3 "$tm" 2>&1))"
+            lines=$(wc -l <"$RUN_OUT/samples.csv" 2>/dev/null || echo 0)
+            sleep 0.2
+        done
+        id=$(compose "$project" ps -q "$service")
+        timeout 60 docker kill "$id" >/dev/null || fail "run '$name': docker kill $service failed"
+        say "run '$name': killed the $service's container at $lines recorded samples; starting it again"
+        timeout 60 docker start "$id" >/dev/null || fail "run '$name': docker start $service failed"
+    done
     code=$(timeout "$TIMEOUT" docker wait "$tm") || fail "run '$name': the time-master did not end within $TIMEOUT s"
     timeout 60 docker logs -t "$tm" >"$WORK/$name/time-master.log" 2>&1
     [ "$code" = 0 ] || { tail -n 20 "$WORK/$name/time-master.log" >&2; fail "run '$name': the time-master exited $code"; }
     code=$(timeout 120 docker wait "$rec") || fail "run '$name': the recorder did not end"
     [ "$code" = 0 ] || fail "run '$name': the recorder exited $code"
-    grep -q "went back to a checkpoint 1 time" "$WORK/$name/time-master.log" \
-        || fail "run '$name': the time-master's log shows no restore"
+    grep -q "went back to a checkpoint 3 time" "$WORK/$name/time-master.log" \
+        || fail "run '$name': the time-master's log does not show the 3 restores"
     RUN_SECONDS=$(elapsed "$t")
     unset SKIDSIM_RUN_ID SKIDSIM_SCENARIO_DIR SKIDSIM_SCENARIO SKIDSIM_OUT_ROOT SKIDSIM_HOST_PORT \
         SKIDSIM_CREDENTIALS_DIR SKIDSIM_PARTICIPANTS
