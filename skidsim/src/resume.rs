@@ -17,9 +17,11 @@ use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::ResumeArgs;
-use crate::network::{default_bin_dir, run_network, Launch, Recorded};
+use crate::network::{default_bin_dir, run_network, Launch};
 use crate::record::Recorder;
-use crate::run::{finish_network, interrupt_flag, progress_bar, report, resume_hint, tick};
+use crate::run::{
+    finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint,
+};
 use crate::summary::Summary;
 
 pub fn resume(args: &ResumeArgs) -> ExitCode {
@@ -101,13 +103,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         from,
         &launch,
         &interrupt_flag(),
-        |event| match event {
-            Recorded::Started(_) => Ok(()),
-            Recorded::Sample(sample) => {
-                tick(&bar, sample.step);
-                Ok(recorder.record(sample)?)
-            }
-        },
+        into_recorder(&mut recorder, &bar),
     )?;
     bar.finish_and_clear();
     if outcome.error.is_none() {

@@ -199,16 +199,24 @@ fn record_distributed(
         0,
         &launch,
         &interrupted,
-        |event| match event {
-            Recorded::Started(_) => Ok(()),
-            Recorded::Sample(sample) => {
-                tick(&bar, sample.step);
-                Ok(recorder.record(sample)?)
-            }
-        },
+        into_recorder(&mut recorder, &bar),
     )?;
     bar.finish_and_clear();
     finish_network(recorder, resume_hint(outcome, dir), started)
+}
+
+/// What a local distributed run hands over, into the recorder, with the progress bar.
+pub(crate) fn into_recorder<'a>(
+    recorder: &'a mut Recorder,
+    bar: &'a ProgressBar,
+) -> impl FnMut(Recorded<'_>) -> anyhow::Result<()> + 'a {
+    |event| match event {
+        Recorded::Started(_) => Ok(()),
+        Recorded::Sample(sample) => {
+            tick(bar, sample.step);
+            Ok(recorder.record(sample)?)
+        }
+    }
 }
 
 /// A run that stopped after its time-master saved a checkpoint can be resumed: its error says

@@ -257,13 +257,7 @@ fn fault(service: &str, signal: i32, expect: &str) {
         &out,
         &["--run-id", &run_id, "--restarts", "0"],
     );
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let csv = out.join("samples.csv");
-    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
-        assert!(Instant::now() < deadline, "no samples recorded");
-        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let csv = wait_for_samples(&mut run, &out);
     let pid = pid_of(service, &run_id).unwrap_or_else(|| panic!("{service} of {run_id} not found"));
     // SAFETY: sends a signal to a child process of this test.
     assert_eq!(unsafe { libc::kill(pid, signal) }, 0);

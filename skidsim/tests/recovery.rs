@@ -10,7 +10,6 @@ mod common;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
 
@@ -92,13 +91,7 @@ fn an_externally_hung_service_is_detected_by_its_heartbeat_and_recovered() {
     let out = dir.path().join("out");
     let run_id = format!("hung-{}", std::process::id());
     let mut run = start_run(&scenario, &out, &["--run-id", &run_id]);
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let csv = out.join("samples.csv");
-    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
-        assert!(Instant::now() < deadline, "no samples recorded");
-        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_samples(&mut run, &out);
     let pid = pid_of("controller-service", &run_id).expect("the controller is running");
     // SAFETY: sends a signal to a child process of this test's run.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);

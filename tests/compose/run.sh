@@ -321,9 +321,10 @@ fault_run() {
     grep -q "went back to a checkpoint 3 time" "$WORK/$name/time-master.log" \
         || fail "run '$name': the time-master's log does not show the 3 restores"
     RUN_SECONDS=$(elapsed "$t")
-    unset SKIDSIM_RUN_ID SKIDSIM_SCENARIO_DIR SKIDSIM_SCENARIO SKIDSIM_OUT_ROOT SKIDSIM_HOST_PORT \
-        SKIDSIM_CREDENTIALS_DIR SKIDSIM_PARTICIPANTS
     teardown "$project"
+    unset SKIDSIM_RUN_ID SKIDSIM_SCENARIO_DIR SKIDSIM_SCENARIO SKIDSIM_OUT_ROOT SKIDSIM_HOST_PORT \
+        SKIDSIM_PARTICIPANTS
+    export SKIDSIM_CREDENTIALS_DIR=$WORK/no-credentials
     say "run '$name': recovered and completed in $RUN_SECONDS s"
 }
 mkdir -p "$WORK/run3"

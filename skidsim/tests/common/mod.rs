@@ -84,6 +84,19 @@ impl Guard {
     }
 }
 
+/// Waits (60 s at most) until a started run has recorded about 3 000 samples (1 MB of
+/// samples.csv), so a fault hits it while it runs; returns the file's path.
+pub fn wait_for_samples(run: &mut Guard, out: &Path) -> PathBuf {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let csv = out.join("samples.csv");
+    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+        assert!(Instant::now() < deadline, "no samples recorded");
+        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    csv
+}
+
 pub fn start_run(scenario: &Path, out: &Path, extra: &[&str]) -> Guard {
     service_binary("time-master");
     let child = Command::new(env!("CARGO_BIN_EXE_skidsim"))
