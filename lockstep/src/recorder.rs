@@ -80,7 +80,12 @@ impl<F: FnMut(&Sample)> Stepper for Recorder<F> {
             faults: plant.faults | control.faults,
         };
         if k < self.recorded {
-            let first = self.kept.iter().find(|s| s.step == k);
+            // The kept samples are consecutive steps: step k is at its offset from the first.
+            let first = self
+                .kept
+                .front()
+                .and_then(|f| k.checked_sub(f.step))
+                .and_then(|i| self.kept.get(i as usize));
             let same = |a: &Sample| {
                 a.values()
                     .iter()

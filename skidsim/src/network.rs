@@ -401,14 +401,18 @@ pub fn record_run(
     let mut child_failure: Option<(String, Instant)> = None;
     let mut first_sample: Option<Instant> = None;
     let mut last_step = None;
-    let mut faults = std::mem::take(&mut source.faults);
-    let mut fault_steps: Vec<u64> = Vec::new();
+    let faults = std::mem::take(&mut source.faults);
+    // The faults not yet inflicted, with the step each waits for (known once the scenario is).
+    let mut pending: Vec<(u64, Fault)> = Vec::new();
     // The losses already acted on, by participant and instance (the notice repeats).
     let mut handled: std::collections::BTreeSet<(String, u64)> = Default::default();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(FromRecorder::Started(scenario)) => {
-                fault_steps = faults.iter().map(|f| scenario.step_of(f.at)).collect();
+                pending = faults
+                    .iter()
+                    .map(|f| (scenario.step_of(f.at), f.clone()))
+                    .collect();
                 on_event(Recorded::Started(&scenario))?
             }
             Ok(FromRecorder::Sample(sample)) => {
@@ -416,9 +420,8 @@ pub fn record_run(
                 last_step = Some(sample.step);
                 on_event(Recorded::Sample(&sample))?;
                 if let Some(children) = source.children.as_mut() {
-                    while let Some(i) = fault_steps.iter().position(|s| *s <= sample.step) {
-                        fault_steps.remove(i);
-                        children.inflict(&faults.remove(i));
+                    while let Some(i) = pending.iter().position(|(s, _)| *s <= sample.step) {
+                        children.inflict(&pending.remove(i).1);
                     }
                 }
             }
