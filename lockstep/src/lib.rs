@@ -7,6 +7,7 @@ pub mod batch;
 pub mod drive;
 pub mod inject;
 pub mod keys;
+pub mod liveliness;
 pub mod master;
 pub mod network;
 pub mod participant;

@@ -79,6 +79,9 @@ pub struct MasterConfig {
     pub heartbeat_timeout_ms: u64,
     /// How long to wait for the replacement of a lost participant before failing the run.
     pub recovery_timeout_ms: u64,
+    /// Paced runs grant at most this many steps per millisecond of wall time (a multiple of real
+    /// time: to watch a run live, or to give clients that act on the wall clock time to act).
+    pub steps_per_ms: Option<f64>,
 }
 
 /// Why an injection was refused.
@@ -115,6 +118,10 @@ pub struct TimeMaster {
     recovering_since_ms: u64,
     /// How many restores the run went through.
     restores: u64,
+    /// A paced run's clock: when (caller's ms) it began running at which step, and the step the
+    /// wall clock allows now.
+    pace_origin: Option<(u64, u64)>,
+    pace_limit: Option<u64>,
 }
 
 impl TimeMaster {
@@ -160,6 +167,8 @@ impl TimeMaster {
             restoring: None,
             recovering_since_ms: 0,
             restores: 0,
+            pace_origin: None,
+            pace_limit: None,
         }
     }
 
@@ -296,6 +305,7 @@ impl TimeMaster {
                 self.phase = Phase::Running;
                 self.restoring = None;
                 self.grant_pending = true;
+                self.pace_origin = Some((now_ms, self.granted));
             }
         }
         Ok(())
@@ -522,6 +532,17 @@ impl TimeMaster {
         Ok(step)
     }
 
+    /// Moves a paced run's clock to `now_ms`: the horizon may reach the steps that the wall
+    /// time since the run began (or went back to a checkpoint) allows.
+    pub fn pace(&mut self, now_ms: u64) {
+        if let (Some(rate), Some((origin_ms, origin_step))) =
+            (self.config.steps_per_ms, self.pace_origin)
+        {
+            let steps = (now_ms.saturating_sub(origin_ms) as f64 * rate) as u64;
+            self.pace_limit = Some(origin_step.saturating_add(steps));
+        }
+    }
+
     /// The horizon the participants' progress allows now.
     fn horizon(&self) -> u64 {
         let active = self.members.values().filter(|m| !m.progress.finished);
@@ -538,6 +559,9 @@ impl TimeMaster {
         }
         if let Some(cut) = self.cut {
             h = h.min(cut);
+        }
+        if self.config.steps_per_ms.is_some() {
+            h = h.min(self.pace_limit.unwrap_or(0));
         }
         h.max(self.granted)
     }
@@ -621,6 +645,7 @@ mod tests {
             ],
             heartbeat_timeout_ms: 1000,
             recovery_timeout_ms: 5000,
+            steps_per_ms: None,
         })
     }
 
@@ -671,6 +696,30 @@ mod tests {
             JoinReply::Refused(_)
         ));
         assert!(m.ready("plant", 0, 0).is_err(), "ready before join");
+    }
+
+    #[test]
+    fn a_paced_run_grants_no_further_than_the_wall_clock_allows() {
+        let mut m = master(50);
+        m.config.steps_per_ms = Some(0.5);
+        start(&mut m, false);
+        // The run began at the caller's 0 ms: nothing may be computed yet.
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 0, .. })
+        ));
+        m.pace(20);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 10, .. })
+        ));
+        m.pace(21);
+        assert_eq!(m.poll(), None, "half a step later, nothing new");
+        m.pace(1000);
+        assert!(
+            matches!(m.poll(), Some(MasterMessage::Grant { horizon: 50, .. })),
+            "the window still holds"
+        );
     }
 
     #[test]

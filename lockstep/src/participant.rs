@@ -24,6 +24,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::keys::{Keys, MASTER_NAME};
+use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
 use crate::validate::check_sample;
 use crate::wire::{
@@ -44,6 +45,7 @@ pub enum Stop {
     Finished,
     #[error("the run was aborted: {0}")]
     Aborted(String),
+    /// Its liveliness token stayed away for [`TOKEN_GRACE`].
     #[error("the time-master is gone")]
     MasterGone,
     #[error("refused at join: {0}")]
@@ -97,7 +99,6 @@ pub struct ParticipantSpec {
 enum Inbound {
     Data(Topic, Vec<u8>),
     Master(Vec<u8>),
-    MasterGone,
 }
 
 /// What the heartbeat thread reports.
@@ -199,6 +200,8 @@ pub struct Participant {
     heartbeat: Option<JoinHandle<()>>,
     _token: LivelinessToken,
     _subscribers: Vec<Subscriber<()>>,
+    /// The time-master's token while it is away ([`TOKEN_GRACE`]).
+    master_vanished: Arc<Mutex<Vanished<u64>>>,
     _master_watch: Subscriber<()>,
 }
 
@@ -216,14 +219,24 @@ impl Participant {
         let session = zenoh::open(config).wait().map_err(zerr)?;
         let (tx, inbox) = channel();
 
-        let master_gone = tx.clone();
-        let master_key = keys.alive_of(MASTER_NAME);
+        let master_vanished: Arc<Mutex<Vanished<u64>>> = Arc::default();
+        let watch = master_vanished.clone();
         let master_watch = session
             .liveliness()
-            .declare_subscriber(&master_key)
+            .declare_subscriber(keys.alive_of(MASTER_NAME))
             .callback(move |s| {
+                let Some((_, instance)) = Keys::parse_alive(s.key_expr().as_str()) else {
+                    return;
+                };
+                let mut vanished = watch.lock().unwrap_or_else(|e| e.into_inner());
                 if s.kind() == SampleKind::Delete {
-                    let _ = master_gone.send(Inbound::MasterGone);
+                    tracing::warn!(
+                        "the time-master's liveliness token vanished: it counts as gone unless \
+                         it is back within {TOKEN_GRACE:?}"
+                    );
+                    vanished.vanished(instance, Instant::now());
+                } else if let Some(away) = vanished.came_back(&instance, Instant::now()) {
+                    tracing::info!("the time-master's liveliness token is back after {away:?}");
                 }
             })
             .wait()
@@ -321,6 +334,7 @@ impl Participant {
             heartbeat,
             _token: token,
             _subscribers: subscribers,
+            master_vanished,
             _master_watch: master_watch,
         })
     }
@@ -397,7 +411,6 @@ impl Participant {
                         }
                         Err(stop) => return Err(stop),
                     },
-                    Inbound::MasterGone => return Err(Stop::MasterGone),
                 }
             }
             let all_inputs = self.spec.inputs.iter().all(|(t, _)| heard.contains(t));
@@ -460,6 +473,14 @@ impl Participant {
     }
 
     fn next_inbound(&self, deadline: Instant) -> Result<Option<Inbound>, Stop> {
+        let mut vanished = self
+            .master_vanished
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if !vanished.gone(Instant::now()).is_empty() {
+            return Err(Stop::MasterGone);
+        }
+        drop(vanished);
         match self
             .inbox
             .recv_timeout(deadline.saturating_duration_since(Instant::now()))
@@ -665,7 +686,6 @@ impl Participant {
                 Ok(true)
             }
             Some(Inbound::Master(bytes)) => self.accept_master(&bytes).map(|_| true),
-            Some(Inbound::MasterGone) => Err(Stop::MasterGone),
             None => Ok(false),
         }
     }

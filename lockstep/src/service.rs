@@ -71,6 +71,16 @@ impl ServiceArgs {
 /// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's warnings, but not the TLS
 /// link's warning on each link of a secured run that names are not checked: that is by design,
 /// see [`crate::access`]; its refused handshakes still show).
+/// Parses a multiple of real time (`--real-time`): a positive, finite number.
+pub fn parse_real_time(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(f) if f.is_finite() && f > 0.0 => Ok(f),
+        _ => Err(format!(
+            "`{text}` is not a multiple of real time: give a positive number (1 = real time, 10 = ten times faster)"
+        )),
+    }
+}
+
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,zenoh=warn,zenoh_link_tls::utils=error".into());

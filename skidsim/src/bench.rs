@@ -117,6 +117,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         credentials: root.clone(),
         checkpoint_file: None,
         resume: false,
+        real_time: None,
         restarts: 0,
         faults: vec![],
     };

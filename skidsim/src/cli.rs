@@ -120,6 +120,10 @@ pub struct RunArgs {
     /// The loopback TCP port of the time-master, where clients connect [default: a free port].
     #[arg(long, value_name = "PORT", conflicts_with = "in_process")]
     pub port: Option<u16>,
+    /// Pace the run at this multiple of real time (1: one simulated second per second), to watch
+    /// it live or to let clients that act on the wall clock keep up [default: as fast as it goes].
+    #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time, conflicts_with = "in_process")]
+    pub real_time: Option<f64>,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]

@@ -67,6 +67,8 @@ pub struct Launch {
     pub checkpoint_file: Option<PathBuf>,
     /// Resume the run saved in `checkpoint_file` instead of starting it.
     pub resume: bool,
+    /// Pace the run at this multiple of real time.
+    pub real_time: Option<f64>,
     /// How often each service may be restarted after it was lost (0: a lost service fails the
     /// run).
     pub restarts: u32,
@@ -654,6 +656,9 @@ fn spawn(
         }
         if launch.restarts == 0 {
             cmd.arg("--recovery-timeout-ms").arg("0");
+        }
+        if let Some(factor) = launch.real_time {
+            cmd.arg("--real-time").arg(factor.to_string());
         }
         if let Some(events) = launch.events.as_ref().filter(|_| !launch.resume) {
             cmd.arg("--events").arg(events);

@@ -189,6 +189,7 @@ fn record_distributed(
         credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
         checkpoint_file: Some(dir.join("checkpoint.bin")),
         resume: false,
+        real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
     };

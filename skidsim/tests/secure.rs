@@ -132,6 +132,9 @@ fn a_secured_run_refuses_what_credentials_do_not_allow_and_keeps_its_digest() {
             &port.to_string(),
             "--credentials",
             credentials.to_str().unwrap(),
+            // 25 s of wall time, whatever the machine's speed: the checks below need the run.
+            "--real-time",
+            "4",
         ],
     );
     let keys = Keys::new(&run_id).unwrap();

@@ -12,8 +12,9 @@ use clap::Parser;
 use skidsim_lockstep::access::{parse_participants, Credentials, DEFAULT_PARTICIPANTS};
 use skidsim_lockstep::inject::{handle_inject, Status};
 use skidsim_lockstep::keys::{Keys, MASTER_NAME};
+use skidsim_lockstep::liveliness::{Vanished, TOKEN_GRACE};
 use skidsim_lockstep::master::{MasterConfig, Phase, SavedRun, TimeMaster};
-use skidsim_lockstep::service::{init_logging, ServiceArgs, EXIT_CODES};
+use skidsim_lockstep::service::{init_logging, parse_real_time, ServiceArgs, EXIT_CODES};
 use skidsim_lockstep::wire::{
     decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, RunConfig, Snapshot,
     PROTOCOL_VERSION,
@@ -55,6 +56,10 @@ struct Cli {
     /// How many steps grants may run ahead of the slowest participant.
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     window: u64,
+    /// Pace the run at this multiple of real time (1: one simulated second per second), to watch
+    /// it live or to let clients that act on the wall clock keep up [default: as fast as it goes].
+    #[arg(long, env = "SKIDSIM_REAL_TIME", value_name = "FACTOR", value_parser = parse_real_time)]
+    real_time: Option<f64>,
     /// A participant not heard from for this long (ms) has hung and fails the run.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(100..=600_000))]
     heartbeat_timeout_ms: u64,
@@ -113,6 +118,7 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64, Option<SavedRun>), S
         expected,
         heartbeat_timeout_ms: cli.heartbeat_timeout_ms,
         recovery_timeout_ms: cli.recovery_timeout_ms,
+        steps_per_ms: cli.real_time.map(|factor| factor / (scenario.dt * 1000.0)),
     };
     Ok((keys, config, scenario.dt, saved))
 }
@@ -315,6 +321,7 @@ fn serve(
     let now_ms = || start.elapsed().as_millis() as u64;
     let mut next_tick = Instant::now();
     let mut alive: std::collections::BTreeSet<(String, u64)> = Default::default();
+    let mut vanished: Vanished<(String, u64)> = Vanished::default();
     let mut waiting_sent: Option<MasterMessage> = None;
     tracing::info!(
         "time-master: run `{run}` on {:?}, waiting for {}",
@@ -330,6 +337,14 @@ fn serve(
                     .map(|p| decode::<JoinRequest>(&p.to_bytes(), &run))
                 {
                     Some(Ok((h, req))) => {
+                        // A new instance replaces one whose token is away: that one is gone
+                        // without waiting out the grace.
+                        let replaced = vanished.take_where(|(name, instance), _| {
+                            *name == h.source && *instance != req.instance
+                        });
+                        for (name, instance) in replaced {
+                            master.vanished(&name, instance, now_ms());
+                        }
                         let reply = master.join(
                             &h.source,
                             h.protocol,
@@ -422,14 +437,29 @@ fn serve(
                 let _ = q.reply(q.key_expr().clone(), json).wait();
             }
             Ok(Inbound::Alive(name, instance, true)) => {
-                alive.insert((name, instance));
+                let key = (name, instance);
+                if let Some(away) = vanished.came_back(&key, Instant::now()) {
+                    tracing::info!(
+                        "time-master: `{}`'s liveliness token is back after {away:?}",
+                        key.0
+                    );
+                }
+                alive.insert(key);
             }
             Ok(Inbound::Alive(name, instance, false)) => {
-                alive.remove(&(name.clone(), instance));
-                master.vanished(&name, instance, now_ms());
+                tracing::info!(
+                    "time-master: `{name}`'s liveliness token vanished: it counts as gone unless \
+                     it is back within {TOKEN_GRACE:?}"
+                );
+                let key = (name, instance);
+                alive.remove(&key);
+                vanished.vanished(key, Instant::now());
             }
             Err(RecvTimeoutError::Timeout) => {
                 next_tick = Instant::now() + Duration::from_millis(20);
+                for (name, instance) in vanished.gone(Instant::now()) {
+                    master.vanished(&name, instance, now_ms());
+                }
                 if *master.phase() == Phase::Barrier && start.elapsed() > join_deadline {
                     master.fail(format!(
                         "the readiness barrier was not reached within {join_deadline:?}"
@@ -450,6 +480,7 @@ fn serve(
             let _ = grants.put(encode(&header, message)).wait();
             waiting_sent = waiting;
         }
+        master.pace(now_ms());
         while let Some(msg) = master.poll() {
             let header = Header {
                 step: master.granted(),

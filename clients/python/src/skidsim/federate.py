@@ -54,6 +54,7 @@ from K) is not sent again; the call returns the step of the first injection.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import re
@@ -123,12 +124,19 @@ DEFAULT_SOURCES: Dict[Topic, str] = {
     Topic.STATE_RECORD: "plant",
     Topic.CONTROL_RECORD: "controller",
 }
+
+log = logging.getLogger(__name__)
+
 #: How often progress (the heartbeat) is published.
 HEARTBEAT_SECONDS = 0.05
 #: Extra room beyond two windows for the last samples of a batch.
 _BATCH_SLACK = 1024
 #: How often hellos are sent at the barrier.
 _TICK = 0.02
+#: How long the time-master's liveliness token may stay away before it counts as gone: Zenoh
+#: withdraws a token for a moment when it replaces a link (two peers opening links to each other
+#: at once) and declares it again on the new one (lockstep/src/liveliness.rs).
+TOKEN_GRACE_SECONDS = 1.0
 
 R = TypeVar("R")
 
@@ -232,7 +240,8 @@ class Federate(_Injector):
         self._next_event_index = 0
         self._end: Optional[Union[Finished, Abort]] = None
         self._error: Optional[FederateError] = None
-        self._master_gone = False
+        #: When the time-master's token vanished, while it is away.
+        self._master_away_since: Optional[float] = None
         self._heard: Set[Topic] = set()
         self._buffers: Dict[Topic, Dict[int, Any]] = {t: {} for t in self.inputs}
         self._consumed: Dict[Topic, int] = {t: 0 for t in self.inputs}
@@ -458,10 +467,17 @@ class Federate(_Injector):
         """A hook for subclasses, called (lock held, on Zenoh's thread) when a restore begins."""
 
     def _on_master_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            with self._cond:
-                self._master_gone = True
-                self._cond.notify_all()
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                if self._master_away_since is None:
+                    log.warning("the time-master's liveliness token vanished: it counts as gone "
+                                "unless it is back within %s s", TOKEN_GRACE_SECONDS)
+                    self._master_away_since = time.monotonic()
+            elif self._master_away_since is not None:
+                log.info("the time-master's liveliness token is back after %.3f s",
+                         time.monotonic() - self._master_away_since)
+                self._master_away_since = None
+            self._cond.notify_all()
 
     def _data_callback(self, topic: Topic) -> Callable[[zenoh.Sample], None]:
         codec = wire.DATA_CODECS[topic]
@@ -630,7 +646,8 @@ class Federate(_Injector):
             raise RunAborted(f"the run was aborted: {self._end.reason}")
         if isinstance(self._end, Finished) and not end_expected:
             raise FederateError("the run has already ended")
-        if self._master_gone:
+        away = self._master_away_since
+        if away is not None and time.monotonic() - away >= TOKEN_GRACE_SECONDS:
             raise MasterGone("the time-master is gone")
 
     def barrier(self, timeout: Optional[float] = None) -> None:
