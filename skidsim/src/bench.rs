@@ -20,7 +20,7 @@ use skidsim_model::scenario::Scenario;
 
 use crate::cli::{BenchArgs, PingArgs, PongArgs};
 use crate::network::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
-use crate::placement::pin_command;
+use crate::placement::{pin_command, small_zenoh_runtime};
 
 /// The figures `--json` writes.
 #[derive(Serialize)]
@@ -109,7 +109,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         log_dir: logs.clone(),
         events: None,
         event_log: None,
-        lowlatency: args.placement.lowlatency,
+        lowlatency: args.placement.lowlatency(),
         cpu,
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
@@ -161,7 +161,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         ratio_to_rtt_bound: distributed * median * 1e-6,
         digests_match: distributed_digest.hex() == in_process_digest.hex(),
         cpu,
-        lowlatency: args.placement.lowlatency,
+        lowlatency: args.placement.lowlatency(),
         secure: args.secure,
     })
 }
@@ -216,12 +216,13 @@ fn round_trips(
         if let Some(dir) = credentials {
             cmd.arg("--credentials").arg(dir.join(identity));
         }
-        if args.placement.lowlatency {
+        if args.placement.lowlatency() {
             cmd.arg("--lowlatency");
         }
         if let Some(cpu) = args.placement.cpu() {
             pin_command(&mut cmd, cpu);
         }
+        small_zenoh_runtime(&mut cmd);
         cmd
     };
     let count = args.round_trips.max(100).to_string();

@@ -69,9 +69,10 @@ pub struct PlacementArgs {
     /// Leave the processes to the scheduler.
     #[arg(long)]
     pub no_pin: bool,
-    /// Zenoh's low-latency transport.
+    /// Zenoh's default (universal) transport instead of the low-latency one, which is about a
+    /// third faster here; clients connect with either.
     #[arg(long)]
-    pub lowlatency: bool,
+    pub no_lowlatency: bool,
 }
 
 /// Whether a local run is secured (mutual TLS and access control).
@@ -93,6 +94,10 @@ pub struct SecureArgs {
 }
 
 impl PlacementArgs {
+    pub fn lowlatency(&self) -> bool {
+        !self.no_lowlatency
+    }
+
     pub fn cpu(&self) -> Option<usize> {
         (!self.no_pin).then_some(self.cpu)
     }

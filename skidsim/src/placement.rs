@@ -26,6 +26,17 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
+/// Zenoh's runtime with one thread per pool: a sample crosses fewer threads on its way, which
+/// made the paper run 16 % faster here (ZENOH.md). `ZENOH_RUNTIME` in the environment wins.
+const ONE_THREAD_PER_POOL: &str = "(app:(worker_threads:1),acc:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),net:(worker_threads:1))";
+
+/// Gives a child Zenoh's small runtime unless the environment sets its own.
+pub fn small_zenoh_runtime(cmd: &mut Command) {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        cmd.env("ZENOH_RUNTIME", ONE_THREAD_PER_POOL);
+    }
+}
+
 /// Pins the calling thread (and the threads it starts from now on) to `cpu`; a failure only
 /// costs speed, so it is logged, not fatal.
 pub fn pin_current_thread(cpu: usize) {
