@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use skidsim_model::events::ScheduledEvent;
+use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -97,7 +98,8 @@ pub struct ParticipantSpec {
 }
 
 enum Inbound {
-    Data(Topic, Vec<u8>),
+    /// A data sample's payload, as Zenoh received it (read in place, not copied).
+    Data(Topic, ZBytes),
     Master(Vec<u8>),
 }
 
@@ -248,7 +250,7 @@ impl Participant {
             let sub = session
                 .declare_subscriber(keys.data(topic))
                 .callback(move |s| {
-                    let _ = tx.send(Inbound::Data(topic, s.payload().to_bytes().into_owned()));
+                    let _ = tx.send(Inbound::Data(topic, s.payload().clone()));
                 })
                 .wait()
                 .map_err(zerr)?;
@@ -347,7 +349,7 @@ impl Participant {
             .session
             .declare_subscriber(self.keys.data(topic))
             .callback(move |s| {
-                let _ = tx.send(Inbound::Data(topic, s.payload().to_bytes().into_owned()));
+                let _ = tx.send(Inbound::Data(topic, s.payload().clone()));
             })
             .wait()
             .map_err(zerr)?;
@@ -392,7 +394,7 @@ impl Participant {
             while let Some(msg) = self.next_inbound(tick_end)? {
                 match msg {
                     Inbound::Data(topic, bytes) => {
-                        if let Some(topic) = self.accept_data(topic, &bytes) {
+                        if let Some(topic) = self.accept_data(topic, &bytes.to_bytes()) {
                             heard.insert(topic);
                         }
                     }
@@ -682,7 +684,7 @@ impl Participant {
     fn pump(&mut self, deadline: Instant) -> Result<bool, Stop> {
         match self.next_inbound(deadline)? {
             Some(Inbound::Data(topic, bytes)) => {
-                self.accept_data(topic, &bytes);
+                self.accept_data(topic, &bytes.to_bytes());
                 Ok(true)
             }
             Some(Inbound::Master(bytes)) => self.accept_master(&bytes).map(|_| true),

@@ -91,9 +91,12 @@ fn encodes_to<T: Serialize>(value: &T, bytes: &[u8]) -> bool {
 
 /// Encodes a header and a body.
 pub fn encode<B: Serialize>(header: &Header, body: &B) -> Vec<u8> {
-    let mut out =
-        bincode::serde::encode_to_vec(header, config()).expect("encoding a header cannot fail");
-    out.extend(bincode::serde::encode_to_vec(body, config()).expect("encoding a body cannot fail"));
+    // One buffer, sized for a step sample: no reallocation on the loop's critical path.
+    let mut out = Vec::with_capacity(512);
+    bincode::serde::encode_into_std_write(header, &mut out, config())
+        .expect("encoding a header cannot fail");
+    bincode::serde::encode_into_std_write(body, &mut out, config())
+        .expect("encoding a body cannot fail");
     out
 }
 
