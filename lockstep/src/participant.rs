@@ -10,7 +10,7 @@
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::hash::{BuildHasher, Hasher};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -38,6 +38,11 @@ use crate::wire::{
 const TICK: Duration = Duration::from_millis(20);
 /// How often the heartbeat is published.
 const HEARTBEAT: Duration = Duration::from_millis(50);
+/// The loop's next sample usually arrives within tens of µs: polling the inbox that long, giving
+/// the CPU away between tries, saves the futex sleep and wake-up of a blocking receive
+/// (`skidsim bench`: 8–11 % more steps/s, ratio to the round-trip bound 0.61–0.64 → 0.66–0.71).
+/// Past it the receive blocks, so an idle participant does not spin.
+const POLLS_BEFORE_BLOCKING: u32 = 100;
 
 /// Why a participant stopped.
 #[derive(Debug, thiserror::Error)]
@@ -483,6 +488,13 @@ impl Participant {
             return Err(Stop::MasterGone);
         }
         drop(vanished);
+        for _ in 0..POLLS_BEFORE_BLOCKING {
+            match self.inbox.try_recv() {
+                Ok(m) => return Ok(Some(m)),
+                Err(TryRecvError::Empty) => std::thread::yield_now(),
+                Err(TryRecvError::Disconnected) => break,
+            }
+        }
         match self
             .inbox
             .recv_timeout(deadline.saturating_duration_since(Instant::now()))
