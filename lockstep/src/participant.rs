@@ -912,11 +912,12 @@ pub fn query_until_answered<R: serde::de::DeserializeOwned + Serialize>(
                         .map(|(_, r)| r)
                         .map_err(|e| Stop::Zenoh(format!("reply on {key}: {e}")));
                 }
-                Err(e) => {
-                    return Err(Stop::Refused(
-                        String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
-                    ))
-                }
+                // No service replies with an error: this one is Zenoh's own (its query timed out,
+                // e.g. while routes are still forming at the start of a busy run), so ask again.
+                Err(e) => tracing::debug!(
+                    "no answer on {key} yet: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ),
             }
         }
         std::thread::sleep(TICK);

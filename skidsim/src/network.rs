@@ -21,6 +21,7 @@ use skidsim_lockstep::access::{
 };
 use skidsim_lockstep::drive::drive;
 use skidsim_lockstep::keys::Keys;
+use skidsim_lockstep::liveliness::TOKEN_GRACE;
 use skidsim_lockstep::network::NetworkOptions;
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
 use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
@@ -470,10 +471,11 @@ pub fn record_run(
                             Some((format!("{name} exited with {status}{log}"), Instant::now()));
                     }
                 }
-                if child_failure
-                    .as_ref()
-                    .is_some_and(|(_, since)| since.elapsed() > Duration::from_secs(1))
-                {
+                // The time-master counts a vanished participant as lost after TOKEN_GRACE; its
+                // recovery notice (or its failure of the run) comes within a second after.
+                if child_failure.as_ref().is_some_and(|(_, since)| {
+                    since.elapsed() > TOKEN_GRACE + Duration::from_secs(1)
+                }) {
                     break;
                 }
             }

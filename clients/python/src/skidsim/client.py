@@ -626,8 +626,7 @@ class Run(_Injector):
         """
         timeout = self.query_timeout if timeout is None else timeout
         data = query_until_answered(self.session, self.keys.status, run=self.keys.run,
-                                    timeout=timeout,
-                                    refused=lambda text: WireError(f"status refused: {text}"))
+                                    timeout=timeout)
         try:
             value = json.loads(data)
         except ValueError as e:

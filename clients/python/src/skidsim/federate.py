@@ -539,7 +539,7 @@ class Federate(_Injector):
         with self._cond:
             header = wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0, self._epoch)
         data = query_until_answered(self.session, key, run=self.keys.run, timeout=timeout,
-                                    payload=wire.encode(header, body, codec), refused=JoinRefused)
+                                    payload=wire.encode(header, body, codec))
         try:
             return wire.decode(data, reply_codec, self.keys.run)[1]
         except WireError as e:

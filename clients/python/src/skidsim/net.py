@@ -15,11 +15,11 @@ from __future__ import annotations
 import json
 import os
 import time
-from typing import Any, Callable, Iterable, Optional, Sequence, Union
+from typing import Any, Iterable, Optional, Sequence, Union
 
 import zenoh
 
-from .errors import RunNotFound, SkidsimError
+from .errors import RunNotFound
 
 __all__ = ["zenoh_config", "open_session", "secure_settings", "query_until_answered",
            "undeclare_all", "Endpoints"]
@@ -133,24 +133,21 @@ def open_session(
 
 
 def query_until_answered(session: zenoh.Session, key: str, *, run: str, timeout: float,
-                         payload: Optional[bytes] = None,
-                         refused: Callable[[str], SkidsimError] = SkidsimError,
-                         tick: float = 0.02) -> bytes:
+                         payload: Optional[bytes] = None, tick: float = 0.02) -> bytes:
     """Queries ``key`` until a reply arrives and returns its payload; a query that nobody
-    answered is repeated (the queryable may not be reachable yet) until ``timeout`` s.
+    answered is repeated (the queryable may not be reachable yet) until ``timeout`` s. No skidsim
+    service replies with an error, so an error reply is Zenoh's own (its query timed out, e.g.
+    while routes form at the start of a busy run) and the query is repeated too.
 
     Raises:
-        ``refused(text)``: the reply is an error reply.
         RunNotFound: nobody answered within ``timeout`` s.
     """
     deadline = time.monotonic() + timeout
     while True:
         left = deadline - time.monotonic()
         for reply in session.get(key, payload=payload, timeout=max(0.05, min(0.5, left))):
-            if reply.ok is None:
-                err = reply.err
-                raise refused(err.payload.to_string() if err is not None else "error reply")
-            return bytes(reply.ok.payload.to_bytes())
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
         if time.monotonic() >= deadline:
             raise RunNotFound(
                 f"no time-master of run `{run}` answered on {key} within {timeout} s "
