@@ -17,6 +17,11 @@ use common::*;
 
 /// The paper's run shortened to 30 s: checkpoints at 0, 10 and 20 s.
 const SECONDS: f64 = 30.0;
+/// Kills fall where the service still has steps to compute (one that has finished them has
+/// nothing to recover): the plant and the controller until about the end, the trajectory, which
+/// runs up to the time-master's window (4 096 steps, 4.096 s) ahead, until that much before it.
+const LAST_KILL: f64 = SECONDS - 1.0;
+const LAST_TRAJECTORY_KILL: f64 = SECONDS - 4.096 - 1.0;
 
 /// A time in [lo, hi), different at every call.
 fn random_time(lo: f64, hi: f64) -> f64 {
@@ -57,19 +62,22 @@ fn recovers(flags: &[&str], restarts: u64) {
 
 #[test]
 fn a_plant_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
-    let at = format!("plant-service@{}", random_time(0.0, SECONDS));
+    let at = format!("plant-service@{}", random_time(0.0, LAST_KILL));
     recovers(&["--kill", &at], 1);
 }
 
 #[test]
 fn a_controller_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
-    let at = format!("controller-service@{}", random_time(0.0, SECONDS));
+    let at = format!("controller-service@{}", random_time(0.0, LAST_KILL));
     recovers(&["--kill", &at], 1);
 }
 
 #[test]
 fn a_trajectory_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
-    let at = format!("trajectory-service@{}", random_time(0.0, SECONDS));
+    let at = format!(
+        "trajectory-service@{}",
+        random_time(0.0, LAST_TRAJECTORY_KILL)
+    );
     recovers(&["--kill", &at], 1);
 }
 
@@ -77,7 +85,7 @@ fn a_trajectory_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged(
 fn two_faults_in_one_run_are_both_recovered() {
     let first = random_time(0.0, SECONDS / 2.0);
     let plant = format!("plant-service@{first}");
-    let controller = format!("controller-service@{}", random_time(first + 1.0, SECONDS));
+    let controller = format!("controller-service@{}", random_time(first + 1.0, LAST_KILL));
     recovers(&["--kill", &plant, "--hang", &controller], 2);
 }
 
