@@ -30,7 +30,7 @@ mod common;
 
 use common::{
     client_session, client_session_as, digest, finish, free_port, in_process_digest,
-    make_credentials, rejections, run_distributed, scenario, shortened, start_run,
+    make_credentials, rejections, run_distributed, scenario, shortened, start_run, Guard,
 };
 
 /// The first reply to a query on `key`, if one comes within `timeout`.
@@ -60,18 +60,27 @@ fn status_within(s: &Session, keys: &Keys, within: Duration) -> Option<Value> {
     None
 }
 
-/// Waits until the run is past its barrier, as seen by a client with a right to the status.
-fn wait_running(s: &Session, keys: &Keys) {
+/// Waits until the run is past its barrier, as seen by a client with a right to the status; if it
+/// does not get there, fails with what the run and its time-master said.
+fn wait_running(s: &Session, keys: &Keys, run: Guard, out: &Path) -> Guard {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let phase = status_within(s, keys, Duration::from_secs(15))
             .map(|v| v["phase"].as_str().unwrap_or("").to_string());
         match phase.as_deref() {
-            Some("running") => return,
+            Some("running") => return run,
             Some("barrier") | None if Instant::now() < deadline => {
                 std::thread::sleep(Duration::from_millis(50))
             }
-            other => panic!("the run is not running: {other:?}"),
+            other => {
+                let done = finish(run, out);
+                let master = std::fs::read_to_string(out.join("logs/time-master.log"))
+                    .unwrap_or_else(|e| format!("no time-master log: {e}"));
+                panic!(
+                    "the run is not running ({other:?}); it ended with {}:\n{}\n{}\ntime-master:\n{master}",
+                    done.status, done.stdout, done.stderr
+                );
+            }
         }
     }
 }
@@ -140,7 +149,7 @@ fn a_secured_run_refuses_what_credentials_do_not_allow_and_keeps_its_digest() {
     let keys = Keys::new(&run_id).unwrap();
 
     let observer = client_session_as(port, Some(&credentials.join("observer")));
-    wait_running(&observer, &keys);
+    let run = wait_running(&observer, &keys, run, &out);
     let injector = client_session_as(port, Some(&credentials.join("injector")));
     assert!(
         status_within(&injector, &keys, Duration::from_secs(15)).is_some(),
