@@ -109,7 +109,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         log_dir: logs.clone(),
         events: None,
         event_log: None,
-        lowlatency: args.placement.lowlatency(),
+        lowlatency: args.placement.lowlatency(args.secure),
         cpu,
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
@@ -161,7 +161,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         ratio_to_rtt_bound: distributed * median * 1e-6,
         digests_match: distributed_digest.hex() == in_process_digest.hex(),
         cpu,
-        lowlatency: args.placement.lowlatency(),
+        lowlatency: args.placement.lowlatency(args.secure),
         secure: args.secure,
     })
 }
@@ -216,7 +216,7 @@ fn round_trips(
         if let Some(dir) = credentials {
             cmd.arg("--credentials").arg(dir.join(identity));
         }
-        if args.placement.lowlatency() {
+        if args.placement.lowlatency(credentials.is_some()) {
             cmd.arg("--lowlatency");
         }
         if let Some(cpu) = args.placement.cpu() {

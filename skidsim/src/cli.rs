@@ -70,7 +70,7 @@ pub struct PlacementArgs {
     #[arg(long)]
     pub no_pin: bool,
     /// Zenoh's default (universal) transport instead of the low-latency one, which is about a
-    /// third faster here; clients connect with either.
+    /// third faster here; clients connect with either. Secured runs always use the universal one.
     #[arg(long)]
     pub no_lowlatency: bool,
 }
@@ -94,8 +94,11 @@ pub struct SecureArgs {
 }
 
 impl PlacementArgs {
-    pub fn lowlatency(&self) -> bool {
-        !self.no_lowlatency
+    /// Whether the run's services use Zenoh's low-latency transport. Not for a secured run: with
+    /// mutual TLS, 2 of 32 runs here left the controller and the trajectory without an answer
+    /// from the time-master at join (0 of 32 with the universal transport).
+    pub fn lowlatency(&self, secured: bool) -> bool {
+        !self.no_lowlatency && !secured
     }
 
     pub fn cpu(&self) -> Option<usize> {

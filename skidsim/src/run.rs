@@ -181,7 +181,7 @@ fn record_distributed(
         log_dir: dir.join("logs"),
         events: args.events.clone(),
         event_log: Some(dir.join("events.json")),
-        lowlatency: args.placement.lowlatency(),
+        lowlatency: args.placement.lowlatency(credentials.is_some()),
         cpu: args.placement.cpu(),
         aux_cpu: args.placement.aux_cpu(),
         run_id: args.run_id.clone(),
