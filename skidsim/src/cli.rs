@@ -69,10 +69,12 @@ pub struct PlacementArgs {
     /// Leave the processes to the scheduler.
     #[arg(long)]
     pub no_pin: bool,
-    /// Zenoh's default (universal) transport instead of the low-latency one, which is about a
-    /// third faster here; clients connect with either. Secured runs always use the universal one.
+    /// Zenoh's low-latency transport, about a third faster here (clients of either transport
+    /// connect). Not the default: under the load of the parallel test suite, 1 in 4 runs of the
+    /// distributed tests had a run that never passed its readiness barrier with it. Secured runs
+    /// never use it.
     #[arg(long)]
-    pub no_lowlatency: bool,
+    pub lowlatency: bool,
 }
 
 /// Whether a local run is secured (mutual TLS and access control).
@@ -98,7 +100,7 @@ impl PlacementArgs {
     /// mutual TLS, 2 of 32 runs here left the controller and the trajectory without an answer
     /// from the time-master at join (0 of 32 with the universal transport).
     pub fn lowlatency(&self, secured: bool) -> bool {
-        !self.no_lowlatency && !secured
+        self.lowlatency && !secured
     }
 
     pub fn cpu(&self) -> Option<usize> {

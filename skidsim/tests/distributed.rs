@@ -33,7 +33,7 @@ fn repeated_runs_and_placements_give_the_same_digest() {
     let dir = TempDir::new().unwrap();
     let path = shortened("paper-disturbed.toml", 20.0, dir.path());
     let expected = in_process_digest(&path);
-    for extra in [&[][..], &["--no-pin"], &["--no-lowlatency"]] {
+    for extra in [&[][..], &["--no-pin"], &["--lowlatency"]] {
         let (done, _d) = run_distributed(&path, extra);
         assert_eq!(digest(&done), expected, "with {extra:?}");
     }

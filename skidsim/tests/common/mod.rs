@@ -91,7 +91,17 @@ pub fn wait_for_samples(run: &mut Guard, out: &Path) -> PathBuf {
     let csv = out.join("samples.csv");
     while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
         assert!(Instant::now() < deadline, "no samples recorded");
-        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
+        if let Some(status) = run.0.try_wait().unwrap() {
+            let (mut stdout, mut stderr) = (String::new(), String::new());
+            use std::io::Read;
+            if let Some(mut o) = run.0.stdout.take() {
+                let _ = o.read_to_string(&mut stdout);
+            }
+            if let Some(mut e) = run.0.stderr.take() {
+                let _ = e.read_to_string(&mut stderr);
+            }
+            panic!("the run ended early ({status}):\n{stdout}\n{stderr}");
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     csv
