@@ -475,15 +475,16 @@ mod tests {
     fn the_acl_gives_each_participant_its_own_keys_and_injection_to_injectors() {
         let parsed = parse_participants(&["plant=plant", "terrain=federate"]).unwrap();
         let acl = access_control(&parsed);
-        let rule = |id: &str| {
-            acl["rules"]
+        let entry = |section: &str, id: &str| {
+            acl[section]
                 .as_array()
                 .unwrap()
                 .iter()
-                .find(|r| r["id"] == id)
-                .unwrap_or_else(|| panic!("no rule {id}"))
+                .find(|e| e["id"] == id)
+                .unwrap_or_else(|| panic!("no {section} entry {id}"))
                 .clone()
         };
+        let rule = |id: &str| entry("rules", id);
         assert_eq!(
             rule("own-plant")["key_exprs"],
             json!([
@@ -494,15 +495,7 @@ mod tests {
                 "skidsim/*/alive/plant/*"
             ])
         );
-        let subject = |id: &str| {
-            acl["subjects"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|s| s["id"] == id)
-                .unwrap()["cert_common_names"]
-                .clone()
-        };
+        let subject = |id: &str| entry("subjects", id)["cert_common_names"].clone();
         assert_eq!(subject("injectors"), json!(["injector", "terrain"]));
         assert_eq!(
             subject("members"),

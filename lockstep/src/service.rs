@@ -36,7 +36,8 @@ pub struct ServiceArgs {
     /// Zenoh endpoint(s) to connect to, usually the time-master's; gossip finds the others.
     #[arg(long, env = "SKIDSIM_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
-    /// Use Zenoh's low-latency transport (every peer of the run must agree).
+    /// Use Zenoh's low-latency transport (with Zenoh 1.10.2, peers on the universal one still
+    /// connect).
     #[arg(long, env = "SKIDSIM_LOWLATENCY")]
     pub lowlatency: bool,
     /// A Zenoh JSON5 configuration file to start from.
@@ -68,9 +69,6 @@ impl ServiceArgs {
     }
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's warnings, but not the TLS
-/// link's warning on each link of a secured run that names are not checked: that is by design,
-/// see [`crate::access`]; its refused handshakes still show).
 /// Parses a multiple of real time (`--real-time`): a positive, finite number.
 pub fn parse_real_time(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
@@ -81,6 +79,9 @@ pub fn parse_real_time(text: &str) -> Result<f64, String> {
     }
 }
 
+/// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's warnings, but not the TLS
+/// link's warning on each link of a secured run that names are not checked: that is by design,
+/// see [`crate::access`]; its refused handshakes still show).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,zenoh=warn,zenoh_link_tls::utils=error".into());

@@ -94,6 +94,7 @@ pub fn bench(args: &BenchArgs) -> ExitCode {
 fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let scenario = Scenario::load(&args.scenario)?;
     let cpu = args.placement.cpu();
+    let lowlatency = args.placement.lowlatency(args.secure)?;
 
     let mut run = InProcessRun::new(&scenario);
     let mut in_process_digest = RunDigest::new();
@@ -109,7 +110,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         log_dir: logs.clone(),
         events: None,
         event_log: None,
-        lowlatency: args.placement.lowlatency(args.secure),
+        lowlatency,
         cpu,
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
@@ -145,7 +146,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let _ = std::fs::remove_dir_all(&logs);
 
     let message_bytes = sample_message_size(&scenario);
-    let mut rtts = round_trips(args, message_bytes, root.as_deref())?;
+    let mut rtts = round_trips(args, message_bytes, lowlatency, root.as_deref())?;
     rtts.sort();
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     let median = us(rtts[rtts.len() / 2]);
@@ -161,7 +162,7 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         ratio_to_rtt_bound: distributed * median * 1e-6,
         digests_match: distributed_digest.hex() == in_process_digest.hex(),
         cpu,
-        lowlatency: args.placement.lowlatency(args.secure),
+        lowlatency,
         secure: args.secure,
     })
 }
@@ -200,6 +201,7 @@ fn sample_message_size(scenario: &Scenario) -> usize {
 fn round_trips(
     args: &BenchArgs,
     size: usize,
+    lowlatency: bool,
     credentials: Option<&Path>,
 ) -> anyhow::Result<Vec<Duration>> {
     let run = format!("bench-{}", std::process::id());
@@ -216,7 +218,7 @@ fn round_trips(
         if let Some(dir) = credentials {
             cmd.arg("--credentials").arg(dir.join(identity));
         }
-        if args.placement.lowlatency(credentials.is_some()) {
+        if lowlatency {
             cmd.arg("--lowlatency");
         }
         if let Some(cpu) = args.placement.cpu() {

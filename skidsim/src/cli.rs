@@ -71,8 +71,8 @@ pub struct PlacementArgs {
     pub no_pin: bool,
     /// Zenoh's low-latency transport, about a third faster here (clients of either transport
     /// connect). Not the default: under the load of the parallel test suite, 1 in 4 runs of the
-    /// distributed tests had a run that never passed its readiness barrier with it. Secured runs
-    /// never use it.
+    /// distributed tests had a run that never passed its readiness barrier with it. Not with a
+    /// secured run.
     #[arg(long)]
     pub lowlatency: bool,
 }
@@ -99,8 +99,14 @@ impl PlacementArgs {
     /// Whether the run's services use Zenoh's low-latency transport. Not for a secured run: with
     /// mutual TLS, 2 of 32 runs here left the controller and the trajectory without an answer
     /// from the time-master at join (0 of 32 with the universal transport).
-    pub fn lowlatency(&self, secured: bool) -> bool {
-        self.lowlatency && !secured
+    pub fn lowlatency(&self, secured: bool) -> anyhow::Result<bool> {
+        if self.lowlatency && secured {
+            anyhow::bail!(
+                "--lowlatency cannot be used with a secured run: with mutual TLS it left \
+                 participants without an answer from the time-master at join"
+            );
+        }
+        Ok(self.lowlatency)
     }
 
     pub fn cpu(&self) -> Option<usize> {
@@ -145,6 +151,10 @@ pub struct RunArgs {
 }
 
 impl SecureArgs {
+    pub fn secured(&self) -> bool {
+        self.secure || self.credentials.is_some()
+    }
+
     /// The run's credentials: none, the given ones, or temporary ones made now.
     pub fn credentials(&self) -> anyhow::Result<Option<crate::network::RunCredentials>> {
         use crate::network::RunCredentials;

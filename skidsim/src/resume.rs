@@ -80,7 +80,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         log_dir: dir.join("logs"),
         events: None,
         event_log: Some(dir.join("events.json")),
-        lowlatency: args.placement.lowlatency(false), // not secured: see `credentials`
+        lowlatency: args.placement.lowlatency(false)?, // not secured: see `credentials`
         cpu: args.placement.cpu(),
         aux_cpu: args.placement.aux_cpu(),
         run_id: Some(run_id.to_string()),

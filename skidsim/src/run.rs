@@ -40,6 +40,13 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let lowlatency = match args.placement.lowlatency(args.security.secured()) {
+        Ok(lowlatency) => lowlatency,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
     let dir = args
         .output
         .out
@@ -47,7 +54,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .unwrap_or_else(|| default_out_dir(&scenario.name));
     let summary = match args.mode() {
         RunMode::InProcess => record_in_process(&scenario, events, &dir, &args.output, started),
-        RunMode::Distributed => record_distributed(args, &scenario, &dir, started),
+        RunMode::Distributed => record_distributed(args, &scenario, &dir, lowlatency, started),
     };
     report(summary, &dir)
 }
@@ -171,6 +178,7 @@ fn record_distributed(
     args: &RunArgs,
     scenario: &Scenario,
     dir: &Path,
+    lowlatency: bool,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
@@ -181,7 +189,7 @@ fn record_distributed(
         log_dir: dir.join("logs"),
         events: args.events.clone(),
         event_log: Some(dir.join("events.json")),
-        lowlatency: args.placement.lowlatency(credentials.is_some()),
+        lowlatency,
         cpu: args.placement.cpu(),
         aux_cpu: args.placement.aux_cpu(),
         run_id: args.run_id.clone(),
