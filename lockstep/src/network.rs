@@ -102,3 +102,62 @@ impl NetworkOptions {
         Ok(config)
     }
 }
+
+/// Where ports are picked when the system's ephemeral range cannot be read.
+const EPHEMERAL_START: u16 = 32768;
+/// The lowest port [`free_loopback_port`] picks: clear of the well-known and most registered ones.
+const PICKED_FROM: u16 = 16384;
+
+/// The first port of the system's ephemeral range (Linux: `ip_local_port_range`).
+fn ephemeral_start() -> u16 {
+    std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|text| text.split_whitespace().next()?.parse().ok())
+        .unwrap_or(EPHEMERAL_START)
+}
+
+/// A loopback TCP port free now, for a listener started a moment later. It is picked below the
+/// ephemeral range: ports of that range are also handed to every `:0` listener and outgoing
+/// connection on the machine, so one found free there can be taken before its listener binds it
+/// (seen with runs started in parallel: "Address already in use" at the time-master's start).
+/// Falls back to a port of the system's choosing when that range holds no free port.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    use std::hash::{BuildHasher, Hasher};
+    use std::net::TcpListener;
+    let top = ephemeral_start();
+    if top > PICKED_FROM {
+        let span = u64::from(top - PICKED_FROM);
+        let seed = std::collections::hash_map::RandomState::new();
+        for attempt in 0..64u32 {
+            let mut h = seed.build_hasher();
+            h.write_u32(attempt);
+            h.write_u32(std::process::id());
+            let port = PICKED_FROM + (h.finish() % span) as u16;
+            if TcpListener::bind(("127.0.0.1", port)).is_ok() {
+                return Ok(port);
+            }
+        }
+    }
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_free_port_is_below_the_ephemeral_range_and_can_be_bound() {
+        let port = free_loopback_port().unwrap();
+        if ephemeral_start() > PICKED_FROM {
+            assert!((PICKED_FROM..ephemeral_start()).contains(&port), "{port}");
+        }
+        std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
+    }
+
+    #[test]
+    fn ports_picked_in_a_row_differ() {
+        let ports: std::collections::BTreeSet<u16> =
+            (0..8).map(|_| free_loopback_port().unwrap()).collect();
+        assert!(ports.len() > 1, "{ports:?}");
+    }
+}

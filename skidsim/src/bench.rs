@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use serde::Serialize;
 use skidsim_lockstep::keys::Keys;
-use skidsim_lockstep::network::NetworkOptions;
+use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
 use skidsim_lockstep::pingpong::{ping, pong as echo};
 use skidsim_lockstep::wire::{encode, Data, Header, StateSample, PROTOCOL_VERSION};
 use skidsim_model::runner::InProcessRun;
@@ -205,9 +205,7 @@ fn round_trips(
     credentials: Option<&Path>,
 ) -> anyhow::Result<Vec<Duration>> {
     let run = format!("bench-{}", std::process::id());
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
+    let port = free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let exe = std::env::current_exe()?;
     let child = |args_: &[&str], identity: &str| -> Command {
@@ -224,7 +222,7 @@ fn round_trips(
         if let Some(cpu) = args.placement.cpu() {
             pin_command(&mut cmd, cpu);
         }
-        small_zenoh_runtime(&mut cmd);
+        small_zenoh_runtime(&mut cmd, lowlatency);
         cmd
     };
     let count = args.round_trips.max(100).to_string();

@@ -8,7 +8,6 @@
 //! is left. Faults can be injected on purpose (`--kill`, `--hang`) for fault experiments.
 
 use std::fs::File;
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -22,7 +21,7 @@ use skidsim_lockstep::access::{
 use skidsim_lockstep::drive::drive;
 use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::liveliness::TOKEN_GRACE;
-use skidsim_lockstep::network::NetworkOptions;
+use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
 use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
 use skidsim_lockstep::wire::{Lost, Report, Role};
@@ -179,6 +178,28 @@ impl Children {
         Ok(())
     }
 
+    /// Starts the time-master on `port`, or on a free one, and waits until it listens. Another
+    /// process may still bind a port found free before the time-master does: then the
+    /// time-master exits at once, and is started again on another port (unless `port` was given).
+    fn start_time_master(&mut self, port: Option<u16>) -> anyhow::Result<()> {
+        const ATTEMPTS: u32 = 3;
+        for attempt in 1..=ATTEMPTS {
+            let chosen = match port {
+                Some(p) => p,
+                None => free_loopback_port()?,
+            };
+            self.endpoint = format!("tcp/127.0.0.1:{chosen}");
+            self.start(SERVICES[0])?;
+            match wait_until_listening(chosen, self) {
+                Err(e) if port.is_none() && attempt < ATTEMPTS && self.exited_early().is_some() => {
+                    eprintln!("warning: {e:#}; trying another port");
+                }
+                result => return result,
+            }
+        }
+        unreachable!("the last attempt returns")
+    }
+
     /// Kills `service` if it is still there (a hung one) and starts it again; an error once it
     /// was restarted as often as allowed.
     fn restart(&mut self, service: &'static str, why: &str) -> anyhow::Result<()> {
@@ -269,11 +290,6 @@ impl Drop for Children {
     fn drop(&mut self) {
         self.kill_all();
     }
-}
-
-/// A free TCP port on loopback, chosen by the system.
-fn free_port() -> anyhow::Result<u16> {
-    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
 /// A run id unique on this machine: the scenario's name, this process and the time.
@@ -553,11 +569,16 @@ pub fn run_network(
         .with_context(|| format!("creating {}", launch.log_dir.display()))?;
     let run = launch.run_id.clone().unwrap_or_else(|| run_id(scenario));
     Keys::new(&run)?;
-    let port = match launch.port {
-        Some(p) => p,
-        None => free_port()?,
+    let mut children = Children {
+        children: Vec::new(),
+        launch: launch.clone(),
+        run: run.clone(),
+        endpoint: String::new(),
+        scenario: scenario_path.to_path_buf(),
+        restarted: Default::default(),
     };
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    children.start_time_master(launch.port)?;
+    let endpoint = children.endpoint.clone();
     match &launch.credentials {
         Some(dir) => println!(
             "run {run}: time-master on {} (secured: clients use {})",
@@ -566,21 +587,8 @@ pub fn run_network(
         ),
         None => println!("run {run}: time-master on {endpoint}"),
     }
-    let mut children = Children {
-        children: Vec::new(),
-        launch: launch.clone(),
-        run: run.clone(),
-        endpoint: endpoint.clone(),
-        scenario: scenario_path.to_path_buf(),
-        restarted: Default::default(),
-    };
-    for service in SERVICES {
+    for service in &SERVICES[1..] {
         children.start(service)?;
-        if service == "time-master" {
-            // The others listen on ports the system picks: one of them must not be handed the
-            // time-master's before it binds it.
-            wait_until_listening(port, &mut children)?;
-        }
     }
     let network = NetworkOptions {
         listen: vec!["tcp/127.0.0.1:0".into()],
@@ -674,7 +682,7 @@ fn spawn(
     if launch.lowlatency {
         cmd.arg("--lowlatency");
     }
-    crate::placement::small_zenoh_runtime(&mut cmd);
+    crate::placement::small_zenoh_runtime(&mut cmd, launch.lowlatency);
     let in_loop = matches!(service, "plant-service" | "controller-service");
     if let Some(cpu) = if in_loop { launch.cpu } else { launch.aux_cpu } {
         crate::placement::pin_command(&mut cmd, cpu);

@@ -186,11 +186,7 @@ pub fn rejections(summary: &Value) -> u64 {
 }
 
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    skidsim_lockstep::network::free_loopback_port().unwrap()
 }
 
 pub fn client_session(port: u16) -> zenoh::Session {
