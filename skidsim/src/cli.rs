@@ -206,6 +206,10 @@ pub struct ResumeArgs {
     /// The output directory of the run (with its summary.json, samples.csv and
     /// checkpoint.bin).
     pub out: PathBuf,
+    /// Pace the resumed run at this multiple of real time, as `skidsim run --real-time` does
+    /// (the clock starts at the checkpoint) [default: as fast as it goes].
+    #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time)]
+    pub real_time: Option<f64>,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]

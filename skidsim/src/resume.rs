@@ -87,7 +87,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         port: None,
         checkpoint_file: Some(checkpoint.clone()),
         resume: true,
-        real_time: None,
+        real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
         // The credentials of a secured run were made for it and removed with it.

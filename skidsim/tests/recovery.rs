@@ -142,7 +142,7 @@ fn a_killed_time_master_ends_the_run_which_resume_completes() {
     let resumed = Command::new(env!("CARGO_BIN_EXE_skidsim"))
         .arg("resume")
         .arg(&out)
-        .arg("--quiet")
+        .args(["--quiet", "--real-time", "20"])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&resumed.stdout);
