@@ -69,10 +69,10 @@ pub struct PlacementArgs {
     /// Leave the processes to the scheduler.
     #[arg(long)]
     pub no_pin: bool,
-    /// Zenoh's low-latency transport, about a third faster here (clients of either transport
-    /// connect). Not the default: under the load of the parallel test suite, 1 in 4 runs of the
-    /// distributed tests had a run that never passed its readiness barrier with it. Not with a
-    /// secured run.
+    /// Zenoh's low-latency transport, up to twice as fast here (clients of either transport
+    /// connect). Not the default: with it, Zenoh 1.10.2 stalled now and then at the start of a
+    /// run or after a service was restarted (2 of 23 runs of the recovery tests; README, Speed).
+    /// Not with a secured run.
     #[arg(long)]
     pub lowlatency: bool,
 }
