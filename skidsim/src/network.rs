@@ -242,6 +242,12 @@ impl Children {
         }
     }
 
+    /// Forgets a service that exited after its steps were done: it is neither watched nor
+    /// waited for any more.
+    fn set_aside(&mut self, service: &str) {
+        self.children.retain(|(name, _)| *name != service);
+    }
+
     /// Restarts in all.
     fn restarts(&self) -> u32 {
         self.restarted.values().sum()
@@ -319,6 +325,8 @@ pub struct NetworkOutcome {
     pub reports: Vec<Report>,
     /// Services restarted after they were lost.
     pub restarts: u32,
+    /// Services that exited with a failure after their steps were done (warnings).
+    pub late_exits: Vec<String>,
 }
 
 /// What the recorder thread hands to the main thread.
@@ -417,8 +425,12 @@ pub fn record_run(
     // A service that exits early: its exit is reported unless the time-master says, within a
     // second, what happened (it names the participant that died or hung, not its peers that
     // were aborted because of it).
-    let mut child_failure: Option<(String, Instant)> = None;
+    let mut child_failure: Option<ChildFailure> = None;
+    // Services that exited with a failure once their steps were done: the time-master does not
+    // count them as lost, and the run loses nothing, so they are warnings.
+    let mut late_exits: Vec<String> = Vec::new();
     let mut first_sample: Option<Instant> = None;
+    let mut last_sample: Option<Instant> = None;
     let mut last_step = None;
     let faults = std::mem::take(&mut source.faults);
     // The faults not yet inflicted, with the step each waits for (known once the scenario is).
@@ -436,6 +448,7 @@ pub fn record_run(
             }
             Ok(FromRecorder::Sample(sample)) => {
                 first_sample.get_or_insert_with(Instant::now);
+                last_sample = Some(Instant::now());
                 last_step = Some(sample.step);
                 on_event(Recorded::Sample(&sample))?;
                 if let Some(children) = source.children.as_mut() {
@@ -456,10 +469,14 @@ pub fn record_run(
                         continue;
                     };
                     if let Err(e) = children.restart(service, &l.why) {
-                        child_failure = Some((format!("{e:#}"), Instant::now()));
+                        child_failure = Some(ChildFailure {
+                            service: None,
+                            why: format!("{e:#}"),
+                            since: Instant::now(),
+                        });
                     } else if child_failure
                         .as_ref()
-                        .is_some_and(|(m, _)| m.starts_with(service))
+                        .is_some_and(|f| f.service == Some(service))
                     {
                         // Its exit is what the recovery is for, not a failure.
                         child_failure = None;
@@ -483,16 +500,30 @@ pub fn record_run(
                             .log_dir
                             .map(|d| format!("; see {}", d.join(format!("{name}.log")).display()))
                             .unwrap_or_default();
-                        child_failure =
-                            Some((format!("{name} exited with {status}{log}"), Instant::now()));
+                        child_failure = Some(ChildFailure {
+                            service: Some(name),
+                            why: format!("{name} exited with {status}{log}"),
+                            since: Instant::now(),
+                        });
                     }
                 }
                 // The time-master counts a vanished participant as lost after TOKEN_GRACE; its
-                // recovery notice (or its failure of the run) comes within a second after.
-                if child_failure.as_ref().is_some_and(|(_, since)| {
-                    since.elapsed() > TOKEN_GRACE + Duration::from_secs(1)
-                }) {
-                    break;
+                // recovery notice (or its failure of the run) comes within a second after. If
+                // none came and the run went on, the service had finished its steps.
+                if let Some(failure) = child_failure
+                    .take_if(|f| f.since.elapsed() > TOKEN_GRACE + Duration::from_secs(1))
+                {
+                    let went_on = last_sample.is_some_and(|t| t > failure.since + TOKEN_GRACE);
+                    match (failure.service, source.children.as_mut()) {
+                        (Some(service), Some(children)) if went_on => {
+                            children.set_aside(service);
+                            late_exits.push(late_exit(failure.why));
+                        }
+                        _ => {
+                            child_failure = Some(failure);
+                            break;
+                        }
+                    }
                 }
             }
         }
@@ -509,7 +540,7 @@ pub fn record_run(
         let why = if interrupted {
             "interrupted".to_string()
         } else {
-            child_failure.map(|(m, _)| m).unwrap_or_default()
+            child_failure.map(|f| f.why).unwrap_or_default()
         };
         return Ok(NetworkOutcome {
             error: Some(format!("{why} (last recorded step: {recorded})")),
@@ -517,6 +548,7 @@ pub fn record_run(
             run_id,
             reports: vec![],
             restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
+            late_exits,
         });
     }
     let result = recorder
@@ -529,21 +561,32 @@ pub fn record_run(
     } else {
         Duration::ZERO
     };
+    if result.is_ok() {
+        // The time-master ended the run with every participant's final report: a service that
+        // exited badly did so after its steps were done.
+        if let Some(failure) = child_failure.take() {
+            if let (Some(service), Some(children)) = (failure.service, source.children.as_mut()) {
+                children.set_aside(service);
+            }
+            late_exits.push(late_exit(failure.why));
+        }
+    }
     let problems = source
         .children
         .as_mut()
         .map(|c| c.wait_all(grace))
         .unwrap_or_default();
     let (error, reports) = match (result, child_failure) {
-        (Ok(reports), None) if problems.is_empty() => (None, reports),
-        (Ok(reports), None) => (Some(problems.join("; ")), reports),
-        (Ok(reports), Some((child, _))) => (Some(child), reports),
+        (Ok(reports), _) => {
+            late_exits.extend(problems.into_iter().map(late_exit));
+            (None, reports)
+        }
         (Err(stop @ Stop::Aborted(_)), _) | (Err(stop), None) => (
             Some(format!("{stop} (last recorded step: {recorded})")),
             vec![],
         ),
-        (Err(_), Some((child, _))) => (
-            Some(format!("{child} (last recorded step: {recorded})")),
+        (Err(_), Some(failure)) => (
+            Some(format!("{} (last recorded step: {recorded})", failure.why)),
             vec![],
         ),
     };
@@ -553,7 +596,23 @@ pub fn record_run(
         run_id,
         reports,
         restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
+        late_exits,
     })
+}
+
+/// A service's exit, or a failed restart, that the time-master has not explained yet.
+struct ChildFailure {
+    /// The service that exited (none for a restart refused).
+    service: Option<&'static str>,
+    why: String,
+    since: Instant,
+}
+
+/// Warns of a service that exited badly after its steps were done, and says so for the summary.
+fn late_exit(why: String) -> String {
+    let warning = format!("after its steps were done (nothing of the run is lost): {why}");
+    eprintln!("warning: {warning}");
+    warning
 }
 
 /// Starts the services for `scenario` on loopback and records the run through [`record_run`].

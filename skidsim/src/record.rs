@@ -76,6 +76,8 @@ pub struct NetworkReport {
     pub rejected: std::collections::BTreeMap<String, u64>,
     /// Services restarted after they died or hung (the run went back to a checkpoint each time).
     pub restarts: u32,
+    /// Services that exited with a failure after their steps were done: nothing was lost.
+    pub late_exits: Vec<String>,
 }
 
 pub struct Recorder {

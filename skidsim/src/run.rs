@@ -261,6 +261,7 @@ pub(crate) fn finish_network(
             run_id: outcome.run_id,
             rejected,
             restarts: outcome.restarts,
+            late_exits: outcome.late_exits,
         }),
     })
 }

@@ -115,6 +115,43 @@ fn an_externally_hung_service_is_detected_by_its_heartbeat_and_recovered() {
     assert_eq!(done.summary["network"]["restarts"], 1);
 }
 
+/// A service killed after its steps were done loses nothing: the trajectory, which runs up to
+/// 4.096 s ahead, has finished at 29.9 s of the 30 s run, so the time-master does not count it
+/// as lost, and the run completes with the unfaulted digest and a warning naming it. (Were it
+/// killed before it finished, under a very slow machine, it would be restarted instead.)
+#[test]
+fn a_service_killed_after_its_steps_were_done_is_a_warning_not_a_failure() {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", SECONDS, dir.path());
+    let reference = in_process_digest(&scenario);
+    let out = dir.path().join("out");
+    let done = finish(
+        start_run(&scenario, &out, &["--kill", "trajectory-service@29.9"]),
+        &out,
+    );
+    assert!(done.status.success(), "{}", done.stderr);
+    assert_eq!(digest(&done), reference, "{}", done.stderr);
+    assert_eq!(rows(&out), 30_000);
+    let late_exits = done.summary["network"]["late_exits"].as_array().unwrap();
+    if done.summary["network"]["restarts"] == 0 {
+        assert_eq!(late_exits.len(), 1, "{late_exits:?}");
+        let warning = late_exits[0].as_str().unwrap();
+        assert!(
+            warning.starts_with("after its steps were done")
+                && warning.contains("trajectory-service exited with signal: 9"),
+            "{warning}"
+        );
+        assert!(
+            done.stderr.contains(&format!("warning: {warning}")),
+            "{}",
+            done.stderr
+        );
+    } else {
+        eprintln!("the trajectory had not finished at 29.9 s: it was recovered instead");
+        assert_eq!(done.summary["network"]["restarts"], 1, "{}", done.stderr);
+    }
+}
+
 /// The time-master cannot be replaced: the run ends with a clear report and every sample on
 /// disk, and `skidsim resume` continues it from the last checkpoint to the unfaulted digest.
 #[test]

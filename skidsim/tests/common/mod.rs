@@ -164,6 +164,12 @@ pub fn run_distributed(scenario: &Path, extra: &[&str]) -> (Finished, TempDir) {
         done.status,
         done.stderr
     );
+    assert_eq!(
+        done.summary["network"]["late_exits"],
+        serde_json::json!([]),
+        "a service exited badly after its steps: {}",
+        done.stderr
+    );
     assert_eq!(done.summary["mode"], "distributed");
     (done, dir)
 }
