@@ -8,7 +8,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use tempfile::TempDir;
@@ -42,12 +42,20 @@ fn rows(out: &Path) -> u64 {
         - 1
 }
 
-/// Runs the shortened paper scenario with `flags`, and checks it ends with the unfaulted
-/// digest, every row in samples.csv, and `restarts` restarts reported.
-fn recovers(flags: &[&str], restarts: u64) {
+/// The shortened paper scenario in a folder of its own (kept while the first item lives), its
+/// in-process digest, and where its run's output goes.
+fn shortened_run() -> (TempDir, PathBuf, String, PathBuf) {
     let dir = TempDir::new().unwrap();
     let scenario = shortened("paper.toml", SECONDS, dir.path());
     let reference = in_process_digest(&scenario);
+    let out = dir.path().join("out");
+    (dir, scenario, reference, out)
+}
+
+/// Runs the shortened paper scenario with `flags`, and checks it ends with the unfaulted
+/// digest, every row in samples.csv, and `restarts` restarts reported.
+fn recovers(flags: &[&str], restarts: u64) {
+    let (_dir, scenario, reference, _) = shortened_run();
     eprintln!("faults: {flags:?}");
     let (done, out) = run_distributed(&scenario, flags);
     assert_eq!(digest(&done), reference, "{}", done.stderr);
@@ -93,10 +101,7 @@ fn two_faults_in_one_run_are_both_recovered() {
 /// timeout finds the hung service, skidsim kills it and starts another, and the run recovers.
 #[test]
 fn an_externally_hung_service_is_detected_by_its_heartbeat_and_recovered() {
-    let dir = TempDir::new().unwrap();
-    let scenario = shortened("paper.toml", SECONDS, dir.path());
-    let reference = in_process_digest(&scenario);
-    let out = dir.path().join("out");
+    let (_dir, scenario, reference, out) = shortened_run();
     let run_id = format!("hung-{}", std::process::id());
     let mut run = start_run(&scenario, &out, &["--run-id", &run_id]);
     wait_for_samples(&mut run, &out);
@@ -121,10 +126,7 @@ fn an_externally_hung_service_is_detected_by_its_heartbeat_and_recovered() {
 /// killed before it finished, under a very slow machine, it would be restarted instead.)
 #[test]
 fn a_service_killed_after_its_steps_were_done_is_a_warning_not_a_failure() {
-    let dir = TempDir::new().unwrap();
-    let scenario = shortened("paper.toml", SECONDS, dir.path());
-    let reference = in_process_digest(&scenario);
-    let out = dir.path().join("out");
+    let (_dir, scenario, reference, out) = shortened_run();
     let done = finish(
         start_run(&scenario, &out, &["--kill", "trajectory-service@29.9"]),
         &out,
@@ -156,10 +158,7 @@ fn a_service_killed_after_its_steps_were_done_is_a_warning_not_a_failure() {
 /// disk, and `skidsim resume` continues it from the last checkpoint to the unfaulted digest.
 #[test]
 fn a_killed_time_master_ends_the_run_which_resume_completes() {
-    let dir = TempDir::new().unwrap();
-    let scenario = shortened("paper.toml", SECONDS, dir.path());
-    let reference = in_process_digest(&scenario);
-    let out = dir.path().join("out");
+    let (_dir, scenario, reference, out) = shortened_run();
     let at = random_time(10.5, SECONDS - 1.0);
     eprintln!("time-master killed at {at} s");
     let done = finish(
