@@ -222,7 +222,7 @@ fn round_trips(
         if let Some(cpu) = args.placement.cpu() {
             pin_command(&mut cmd, cpu);
         }
-        small_zenoh_runtime(&mut cmd, lowlatency);
+        small_zenoh_runtime(&mut cmd);
         cmd
     };
     let count = args.round_trips.max(100).to_string();

@@ -741,7 +741,7 @@ fn spawn(
     if launch.lowlatency {
         cmd.arg("--lowlatency");
     }
-    crate::placement::small_zenoh_runtime(&mut cmd, launch.lowlatency);
+    crate::placement::small_zenoh_runtime(&mut cmd);
     let in_loop = matches!(service, "plant-service" | "controller-service");
     if let Some(cpu) = if in_loop { launch.cpu } else { launch.aux_cpu } {
         crate::placement::pin_command(&mut cmd, cpu);

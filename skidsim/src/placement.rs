@@ -27,28 +27,19 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
 }
 
 /// Zenoh's runtime with one thread per pool: a sample crosses fewer threads on its way, which
-/// made the paper run 16 % faster here (ZENOH.md).
+/// made the paper run 16 % faster here (ZENOH.md). Tried and left, with the low-latency
+/// transport: handing the acc and net pools to rx (28 000–32 000 steps/s instead of
+/// 21 000–23 000) stalled 2 of 80 runs with a restart, against 0 of 80 with this one. In `gdb`,
+/// Zenoh's gossip handler held the routing tables while its send waited for the link's socket,
+/// whose readiness only the rx pool's other thread could deliver, and that thread waited for the
+/// tables. Every pool on one thread stalled the same way at the start of runs.
 const ONE_THREAD_PER_POOL: &str = "(app:(worker_threads:1),acc:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),net:(worker_threads:1))";
 
-/// For the low-latency transport, where a link's reader runs on the rx pool: the pools that
-/// open links (acc, net) hand them over to rx, so the thread that reads a link also polls its
-/// socket, one thread wake-up less per sample (`skidsim bench --lowlatency`: 21 400–23 100 →
-/// 28 100–32 100 steps/s). The tx pool keeps its own thread: with every pool on one thread, a
-/// run deadlocked in Zenoh (a gossip handler held the routing tables while it waited for a
-/// link that only a task of the blocked thread could free). With the universal transport the
-/// handover was slower (15 000 → 13 000 steps/s), as its tx pipeline then shares that thread.
-const LINKS_ON_THEIR_READER: &str = "(app:(worker_threads:1),acc:(handover:rx),tx:(worker_threads:1),rx:(worker_threads:1),net:(handover:rx))";
-
-/// Gives a child the Zenoh runtime that suits its transport unless the environment sets its
-/// own (`ZENOH_RUNTIME` wins).
-pub fn small_zenoh_runtime(cmd: &mut Command, lowlatency: bool) {
+/// Gives a child Zenoh's small runtime unless the environment sets its own (`ZENOH_RUNTIME`
+/// wins).
+pub fn small_zenoh_runtime(cmd: &mut Command) {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        let runtime = if lowlatency {
-            LINKS_ON_THEIR_READER
-        } else {
-            ONE_THREAD_PER_POOL
-        };
-        cmd.env("ZENOH_RUNTIME", runtime);
+        cmd.env("ZENOH_RUNTIME", ONE_THREAD_PER_POOL);
     }
 }
 
