@@ -514,15 +514,11 @@ pub fn record_run(
                     .take_if(|f| f.since.elapsed() > TOKEN_GRACE + Duration::from_secs(1))
                 {
                     let went_on = last_sample.is_some_and(|t| t > failure.since + TOKEN_GRACE);
-                    match (failure.service, source.children.as_mut()) {
-                        (Some(service), Some(children)) if went_on => {
-                            children.set_aside(service);
-                            late_exits.push(late_exit(failure.why));
-                        }
-                        _ => {
-                            child_failure = Some(failure);
-                            break;
-                        }
+                    if went_on && failure.service.is_some() {
+                        late_exits.push(failure.excuse(source.children.as_deref_mut()));
+                    } else {
+                        child_failure = Some(failure);
+                        break;
                     }
                 }
             }
@@ -565,10 +561,7 @@ pub fn record_run(
         // The time-master ended the run with every participant's final report: a service that
         // exited badly did so after its steps were done.
         if let Some(failure) = child_failure.take() {
-            if let (Some(service), Some(children)) = (failure.service, source.children.as_mut()) {
-                children.set_aside(service);
-            }
-            late_exits.push(late_exit(failure.why));
+            late_exits.push(failure.excuse(source.children.as_deref_mut()));
         }
     }
     let problems = source
@@ -606,6 +599,17 @@ struct ChildFailure {
     service: Option<&'static str>,
     why: String,
     since: Instant,
+}
+
+impl ChildFailure {
+    /// The exit of a service that had finished its steps: no longer watched nor waited for, and
+    /// a warning rather than a failure.
+    fn excuse(self, children: Option<&mut Children>) -> String {
+        if let (Some(service), Some(children)) = (self.service, children) {
+            children.set_aside(service);
+        }
+        late_exit(self.why)
+    }
 }
 
 /// Warns of a service that exited badly after its steps were done, and says so for the summary.

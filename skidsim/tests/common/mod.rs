@@ -82,6 +82,19 @@ impl Guard {
             std::thread::sleep(Duration::from_millis(20));
         }
     }
+
+    /// What the run printed, once it has ended: (stdout, stderr).
+    fn take_output(&mut self) -> (String, String) {
+        use std::io::Read;
+        let (mut stdout, mut stderr) = (String::new(), String::new());
+        if let Some(mut o) = self.0.stdout.take() {
+            let _ = o.read_to_string(&mut stdout);
+        }
+        if let Some(mut e) = self.0.stderr.take() {
+            let _ = e.read_to_string(&mut stderr);
+        }
+        (stdout, stderr)
+    }
 }
 
 /// Waits (60 s at most) until a started run has recorded about 3 000 samples (1 MB of
@@ -92,14 +105,7 @@ pub fn wait_for_samples(run: &mut Guard, out: &Path) -> PathBuf {
     while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
         assert!(Instant::now() < deadline, "no samples recorded");
         if let Some(status) = run.0.try_wait().unwrap() {
-            let (mut stdout, mut stderr) = (String::new(), String::new());
-            use std::io::Read;
-            if let Some(mut o) = run.0.stdout.take() {
-                let _ = o.read_to_string(&mut stdout);
-            }
-            if let Some(mut e) = run.0.stderr.take() {
-                let _ = e.read_to_string(&mut stderr);
-            }
+            let (stdout, stderr) = run.take_output();
             panic!("the run ended early ({status}):\n{stdout}\n{stderr}");
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -133,16 +139,7 @@ pub struct Finished {
 
 pub fn finish(mut run: Guard, out: &Path) -> Finished {
     let status = run.wait_timeout(RUN_TIMEOUT);
-    let (mut stdout, mut stderr) = (String::new(), String::new());
-    {
-        use std::io::Read;
-        if let Some(mut o) = run.0.stdout.take() {
-            let _ = o.read_to_string(&mut stdout);
-        }
-        if let Some(mut e) = run.0.stderr.take() {
-            let _ = e.read_to_string(&mut stderr);
-        }
-    }
+    let (stdout, stderr) = run.take_output();
     let summary = std::fs::read_to_string(out.join("summary.json"))
         .map(|t| serde_json::from_str(&t).unwrap())
         .unwrap_or(Value::Null);
