@@ -20,7 +20,7 @@ use skidsim_model::scenario::Scenario;
 
 use crate::cli::{BenchArgs, PingArgs, PongArgs};
 use crate::network::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
-use crate::placement::{pin_command, small_zenoh_runtime};
+use crate::placement::{pin_loop_command, small_zenoh_runtime};
 
 /// The figures `--json` writes.
 #[derive(Serialize)]
@@ -220,9 +220,9 @@ fn round_trips(
             cmd.arg("--lowlatency");
         }
         if let Some(cpu) = args.placement.cpu() {
-            pin_command(&mut cmd, cpu);
+            pin_loop_command(&mut cmd, cpu);
         }
-        small_zenoh_runtime(&mut cmd);
+        small_zenoh_runtime(&mut cmd, lowlatency);
         cmd
     };
     let count = args.round_trips.max(100).to_string();

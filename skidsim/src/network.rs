@@ -745,9 +745,12 @@ fn spawn(
     if launch.lowlatency {
         cmd.arg("--lowlatency");
     }
-    crate::placement::small_zenoh_runtime(&mut cmd);
-    let in_loop = matches!(service, "plant-service" | "controller-service");
-    if let Some(cpu) = if in_loop { launch.cpu } else { launch.aux_cpu } {
+    crate::placement::small_zenoh_runtime(&mut cmd, launch.lowlatency);
+    if matches!(service, "plant-service" | "controller-service") {
+        if let Some(cpu) = launch.cpu {
+            crate::placement::pin_loop_command(&mut cmd, cpu);
+        }
+    } else if let Some(cpu) = launch.aux_cpu {
         crate::placement::pin_command(&mut cmd, cpu);
     }
     cmd.spawn().with_context(|| {

@@ -1,6 +1,6 @@
-//! CPU placement of a run's processes. On a small machine a Zenoh round trip between two
-//! processes on one CPU costs about a third of one split across CPUs (ZENOH.md), so the
-//! lockstep loop is fastest with every process of the run on the same CPU.
+//! CPU placement and scheduling of a run's processes. On a small machine a Zenoh round trip
+//! between two processes on one CPU costs about a third of one split across CPUs (ZENOH.md), so
+//! the lockstep loop (the plant and the controller) shares one CPU, with batch scheduling.
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;
@@ -18,6 +18,18 @@ fn set_affinity(cpu: usize) -> std::io::Result<()> {
     }
 }
 
+/// Linux's SCHED_BATCH for the calling thread and the threads it starts: a thread it wakes
+/// does not preempt the thread that woke it.
+fn set_batch_scheduling() -> std::io::Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler only reads `param`; SCHED_BATCH needs no privilege.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Pins a child process (and the threads it starts) to `cpu`.
 pub fn pin_command(cmd: &mut Command, cpu: usize) {
     // SAFETY: the closure only calls sched_setaffinity, which is async-signal-safe.
@@ -26,20 +38,49 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
-/// Zenoh's runtime with one thread per pool: a sample crosses fewer threads on its way, which
-/// made the paper run 16 % faster here (ZENOH.md). Tried and left, with the low-latency
-/// transport: handing the acc and net pools to rx (28 000–32 000 steps/s instead of
-/// 21 000–23 000) stalled 2 of 80 runs with a restart, against 0 of 80 with this one. In `gdb`,
-/// Zenoh's gossip handler held the routing tables while its send waited for the link's socket,
-/// whose readiness only the rx pool's other thread could deliver, and that thread waited for the
-/// tables. Every pool on one thread stalled the same way at the start of runs.
-const ONE_THREAD_PER_POOL: &str = "(app:(worker_threads:1),acc:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),net:(worker_threads:1))";
+/// Pins a process of the lockstep loop (the plant and the controller; the bench's ping and
+/// pong) to `cpu`, with batch scheduling. On one CPU a step passes the CPU along a chain of
+/// threads (the service, its Zenoh tx thread, the peer's socket and rx threads, the peer); under
+/// the default policy each woken thread preempts its waker, often before the waker has released
+/// the lock the woken one needs, and the two bounce. Under SCHED_BATCH the woken thread runs
+/// when the waker blocks: 10.5 context switches a step instead of 16.7, and 24 500 steps/s
+/// instead of 17 000 on the paper run (README, Speed).
+pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
+    // SAFETY: the closure only calls sched_setaffinity and sched_setscheduler, both
+    // async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            set_affinity(cpu)?;
+            set_batch_scheduling()
+        });
+    }
+}
 
-/// Gives a child Zenoh's small runtime unless the environment sets its own (`ZENOH_RUNTIME`
-/// wins).
-pub fn small_zenoh_runtime(cmd: &mut Command) {
+/// Zenoh's runtime for the universal transport: one thread per pool, and the pools that own
+/// the links' sockets (acc accepts, net connects) handed over to rx, so that the thread that
+/// reads a link also polls its socket: a sample crosses one thread fewer at each end. With batch
+/// scheduling, 26 300–28 200 steps/s against 21 300–23 700 with a thread of their own; 0 of 160
+/// start-up stress runs and 0 of 80 runs with a kill or a hang stalled (README, Speed).
+const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))";
+
+/// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The
+/// low-latency transport writes to a link from the sending thread, under the link's lock; with
+/// acc and net handed to rx, 2 of 80 runs with a restart stalled (0 of 80 with this one). In
+/// `gdb`, Zenoh's gossip handler held the routing tables while its send waited for the link's
+/// socket, whose readiness only the rx pool's other thread could deliver, and that thread waited
+/// for the tables. Every pool on one thread stalled the same way at the start of runs.
+const LOWLATENCY_RUNTIME: &str = "(app:(worker_threads:1),acc:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),net:(worker_threads:1))";
+
+/// Gives a child Zenoh's small runtime for its transport unless the environment sets its own
+/// (`ZENOH_RUNTIME` wins).
+pub fn small_zenoh_runtime(cmd: &mut Command, lowlatency: bool) {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        cmd.env("ZENOH_RUNTIME", ONE_THREAD_PER_POOL);
+        let runtime = if lowlatency {
+            LOWLATENCY_RUNTIME
+        } else {
+            UNIVERSAL_RUNTIME
+        };
+        cmd.env("ZENOH_RUNTIME", runtime);
     }
 }
 
