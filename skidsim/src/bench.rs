@@ -29,12 +29,16 @@ struct Figures {
     steps: u64,
     in_process_steps_per_second: f64,
     distributed_steps_per_second: f64,
-    /// Median round trip of a sample-sized message.
+    /// Mean round trip of a sample-sized message: 1 / the ping-pong's rate, as the distributed
+    /// figure is the loop's rate (steps over the loop's time, slow steps included).
     zenoh_rtt_us: f64,
+    zenoh_rtt_median_us: f64,
     zenoh_rtt_p99_us: f64,
     message_bytes: usize,
-    /// distributed steps/s over 1/RTT.
+    /// distributed steps/s over 1/RTT (the mean round trip).
     ratio_to_rtt_bound: f64,
+    /// distributed steps/s over 1/(the median round trip), a bound no rate reaches.
+    ratio_to_median_rtt_bound: f64,
     digests_match: bool,
     cpu: Option<usize>,
     lowlatency: bool,
@@ -58,15 +62,16 @@ pub fn bench(args: &BenchArgs) -> ExitCode {
                 figures.distributed_steps_per_second
             );
             println!(
-                "zenoh round trip         {:>10.1} us median, {:.1} us p99 ({} bytes): bound {:.0} steps/s",
+                "zenoh round trip         {:>10.1} us mean, {:.1} us median, {:.1} us p99 ({} bytes): bound {:.0} steps/s",
                 figures.zenoh_rtt_us,
+                figures.zenoh_rtt_median_us,
                 figures.zenoh_rtt_p99_us,
                 figures.message_bytes,
                 1e6 / figures.zenoh_rtt_us
             );
             println!(
-                "distributed / bound      {:>10.3}",
-                figures.ratio_to_rtt_bound
+                "distributed / bound      {:>10.3} (to the median's bound: {:.3})",
+                figures.ratio_to_rtt_bound, figures.ratio_to_median_rtt_bound
             );
             println!("digests match            {:>10}", figures.digests_match);
             println!("secured (mTLS + ACL)     {:>10}", figures.secure);
@@ -104,6 +109,11 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
 
     let credentials = args.secure.then(RunCredentials::temporary).transpose()?;
     let root = credentials.as_ref().map(|c| c.root().to_path_buf());
+    // Half the round trips before the distributed run and half after: this machine's speed
+    // moves between phases within seconds, and the bound should see the same phases as the run.
+    let message_bytes = sample_message_size(&scenario);
+    let half = args.round_trips.max(200) / 2;
+    let mut rtts = round_trips(args, half, message_bytes, lowlatency, root.as_deref())?;
     let logs = tempfile_dir()?;
     let launch = Launch {
         bin_dir: default_bin_dir(),
@@ -145,10 +155,16 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let distributed = distributed_digest.samples() as f64 / outcome.loop_seconds;
     let _ = std::fs::remove_dir_all(&logs);
 
-    let message_bytes = sample_message_size(&scenario);
-    let mut rtts = round_trips(args, message_bytes, lowlatency, root.as_deref())?;
+    rtts.extend(round_trips(
+        args,
+        half,
+        message_bytes,
+        lowlatency,
+        root.as_deref(),
+    )?);
     rtts.sort();
     let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let mean = us(rtts.iter().sum::<Duration>()) / rtts.len() as f64;
     let median = us(rtts[rtts.len() / 2]);
     let p99 = us(rtts[rtts.len() * 99 / 100]);
     Ok(Figures {
@@ -156,10 +172,12 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         steps: scenario.steps,
         in_process_steps_per_second: in_process,
         distributed_steps_per_second: distributed,
-        zenoh_rtt_us: median,
+        zenoh_rtt_us: mean,
+        zenoh_rtt_median_us: median,
         zenoh_rtt_p99_us: p99,
         message_bytes,
-        ratio_to_rtt_bound: distributed * median * 1e-6,
+        ratio_to_rtt_bound: distributed * mean * 1e-6,
+        ratio_to_median_rtt_bound: distributed * median * 1e-6,
         digests_match: distributed_digest.hex() == in_process_digest.hex(),
         cpu,
         lowlatency,
@@ -200,6 +218,7 @@ fn sample_message_size(scenario: &Scenario) -> usize {
 /// credentials in `credentials` (the ping and the pong put those two's data keys).
 fn round_trips(
     args: &BenchArgs,
+    count: usize,
     size: usize,
     lowlatency: bool,
     credentials: Option<&Path>,
@@ -225,7 +244,7 @@ fn round_trips(
         small_zenoh_runtime(&mut cmd, lowlatency);
         cmd
     };
-    let count = args.round_trips.max(100).to_string();
+    let count = count.to_string();
     let mut ping = child(
         &[
             "ping",

@@ -249,8 +249,9 @@ pub struct BenchArgs {
     /// The scenario to run in-process and distributed.
     #[arg(long, default_value = "scenarios/paper.toml")]
     pub scenario: PathBuf,
-    /// Round trips measured by the raw Zenoh ping-pong.
-    #[arg(long, default_value_t = 20_000)]
+    /// Round trips measured by the raw Zenoh ping-pong, half before the distributed run and
+    /// half after it (at least 200).
+    #[arg(long, default_value_t = 100_000)]
     pub round_trips: usize,
     /// Write the figures as JSON here.
     #[arg(long, value_name = "FILE")]

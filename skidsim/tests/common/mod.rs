@@ -84,7 +84,7 @@ impl Guard {
     }
 
     /// What the run printed, once it has ended: (stdout, stderr).
-    fn take_output(&mut self) -> (String, String) {
+    pub fn take_output(&mut self) -> (String, String) {
         use std::io::Read;
         let (mut stdout, mut stderr) = (String::new(), String::new());
         if let Some(mut o) = self.0.stdout.take() {
