@@ -114,17 +114,19 @@ services:
       - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
       - ${SKIDSIM_CREDENTIALS_DIR:?make credentials with skidsim credentials DIR and set SKIDSIM_CREDENTIALS_DIR}/time-master:/credentials:ro
 
+  # The loop's two share a core under batch scheduling (chrt --batch 0, as `skidsim run` does):
+  # a thread one of them wakes does not preempt its waker (README, Speed).
   plant:
     <<: *participant
     cpuset: "${SKIDSIM_CPU:-0}"
-    command: [plant-service, --name=plant]
+    command: [chrt, --batch, "0", plant-service, --name=plant]
     volumes:
       - ${SKIDSIM_CREDENTIALS_DIR:?}/plant:/credentials:ro
 
   controller:
     <<: *participant
     cpuset: "${SKIDSIM_CPU:-0}"
-    command: [controller-service, --name=controller]
+    command: [chrt, --batch, "0", controller-service, --name=controller]
     volumes:
       - ${SKIDSIM_CREDENTIALS_DIR:?}/controller:/credentials:ro
 

@@ -54,7 +54,8 @@ pub struct OutputArgs {
 /// How the local network of services is laid out.
 #[derive(Args, Clone)]
 pub struct PlacementArgs {
-    /// Pin the plant and the controller (the lockstep round trip) to this CPU.
+    /// Pin the plant and the controller (the lockstep round trip) to this CPU, under batch
+    /// scheduling (SCHED_BATCH: a thread one wakes does not preempt the other).
     #[arg(
         long,
         value_name = "CPU",
@@ -66,13 +67,12 @@ pub struct PlacementArgs {
     /// or the same one on a single-CPU machine].
     #[arg(long, value_name = "CPU", conflicts_with = "no_pin")]
     pub aux_cpu: Option<usize>,
-    /// Leave the processes to the scheduler.
+    /// Leave the processes to the scheduler (no pinning, default scheduling policy).
     #[arg(long)]
     pub no_pin: bool,
-    /// Zenoh's low-latency transport, up to twice as fast here (clients of either transport
+    /// Zenoh's low-latency transport, about 10 % faster here (clients of either transport
     /// connect). Not the default: with it, Zenoh 1.10.2 stalled now and then at the start of a
-    /// run or after a service was restarted (2 of 23 runs of the recovery tests; README, Speed).
-    /// Not with a secured run.
+    /// run or after a service was restarted (README, Speed). Not with a secured run.
     #[arg(long)]
     pub lowlatency: bool,
 }
