@@ -180,9 +180,12 @@ pub struct RecoveryArgs {
     )]
     pub restarts: u32,
     /// Send SIGKILL to a service once the run reaches a time, e.g. plant-service@30 (repeatable).
+    /// The time is that of the samples recorded; the services may be up to the grant window
+    /// (4 096 steps) ahead of them, so a fault that late may find a service done.
     #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_kill, conflicts_with = "in_process")]
     pub kill: Vec<Fault>,
-    /// Send SIGSTOP to a service (it hangs) once the run reaches a time (repeatable).
+    /// Send SIGSTOP to a service (it hangs) once the run reaches a time (repeatable), as
+    /// --kill.
     #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_hang, conflicts_with = "in_process")]
     pub hang: Vec<Fault>,
 }

@@ -17,11 +17,13 @@ use common::*;
 
 /// The paper's run shortened to 30 s: checkpoints at 0, 10 and 20 s.
 const SECONDS: f64 = 30.0;
-/// Kills fall where the service still has steps to compute (one that has finished them has
-/// nothing to recover): the plant and the controller until about the end, the trajectory, which
-/// runs up to the time-master's window (4 096 steps, 4.096 s) ahead, until that much before it.
-const LAST_KILL: f64 = SECONDS - 1.0;
-const LAST_TRAJECTORY_KILL: f64 = SECONDS - 4.096 - 1.0;
+/// Faults fall where the service still has steps to compute (one that has finished them has
+/// nothing to recover). A fault falls once the recorder has recorded its time, and every service
+/// may run up to the time-master's window (4 096 steps, 4.096 s) ahead of the recorder: the
+/// trajectory always does, and the plant and the controller can too when the recorder's CPU is
+/// the busier one. (One run of the two-fault test below, under the parallel tests, had a restart
+/// count other than two, with the hang allowed until 29 s; its output was not kept.)
+const LAST_KILL: f64 = SECONDS - 4.096 - 1.0;
 
 /// A time in [lo, hi), different at every call.
 fn random_time(lo: f64, hi: f64) -> f64 {
@@ -82,10 +84,7 @@ fn a_controller_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged(
 
 #[test]
 fn a_trajectory_killed_at_a_random_time_is_replaced_and_the_digest_is_unchanged() {
-    let at = format!(
-        "trajectory-service@{}",
-        random_time(0.0, LAST_TRAJECTORY_KILL)
-    );
+    let at = format!("trajectory-service@{}", random_time(0.0, LAST_KILL));
     recovers(&["--kill", &at], 1);
 }
 
