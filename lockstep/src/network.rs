@@ -86,6 +86,12 @@ impl NetworkOptions {
             ),
         ];
         if self.lowlatency {
+            if std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("handover")) {
+                tracing::warn!(
+                    "ZENOH_RUNTIME hands a pool over with the low-latency transport: Zenoh 1.10.2 \
+                     stalled with that now and then (README, Speed); give each pool a thread"
+                );
+            }
             settings.push(("transport/unicast/lowlatency", "true".to_string()));
             settings.push(("transport/unicast/qos/enabled", "false".to_string()));
         }
