@@ -37,7 +37,8 @@ struct Figures {
     message_bytes: usize,
     /// distributed steps/s over 1/RTT (the mean round trip).
     ratio_to_rtt_bound: f64,
-    /// distributed steps/s over 1/(the median round trip), a bound no rate reaches.
+    /// distributed steps/s over 1/(the median round trip): the typical round trip, without
+    /// the slow ones, so a stricter bound.
     ratio_to_median_rtt_bound: f64,
     digests_match: bool,
     cpu: Option<usize>,
