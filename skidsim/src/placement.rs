@@ -91,3 +91,17 @@ pub fn pin_current_thread(cpu: usize) {
         eprintln!("warning: could not pin to CPU {cpu}: {e}");
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::UNIVERSAL_RUNTIME;
+
+    /// compose.yaml spells the same runtime out as its default (YAML cannot use the constant):
+    /// a change to one must reach the other.
+    #[test]
+    fn compose_defaults_to_the_universal_runtime() {
+        let compose = include_str!("../../compose.yaml");
+        let default = format!("ZENOH_RUNTIME: \"${{ZENOH_RUNTIME:-{UNIVERSAL_RUNTIME}}}\"");
+        assert!(compose.contains(&default), "compose.yaml lacks {default}");
+    }
+}
