@@ -14,5 +14,6 @@ pub mod participant;
 pub mod pingpong;
 pub mod recorder;
 pub mod service;
+mod step_buffer;
 mod validate;
 pub mod wire;

@@ -31,6 +31,12 @@ pub struct ConfigError {
     pub reason: String,
 }
 
+/// Zenoh reads each link into buffers of one batch (64 KiB) from a pool of `buffer_size / batch`
+/// buffers, one by default. A received sample keeps its buffer until the participant has read it,
+/// so with one buffer the next read found the pool empty and allocated and zeroed a fresh 64 KiB:
+/// 1.8 % of the loop's CPU in `perf`. Four buffers per link leave one free.
+const RX_BUFFER_BYTES: usize = 4 * 65_535;
+
 fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
     format!("[{}]", quoted.join(","))
@@ -70,6 +76,7 @@ impl NetworkOptions {
         };
         let mut settings = vec![
             ("mode", "\"peer\"".to_string()),
+            ("transport/link/rx/buffer_size", RX_BUFFER_BYTES.to_string()),
             ("scouting/multicast/enabled", "false".to_string()),
             ("scouting/gossip/enabled", "true".to_string()),
             // One side of each pair connects: redundant links break the low-latency transport.

@@ -27,9 +27,10 @@ use zenoh::{Session, Wait};
 use crate::keys::{Keys, MASTER_NAME};
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
+use crate::step_buffer::StepBuffer;
 use crate::validate::check_sample;
 use crate::wire::{
-    decode, decode_data, encode, AnySample, Data, Header, JoinReply, JoinRequest, Lost,
+    decode, decode_data, encode, AnySample, Data, Header, HeaderRef, JoinReply, JoinRequest, Lost,
     MasterMessage, Progress, Report, RestorePoint, Role, RunConfig, Snapshot, Topic,
     PROTOCOL_VERSION,
 };
@@ -188,9 +189,8 @@ pub struct Participant {
     /// For subscribers declared after the join.
     inbox_tx: Sender<Inbound>,
     publishers: BTreeMap<Topic, Publisher<'static>>,
-    buffers: BTreeMap<Topic, BTreeMap<u64, AnySample>>,
-    /// Per input topic, the next step to be consumed: samples below it are from the past.
-    consumed: BTreeMap<Topic, u64>,
+    /// Per input topic, its samples waiting from the next step to be consumed on.
+    inputs: BTreeMap<Topic, StepBuffer>,
     horizon: u64,
     events: VecDeque<ScheduledEvent>,
     next_event_index: u64,
@@ -313,7 +313,11 @@ impl Participant {
             header.clone(),
             shared.clone(),
         )?);
-        let consumed = spec.inputs.iter().map(|(t, _)| (*t, 0)).collect();
+        let inputs = spec
+            .inputs
+            .iter()
+            .map(|(t, _)| (*t, StepBuffer::default()))
+            .collect();
         let mut events: Vec<ScheduledEvent> = config.events.clone();
         events.sort_by_key(|e| e.step);
         let events = events.into();
@@ -326,8 +330,7 @@ impl Participant {
             inbox,
             inbox_tx: tx,
             publishers,
-            buffers: BTreeMap::new(),
-            consumed,
+            inputs,
             horizon: 0,
             events,
             next_event_index,
@@ -360,7 +363,7 @@ impl Participant {
             .map_err(zerr)?;
         self._subscribers.push(sub);
         self.spec.inputs.push((topic, source.to_string()));
-        self.consumed.insert(topic, 0);
+        self.inputs.insert(topic, StepBuffer::default());
         Ok(())
     }
 
@@ -391,7 +394,7 @@ impl Participant {
         loop {
             let hello_header = self.header(0);
             for p in self.publishers.values() {
-                p.put(encode(&hello_header, &Data::<()>::Hello))
+                p.put(encode(hello_header, &Data::<()>::Hello))
                     .wait()
                     .map_err(zerr)?;
             }
@@ -422,7 +425,7 @@ impl Participant {
             }
             let all_inputs = self.spec.inputs.iter().all(|(t, _)| heard.contains(t));
             if all_inputs && heard_master && !reported {
-                let msg = encode(&self.header(0), &());
+                let msg = encode(self.header(0), &());
                 let ack: Result<(), String> = query_until_answered(
                     &self.session,
                     &self.keys.ready(),
@@ -462,18 +465,18 @@ impl Participant {
         self.session
             .put(
                 self.keys.checkpoint(&self.spec.name),
-                encode(&self.header(k), &Snapshot { state }),
+                encode(self.header(k), &Snapshot { state }),
             )
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(zerr)
     }
 
-    fn header(&self, step: u64) -> Header {
-        Header {
+    fn header(&self, step: u64) -> HeaderRef<'_> {
+        HeaderRef {
             protocol: PROTOCOL_VERSION,
-            run: self.keys.run().to_string(),
-            source: self.spec.name.clone(),
+            run: self.keys.run(),
+            source: &self.spec.name,
             step,
             epoch: self.epoch,
         }
@@ -540,7 +543,7 @@ impl Participant {
             .iter()
             .find(|(t, _)| *t == topic)
             .map(|(_, s)| s.as_str());
-        if expected != Some(header.source.as_str()) {
+        if expected != Some(header.source) {
             self.reject(
                 "unexpected source",
                 &format!("`{}` on {}", header.source, topic.name()),
@@ -562,7 +565,7 @@ impl Participant {
                     self.reject(reason.kind(), &detail);
                 }
                 Ok(()) => {
-                    self.buffers.entry(topic).or_default().insert(k, sample);
+                    self.inputs.entry(topic).or_default().insert(k, sample);
                 }
             }
         }
@@ -571,7 +574,8 @@ impl Participant {
 
     /// Whether a sample of step k on `topic` may be buffered.
     fn check_step(&self, topic: Topic, k: u64, sample: &AnySample) -> Result<(), Refusal> {
-        let consumed = self.consumed.get(&topic).copied().unwrap_or(0);
+        let buffer = self.inputs.get(&topic);
+        let consumed = buffer.map_or(0, StepBuffer::next);
         if k < consumed {
             return Err(Refusal::Past { consumed });
         }
@@ -583,7 +587,7 @@ impl Participant {
         if k >= consumed.saturating_add(2 * self.config.window.max(1)) {
             return Err(Refusal::TooFarAhead { consumed });
         }
-        if self.buffers.get(&topic).is_some_and(|b| b.contains_key(&k)) {
+        if buffer.is_some_and(|b| b.contains(k)) {
             return Err(Refusal::Duplicate);
         }
         check_sample(sample).map_err(Refusal::Invalid)
@@ -668,9 +672,8 @@ impl Participant {
         self.shared.next_step.store(k, Ordering::Relaxed);
         self.shared.request.store(u64::MAX, Ordering::Relaxed);
         self.shared.finished.store(false, Ordering::Relaxed);
-        self.buffers.clear();
-        for consumed in self.consumed.values_mut() {
-            *consumed = k;
+        for buffer in self.inputs.values_mut() {
+            buffer.reset(k);
         }
         self.horizon = k;
         let mut events: Vec<ScheduledEvent> = point
@@ -741,22 +744,15 @@ impl Participant {
     /// Blocks until the sample of `topic` for step k has arrived, and takes it.
     pub fn receive(&mut self, topic: Topic, k: u64) -> Result<AnySample, Stop> {
         self.wait_for(
-            |p| p.buffers.get(&topic).is_some_and(|b| b.contains_key(&k)),
+            |p| p.inputs.get(&topic).is_some_and(|b| b.contains(k)),
             || format!("{} of step {k}", topic.name()),
         )?;
-        self.consumed.insert(topic, k + 1);
-        let buffer = self
-            .buffers
-            .get_mut(&topic)
-            .expect("buffer exists once a sample arrived");
-        Ok(buffer.remove(&k).expect("checked above"))
+        Ok(self.try_take(topic, k).expect("the sample has arrived"))
     }
 
     /// Takes the sample of `topic` for step k if it has arrived, without waiting.
     pub fn try_take(&mut self, topic: Topic, k: u64) -> Option<AnySample> {
-        let sample = self.buffers.get_mut(&topic)?.remove(&k)?;
-        self.consumed.insert(topic, k + 1);
-        Some(sample)
+        self.inputs.get_mut(&topic)?.take(k)
     }
 
     /// Handles whatever arrives until `deadline`; false if nothing did.
@@ -775,7 +771,7 @@ impl Participant {
             .get(&topic)
             .expect("publish only on declared outputs");
         publisher
-            .put(encode(&self.header(k), &Data::Sample(sample)))
+            .put(encode(self.header(k), &Data::Sample(sample)))
             .wait()
             .map_err(zerr)
     }
@@ -796,7 +792,7 @@ impl Participant {
             .expect("publish only on declared outputs");
         let data: Data<&T> = Data::Batch(samples.iter().collect());
         publisher
-            .put(encode(&self.header(first), &data))
+            .put(encode(self.header(first), &data))
             .wait()
             .map_err(zerr)
     }
@@ -813,7 +809,7 @@ impl Participant {
         self.shared.next_step.store(steps_done, Ordering::Relaxed);
         *self.shared.digest.lock().expect("digest lock") = digest;
         self.shared.finished.store(true, Ordering::Relaxed);
-        let report = encode(&self.header(steps_done), &self.shared.progress());
+        let report = encode(self.header(steps_done), &self.shared.progress());
         self.session
             .put(self.keys.progress(&self.spec.name), report)
             .congestion_control(CongestionControl::Block)

@@ -44,6 +44,41 @@ pub struct Header {
     pub epoch: u64,
 }
 
+/// A [`Header`] with its names borrowed, encoded and decoded alike: samples are sent and read
+/// without copying the run id and the source.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HeaderRef<'a> {
+    pub protocol: u32,
+    pub run: &'a str,
+    pub source: &'a str,
+    pub step: u64,
+    pub epoch: u64,
+}
+
+impl HeaderRef<'_> {
+    pub fn to_owned(&self) -> Header {
+        Header {
+            protocol: self.protocol,
+            run: self.run.to_string(),
+            source: self.source.to_string(),
+            step: self.step,
+            epoch: self.epoch,
+        }
+    }
+}
+
+impl<'a> From<&'a Header> for HeaderRef<'a> {
+    fn from(h: &'a Header) -> Self {
+        HeaderRef {
+            protocol: h.protocol,
+            run: &h.run,
+            source: &h.source,
+            step: h.step,
+            epoch: h.epoch,
+        }
+    }
+}
+
 /// Why a message was not accepted.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum WireError {
@@ -61,39 +96,31 @@ pub enum WireError {
     NonCanonical(&'static str),
 }
 
-/// A bincode writer that compares what would be written with the given bytes.
-struct Compare<'a> {
-    expected: &'a [u8],
-    pos: usize,
-    equal: bool,
-}
+/// A bincode writer that only counts the bytes written.
+struct Count(usize);
 
-impl bincode::enc::write::Writer for Compare<'_> {
+impl bincode::enc::write::Writer for Count {
     fn write(&mut self, bytes: &[u8]) -> Result<(), bincode::error::EncodeError> {
-        let end = self.pos + bytes.len();
-        self.equal = self.equal && self.expected.get(self.pos..end) == Some(bytes);
-        self.pos = end;
+        self.0 += bytes.len();
         Ok(())
     }
 }
 
-/// Whether `value` encodes to exactly `bytes` (without allocating).
+/// Whether `value`, decoded from all of `bytes`, encodes to exactly `bytes` again. Comparing the
+/// lengths suffices (and costs no comparison of bytes): bincode decodes every other field
+/// (floats, strings, booleans, tags) from exactly the bytes it would write, and an integer
+/// read in a wider varint form than needed re-encodes shorter.
 fn encodes_to<T: Serialize>(value: &T, bytes: &[u8]) -> bool {
-    let mut w = Compare {
-        expected: bytes,
-        pos: 0,
-        equal: true,
-    };
-    bincode::serde::encode_into_writer(value, &mut w, config()).is_ok()
-        && w.equal
-        && w.pos == bytes.len()
+    let mut count = Count(0);
+    bincode::serde::encode_into_writer(value, &mut count, config()).is_ok()
+        && count.0 == bytes.len()
 }
 
-/// Encodes a header and a body.
-pub fn encode<B: Serialize>(header: &Header, body: &B) -> Vec<u8> {
+/// Encodes a header (a [`Header`] or a [`HeaderRef`]) and a body.
+pub fn encode<'a, B: Serialize>(header: impl Into<HeaderRef<'a>>, body: &B) -> Vec<u8> {
     // One buffer, sized for a step sample: no reallocation on the loop's critical path.
     let mut out = Vec::with_capacity(512);
-    bincode::serde::encode_into_std_write(header, &mut out, config())
+    bincode::serde::encode_into_std_write(header.into(), &mut out, config())
         .expect("encoding a header cannot fail");
     bincode::serde::encode_into_std_write(body, &mut out, config())
         .expect("encoding a body cannot fail");
@@ -102,24 +129,33 @@ pub fn encode<B: Serialize>(header: &Header, body: &B) -> Vec<u8> {
 
 /// Decodes the header alone, checking the protocol version and the run id.
 pub fn decode_header(bytes: &[u8], run: &str) -> Result<(Header, usize), WireError> {
+    decode_header_ref(bytes, run).map(|(header, used)| (header.to_owned(), used))
+}
+
+/// [`decode_header`], borrowing the names from `bytes`.
+pub fn decode_header_ref<'a>(
+    bytes: &'a [u8],
+    run: &str,
+) -> Result<(HeaderRef<'a>, usize), WireError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(WireError::TooLarge(bytes.len()));
     }
-    let (header, used): (Header, usize) = bincode::serde::decode_from_slice(bytes, config())
-        .map_err(|e| WireError::Malformed(format!("header: {e}")))?;
+    let (header, used): (HeaderRef<'a>, usize) =
+        bincode::serde::borrow_decode_from_slice(bytes, config())
+            .map_err(|e| WireError::Malformed(format!("header: {e}")))?;
     if !encodes_to(&header, &bytes[..used]) {
         return Err(WireError::NonCanonical("header"));
     }
     if header.protocol != PROTOCOL_VERSION {
         return Err(WireError::Version {
             got: header.protocol,
-            sender: header.source,
+            sender: header.source.to_string(),
         });
     }
     if header.run != run {
         return Err(WireError::WrongRun {
-            got: header.run,
-            sender: header.source,
+            got: header.run.to_string(),
+            sender: header.source.to_string(),
         });
     }
     Ok((header, used))
@@ -131,17 +167,25 @@ pub fn decode<B: DeserializeOwned + Serialize>(
     bytes: &[u8],
     run: &str,
 ) -> Result<(Header, B), WireError> {
-    let (header, used) = decode_header(bytes, run)?;
-    let rest = &bytes[used..];
-    let (body, body_used): (B, usize) = bincode::serde::decode_from_slice(rest, config())
-        .map_err(|e| WireError::Malformed(format!("body from `{}`: {e}", header.source)))?;
-    if body_used != rest.len() {
-        return Err(WireError::Trailing(rest.len() - body_used));
+    let (header, used) = decode_header_ref(bytes, run)?;
+    let body = decode_body(&bytes[used..], header.source)?;
+    Ok((header.to_owned(), body))
+}
+
+/// Decodes a body from `source` that uses all of `bytes`, in the one encoding accepted.
+fn decode_body<B: DeserializeOwned + Serialize>(
+    bytes: &[u8],
+    source: &str,
+) -> Result<B, WireError> {
+    let (body, used): (B, usize) = bincode::serde::decode_from_slice(bytes, config())
+        .map_err(|e| WireError::Malformed(format!("body from `{source}`: {e}")))?;
+    if used != bytes.len() {
+        return Err(WireError::Trailing(bytes.len() - used));
     }
-    if !encodes_to(&body, rest) {
+    if !encodes_to(&body, bytes) {
         return Err(WireError::NonCanonical("body"));
     }
-    Ok((header, body))
+    Ok(body)
 }
 
 /// The participants' roles.
@@ -254,18 +298,18 @@ pub enum AnySample {
 
 /// Decodes a data message of `topic`: `None` for a hello probe, else its samples, the first
 /// of the header's step.
-pub fn decode_data(
+pub fn decode_data<'a>(
     topic: Topic,
-    bytes: &[u8],
+    bytes: &'a [u8],
     run: &str,
-) -> Result<(Header, Option<Vec<AnySample>>), WireError> {
-    fn typed<T: DeserializeOwned + Serialize>(
-        bytes: &[u8],
+) -> Result<(HeaderRef<'a>, Option<Vec<AnySample>>), WireError> {
+    fn typed<'a, T: DeserializeOwned + Serialize>(
+        bytes: &'a [u8],
         run: &str,
         wrap: fn(T) -> AnySample,
-    ) -> Result<(Header, Option<Vec<AnySample>>), WireError> {
-        let (h, d): (Header, Data<T>) = decode(bytes, run)?;
-        let samples = match d {
+    ) -> Result<(HeaderRef<'a>, Option<Vec<AnySample>>), WireError> {
+        let (h, used) = decode_header_ref(bytes, run)?;
+        let samples = match decode_body::<Data<T>>(&bytes[used..], h.source)? {
             Data::Hello => None,
             Data::Sample(s) => Some(vec![wrap(s)]),
             Data::Batch(v) => Some(v.into_iter().map(wrap).collect()),
@@ -420,4 +464,26 @@ pub struct Report {
     pub name: String,
     pub role: Role,
     pub progress: Progress,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_borrowed_header_encodes_and_decodes_as_the_owned_one() {
+        let header = Header {
+            protocol: PROTOCOL_VERSION,
+            run: "run-1".into(),
+            source: "plant".into(),
+            step: 300,
+            epoch: 2,
+        };
+        let owned = encode(&header, &Data::Sample(1.5f64));
+        let borrowed = encode(HeaderRef::from(&header), &Data::Sample(1.5f64));
+        assert_eq!(owned, borrowed);
+        let (decoded, used) = decode_header_ref(&owned, "run-1").unwrap();
+        assert_eq!(decoded.to_owned(), header);
+        assert_eq!(decode_header(&owned, "run-1").unwrap(), (header, used));
+    }
 }

@@ -140,7 +140,7 @@ fn all_decoders(bytes: &[u8]) -> Result<usize, TestCaseError> {
                 Ok((h, samples)) => {
                     // The samples re-encode to the message, as a hello, a sample or a batch.
                     let again = match (topic, samples.as_deref()) {
-                        (_, None) => encode(&h, &Data::<()>::Hello),
+                        (_, None) => encode(h, &Data::<()>::Hello),
                         (Topic::State, Some(_)) => reencode::<StateSample>(bytes),
                         (Topic::StateRecord, Some(_)) => reencode::<PlantRecord>(bytes),
                         (Topic::Reference, Some(_)) => reencode::<Reference>(bytes),
