@@ -116,13 +116,25 @@ fn encodes_to<T: Serialize>(value: &T, bytes: &[u8]) -> bool {
         && count.0 == bytes.len()
 }
 
+/// A bincode writer that appends to a buffer in place (bincode's `std::io` adapter adds a
+/// fallible call for every field written).
+struct Append<'a>(&'a mut Vec<u8>);
+
+impl bincode::enc::write::Writer for Append<'_> {
+    #[inline(always)]
+    fn write(&mut self, bytes: &[u8]) -> Result<(), bincode::error::EncodeError> {
+        self.0.extend_from_slice(bytes);
+        Ok(())
+    }
+}
+
 /// Encodes a header (a [`Header`] or a [`HeaderRef`]) and a body.
 pub fn encode<'a, B: Serialize>(header: impl Into<HeaderRef<'a>>, body: &B) -> Vec<u8> {
     // One buffer, sized for a step sample: no reallocation on the loop's critical path.
     let mut out = Vec::with_capacity(512);
-    bincode::serde::encode_into_std_write(header.into(), &mut out, config())
+    bincode::serde::encode_into_writer(header.into(), Append(&mut out), config())
         .expect("encoding a header cannot fail");
-    bincode::serde::encode_into_std_write(body, &mut out, config())
+    bincode::serde::encode_into_writer(body, Append(&mut out), config())
         .expect("encoding a body cannot fail");
     out
 }
