@@ -82,16 +82,11 @@ pub struct PlacementArgs {
 pub struct SecureArgs {
     /// Secure the run with credentials made for it in a private temporary folder, removed at the
     /// end (clients cannot join: use --credentials for that).
-    #[arg(long, conflicts_with_all = ["credentials", "in_process"])]
+    #[arg(long, conflicts_with = "credentials")]
     pub secure: bool,
     /// Secure the run with these credentials (`skidsim credentials DIR`), e.g. to let clients
     /// join with DIR/injector or DIR/observer.
-    #[arg(
-        long,
-        value_name = "DIR",
-        env = "SKIDSIM_RUN_CREDENTIALS",
-        conflicts_with = "in_process"
-    )]
+    #[arg(long, value_name = "DIR", env = "SKIDSIM_RUN_CREDENTIALS")]
     pub credentials: Option<PathBuf>,
 }
 
@@ -124,7 +119,7 @@ pub struct RunArgs {
     /// The scenario file (TOML).
     pub scenario: PathBuf,
     /// Compose the cores in this process instead of starting the network of services.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["secure", "credentials"])]
     pub in_process: bool,
     /// Replay this event log (JSON, as the time-master writes it to <out>/events.json) instead
     /// of the scenario's events.
@@ -217,6 +212,10 @@ pub struct ResumeArgs {
     pub recovery: RecoveryArgs,
     #[command(flatten)]
     pub placement: PlacementArgs,
+    /// A run that was secured is resumed secured again: with new credentials (--secure) or
+    /// given ones (--credentials).
+    #[command(flatten)]
+    pub security: SecureArgs,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,

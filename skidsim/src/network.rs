@@ -327,6 +327,8 @@ pub struct NetworkOutcome {
     pub restarts: u32,
     /// Services that exited with a failure after their steps were done (warnings).
     pub late_exits: Vec<String>,
+    /// Whether the run was secured (mutual TLS and access control).
+    pub secured: bool,
 }
 
 /// What the recorder thread hands to the main thread.
@@ -545,6 +547,7 @@ pub fn record_run(
             reports: vec![],
             restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
             late_exits,
+            secured: source.network.credentials.is_some(),
         });
     }
     let result = recorder
@@ -590,6 +593,7 @@ pub fn record_run(
         reports,
         restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
         late_exits,
+        secured: source.network.credentials.is_some(),
     })
 }
 

@@ -78,6 +78,9 @@ pub struct NetworkReport {
     pub restarts: u32,
     /// Services that exited with a failure after their steps were done: nothing was lost.
     pub late_exits: Vec<String>,
+    /// Whether the run was secured (mutual TLS and access control): `skidsim resume` secures
+    /// it again.
+    pub secured: bool,
 }
 
 pub struct Recorder {

@@ -56,6 +56,15 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
             summary["every"]
         );
     }
+    if summary["network"]["secured"] == true && !args.security.secured() {
+        bail!(
+            "the run in {} was secured (mutual TLS and access control): resume it secured, with \
+             --secure or --credentials DIR",
+            dir.display()
+        );
+    }
+    let lowlatency = args.placement.lowlatency(args.security.secured())?;
+    let credentials = args.security.credentials()?;
     let checkpoint = dir.join("checkpoint.bin");
     let bytes = std::fs::read(&checkpoint).with_context(|| {
         format!(
@@ -80,7 +89,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         log_dir: dir.join("logs"),
         events: None,
         event_log: Some(dir.join("events.json")),
-        lowlatency: args.placement.lowlatency(false)?, // not secured: see `credentials`
+        lowlatency,
         cpu: args.placement.cpu(),
         aux_cpu: args.placement.aux_cpu(),
         run_id: Some(run_id.to_string()),
@@ -90,8 +99,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
-        // The credentials of a secured run were made for it and removed with it.
-        credentials: None,
+        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
     };
     println!(
         "resuming run {run_id} from its checkpoint of step {from} (t = {} s)",

@@ -262,6 +262,7 @@ pub(crate) fn finish_network(
             rejected,
             restarts: outcome.restarts,
             late_exits: outcome.late_exits,
+            secured: outcome.secured,
         }),
     })
 }

@@ -9,7 +9,9 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, ExitStatus, Stdio};
+
+use serde_json::Value;
 
 use tempfile::TempDir;
 
@@ -153,17 +155,17 @@ fn a_service_killed_after_its_steps_were_done_is_a_warning_not_a_failure() {
     }
 }
 
-/// The time-master cannot be replaced: the run ends with a clear report and every sample on
-/// disk, and `skidsim resume` continues it from the last checkpoint to the unfaulted digest.
-#[test]
-fn a_killed_time_master_ends_the_run_which_resume_completes() {
-    let (_dir, scenario, reference, out) = shortened_run();
+/// Runs the shortened paper scenario with `flags` and kills its time-master at a random time,
+/// which cannot be replaced: checks the run ends with a clear report and every sample on disk.
+/// Returns the folder it lives in, the unfaulted digest, the output folder and the summary.
+fn run_whose_time_master_is_killed(flags: &[&str]) -> (TempDir, String, PathBuf, Value) {
+    let (dir, scenario, reference, out) = shortened_run();
     let at = random_time(10.5, SECONDS - 1.0);
     eprintln!("time-master killed at {at} s");
-    let done = finish(
-        start_run(&scenario, &out, &["--kill", &format!("time-master@{at}")]),
-        &out,
-    );
+    let kill = format!("time-master@{at}");
+    let mut args = vec!["--kill", kill.as_str()];
+    args.extend_from_slice(flags);
+    let done = finish(start_run(&scenario, &out, &args), &out);
     assert_eq!(done.status.code(), Some(1), "{}", done.stderr);
     let error = done.summary["error"].as_str().unwrap().to_string();
     assert!(
@@ -173,25 +175,71 @@ fn a_killed_time_master_ends_the_run_which_resume_completes() {
     let kept = rows(&out);
     assert_eq!(kept, done.summary["steps"].as_u64().unwrap());
     assert!(kept as f64 >= at * 1000.0 - 1.0, "{kept} rows");
+    (dir, reference, out, done.summary)
+}
 
-    let resumed = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+/// `skidsim resume OUT FLAGS`, waited for with a timeout: (exit status, stdout, stderr).
+fn resume(out: &Path, flags: &[&str]) -> (ExitStatus, String, String) {
+    let child = Command::new(env!("CARGO_BIN_EXE_skidsim"))
         .arg("resume")
-        .arg(&out)
+        .arg(out)
         .args(["--quiet", "--real-time", "20"])
-        .output()
+        .args(flags)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    let stdout = String::from_utf8_lossy(&resumed.stdout);
-    assert!(
-        resumed.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
+    let mut run = Guard(child);
+    let status = run.wait_timeout(RUN_TIMEOUT);
+    let (stdout, stderr) = run.take_output();
+    (status, stdout, stderr)
+}
+
+/// Checks that a resume completed the run in `out` to the unfaulted digest, every row kept;
+/// returns the final summary.
+fn completed(
+    out: &Path,
+    reference: &str,
+    (status, stdout, stderr): (ExitStatus, String, String),
+) -> Value {
+    assert!(status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("from its checkpoint of step"), "{stdout}");
-    let summary: serde_json::Value =
+    let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["digest"], reference.as_str());
-    assert_eq!(rows(&out), 30_000);
+    assert_eq!(summary["digest"], reference);
+    assert_eq!(rows(out), 30_000);
     assert!(!out.join("samples.before-resume.csv").exists());
+    summary
+}
+
+/// The time-master cannot be replaced: the run ends with a clear report and every sample on
+/// disk, and `skidsim resume` continues it from the last checkpoint to the unfaulted digest.
+#[test]
+fn a_killed_time_master_ends_the_run_which_resume_completes() {
+    let (_dir, reference, out, summary) = run_whose_time_master_is_killed(&[]);
+    assert_eq!(summary["network"]["secured"], false);
+    completed(&out, &reference, resume(&out, &[]));
+}
+
+/// A secured run is resumed secured only: without credentials, resume refuses and says how;
+/// with `--secure` it completes the run to the unfaulted digest.
+#[test]
+fn a_secured_run_is_resumed_secured() {
+    let (_dir, reference, out, summary) = run_whose_time_master_is_killed(&["--secure"]);
+    assert_eq!(summary["network"]["secured"], true);
+    let (status, _, stderr) = resume(&out, &[]);
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("was secured") && stderr.contains("--secure"),
+        "{stderr}"
+    );
+    assert!(
+        out.join("samples.csv").exists(),
+        "the refusal moved nothing"
+    );
+    let summary = completed(&out, &reference, resume(&out, &["--secure"]));
+    assert_eq!(summary["network"]["secured"], true);
 }
 
 #[test]
