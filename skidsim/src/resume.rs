@@ -5,6 +5,7 @@
 //! by the first process) into the new recorder, so samples.csv, the plots, the summary and the
 //! digest cover the whole run and equal those of a run that never stopped.
 
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -123,21 +124,23 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
 }
 
 /// Hands the rows of steps below `until` of an earlier samples.csv to the recorder, checking
-/// that none is missing.
+/// that none is missing. Reads the file a line at a time: a long run's file need not fit in
+/// memory.
 fn replay_rows(
     path: &Path,
     scenario: &Scenario,
     until: u64,
     recorder: &mut Recorder,
 ) -> anyhow::Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let cannot_read = || format!("cannot read {}", path.display());
+    let file = std::fs::File::open(path).with_context(cannot_read)?;
     let mut trajectory = scenario.trajectory();
     let mut next = 0;
-    for (line, row) in text.lines().enumerate().skip(1) {
+    for (line, row) in BufReader::new(file).lines().enumerate().skip(1) {
         if next == until {
             break;
         }
+        let row = row.with_context(cannot_read)?;
         let fields: Vec<&str> = row.split(',').collect();
         let mut values = [0.0; Sample::COLUMNS.len()];
         let parsed = fields.len() == values.len() + 1
