@@ -55,14 +55,14 @@ pub struct HeaderRef<'a> {
     pub epoch: u64,
 }
 
-impl HeaderRef<'_> {
-    pub fn to_owned(&self) -> Header {
+impl From<HeaderRef<'_>> for Header {
+    fn from(h: HeaderRef<'_>) -> Self {
         Header {
-            protocol: self.protocol,
-            run: self.run.to_string(),
-            source: self.source.to_string(),
-            step: self.step,
-            epoch: self.epoch,
+            protocol: h.protocol,
+            run: h.run.to_string(),
+            source: h.source.to_string(),
+            step: h.step,
+            epoch: h.epoch,
         }
     }
 }
@@ -141,7 +141,7 @@ pub fn encode<'a, B: Serialize>(header: impl Into<HeaderRef<'a>>, body: &B) -> V
 
 /// Decodes the header alone, checking the protocol version and the run id.
 pub fn decode_header(bytes: &[u8], run: &str) -> Result<(Header, usize), WireError> {
-    decode_header_ref(bytes, run).map(|(header, used)| (header.to_owned(), used))
+    decode_header_ref(bytes, run).map(|(header, used)| (header.into(), used))
 }
 
 /// [`decode_header`], borrowing the names from `bytes`.
@@ -181,7 +181,7 @@ pub fn decode<B: DeserializeOwned + Serialize>(
 ) -> Result<(Header, B), WireError> {
     let (header, used) = decode_header_ref(bytes, run)?;
     let body = decode_body(&bytes[used..], header.source)?;
-    Ok((header.to_owned(), body))
+    Ok((header.into(), body))
 }
 
 /// Decodes a body from `source` that uses all of `bytes`, in the one encoding accepted.
@@ -495,7 +495,7 @@ mod tests {
         let borrowed = encode(HeaderRef::from(&header), &Data::Sample(1.5f64));
         assert_eq!(owned, borrowed);
         let (decoded, used) = decode_header_ref(&owned, "run-1").unwrap();
-        assert_eq!(decoded.to_owned(), header);
+        assert_eq!(Header::from(decoded), header);
         assert_eq!(decode_header(&owned, "run-1").unwrap(), (header, used));
     }
 }
