@@ -57,14 +57,15 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
             summary["every"]
         );
     }
-    if summary["network"]["secured"] == true && !args.security.secured() {
+    let secured = args.security.secured();
+    if summary["network"]["secured"] == true && !secured {
         bail!(
             "the run in {} was secured (mutual TLS and access control): resume it secured, with \
              --secure or --credentials DIR",
             dir.display()
         );
     }
-    let lowlatency = args.placement.lowlatency(args.security.secured())?;
+    let lowlatency = args.placement.lowlatency(secured)?;
     let credentials = args.security.credentials()?;
     let checkpoint = dir.join("checkpoint.bin");
     let bytes = std::fs::read(&checkpoint).with_context(|| {
