@@ -27,14 +27,19 @@ struct ControllerService {
 }
 
 impl Stepper for ControllerService {
-    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+    async fn step(
+        &mut self,
+        p: &mut Participant,
+        k: u64,
+        events: &[ScheduledEvent],
+    ) -> Result<(), Stop> {
         for e in events {
             self.controller.apply(&e.event);
         }
-        let AnySample::State(state) = p.receive(Topic::State, k)? else {
+        let AnySample::State(state) = p.receive(Topic::State, k).await? else {
             unreachable!("state topic carries states")
         };
-        let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
+        let AnySample::Reference(reference) = p.receive(Topic::Reference, k).await? else {
             unreachable!("reference topic carries references")
         };
         let out = self.controller.step(

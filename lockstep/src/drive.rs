@@ -3,16 +3,26 @@
 //! and reports the end. A service only says how to compute a step and how to snapshot and
 //! restore itself ([`Stepper`]).
 
+use std::future::Future;
+use std::sync::mpsc::channel;
+
 use skidsim_model::events::ScheduledEvent;
 
-use crate::participant::{Participant, Stop};
+use crate::participant::{Participant, Stop, TICK};
+use crate::poller::Driving;
 use crate::wire::Report;
 
 /// A service's cores behind the lockstep.
 pub trait Stepper {
     /// Computes step k: takes its inputs from `p`, publishes its outputs. `events` are those
-    /// that apply from step k on, in order.
-    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop>;
+    /// that apply from step k on, in order. It is polled where its inputs arrive
+    /// ([`crate::poller`]): it may wait for them (`.await`), never block.
+    fn step(
+        &mut self,
+        p: &mut Participant,
+        k: u64,
+        events: &[ScheduledEvent],
+    ) -> impl Future<Output = Result<(), Stop>> + Send;
 
     /// Publishes whatever waits in batches: before a checkpoint (nothing may be in flight
     /// across the cut) and at the end, also an early one (what was computed reaches the
@@ -47,13 +57,15 @@ pub fn decode_snapshot<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T
     }
 }
 
-/// Passes the barrier and runs the steps of the run to the end, through any number of restores;
-/// returns every participant's final report.
-pub fn drive(
-    p: &mut Participant,
-    stepper: &mut impl Stepper,
+/// Passes the barrier and runs the steps of the run to the end, through any number of restores,
+/// polled as `driving` says; returns every participant's final report.
+pub fn drive<S: Stepper + Send + 'static>(
+    mut p: Participant,
+    mut stepper: S,
     steps: u64,
+    driving: Driving,
 ) -> Result<Vec<Report>, Stop> {
+    let poller = p.poller();
     let mut from = 0;
     let mut restored = None;
     loop {
@@ -68,8 +80,17 @@ pub fn drive(
             from = step;
             restored = Some(step);
         }
-        let ended = run_steps(p, stepper, from, restored, steps)
-            .and_then(|()| p.finish(steps, stepper.digest()));
+        let name = p.name().to_string();
+        let (done, outcome) = channel();
+        let epoch = Box::pin(async move {
+            let ended = run_epoch(&mut p, &mut stepper, from, restored, steps).await;
+            let _ = done.send((p, stepper, ended));
+        });
+        poller.run(epoch, driving, TICK);
+        let Ok((back, stepper_back, ended)) = outcome.try_recv() else {
+            return Err(Stop::Aborted(format!("a step of `{name}` panicked")));
+        };
+        (p, stepper) = (back, stepper_back);
         match ended {
             Err(Stop::Restoring(_)) => continue,
             other => return other,
@@ -77,29 +98,52 @@ pub fn drive(
     }
 }
 
-/// Steps `from..steps`, snapshotting at checkpoints (but the one just restored, which the
-/// time-master has); flushes at the end unless a restore interrupted (what waits is then
+/// Steps `from..steps` and waits for the end of the run.
+async fn run_epoch(
+    p: &mut Participant,
+    stepper: &mut impl Stepper,
+    from: u64,
+    restored: Option<u64>,
+    steps: u64,
+) -> Result<Vec<Report>, Stop> {
+    run_steps(p, stepper, from, restored, steps).await?;
+    p.finish(steps, stepper.digest()).await
+}
+
+/// Steps `from..steps`; flushes at the end unless a restore interrupted (what waits is then
 /// computed again).
-fn run_steps(
+async fn run_steps(
     p: &mut Participant,
     stepper: &mut impl Stepper,
     from: u64,
     restored: Option<u64>,
     steps: u64,
 ) -> Result<(), Stop> {
-    let result = (from..steps).try_for_each(|k| {
-        if p.config().is_checkpoint(k) && restored != Some(k) {
-            stepper.flush(p)?;
-            p.checkpoint(k, stepper.snapshot())?;
-        }
-        let events = p.begin_step(k)?;
-        stepper.step(p, k, &events)
-    });
-    match result {
+    match step_through(p, stepper, from, restored, steps).await {
         Err(restoring @ Stop::Restoring(_)) => Err(restoring),
         result => {
             let flushed = stepper.flush(p);
             result.and(flushed)
         }
     }
+}
+
+/// Steps `from..steps`, snapshotting at checkpoints (but the one just restored, which the
+/// time-master has).
+async fn step_through(
+    p: &mut Participant,
+    stepper: &mut impl Stepper,
+    from: u64,
+    restored: Option<u64>,
+    steps: u64,
+) -> Result<(), Stop> {
+    for k in from..steps {
+        if p.config().is_checkpoint(k) && restored != Some(k) {
+            stepper.flush(p)?;
+            p.checkpoint(k, stepper.snapshot())?;
+        }
+        let events = p.begin_step(k).await?;
+        stepper.step(p, k, &events).await?;
+    }
+    Ok(())
 }

@@ -12,6 +12,7 @@ pub mod master;
 pub mod network;
 pub mod participant;
 pub mod pingpong;
+pub mod poller;
 pub mod recorder;
 pub mod service;
 mod step_buffer;

@@ -27,6 +27,7 @@ use zenoh::{Session, Wait};
 use crate::keys::{Keys, MASTER_NAME};
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
+use crate::poller::{until_polled_again, Poller};
 use crate::step_buffer::StepBuffer;
 use crate::validate::check_sample;
 use crate::wire::{
@@ -36,14 +37,9 @@ use crate::wire::{
 };
 
 /// How often hellos, and progress reports, are sent.
-const TICK: Duration = Duration::from_millis(20);
+pub(crate) const TICK: Duration = Duration::from_millis(20);
 /// How often the heartbeat is published.
 const HEARTBEAT: Duration = Duration::from_millis(50);
-/// The loop's next sample usually arrives within tens of µs: polling the inbox that long, giving
-/// the CPU away between tries, saves the futex sleep and wake-up of a blocking receive
-/// (`skidsim bench`: 8–11 % more steps/s, ratio to the round-trip bound 0.61–0.64 → 0.66–0.71).
-/// Past it the receive blocks, so an idle participant does not spin.
-const POLLS_BEFORE_BLOCKING: u32 = 100;
 
 /// Why a participant stopped.
 #[derive(Debug, thiserror::Error)]
@@ -210,6 +206,8 @@ pub struct Participant {
     /// The time-master's token while it is away ([`TOKEN_GRACE`]).
     master_vanished: Arc<Mutex<Vanished<u64>>>,
     _master_watch: Subscriber<()>,
+    /// Polls the steps when a message is queued ([`crate::poller`]).
+    poller: Arc<Poller>,
 }
 
 impl Participant {
@@ -248,25 +246,18 @@ impl Participant {
             })
             .wait()
             .map_err(zerr)?;
+        let poller = Arc::new(Poller::default());
         let mut subscribers = Vec::new();
         for (topic, _) in &spec.inputs {
-            let tx: Sender<Inbound> = tx.clone();
-            let topic = *topic;
-            let sub = session
-                .declare_subscriber(keys.data(topic))
-                .callback(move |s| {
-                    let _ = tx.send(Inbound::Data(topic, s.payload().clone()));
-                })
-                .wait()
-                .map_err(zerr)?;
-            subscribers.push(sub);
+            subscribers.push(subscribe_input(&session, &keys, *topic, &tx, &poller)?);
         }
-        let grant_tx = tx.clone();
+        let (grant_tx, grant_poller) = (tx.clone(), poller.clone());
         subscribers.push(
             session
                 .declare_subscriber(keys.grant())
                 .callback(move |s| {
                     let _ = grant_tx.send(Inbound::Master(s.payload().to_bytes().into_owned()));
+                    grant_poller.arrived();
                 })
                 .wait()
                 .map_err(zerr)?,
@@ -346,25 +337,29 @@ impl Participant {
             _subscribers: subscribers,
             master_vanished,
             _master_watch: master_watch,
+            poller,
         })
     }
 
     /// Subscribes to one more input before the barrier, for inputs the run's configuration
     /// reveals (a force federate).
     pub fn add_input(&mut self, topic: Topic, source: &str) -> Result<(), Stop> {
-        let tx = self.inbox_tx.clone();
-        let sub = self
-            .session
-            .declare_subscriber(self.keys.data(topic))
-            .callback(move |s| {
-                let _ = tx.send(Inbound::Data(topic, s.payload().clone()));
-            })
-            .wait()
-            .map_err(zerr)?;
+        let sub = subscribe_input(
+            &self.session,
+            &self.keys,
+            topic,
+            &self.inbox_tx,
+            &self.poller,
+        )?;
         self._subscribers.push(sub);
         self.spec.inputs.push((topic, source.to_string()));
         self.inputs.insert(topic, StepBuffer::default());
         Ok(())
+    }
+
+    /// What polls this participant's steps ([`crate::drive`]).
+    pub(crate) fn poller(&self) -> Arc<Poller> {
+        self.poller.clone()
     }
 
     pub fn config(&self) -> &RunConfig {
@@ -399,7 +394,7 @@ impl Participant {
                     .map_err(zerr)?;
             }
             let tick_end = Instant::now() + TICK;
-            while let Some(msg) = self.next_inbound(tick_end)? {
+            while let Some(msg) = self.next_inbound_blocking(tick_end)? {
                 match msg {
                     Inbound::Data(topic, bytes) => {
                         if let Some(topic) = self.accept_data(topic, &bytes.to_bytes()) {
@@ -482,22 +477,21 @@ impl Participant {
         }
     }
 
-    fn next_inbound(&self, deadline: Instant) -> Result<Option<Inbound>, Stop> {
+    fn check_master(&self) -> Result<(), Stop> {
         let mut vanished = self
             .master_vanished
             .lock()
             .unwrap_or_else(|e| e.into_inner());
-        if !vanished.gone(Instant::now()).is_empty() {
-            return Err(Stop::MasterGone);
+        if vanished.gone(Instant::now()).is_empty() {
+            Ok(())
+        } else {
+            Err(Stop::MasterGone)
         }
-        drop(vanished);
-        for _ in 0..POLLS_BEFORE_BLOCKING {
-            match self.inbox.try_recv() {
-                Ok(m) => return Ok(Some(m)),
-                Err(TryRecvError::Empty) => std::thread::yield_now(),
-                Err(TryRecvError::Disconnected) => break,
-            }
-        }
+    }
+
+    /// The next inbound message, waited for in this thread until `deadline` (the barrier).
+    fn next_inbound_blocking(&self, deadline: Instant) -> Result<Option<Inbound>, Stop> {
+        self.check_master()?;
         match self
             .inbox
             .recv_timeout(deadline.saturating_duration_since(Instant::now()))
@@ -505,6 +499,22 @@ impl Participant {
             Ok(m) => Ok(Some(m)),
             Err(RecvTimeoutError::Timeout) => Ok(None),
             Err(RecvTimeoutError::Disconnected) => Err(Stop::Zenoh("session closed".into())),
+        }
+    }
+
+    /// The next inbound message, or `None` once `deadline` has passed: while none is queued the
+    /// steps give their thread back, to be polled again on the next arrival or tick.
+    async fn next_inbound(&mut self, deadline: Instant) -> Result<Option<Inbound>, Stop> {
+        loop {
+            self.check_master()?;
+            match self.inbox.try_recv() {
+                Ok(m) => return Ok(Some(m)),
+                Err(TryRecvError::Disconnected) => {
+                    return Err(Stop::Zenoh("session closed".into()))
+                }
+                Err(TryRecvError::Empty) if Instant::now() >= deadline => return Ok(None),
+                Err(TryRecvError::Empty) => until_polled_again().await,
+            }
         }
     }
 
@@ -696,8 +706,8 @@ impl Participant {
     }
 
     /// Handles one inbound message or times out at `deadline`.
-    fn pump(&mut self, deadline: Instant) -> Result<bool, Stop> {
-        match self.next_inbound(deadline)? {
+    async fn pump(&mut self, deadline: Instant) -> Result<bool, Stop> {
+        match self.next_inbound(deadline).await? {
             Some(Inbound::Data(topic, bytes)) => {
                 self.accept_data(topic, &bytes.to_bytes());
                 Ok(true)
@@ -707,14 +717,17 @@ impl Participant {
         }
     }
 
-    fn wait_for(
+    async fn wait_for(
         &mut self,
         what: impl Fn(&Participant) -> bool,
         describe: impl Fn() -> String,
     ) -> Result<(), Stop> {
+        if what(self) {
+            return Ok(());
+        }
         let mut last_message = Instant::now();
         while !what(self) {
-            if self.pump(Instant::now() + TICK)? {
+            if self.pump(Instant::now() + TICK).await? {
                 last_message = Instant::now();
             } else if last_message.elapsed() > self.spec.stall_timeout {
                 return Err(Stop::Stalled(self.spec.stall_timeout, describe()));
@@ -725,9 +738,10 @@ impl Participant {
 
     /// Waits until step k is granted, records that the participant is at k, and returns the
     /// events that apply from step k on (those scheduled at k or before, not yet returned).
-    pub fn begin_step(&mut self, k: u64) -> Result<Vec<ScheduledEvent>, Stop> {
+    pub async fn begin_step(&mut self, k: u64) -> Result<Vec<ScheduledEvent>, Stop> {
         self.shared.next_step.store(k, Ordering::Relaxed);
-        self.wait_for(|p| k < p.horizon, || format!("a grant for step {k}"))?;
+        self.wait_for(|p| k < p.horizon, || format!("a grant for step {k}"))
+            .await?;
         let mut due = Vec::new();
         while let Some(e) = self.events.front().filter(|e| e.step <= k) {
             due.push(*e);
@@ -742,26 +756,18 @@ impl Participant {
     }
 
     /// Blocks until the sample of `topic` for step k has arrived, and takes it.
-    pub fn receive(&mut self, topic: Topic, k: u64) -> Result<AnySample, Stop> {
+    pub async fn receive(&mut self, topic: Topic, k: u64) -> Result<AnySample, Stop> {
         self.wait_for(
             |p| p.inputs.get(&topic).is_some_and(|b| b.contains(k)),
             || format!("{} of step {k}", topic.name()),
-        )?;
+        )
+        .await?;
         Ok(self.try_take(topic, k).expect("the sample has arrived"))
     }
 
     /// Takes the sample of `topic` for step k if it has arrived, without waiting.
     pub fn try_take(&mut self, topic: Topic, k: u64) -> Option<AnySample> {
         self.inputs.get_mut(&topic)?.take(k)
-    }
-
-    /// Handles whatever arrives until `deadline`; false if nothing did.
-    pub fn pump_until(&mut self, deadline: Instant) -> Result<bool, Stop> {
-        let mut any = false;
-        while self.pump(deadline)? {
-            any = true;
-        }
-        Ok(any)
     }
 
     /// Publishes the sample of step k on one of this participant's output topics.
@@ -805,7 +811,11 @@ impl Participant {
     /// Reports the end of its work (with a digest, for the recorder) and waits for the master to
     /// end the run; returns every participant's final report. A restore may still come (another
     /// participant was lost before it finished): then [`Stop::Restoring`].
-    pub fn finish(&mut self, steps_done: u64, digest: Option<String>) -> Result<Vec<Report>, Stop> {
+    pub async fn finish(
+        &mut self,
+        steps_done: u64,
+        digest: Option<String>,
+    ) -> Result<Vec<Report>, Stop> {
         self.shared.next_step.store(steps_done, Ordering::Relaxed);
         *self.shared.digest.lock().expect("digest lock") = digest;
         self.shared.finished.store(true, Ordering::Relaxed);
@@ -816,7 +826,7 @@ impl Participant {
             .wait()
             .map_err(zerr)?;
         loop {
-            match self.pump(Instant::now() + TICK) {
+            match self.pump(Instant::now() + TICK).await {
                 Ok(_) => continue,
                 Err(Stop::Finished) => return Ok(std::mem::take(&mut self.final_reports)),
                 Err(other) => return Err(other),
@@ -838,6 +848,26 @@ impl Drop for Participant {
     fn drop(&mut self) {
         self.close();
     }
+}
+
+/// Subscribes to an input topic: each sample is queued for the participant, whose steps are
+/// then polled ([`Poller::arrived`]).
+fn subscribe_input(
+    session: &Session,
+    keys: &Keys,
+    topic: Topic,
+    inbox: &Sender<Inbound>,
+    poller: &Arc<Poller>,
+) -> Result<Subscriber<()>, Stop> {
+    let (inbox, poller) = (inbox.clone(), poller.clone());
+    session
+        .declare_subscriber(keys.data(topic))
+        .callback(move |s| {
+            let _ = inbox.send(Inbound::Data(topic, s.payload().clone()));
+            poller.arrived();
+        })
+        .wait()
+        .map_err(zerr)
 }
 
 fn declare_publisher(session: &Session, key: String) -> Result<Publisher<'static>, Stop> {

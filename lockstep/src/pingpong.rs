@@ -18,31 +18,40 @@ fn open(network: &NetworkOptions) -> Result<Session, String> {
     zenoh::open(config).wait().map_err(|e| e.to_string())
 }
 
-/// Echoes every ping back as a pong until an empty ping says stop.
+/// Echoes every ping back as a pong, from the callback that delivers it (as Zenoh's `z_pong`
+/// does, and as the loop's participants step), until an empty ping says stop.
 pub fn pong(network: &NetworkOptions, keys: &Keys) -> Result<(), String> {
     let session = open(network)?;
-    let ping = session
-        .declare_subscriber(keys.data(Topic::State))
-        .wait()
-        .map_err(|e| e.to_string())?;
     let publisher = session
         .declare_publisher(keys.data(Topic::Control))
         .congestion_control(CongestionControl::Block)
         .express(true)
         .wait()
         .map_err(|e| e.to_string())?;
-    loop {
-        let sample = ping.recv().map_err(|e| e.to_string())?;
-        if sample.payload().is_empty() {
-            break;
-        }
-        publisher
-            .put(sample.payload().clone())
-            .wait()
-            .map_err(|e| e.to_string())?;
-    }
+    let (stop, stopped) = std::sync::mpsc::channel();
+    let _ping = session
+        .declare_subscriber(keys.data(Topic::State))
+        .callback(move |sample| {
+            let answered = if sample.payload().is_empty() {
+                Err("stop".to_string())
+            } else {
+                publisher
+                    .put(sample.payload().clone())
+                    .wait()
+                    .map_err(|e| e.to_string())
+            };
+            if let Err(why) = answered {
+                let _ = stop.send(why);
+            }
+        })
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let why = stopped.recv().map_err(|e| e.to_string())?;
     let _ = session.close().wait();
-    Ok(())
+    match why.as_str() {
+        "stop" => Ok(()),
+        _ => Err(why),
+    }
 }
 
 /// Sends `warmup + count` pings of `size` (> 0) bytes, one at a time, and returns the `count`

@@ -58,15 +58,20 @@ impl<F: FnMut(&Sample)> Recorder<F> {
     }
 }
 
-impl<F: FnMut(&Sample)> Stepper for Recorder<F> {
-    fn step(&mut self, p: &mut Participant, k: u64, _: &[ScheduledEvent]) -> Result<(), Stop> {
-        let AnySample::PlantRecord(plant) = p.receive(Topic::StateRecord, k)? else {
+impl<F: FnMut(&Sample) + Send> Stepper for Recorder<F> {
+    async fn step(
+        &mut self,
+        p: &mut Participant,
+        k: u64,
+        _: &[ScheduledEvent],
+    ) -> Result<(), Stop> {
+        let AnySample::PlantRecord(plant) = p.receive(Topic::StateRecord, k).await? else {
             unreachable!("state record topic")
         };
-        let AnySample::Reference(reference) = p.receive(Topic::Reference, k)? else {
+        let AnySample::Reference(reference) = p.receive(Topic::Reference, k).await? else {
             unreachable!("reference topic")
         };
-        let AnySample::Control(control) = p.receive(Topic::ControlRecord, k)? else {
+        let AnySample::Control(control) = p.receive(Topic::ControlRecord, k).await? else {
             unreachable!("control topic")
         };
         let sample = Sample {

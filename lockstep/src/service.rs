@@ -13,6 +13,7 @@ use crate::access::outputs;
 use crate::drive::{drive, Stepper};
 use crate::network::NetworkOptions;
 use crate::participant::{Participant, ParticipantSpec, Stop};
+use crate::poller::Driving;
 use crate::wire::{Role, Topic};
 
 /// Exit codes of the services, documented in their `--help`.
@@ -108,7 +109,7 @@ pub fn exit_with(service: &str, result: Result<(), Stop>) -> ExitCode {
 /// Joins the run as `spec`, reads the scenario the time-master sent, lets `prepare` add inputs
 /// the run's configuration reveals, builds the service's [`Stepper`] with `make` and
 /// [drives](drive) it to the end of the run: the whole life of a participant service.
-pub fn run_participant<S: Stepper>(
+pub fn run_participant<S: Stepper + Send + 'static>(
     args: &ServiceArgs,
     spec: ParticipantSpec,
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
@@ -123,9 +124,9 @@ pub fn run_participant<S: Stepper>(
         ))
     })?;
     prepare(&mut participant)?;
-    let mut stepper = make(&participant, &scenario);
+    let stepper = make(&participant, &scenario);
     tracing::info!("{}: joined, {} steps", participant.name(), scenario.steps);
-    drive(&mut participant, &mut stepper, scenario.steps).map(drop)
+    drive(participant, stepper, scenario.steps, Driving::OnArrival).map(drop)
 }
 
 /// The specification of a service participant with the usual timeouts.
@@ -168,7 +169,7 @@ pub struct ServiceKind {
 
 /// The whole `main` of a participant service: its command line, logging, the run
 /// ([`run_participant`]) and the exit code.
-pub fn serve_participant<S: Stepper>(
+pub fn serve_participant<S: Stepper + Send + 'static>(
     kind: &ServiceKind,
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
     make: impl FnOnce(&Participant, &Scenario) -> S,

@@ -40,13 +40,18 @@ struct PlantServiceSnapshot {
 }
 
 impl Stepper for PlantService {
-    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+    async fn step(
+        &mut self,
+        p: &mut Participant,
+        k: u64,
+        events: &[ScheduledEvent],
+    ) -> Result<(), Stop> {
         for e in events {
             self.plant.apply(&e.event);
             self.sensor.apply(&e.event);
         }
         if self.forced {
-            let AnySample::Force(force) = p.receive(Topic::Force, k)? else {
+            let AnySample::Force(force) = p.receive(Topic::Force, k).await? else {
                 unreachable!("force topic carries forces")
             };
             self.plant.apply(&Event::Disturbance(force));
@@ -64,7 +69,7 @@ impl Stepper for PlantService {
             env: *self.plant.environment(),
         };
         p.publish(Topic::State, k, &sample)?;
-        let AnySample::Control(control) = p.receive(Topic::Control, k)? else {
+        let AnySample::Control(control) = p.receive(Topic::Control, k).await? else {
             unreachable!("control topic carries controls")
         };
         let out = self.plant.step(k, &control.terms.u);

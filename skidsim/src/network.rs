@@ -23,6 +23,7 @@ use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::liveliness::TOKEN_GRACE;
 use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
 use skidsim_lockstep::wire::{Lost, Report, Role};
 use skidsim_model::sample::Sample;
@@ -415,10 +416,10 @@ pub fn record_run(
                 let _ = notices.try_send(FromRecorder::Recovering(lost.to_vec()));
             }));
             let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone())));
-            let mut recorder = Recorder::resuming(&scenario, from_step, |s| {
+            let recorder = Recorder::resuming(&scenario, from_step, move |s| {
                 let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
             });
-            drive(&mut p, &mut recorder, scenario.steps)
+            drive(p, recorder, scenario.steps, Driving::OnThread)
         },
     )?;
 

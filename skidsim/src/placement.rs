@@ -40,7 +40,7 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
 
 /// Pins a process of the lockstep loop (the plant and the controller; the bench's ping and
 /// pong) to `cpu`, with batch scheduling. On one CPU a step passes the CPU along a chain of
-/// threads (the service, its Zenoh tx thread, the peer's socket and rx threads, the peer); under
+/// threads (each end's Zenoh rx thread, which steps its service, and its tx thread); under
 /// the default policy each woken thread preempts its waker, often before the waker has released
 /// the lock the woken one needs, and the two bounce. Under SCHED_BATCH the woken thread runs
 /// when the waker blocks: 10.5 context switches a step instead of 16.7, and 24 500 steps/s

@@ -27,7 +27,12 @@ struct TrajectoryService {
 }
 
 impl Stepper for TrajectoryService {
-    fn step(&mut self, p: &mut Participant, k: u64, events: &[ScheduledEvent]) -> Result<(), Stop> {
+    async fn step(
+        &mut self,
+        p: &mut Participant,
+        k: u64,
+        events: &[ScheduledEvent],
+    ) -> Result<(), Stop> {
         for e in events {
             self.trajectory.apply(&e.event);
         }

@@ -1,0 +1,192 @@
+//! Polls a participant's steps, written as a future, where its messages arrive.
+//!
+//! A step of the loop waits for one sample of its peer. Handed from Zenoh's receiving thread to
+//! the participant's own thread, every sample costs a thread switch and a wake-up at each end of
+//! the round trip. Polled [`Driving::OnArrival`], the step runs in the Zenoh callback that
+//! delivers the sample it waited for, and publishes from there, as Zenoh's `z_pong` answers:
+//! a step then passes through the four threads a raw round trip does (each end's rx and tx).
+//! The participant's thread still polls every tick, so that timeouts fire when nothing arrives.
+
+use std::future::Future;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Condvar, Mutex, PoisonError, TryLockError};
+use std::task::{Context, Poll, Waker};
+use std::time::Duration;
+
+/// The steps of one epoch, from the barrier to the end of the run or the next restore.
+pub(crate) type Phase = Pin<Box<dyn Future<Output = ()> + Send>>;
+
+/// Which thread polls a participant's steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Driving {
+    /// The Zenoh callback that queued a message (the loop's plant and controller, and whoever
+    /// else only waits on the network).
+    OnArrival,
+    /// The participant's own thread, woken by each message (one whose steps do slow work of
+    /// their own, such as the recorder's writing).
+    OnThread,
+}
+
+/// Where a participant's phase lives while it runs, shared with its subscribers' callbacks.
+#[derive(Default)]
+pub(crate) struct Poller {
+    phase: Mutex<Option<Phase>>,
+    /// A poll is owed: set by whoever could not take `phase` because another poll held it,
+    /// and honoured by that poll before it lets go.
+    wanted: AtomicBool,
+    running: AtomicBool,
+    on_arrival: AtomicBool,
+    /// Wakes the thread that waits for the phase to end.
+    woken: Mutex<bool>,
+    wake: Condvar,
+}
+
+impl Poller {
+    /// A message was queued for the participant: poll it here, or wake its thread.
+    pub(crate) fn arrived(&self) {
+        if self.on_arrival.load(Ordering::Acquire) {
+            self.poll();
+        } else {
+            self.wake_runner();
+        }
+    }
+
+    fn wake_runner(&self) {
+        *self.woken.lock().unwrap_or_else(PoisonError::into_inner) = true;
+        self.wake.notify_one();
+    }
+
+    /// Polls the phase until no poll is owed. It never waits for another poll: a callback
+    /// arriving meanwhile, or one made within a poll (a put delivered in this process), leaves
+    /// its poll owed to the one under way.
+    fn poll(&self) {
+        self.wanted.store(true, Ordering::SeqCst);
+        while self.wanted.load(Ordering::SeqCst) {
+            let mut phase = match self.phase.try_lock() {
+                Ok(phase) => phase,
+                Err(TryLockError::WouldBlock) => return,
+                Err(TryLockError::Poisoned(e)) => e.into_inner(),
+            };
+            while self.wanted.swap(false, Ordering::SeqCst) {
+                let Some(future) = phase.as_mut() else { break };
+                let mut cx = Context::from_waker(Waker::noop());
+                // A panic must not unwind into Zenoh's thread: the phase ends, and its runner
+                // finds no outcome.
+                let ended = catch_unwind(AssertUnwindSafe(|| future.as_mut().poll(&mut cx)))
+                    .map_or(true, |poll| poll == Poll::Ready(()));
+                if ended {
+                    *phase = None;
+                    self.running.store(false, Ordering::SeqCst);
+                    self.wake_runner();
+                }
+            }
+        }
+    }
+
+    /// Runs `phase` to its end, polled as `driving` says and at least every `tick` (its
+    /// timeouts and the time-master's absence are noticed when it is polled).
+    pub(crate) fn run(&self, phase: Phase, driving: Driving, tick: Duration) {
+        *self.phase.lock().unwrap_or_else(PoisonError::into_inner) = Some(phase);
+        self.running.store(true, Ordering::SeqCst);
+        self.on_arrival
+            .store(driving == Driving::OnArrival, Ordering::Release);
+        loop {
+            self.poll();
+            if !self.running.load(Ordering::SeqCst) {
+                break;
+            }
+            let woken = self.woken.lock().unwrap_or_else(PoisonError::into_inner);
+            let (mut woken, _) = self
+                .wake
+                .wait_timeout_while(woken, tick, |woken| !*woken)
+                .unwrap_or_else(PoisonError::into_inner);
+            *woken = false;
+        }
+        self.on_arrival.store(false, Ordering::Release);
+    }
+}
+
+/// Pending once: the participant's wait gives the thread back, to be polled again when the
+/// next message arrives or at the next tick.
+pub(crate) async fn until_polled_again() {
+    let mut first = true;
+    std::future::poll_fn(|_| {
+        if std::mem::take(&mut first) {
+            Poll::Pending
+        } else {
+            Poll::Ready(())
+        }
+    })
+    .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc::channel;
+    use std::sync::Arc;
+
+    /// A phase that waits for three messages, each followed by a call to `arrived`.
+    fn counting_phase(
+        inbox: std::sync::mpsc::Receiver<u32>,
+        done: std::sync::mpsc::Sender<u32>,
+    ) -> Phase {
+        Box::pin(async move {
+            let mut sum = 0;
+            let mut seen = 0;
+            while seen < 3 {
+                match inbox.try_recv() {
+                    Ok(v) => {
+                        sum += v;
+                        seen += 1;
+                    }
+                    Err(_) => until_polled_again().await,
+                }
+            }
+            let _ = done.send(sum);
+        })
+    }
+
+    #[test]
+    fn a_phase_polled_on_arrival_ends_in_the_callback_that_completes_it() {
+        for driving in [Driving::OnArrival, Driving::OnThread] {
+            let poller = Arc::new(Poller::default());
+            let (tx, inbox) = channel();
+            let (done, outcome) = channel();
+            let feeder = {
+                let poller = poller.clone();
+                std::thread::spawn(move || {
+                    for v in [1, 2, 3] {
+                        std::thread::sleep(Duration::from_millis(5));
+                        tx.send(v).unwrap();
+                        poller.arrived();
+                    }
+                })
+            };
+            // A tick far longer than the test: only arrivals can end it in time.
+            let started = std::time::Instant::now();
+            poller.run(
+                counting_phase(inbox, done),
+                driving,
+                Duration::from_secs(60),
+            );
+            assert!(started.elapsed() < Duration::from_secs(10), "{driving:?}");
+            assert_eq!(outcome.try_recv(), Ok(6), "{driving:?}");
+            feeder.join().unwrap();
+        }
+    }
+
+    #[test]
+    fn a_panicking_phase_ends_without_an_outcome() {
+        let poller = Poller::default();
+        let (done, outcome) = channel::<u32>();
+        let phase: Phase = Box::pin(async move {
+            let _keep = done;
+            panic!("a step panicked");
+        });
+        poller.run(phase, Driving::OnArrival, Duration::from_millis(1));
+        assert!(outcome.try_recv().is_err());
+    }
+}
