@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
+use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{AnySample, Role, Topic};
 use skidsim_model::controller::{Controller, ControllerInput, ControllerOutput};
@@ -19,6 +20,7 @@ const KIND: ServiceKind = ServiceKind {
     about: "skidsim controller service: the paper's kinematic and sliding-mode control law (MODEL.md §8) in lockstep.",
     role: Role::Controller,
     inputs: &[(Topic::State, "plant"), (Topic::Reference, "trajectory")],
+    driving: Driving::OnArrival,
 };
 
 struct ControllerService {

@@ -9,7 +9,7 @@ use std::sync::mpsc::channel;
 use skidsim_model::events::ScheduledEvent;
 
 use crate::participant::{Participant, Stop, TICK};
-use crate::poller::Driving;
+use crate::poller::{run_here, Driving};
 use crate::wire::Report;
 
 /// A service's cores behind the lockstep.
@@ -66,6 +66,7 @@ pub fn drive<S: Stepper + Send + 'static>(
     driving: Driving,
 ) -> Result<Vec<Report>, Stop> {
     let poller = p.poller();
+    p.set_driving(driving);
     let mut from = 0;
     let mut restored = None;
     loop {
@@ -86,7 +87,10 @@ pub fn drive<S: Stepper + Send + 'static>(
             let ended = run_epoch(&mut p, &mut stepper, from, restored, steps).await;
             let _ = done.send((p, stepper, ended));
         });
-        poller.run(epoch, driving, TICK);
+        match driving {
+            Driving::OnArrival => poller.run_on_arrival(epoch, TICK),
+            Driving::OnThread => run_here(epoch),
+        }
         let Ok((back, stepper_back, ended)) = outcome.try_recv() else {
             return Err(Stop::Aborted(format!("a step of `{name}` panicked")));
         };

@@ -7,10 +7,12 @@
 use std::time::{Duration, Instant};
 
 use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use crate::keys::Keys;
 use crate::network::NetworkOptions;
+use crate::poller::Driving;
 use crate::wire::Topic;
 
 fn open(network: &NetworkOptions) -> Result<Session, String> {
@@ -18,8 +20,10 @@ fn open(network: &NetworkOptions) -> Result<Session, String> {
     zenoh::open(config).wait().map_err(|e| e.to_string())
 }
 
-/// Echoes every ping back as a pong, from the callback that delivers it (as Zenoh's `z_pong`
-/// does, and as the loop's participants step), until an empty ping says stop.
+/// Echoes every ping back as a pong until an empty ping says stop, from the thread the loop's
+/// participants step on with this transport ([`Driving::on_transport`]): from the callback that
+/// delivers the ping (as Zenoh's `z_pong` does), or, on the low-latency transport, from a thread
+/// that receives it.
 pub fn pong(network: &NetworkOptions, keys: &Keys) -> Result<(), String> {
     let session = open(network)?;
     let publisher = session
@@ -28,30 +32,44 @@ pub fn pong(network: &NetworkOptions, keys: &Keys) -> Result<(), String> {
         .express(true)
         .wait()
         .map_err(|e| e.to_string())?;
-    let (stop, stopped) = std::sync::mpsc::channel();
-    let _ping = session
-        .declare_subscriber(keys.data(Topic::State))
-        .callback(move |sample| {
-            let answered = if sample.payload().is_empty() {
-                Err("stop".to_string())
-            } else {
-                publisher
-                    .put(sample.payload().clone())
-                    .wait()
-                    .map_err(|e| e.to_string())
-            };
-            if let Err(why) = answered {
-                let _ = stop.send(why);
+    // Ok(false) at the stop.
+    let answer = move |sample: Sample| -> Result<bool, String> {
+        if sample.payload().is_empty() {
+            return Ok(false);
+        }
+        publisher
+            .put(sample.payload().clone())
+            .wait()
+            .map(|()| true)
+            .map_err(|e| e.to_string())
+    };
+    let pings = session.declare_subscriber(keys.data(Topic::State));
+    let ended = match Driving::OnArrival.on_transport(network.lowlatency) {
+        Driving::OnArrival => {
+            let (end, ended) = std::sync::mpsc::channel();
+            let _pings = pings
+                .callback(move |sample| match answer(sample) {
+                    Ok(true) => {}
+                    done => {
+                        let _ = end.send(done.map(drop));
+                    }
+                })
+                .wait()
+                .map_err(|e| e.to_string())?;
+            ended.recv().map_err(|e| e.to_string())?
+        }
+        Driving::OnThread => {
+            let pings = pings.wait().map_err(|e| e.to_string())?;
+            loop {
+                match pings.recv().map_err(|e| e.to_string()).and_then(&answer) {
+                    Ok(true) => {}
+                    done => break done.map(drop),
+                }
             }
-        })
-        .wait()
-        .map_err(|e| e.to_string())?;
-    let why = stopped.recv().map_err(|e| e.to_string())?;
+        }
+    };
     let _ = session.close().wait();
-    match why.as_str() {
-        "stop" => Ok(()),
-        _ => Err(why),
-    }
+    ended
 }
 
 /// Sends `warmup + count` pings of `size` (> 0) bytes, one at a time, and returns the `count`

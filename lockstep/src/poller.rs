@@ -1,11 +1,11 @@
 //! Polls a participant's steps, written as a future, where its messages arrive.
 //!
 //! A step of the loop waits for one sample of its peer. Handed from Zenoh's receiving thread to
-//! the participant's own thread, every sample costs a thread switch and a wake-up at each end of
-//! the round trip. Polled [`Driving::OnArrival`], the step runs in the Zenoh callback that
-//! delivers the sample it waited for, and publishes from there, as Zenoh's `z_pong` answers:
-//! a step then passes through the four threads a raw round trip does (each end's rx and tx).
-//! The participant's thread still polls every tick, so that timeouts fire when nothing arrives.
+//! the participant's own thread, every sample costs a thread switch at each end of the round
+//! trip. Polled [`Driving::OnArrival`], the step runs in the Zenoh callback that delivers the
+//! sample it waited for, and publishes from there, as Zenoh's `z_pong` answers: a step then
+//! passes through the four threads a raw round trip does (each end's rx and tx). The
+//! participant's thread still polls every tick, so that timeouts fire when nothing arrives.
 
 use std::future::Future;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -18,15 +18,29 @@ use std::time::Duration;
 /// The steps of one epoch, from the barrier to the end of the run or the next restore.
 pub(crate) type Phase = Pin<Box<dyn Future<Output = ()> + Send>>;
 
-/// Which thread polls a participant's steps.
+/// Which thread runs a participant's steps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Driving {
-    /// The Zenoh callback that queued a message (the loop's plant and controller, and whoever
-    /// else only waits on the network).
+    /// The Zenoh callback that queued the message a step waited for (the loop's plant and
+    /// controller).
     OnArrival,
-    /// The participant's own thread, woken by each message (one whose steps do slow work of
-    /// their own, such as the recorder's writing).
+    /// The participant's own thread, which waits for each message (whoever does bursts or slow
+    /// work of its own: the trajectory's window of steps, the recorder's writing).
     OnThread,
+}
+
+impl Driving {
+    /// The driving to use on the low-latency transport or not. That transport writes a put to the
+    /// socket in the calling thread; from Zenoh's receiving thread the loop ran slower
+    /// (17 000–19 000 steps/s against 21 000–26 000 in the services' threads, `skidsim bench
+    /// --lowlatency`), so its steps stay in their own thread there.
+    pub fn on_transport(self, lowlatency: bool) -> Driving {
+        if lowlatency {
+            Driving::OnThread
+        } else {
+            self
+        }
+    }
 }
 
 /// Where a participant's phase lives while it runs, shared with its subscribers' callbacks.
@@ -37,19 +51,17 @@ pub(crate) struct Poller {
     /// and honoured by that poll before it lets go.
     wanted: AtomicBool,
     running: AtomicBool,
-    on_arrival: AtomicBool,
     /// Wakes the thread that waits for the phase to end.
     woken: Mutex<bool>,
     wake: Condvar,
 }
 
 impl Poller {
-    /// A message was queued for the participant: poll it here, or wake its thread.
+    /// A message was queued for the participant: polls its phase here, if one is running on
+    /// arrival (steps on their own thread take it from the queue themselves).
     pub(crate) fn arrived(&self) {
-        if self.on_arrival.load(Ordering::Acquire) {
+        if self.running.load(Ordering::SeqCst) {
             self.poll();
-        } else {
-            self.wake_runner();
         }
     }
 
@@ -85,13 +97,11 @@ impl Poller {
         }
     }
 
-    /// Runs `phase` to its end, polled as `driving` says and at least every `tick` (its
-    /// timeouts and the time-master's absence are noticed when it is polled).
-    pub(crate) fn run(&self, phase: Phase, driving: Driving, tick: Duration) {
+    /// Runs `phase` to its end, polled on each arrival and at least every `tick` (its timeouts
+    /// and the time-master's absence are noticed when it is polled).
+    pub(crate) fn run_on_arrival(&self, phase: Phase, tick: Duration) {
         *self.phase.lock().unwrap_or_else(PoisonError::into_inner) = Some(phase);
         self.running.store(true, Ordering::SeqCst);
-        self.on_arrival
-            .store(driving == Driving::OnArrival, Ordering::Release);
         loop {
             self.poll();
             if !self.running.load(Ordering::SeqCst) {
@@ -104,8 +114,14 @@ impl Poller {
                 .unwrap_or_else(PoisonError::into_inner);
             *woken = false;
         }
-        self.on_arrival.store(false, Ordering::Release);
     }
+}
+
+/// Runs `phase` to its end in this thread: its waits block here ([`Driving::OnThread`]), so it
+/// is ready at its first poll, and only a panic (caught, as on arrival) ends it otherwise.
+pub(crate) fn run_here(mut phase: Phase) {
+    let mut cx = Context::from_waker(Waker::noop());
+    while let Ok(Poll::Pending) = catch_unwind(AssertUnwindSafe(|| phase.as_mut().poll(&mut cx))) {}
 }
 
 /// Pending once: the participant's wait gives the thread back, to be polled again when the
@@ -150,43 +166,61 @@ mod tests {
     }
 
     #[test]
-    fn a_phase_polled_on_arrival_ends_in_the_callback_that_completes_it() {
-        for driving in [Driving::OnArrival, Driving::OnThread] {
-            let poller = Arc::new(Poller::default());
-            let (tx, inbox) = channel();
-            let (done, outcome) = channel();
-            let feeder = {
-                let poller = poller.clone();
-                std::thread::spawn(move || {
-                    for v in [1, 2, 3] {
-                        std::thread::sleep(Duration::from_millis(5));
-                        tx.send(v).unwrap();
-                        poller.arrived();
-                    }
-                })
-            };
-            // A tick far longer than the test: only arrivals can end it in time.
-            let started = std::time::Instant::now();
-            poller.run(
-                counting_phase(inbox, done),
-                driving,
-                Duration::from_secs(60),
-            );
-            assert!(started.elapsed() < Duration::from_secs(10), "{driving:?}");
-            assert_eq!(outcome.try_recv(), Ok(6), "{driving:?}");
-            feeder.join().unwrap();
-        }
+    fn a_phase_polled_on_arrival_ends_when_its_last_message_arrives() {
+        let poller = Arc::new(Poller::default());
+        let (tx, inbox) = channel();
+        let (done, outcome) = channel();
+        let feeder = {
+            let poller = poller.clone();
+            std::thread::spawn(move || {
+                for v in [1, 2, 3] {
+                    std::thread::sleep(Duration::from_millis(5));
+                    tx.send(v).unwrap();
+                    poller.arrived();
+                }
+            })
+        };
+        // A tick far longer than the test: only arrivals can end it in time.
+        let started = std::time::Instant::now();
+        poller.run_on_arrival(counting_phase(inbox, done), Duration::from_secs(60));
+        assert!(started.elapsed() < Duration::from_secs(10));
+        assert_eq!(outcome.try_recv(), Ok(6));
+        feeder.join().unwrap();
+    }
+
+    #[test]
+    fn a_phase_run_here_waits_in_this_thread() {
+        let (tx, inbox) = channel();
+        let (done, outcome) = channel();
+        let feeder = std::thread::spawn(move || {
+            for v in [1, 2, 3] {
+                std::thread::sleep(Duration::from_millis(5));
+                tx.send(v).unwrap();
+            }
+        });
+        run_here(Box::pin(async move {
+            let sum: u32 = inbox.iter().take(3).sum();
+            let _ = done.send(sum);
+        }));
+        assert_eq!(outcome.try_recv(), Ok(6));
+        feeder.join().unwrap();
     }
 
     #[test]
     fn a_panicking_phase_ends_without_an_outcome() {
-        let poller = Poller::default();
-        let (done, outcome) = channel::<u32>();
-        let phase: Phase = Box::pin(async move {
-            let _keep = done;
-            panic!("a step panicked");
-        });
-        poller.run(phase, Driving::OnArrival, Duration::from_millis(1));
+        let panicking = || -> (Phase, std::sync::mpsc::Receiver<u32>) {
+            let (done, outcome) = channel::<u32>();
+            let phase: Phase = Box::pin(async move {
+                let _keep = done;
+                panic!("a step panicked");
+            });
+            (phase, outcome)
+        };
+        let (phase, outcome) = panicking();
+        Poller::default().run_on_arrival(phase, Duration::from_millis(1));
+        assert!(outcome.try_recv().is_err());
+        let (phase, outcome) = panicking();
+        run_here(phase);
         assert!(outcome.try_recv().is_err());
     }
 }

@@ -112,6 +112,7 @@ pub fn exit_with(service: &str, result: Result<(), Stop>) -> ExitCode {
 pub fn run_participant<S: Stepper + Send + 'static>(
     args: &ServiceArgs,
     spec: ParticipantSpec,
+    driving: Driving,
     prepare: impl FnOnce(&mut Participant) -> Result<(), Stop>,
     make: impl FnOnce(&Participant, &Scenario) -> S,
 ) -> Result<(), Stop> {
@@ -126,7 +127,8 @@ pub fn run_participant<S: Stepper + Send + 'static>(
     prepare(&mut participant)?;
     let stepper = make(&participant, &scenario);
     tracing::info!("{}: joined, {} steps", participant.name(), scenario.steps);
-    drive(participant, stepper, scenario.steps, Driving::OnArrival).map(drop)
+    let driving = driving.on_transport(args.lowlatency);
+    drive(participant, stepper, scenario.steps, driving).map(drop)
 }
 
 /// The specification of a service participant with the usual timeouts.
@@ -165,6 +167,8 @@ pub struct ServiceKind {
     pub about: &'static str,
     pub role: Role,
     pub inputs: &'static [(Topic, &'static str)],
+    /// Which thread steps it ([`Driving`]).
+    pub driving: Driving,
 }
 
 /// The whole `main` of a participant service: its command line, logging, the run
@@ -186,5 +190,8 @@ pub fn serve_participant<S: Stepper + Send + 'static>(
         .clone()
         .unwrap_or_else(|| kind.role.name().to_string());
     let spec = spec(&cli.service, &name, kind.role, kind.inputs);
-    exit_with(&name, run_participant(&cli.service, spec, prepare, make))
+    exit_with(
+        &name,
+        run_participant(&cli.service, spec, kind.driving, prepare, make),
+    )
 }

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
+use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{AnySample, PlantRecord, Role, StateSample, Topic};
 use skidsim_model::core::Core;
@@ -23,6 +24,7 @@ const KIND: ServiceKind = ServiceKind {
     about: "skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.",
     role: Role::Plant,
     inputs: &[(Topic::Control, "controller")],
+    driving: Driving::OnArrival,
 };
 
 struct PlantService {

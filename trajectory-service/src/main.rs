@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use skidsim_lockstep::batch::Batcher;
 use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
+use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
 use skidsim_lockstep::wire::{Role, Topic};
 use skidsim_model::core::Core;
@@ -19,6 +20,9 @@ const KIND: ServiceKind = ServiceKind {
         "skidsim trajectory service: the desired path and arm reference (MODEL.md §7) in lockstep.",
     role: Role::Trajectory,
     inputs: &[],
+    // It computes up to a grant's window of steps at once: in its own thread, so that Zenoh's
+    // receiving thread stays free meanwhile.
+    driving: Driving::OnThread,
 };
 
 struct TrajectoryService {
