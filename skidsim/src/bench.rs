@@ -22,7 +22,8 @@ use crate::cli::{BenchArgs, PingArgs, PongArgs};
 use crate::network::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
 use crate::placement::{pin_loop_command, small_zenoh_runtime};
 
-/// The figures `--json` writes.
+/// The figures `--json` writes: those of the typical distributed run (the median ratio of
+/// `runs`), and every run's.
 #[derive(Serialize)]
 struct Figures {
     scenario: String,
@@ -40,11 +41,51 @@ struct Figures {
     /// distributed steps/s over 1/(the median round trip): the typical round trip, without
     /// the slow ones, so a stricter bound.
     ratio_to_median_rtt_bound: f64,
+    /// Every distributed run's digest equals the in-process digest.
     digests_match: bool,
     cpu: Option<usize>,
     lowlatency: bool,
     /// Mutual TLS and access control on the distributed run and the round trip.
     secure: bool,
+    /// Each distributed run with the round trips around it, in the order they ran.
+    runs: Vec<RunFigures>,
+}
+
+/// One distributed run and the round trips measured just before and after it.
+#[derive(Clone, Copy, Serialize)]
+struct RunFigures {
+    distributed_steps_per_second: f64,
+    zenoh_rtt_us: f64,
+    zenoh_rtt_median_us: f64,
+    zenoh_rtt_p99_us: f64,
+    ratio_to_rtt_bound: f64,
+    ratio_to_median_rtt_bound: f64,
+    digest_matches: bool,
+}
+
+impl RunFigures {
+    fn new(distributed: f64, rtts: &mut [Duration], digest_matches: bool) -> Self {
+        rtts.sort();
+        let us = |d: Duration| d.as_secs_f64() * 1e6;
+        let mean = us(rtts.iter().sum::<Duration>()) / rtts.len() as f64;
+        let median = us(rtts[rtts.len() / 2]);
+        RunFigures {
+            distributed_steps_per_second: distributed,
+            zenoh_rtt_us: mean,
+            zenoh_rtt_median_us: median,
+            zenoh_rtt_p99_us: us(rtts[rtts.len() * 99 / 100]),
+            ratio_to_rtt_bound: distributed * mean * 1e-6,
+            ratio_to_median_rtt_bound: distributed * median * 1e-6,
+            digest_matches,
+        }
+    }
+}
+
+/// The run of the median ratio (the lower middle one of an even count).
+fn typical(runs: &[RunFigures]) -> RunFigures {
+    let mut sorted = runs.to_vec();
+    sorted.sort_by(|a, b| a.ratio_to_rtt_bound.total_cmp(&b.ratio_to_rtt_bound));
+    sorted[(sorted.len() - 1) / 2]
 }
 
 pub fn bench(args: &BenchArgs) -> ExitCode {
@@ -74,6 +115,12 @@ pub fn bench(args: &BenchArgs) -> ExitCode {
                 "distributed / bound      {:>10.3} (to the median's bound: {:.3})",
                 figures.ratio_to_rtt_bound, figures.ratio_to_median_rtt_bound
             );
+            if figures.runs.len() > 1 {
+                println!(
+                    "distributed runs         {:>10} (figures of the one with the median ratio)",
+                    figures.runs.len()
+                );
+            }
             println!("digests match            {:>10}", figures.digests_match);
             println!("secured (mTLS + ACL)     {:>10}", figures.secure);
             if let Some(path) = &args.json {
@@ -110,11 +157,55 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
 
     let credentials = args.secure.then(RunCredentials::temporary).transpose()?;
     let root = credentials.as_ref().map(|c| c.root().to_path_buf());
-    // Half the round trips before the distributed run and half after: this machine's speed
-    // moves between phases within seconds, and the bound should see the same phases as the run.
     let message_bytes = sample_message_size(&scenario);
+    let mut runs = Vec::new();
+    for i in 1..=args.repeat {
+        let (distributed, mut rtts, digest) =
+            measure_distributed(args, &scenario, message_bytes, root.as_deref())?;
+        let run = RunFigures::new(distributed, &mut rtts, digest == in_process_digest.hex());
+        if args.repeat > 1 {
+            eprintln!(
+                "run {i}/{}: {:.0} steps/s, round trip {:.1} us mean, ratio to the bound {:.3}",
+                args.repeat,
+                run.distributed_steps_per_second,
+                run.zenoh_rtt_us,
+                run.ratio_to_rtt_bound
+            );
+        }
+        runs.push(run);
+    }
+    let typical_run = typical(&runs);
+    Ok(Figures {
+        scenario: scenario.name.clone(),
+        steps: scenario.steps,
+        in_process_steps_per_second: in_process,
+        distributed_steps_per_second: typical_run.distributed_steps_per_second,
+        zenoh_rtt_us: typical_run.zenoh_rtt_us,
+        zenoh_rtt_median_us: typical_run.zenoh_rtt_median_us,
+        zenoh_rtt_p99_us: typical_run.zenoh_rtt_p99_us,
+        message_bytes,
+        ratio_to_rtt_bound: typical_run.ratio_to_rtt_bound,
+        ratio_to_median_rtt_bound: typical_run.ratio_to_median_rtt_bound,
+        digests_match: runs.iter().all(|r| r.digest_matches),
+        cpu,
+        lowlatency,
+        secure: args.secure,
+        runs,
+    })
+}
+
+/// One distributed run between two halves of its round trips: this machine's speed moves
+/// between phases within seconds, and the bound should see the same phases as the run. Returns
+/// the run's steps/s, the round trips and the run's digest.
+fn measure_distributed(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    message_bytes: usize,
+    credentials: Option<&Path>,
+) -> anyhow::Result<(f64, Vec<Duration>, String)> {
+    let lowlatency = args.placement.lowlatency(args.secure)?;
     let half = args.round_trips.max(200) / 2;
-    let mut rtts = round_trips(args, half, message_bytes, lowlatency, root.as_deref())?;
+    let mut rtts = round_trips(args, half, message_bytes, lowlatency, credentials)?;
     let logs = tempfile_dir()?;
     let launch = Launch {
         bin_dir: default_bin_dir(),
@@ -122,27 +213,27 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
         events: None,
         event_log: None,
         lowlatency,
-        cpu,
+        cpu: args.placement.cpu(),
         aux_cpu: args.placement.aux_cpu(),
         run_id: None,
         port: None,
-        credentials: root.clone(),
+        credentials: credentials.map(Path::to_path_buf),
         checkpoint_file: None,
         resume: false,
         real_time: None,
         restarts: 0,
         faults: vec![],
     };
-    let mut distributed_digest = RunDigest::new();
+    let mut digest = RunDigest::new();
     let outcome = run_network(
         &args.scenario,
-        &scenario,
+        scenario,
         0,
         &launch,
         &AtomicBool::new(false),
         |event| {
             if let Recorded::Sample(s) = event {
-                distributed_digest.add(s);
+                digest.add(s);
             }
             Ok(())
         },
@@ -153,37 +244,19 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
             logs.display()
         );
     }
-    let distributed = distributed_digest.samples() as f64 / outcome.loop_seconds;
     let _ = std::fs::remove_dir_all(&logs);
-
     rtts.extend(round_trips(
         args,
         half,
         message_bytes,
         lowlatency,
-        root.as_deref(),
+        credentials,
     )?);
-    rtts.sort();
-    let us = |d: Duration| d.as_secs_f64() * 1e6;
-    let mean = us(rtts.iter().sum::<Duration>()) / rtts.len() as f64;
-    let median = us(rtts[rtts.len() / 2]);
-    let p99 = us(rtts[rtts.len() * 99 / 100]);
-    Ok(Figures {
-        scenario: scenario.name.clone(),
-        steps: scenario.steps,
-        in_process_steps_per_second: in_process,
-        distributed_steps_per_second: distributed,
-        zenoh_rtt_us: mean,
-        zenoh_rtt_median_us: median,
-        zenoh_rtt_p99_us: p99,
-        message_bytes,
-        ratio_to_rtt_bound: distributed * mean * 1e-6,
-        ratio_to_median_rtt_bound: distributed * median * 1e-6,
-        digests_match: distributed_digest.hex() == in_process_digest.hex(),
-        cpu,
-        lowlatency,
-        secure: args.secure,
-    })
+    Ok((
+        digest.samples() as f64 / outcome.loop_seconds,
+        rtts,
+        digest.hex(),
+    ))
 }
 
 fn tempfile_dir() -> anyhow::Result<PathBuf> {

@@ -255,6 +255,10 @@ pub struct BenchArgs {
     /// half after it (at least 200).
     #[arg(long, default_value_t = 100_000)]
     pub round_trips: usize,
+    /// Distributed runs to make, each between two halves of its round trips; the figures
+    /// printed are those of the run with the median ratio, and `--json` lists every run.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=50))]
+    pub repeat: u32,
     /// Write the figures as JSON here.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,

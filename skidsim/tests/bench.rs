@@ -10,13 +10,20 @@ use serde_json::Value;
 use tempfile::TempDir;
 
 #[test]
-fn bench_measures_the_three_and_writes_consistent_figures() {
+fn bench_measures_the_three_and_writes_consistent_figures_of_the_typical_run() {
     let dir = TempDir::new().unwrap();
     let scenario = common::shortened("paper.toml", 2.0, dir.path());
     let json = dir.path().join("bench.json");
     common::service_binary("time-master");
     let child = Command::new(env!("CARGO_BIN_EXE_skidsim"))
-        .args(["bench", "--round-trips", "400", "--scenario"])
+        .args([
+            "bench",
+            "--round-trips",
+            "400",
+            "--repeat",
+            "3",
+            "--scenario",
+        ])
         .arg(&scenario)
         .arg("--json")
         .arg(&json)
@@ -69,4 +76,32 @@ fn bench_measures_the_three_and_writes_consistent_figures() {
         ),
         "{f}"
     );
+    // Three runs, each consistent; the figures are those of the one with the median ratio.
+    let runs = f["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 3, "{f}");
+    let mut ratios = Vec::new();
+    for run in runs {
+        let of = |key: &str| run[key].as_f64().expect(key);
+        assert_eq!(run["digest_matches"], true, "{run}");
+        assert!(close(
+            of("ratio_to_rtt_bound"),
+            of("distributed_steps_per_second") * of("zenoh_rtt_us") * 1e-6
+        ));
+        ratios.push(of("ratio_to_rtt_bound"));
+    }
+    ratios.sort_by(f64::total_cmp);
+    assert_eq!(num("ratio_to_rtt_bound"), ratios[1], "{f}");
+    assert!(stdout.contains("distributed runs"), "{stdout}");
+    assert!(stderr.contains("run 3/3"), "progress of each run: {stderr}");
+}
+
+#[test]
+fn bench_refuses_no_runs() {
+    let out = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .args(["bench", "--repeat", "0"])
+        .output()
+        .expect("run skidsim bench");
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--repeat"), "{stderr}");
 }
