@@ -780,7 +780,7 @@ impl Participant {
         self.horizon
     }
 
-    /// Blocks until the sample of `topic` for step k has arrived, and takes it.
+    /// Waits until the sample of `topic` for step k has arrived, and takes it.
     pub async fn receive(&mut self, topic: Topic, k: u64) -> Result<AnySample, Stop> {
         self.wait_for(
             |p| p.inputs.get(&topic).is_some_and(|b| b.contains(k)),

@@ -51,6 +51,9 @@ pub(crate) struct Poller {
     /// and honoured by that poll before it lets go.
     wanted: AtomicBool,
     running: AtomicBool,
+    /// The phase once it has ended, dropped by its runner: a phase that panicked still holds
+    /// the participant, whose session must not be closed from within a Zenoh callback.
+    ended: Mutex<Option<Phase>>,
     /// Wakes the thread that waits for the phase to end.
     woken: Mutex<bool>,
     wake: Condvar,
@@ -89,7 +92,7 @@ impl Poller {
                 let ended = catch_unwind(AssertUnwindSafe(|| future.as_mut().poll(&mut cx)))
                     .map_or(true, |poll| poll == Poll::Ready(()));
                 if ended {
-                    *phase = None;
+                    *self.ended.lock().unwrap_or_else(PoisonError::into_inner) = phase.take();
                     self.running.store(false, Ordering::SeqCst);
                     self.wake_runner();
                 }
@@ -114,6 +117,12 @@ impl Poller {
                 .unwrap_or_else(PoisonError::into_inner);
             *woken = false;
         }
+        drop(
+            self.ended
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .take(),
+        );
     }
 }
 
