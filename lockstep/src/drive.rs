@@ -114,7 +114,8 @@ async fn run_epoch(
     p.finish(steps, stepper.digest()).await
 }
 
-/// Steps `from..steps`; flushes at the end unless a restore interrupted (what waits is then
+/// Steps `from..steps`, snapshotting at checkpoints (but the one just restored, which the
+/// time-master has); flushes at the end unless a restore interrupted (what waits is then
 /// computed again).
 async fn run_steps(
     p: &mut Participant,
@@ -123,31 +124,22 @@ async fn run_steps(
     restored: Option<u64>,
     steps: u64,
 ) -> Result<(), Stop> {
-    match step_through(p, stepper, from, restored, steps).await {
+    let stepped = async {
+        for k in from..steps {
+            if p.config().is_checkpoint(k) && restored != Some(k) {
+                stepper.flush(p)?;
+                p.checkpoint(k, stepper.snapshot())?;
+            }
+            let events = p.begin_step(k).await?;
+            stepper.step(p, k, &events).await?;
+        }
+        Ok(())
+    };
+    match stepped.await {
         Err(restoring @ Stop::Restoring(_)) => Err(restoring),
         result => {
             let flushed = stepper.flush(p);
             result.and(flushed)
         }
     }
-}
-
-/// Steps `from..steps`, snapshotting at checkpoints (but the one just restored, which the
-/// time-master has).
-async fn step_through(
-    p: &mut Participant,
-    stepper: &mut impl Stepper,
-    from: u64,
-    restored: Option<u64>,
-    steps: u64,
-) -> Result<(), Stop> {
-    for k in from..steps {
-        if p.config().is_checkpoint(k) && restored != Some(k) {
-            stepper.flush(p)?;
-            p.checkpoint(k, stepper.snapshot())?;
-        }
-        let events = p.begin_step(k).await?;
-        stepper.step(p, k, &events).await?;
-    }
-    Ok(())
 }
