@@ -198,6 +198,26 @@ mod tests {
     }
 
     #[test]
+    fn an_arrival_during_a_poll_is_polled_again() {
+        // A put delivered within this process calls back while the poll that made it is under
+        // way: that poll must be repeated, or the message waits for the tick, a minute away.
+        let poller = Arc::new(Poller::default());
+        let (tx, inbox) = channel::<u32>();
+        let (done, outcome) = channel();
+        let within = poller.clone();
+        let phase: Phase = Box::pin(async move {
+            tx.send(7).unwrap();
+            within.arrived();
+            until_polled_again().await;
+            let _ = done.send(inbox.try_recv());
+        });
+        let started = std::time::Instant::now();
+        poller.run_on_arrival(phase, Duration::from_secs(60));
+        assert!(started.elapsed() < Duration::from_secs(20));
+        assert_eq!(outcome.try_recv(), Ok(Ok(7)));
+    }
+
+    #[test]
     fn a_phase_run_here_waits_in_this_thread() {
         let (tx, inbox) = channel();
         let (done, outcome) = channel();
