@@ -158,11 +158,12 @@ fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
     let credentials = args.secure.then(RunCredentials::temporary).transpose()?;
     let root = credentials.as_ref().map(|c| c.root().to_path_buf());
     let message_bytes = sample_message_size(&scenario);
+    let in_process_digest = in_process_digest.hex();
     let mut runs = Vec::new();
     for i in 1..=args.repeat {
         let (distributed, mut rtts, digest) =
-            measure_distributed(args, &scenario, message_bytes, root.as_deref())?;
-        let run = RunFigures::new(distributed, &mut rtts, digest == in_process_digest.hex());
+            measure_distributed(args, &scenario, message_bytes, lowlatency, root.as_deref())?;
+        let run = RunFigures::new(distributed, &mut rtts, digest == in_process_digest);
         if args.repeat > 1 {
             eprintln!(
                 "run {i}/{}: {:.0} steps/s, round trip {:.1} us mean, ratio to the bound {:.3}",
@@ -201,9 +202,9 @@ fn measure_distributed(
     args: &BenchArgs,
     scenario: &Scenario,
     message_bytes: usize,
+    lowlatency: bool,
     credentials: Option<&Path>,
 ) -> anyhow::Result<(f64, Vec<Duration>, String)> {
-    let lowlatency = args.placement.lowlatency(args.secure)?;
     let half = args.round_trips.max(200) / 2;
     let mut rtts = round_trips(args, half, message_bytes, lowlatency, credentials)?;
     let logs = tempfile_dir()?;
