@@ -55,7 +55,7 @@
 #                                          with the output folder created beforehand)
 #   SKIDSIM_HEARTBEAT_TIMEOUT_MS [5000]    a participant silent this long has hung: the run fails
 #   RUST_LOG            [info,zenoh=warn,zenoh_link_tls::utils=error]
-#   ZENOH_RUNTIME       [one thread per pool, acc and net handed to rx]
+#   ZENOH_RUNTIME       [app one thread; tx, acc and net handed to rx, two threads]
 #                                          Zenoh's runtime threads (RON), as `skidsim run` gives
 #                                          the universal transport (compose 15 100-15 800 steps/s
 #                                          against 9 800-11 800 with Zenoh's default, '()'); with
@@ -84,7 +84,7 @@ x-service: &service
     SKIDSIM_LOWLATENCY: ${SKIDSIM_LOWLATENCY:-false}
     SKIDSIM_JOIN_TIMEOUT: ${SKIDSIM_JOIN_TIMEOUT:-60}
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn,zenoh_link_tls::utils=error}
-    ZENOH_RUNTIME: "${ZENOH_RUNTIME:-(app:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))}"
+    ZENOH_RUNTIME: "${ZENOH_RUNTIME:-(app:(worker_threads:1),rx:(worker_threads:2),tx:(handover:rx),acc:(handover:rx),net:(handover:rx))}"
     SKIDSIM_CREDENTIALS: /credentials
 
 # Every participant connects to the time-master by service name and listens on a free port of

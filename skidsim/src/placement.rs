@@ -56,12 +56,15 @@ pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
-/// Zenoh's runtime for the universal transport: one thread per pool, and the pools that own
-/// the links' sockets (acc accepts, net connects) handed over to rx, so that the thread that
-/// reads a link also polls its socket: a sample crosses one thread fewer at each end. With batch
-/// scheduling, 26 300–28 200 steps/s against 21 300–23 700 with a thread of their own; 0 of 160
-/// start-up stress runs and 0 of 80 runs with a kill or a hang stalled (README, Speed).
-const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),tx:(worker_threads:1),rx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))";
+/// Zenoh's runtime for the universal transport: every pool handed over to rx, which has two
+/// threads. The thread that reads a link polls its socket (acc accepts, net connects) and
+/// sends what a callback put (tx), so a step stays on the thread its sample arrived on:
+/// 34 700-37 200 steps/s against 31 800-33 400 with a thread for tx (README, Speed). The second
+/// thread is for a put that waits for a full queue inside a callback (a peer that stopped
+/// reading): with one thread nothing else is then sent, heartbeats included, and the time-master
+/// restarted the plant as hung; with two, the other thread still sends, and Zenoh drops the
+/// stalled peer after `wait_before_close` as it did with a tx thread.
+const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(handover:rx),acc:(handover:rx),net:(handover:rx))";
 
 /// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The
 /// low-latency transport writes to a link from the sending thread, under the link's lock; with
