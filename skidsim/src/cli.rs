@@ -256,8 +256,10 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 100_000)]
     pub round_trips: usize,
     /// Distributed runs to make, each between two halves of its round trips; the figures
-    /// printed are those of the run with the median ratio, and `--json` lists every run.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=50))]
+    /// printed are those of the run with the median ratio, and `--json` lists every run. Five by
+    /// default: one run can land in another speed phase of the machine than its round trips (on
+    /// the 2-core development VM, nine runs in a row gave 0.74-1.15 of their bounds).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=50))]
     pub repeat: u32,
     /// Write the figures as JSON here.
     #[arg(long, value_name = "FILE")]
