@@ -70,9 +70,10 @@ pub struct PlacementArgs {
     /// Leave the processes to the scheduler (no pinning, default scheduling policy).
     #[arg(long)]
     pub no_pin: bool,
-    /// Zenoh's low-latency transport, about 10 % faster here (clients of either transport
-    /// connect). Not the default: with it, Zenoh 1.10.2 stalled now and then at the start of a
-    /// run or after a service was restarted (README, Speed). Not with a secured run.
+    /// Zenoh's low-latency transport (clients of either transport connect). Not the default: it
+    /// was slower than the default in 4 of 4 alternated pairs here, and with it Zenoh 1.10.2
+    /// stalled now and then at the start of a run or after a service was restarted (README,
+    /// Speed). Not with a secured run.
     #[arg(long)]
     pub lowlatency: bool,
 }
