@@ -7,7 +7,8 @@
 #   2. runs the Python package's terrain-change example from the host against a second compose
 #      project: a federate that injects the paper's terrain change into the running experiment;
 #   3. kills the plant's, controller's and trajectory's containers in turn mid-run (docker kill)
-#      and starts each again: the run recovers from its last checkpoint each time;
+#      and starts each again: the run (the paper's, made 300 s long) recovers from its last
+#      checkpoint each time;
 # and checks for each run that `up --exit-code-from time-master` returned 0, every container
 # exited 0, and the recorder's digest (summary.json) equals the in-process digest of the same
 # scenario replaying the run's event log (so injected events count). It prints steps per second
@@ -275,7 +276,11 @@ fi
 # Run 3: real faults under compose. The plant's, the controller's and the trajectory's containers
 # are killed in turn (docker kill, SIGKILL), each after a new checkpoint, and started again; each
 # time the time-master sees the service vanish, the new one joins, every participant goes back to
-# the last checkpoint, and the run ends with the digest of the run without the faults.
+# the last checkpoint, and the run ends with the digest of the run without the faults. The run is
+# the paper's, made 300 simulated seconds long: the kills go by the recorder's file, which trails
+# the loop by up to 40 000 steps, and at 24 000 steps/s the paper's 100 s ended before the third
+# kill (the trajectory, done with its work, was then not missed).
+LONG_PAPER=300
 fault_run() {
     local name=run3 project=skidsim-test-$$-run3 run_id port t lines tm rec code
     run_id=ctest-run3-$$-$(date +%s)
@@ -286,10 +291,10 @@ fault_run() {
     "$SKIDSIM" credentials "$WORK/$name/credentials" --days 1 --participants "$participants" >/dev/null \
         || fail "run '$name': skidsim credentials failed"
     PROJECTS+=("$project")
-    export SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$REPO/scenarios SKIDSIM_SCENARIO=paper \
+    export SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$WORK/$name/scenarios SKIDSIM_SCENARIO=paper \
         SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
         SKIDSIM_PARTICIPANTS=$participants
-    say "run '$name': project $project, run id $run_id, paper.toml, each service killed and restarted"
+    say "run '$name': project $project, run id $run_id, paper.toml for $LONG_PAPER s, each service killed and restarted"
     t=$(date +%s)
     compose "$project" up -d --no-color time-master plant controller trajectory recorder \
         >"$WORK/$name/compose-up.log" 2>&1 || { tail -n 20 "$WORK/$name/compose-up.log" >&2; fail "run '$name': up -d failed"; }
@@ -298,7 +303,7 @@ fault_run() {
     # Each service in turn, each time past a new checkpoint (every 10 s), as the recorder's file
     # shows: killed, then started again.
     local service id at
-    for service in plant:15000 controller:35000 trajectory:55000; do
+    for service in plant:30000 controller:100000 trajectory:170000; do
         at=${service#*:} service=${service%%:*}
         lines=0
         until [ "$lines" -gt "$at" ]; do
@@ -327,9 +332,11 @@ fault_run() {
     export SKIDSIM_CREDENTIALS_DIR=$WORK/no-credentials
     say "run '$name': recovered and completed in $RUN_SECONDS s"
 }
-mkdir -p "$WORK/run3"
+mkdir -p "$WORK/run3/scenarios"
+sed "s/^duration = .*/duration = $LONG_PAPER.0/" "$REPO/scenarios/paper.toml" >"$WORK/run3/scenarios/paper.toml"
+grep -q "^duration = $LONG_PAPER.0\$" "$WORK/run3/scenarios/paper.toml" || fail "could not lengthen paper.toml"
 fault_run
-timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run3/in-process" "$REPO/scenarios/paper.toml" \
+timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run3/in-process" "$WORK/run3/scenarios/paper.toml" \
     >"$WORK/run3/in-process.log" 2>&1 || fail "skidsim run --in-process paper failed"
 REF_DIGEST=$(json "$WORK/run3/in-process/summary.json" digest)
 check_digest run3
