@@ -84,13 +84,8 @@ fn two_runs_at_once_do_not_disturb_each_other() {
 fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
     let dir = TempDir::new().unwrap();
     let path = shortened("paper.toml", 20.0, dir.path());
-    let (port, run_id) = (free_port(), format!("hostile-{}", std::process::id()));
     let out = dir.path().join("out");
-    let run = start_run(
-        &path,
-        &out,
-        &["--run-id", &run_id, "--port", &port.to_string()],
-    );
+    let (run, port, run_id) = start_joinable_run(&path, &out, "hostile", &[]);
 
     let session = client_session(port);
     let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
@@ -311,13 +306,8 @@ fn a_hung_trajectory_is_detected_by_its_heartbeat() {
 fn a_live_injection_is_logged_and_replays_in_process_to_the_same_digest() {
     let dir = TempDir::new().unwrap();
     let path = scenario("paper.toml");
-    let (port, run_id) = (free_port(), format!("inject-{}", std::process::id()));
     let out = dir.path().join("out");
-    let run = start_run(
-        &path,
-        &out,
-        &["--run-id", &run_id, "--port", &port.to_string()],
-    );
+    let (run, port, run_id) = start_joinable_run(&path, &out, "inject", &[]);
     let session = client_session(port);
     let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
     let states = session

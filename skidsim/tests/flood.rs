@@ -33,7 +33,7 @@ const MAX_FLOOD: Duration = Duration::from_secs(10);
 
 mod common;
 
-use common::{finish, free_port, in_process_digest, rejections, repo, start_run, Finished};
+use common::{finish, in_process_digest, rejections, repo, start_joinable_run, Finished};
 
 /// What the flood sent and what came back from the inject queryable.
 #[derive(Debug, Default)]
@@ -225,32 +225,19 @@ fn a_flood_of_refused_data_and_injections_changes_nothing_and_is_counted() {
 
     // The undisturbed run, for the digest and the step rate.
     let calm_out = dir.path().join("calm");
-    let calm_id = format!("calm-{}", std::process::id());
-    let calm_port = free_port().to_string();
+    let (calm_run, _, _) = start_joinable_run(&scenario, &calm_out, "calm", &[]);
     let Finished {
         status,
         stderr,
         summary: calm,
         ..
-    } = finish(
-        start_run(
-            &scenario,
-            &calm_out,
-            &["--run-id", &calm_id, "--port", &calm_port],
-        ),
-        &calm_out,
-    );
+    } = finish(calm_run, &calm_out);
     assert!(status.success(), "undisturbed run failed: {stderr}");
     assert_eq!(calm["digest"], expected.as_str());
 
     // The same run under the flood.
     let out = dir.path().join("flooded");
-    let (port, run_id) = (free_port(), format!("flood-{}", std::process::id()));
-    let run = start_run(
-        &scenario,
-        &out,
-        &["--run-id", &run_id, "--port", &port.to_string()],
-    );
+    let (run, port, run_id) = start_joinable_run(&scenario, &out, "flood", &[]);
     let stop = Arc::new(AtomicBool::new(false));
     let flooder = {
         let (stop, run_id) = (stop.clone(), run_id.clone());

@@ -17,7 +17,7 @@ use zenoh::Wait;
 
 mod common;
 
-use common::{client_session, finish, free_port, in_process_digest, start_run};
+use common::{client_session, finish, in_process_digest, start_joinable_run};
 
 /// The observer stops reading at this sample.
 const STALL_AT: usize = 2_000;
@@ -58,13 +58,8 @@ fn a_stalled_observer_is_waited_for_and_then_gets_every_sample() {
     // The paper's 100 s: long enough for the state samples to fill the observer's socket
     // buffers and link queue.
     let path = common::scenario("paper.toml");
-    let (port, run_id) = (free_port(), format!("stalled-{}", std::process::id()));
     let out = dir.path().join("out");
-    let run = start_run(
-        &path,
-        &out,
-        &["--run-id", &run_id, "--port", &port.to_string()],
-    );
+    let (run, port, run_id) = start_joinable_run(&path, &out, "stalled", &[]);
 
     let session = client_session(port);
     let keys = Keys::new(&run_id).unwrap();

@@ -29,8 +29,8 @@ use zenoh::{Session, Wait};
 mod common;
 
 use common::{
-    client_session, client_session_as, digest, finish, free_port, in_process_digest,
-    make_credentials, rejections, run_distributed, scenario, shortened, start_run, Guard,
+    client_session, client_session_as, digest, finish, in_process_digest, make_credentials,
+    rejections, run_distributed, scenario, shortened, start_joinable_run, start_run, Guard,
 };
 
 /// The first reply to a query on `key`, if one comes within `timeout`.
@@ -129,16 +129,12 @@ fn a_secured_run_refuses_what_credentials_do_not_allow_and_keeps_its_digest() {
     let foreign = make_credentials(&dir.path().join("foreign"), None);
     let path = scenario("paper.toml");
     let expected = in_process_digest(&path);
-    let (port, run_id) = (free_port(), format!("secure-{}", std::process::id()));
     let out = dir.path().join("out");
-    let run = start_run(
+    let (run, port, run_id) = start_joinable_run(
         &path,
         &out,
+        "secure",
         &[
-            "--run-id",
-            &run_id,
-            "--port",
-            &port.to_string(),
             "--credentials",
             credentials.to_str().unwrap(),
             // 25 s of wall time, whatever the machine's speed: the checks below need the run.

@@ -130,6 +130,22 @@ pub fn start_run(scenario: &Path, out: &Path, extra: &[&str]) -> Guard {
     Guard(child)
 }
 
+/// Starts a run that clients join: its time-master on a free port and its run id `name-<pid>`.
+/// Returns the run, the port and the run id.
+pub fn start_joinable_run(
+    scenario: &Path,
+    out: &Path,
+    name: &str,
+    extra: &[&str],
+) -> (Guard, u16, String) {
+    let (port, run_id) = (free_port(), format!("{name}-{}", std::process::id()));
+    let port_text = port.to_string();
+    let mut args = vec!["--run-id", run_id.as_str(), "--port", port_text.as_str()];
+    args.extend_from_slice(extra);
+    let run = start_run(scenario, out, &args);
+    (run, port, run_id)
+}
+
 pub struct Finished {
     pub status: ExitStatus,
     pub stdout: String,
