@@ -4,8 +4,9 @@
 //! the participant's own thread, every sample costs a thread switch at each end of the round
 //! trip. Polled [`Driving::OnArrival`], the step runs in the Zenoh callback that delivers the
 //! sample it waited for, and publishes from there, as Zenoh's `z_pong` answers: a step then
-//! passes through the four threads a raw round trip does (each end's rx and tx). The
-//! participant's thread still polls every tick, so that timeouts fire when nothing arrives.
+//! passes through the threads a raw round trip does (with the services' Zenoh runtime, each
+//! end's rx threads, which also send). The participant's thread still polls every tick, so that
+//! timeouts fire when nothing arrives.
 
 use std::future::Future;
 use std::panic::{catch_unwind, AssertUnwindSafe};

@@ -40,7 +40,7 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
 
 /// Pins a process of the lockstep loop (the plant and the controller; the bench's ping and
 /// pong) to `cpu`, with batch scheduling. On one CPU a step passes the CPU along a chain of
-/// threads (each end's Zenoh rx thread, which steps its service, and its tx thread); under
+/// threads (each end's Zenoh rx threads, which step its service and send its samples); under
 /// the default policy each woken thread preempts its waker, often before the waker has released
 /// the lock the woken one needs, and the two bounce. Under SCHED_BATCH the woken thread runs
 /// when the waker blocks: 10.5 context switches a step instead of 16.7, and 24 500 steps/s
@@ -56,14 +56,15 @@ pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
-/// Zenoh's runtime for the universal transport: every pool handed over to rx, which has two
-/// threads. The thread that reads a link polls its socket (acc accepts, net connects) and
+/// Zenoh's runtime for the universal transport: every pool but app handed over to rx, which has
+/// two threads. The thread that reads a link polls its socket (acc accepts, net connects) and
 /// sends what a callback put (tx), so a step stays on the thread its sample arrived on:
 /// 34 700-37 200 steps/s against 31 800-33 400 with a thread for tx (README, Speed). The second
 /// thread is for a put that waits for a full queue inside a callback (a peer that stopped
 /// reading): with one thread nothing else is then sent, heartbeats included, and the time-master
-/// restarted the plant as hung; with two, the other thread still sends, and Zenoh drops the
-/// stalled peer after `wait_before_close` as it did with a tx thread.
+/// restarted the plant as hung; with two, the other thread still polls and sends, so the loop
+/// goes on once the peer reads again, and Zenoh drops a peer still stalled after
+/// `wait_before_close` (`skidsim/tests/observer.rs`).
 const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(handover:rx),acc:(handover:rx),net:(handover:rx))";
 
 /// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The

@@ -21,7 +21,8 @@ const KIND: ServiceKind = ServiceKind {
     role: Role::Trajectory,
     inputs: &[],
     // It computes up to a grant's window of steps at once: in its own thread, so that Zenoh's
-    // receiving thread stays free meanwhile.
+    // receiving thread stays free meanwhile, and so that its burst of batches, which can fill its
+    // link's queue, waits there and not inside a callback on a thread that also sends.
     driving: Driving::OnThread,
 };
 
