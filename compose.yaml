@@ -45,7 +45,7 @@
 #                                          the Python clients. The two hold the whole network to
 #                                          two cores, the layout of `skidsim run --cpu 0
 #                                          --aux-cpu 1`; SKIDSIM_CPU=0,1 SKIDSIM_AUX_CPU=0,1
-#                                          leaves two cores to the scheduler (slower, ~0.6x)
+#                                          leaves two cores to the scheduler (slower: docs/speed.md)
 #   SKIDSIM_LOWLATENCY  [false]            Zenoh's low-latency transport (all services agree)
 #   SKIDSIM_PARTICIPANTS [plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate]
 #                                          whom the time-master waits for (add NAME=federate for
@@ -57,10 +57,9 @@
 #   RUST_LOG            [info,zenoh=warn,zenoh_link_tls::utils=error]
 #   ZENOH_RUNTIME       [app one thread; tx, acc and net handed to rx, two threads]
 #                                          Zenoh's runtime threads (RON), as `skidsim run` gives
-#                                          the universal transport (compose 15 100-15 800 steps/s
-#                                          against 9 800-11 800 with Zenoh's default, '()'); with
-#                                          SKIDSIM_LOWLATENCY=true set one thread per pool and
-#                                          nothing handed over (README, Speed)
+#                                          the universal transport (faster than Zenoh's default,
+#                                          '()'); with SKIDSIM_LOWLATENCY=true set one thread per
+#                                          pool and nothing handed over (docs/speed.md)
 #
 # A second run beside the first: its own project name (containers, network), run id (keys and
 # output folder) and host port:
@@ -119,7 +118,7 @@ services:
       - ${SKIDSIM_CREDENTIALS_DIR:?make credentials with skidsim credentials DIR and set SKIDSIM_CREDENTIALS_DIR}/time-master:/credentials:ro
 
   # The loop's two share a core under batch scheduling (chrt --batch 0, as `skidsim run` does):
-  # a thread one of them wakes does not preempt its waker (README, Speed).
+  # a thread one of them wakes does not preempt its waker (docs/speed.md).
   plant:
     <<: *participant
     cpuset: "${SKIDSIM_CPU:-0}"
@@ -155,7 +154,7 @@ services:
       - ${SKIDSIM_OUT_ROOT:-./out/compose}/${SKIDSIM_RUN_ID:-compose}:/out
       - ${SKIDSIM_CREDENTIALS_DIR:?}/recorder:/credentials:ro
 
-  # The Python clients of the paper's disturbed experiment (MODEL.md §9): the terrain change at
+  # The Python clients of the paper's disturbed experiment (docs/model.md §9): the terrain change at
   # 40 s and the noise on eta1, eta2 and eta3r, injected through the time-master by two blocking
   # federates at exact steps, so the run is deterministic (a federate may inject: each mounts its
   # own identity, terrain/ or noise/, of the credentials): with the default scenario

@@ -17,7 +17,7 @@ use skidsim_model::runner::Cores;
 
 const KIND: ServiceKind = ServiceKind {
     binary: "controller-service",
-    about: "skidsim controller service: the paper's kinematic and sliding-mode control law (MODEL.md §8) in lockstep.",
+    about: "skidsim controller service: the paper's kinematic and sliding-mode control law (docs/model.md §8) in lockstep.",
     role: Role::Controller,
     inputs: &[(Topic::State, "plant"), (Topic::Reference, "trajectory")],
     driving: Driving::OnArrival,

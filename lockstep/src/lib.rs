@@ -1,4 +1,4 @@
-//! skidsim's lockstep protocol over Zenoh 1.x (ARCHITECTURE.md): the wire types in a versioned
+//! skidsim's lockstep protocol over Zenoh 1.x (docs/architecture.md): the wire types in a versioned
 //! envelope, the key expressions of a run, the time-master as a pure state machine, and the
 //! participant runtime every service uses.
 

@@ -69,6 +69,14 @@ pub struct SavedRun {
     pub checkpoint: Checkpoint,
 }
 
+impl SavedRun {
+    /// The file that keeps the saved run of the checkpoint at `step` in a folder of kept
+    /// checkpoints (`time-master --keep-checkpoints DIR`), where a fork of the run starts from.
+    pub fn kept_file(dir: &std::path::Path, step: u64) -> std::path::PathBuf {
+        dir.join(format!("step-{step}.bin"))
+    }
+}
+
 /// The master's configuration.
 #[derive(Clone, Debug)]
 pub struct MasterConfig {

@@ -33,8 +33,8 @@ pub struct ConfigError {
 
 /// Zenoh reads each link into buffers of one batch (64 KiB) from a pool of `buffer_size / batch`
 /// buffers, one by default. A received sample keeps its buffer until the participant has read it,
-/// so with one buffer the next read found the pool empty and allocated and zeroed a fresh 64 KiB:
-/// 1.8 % of the loop's CPU in `perf`. Four buffers per link leave one free.
+/// so with one buffer the next read found the pool empty and allocated and zeroed a fresh 64 KiB
+/// (docs/speed.md). Four buffers per link leave one free.
 const RX_BUFFER_BYTES: usize = 4 * 65_535;
 
 fn json_list(items: &[String]) -> String {
@@ -96,7 +96,7 @@ impl NetworkOptions {
             if std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("handover")) {
                 tracing::warn!(
                     "ZENOH_RUNTIME hands a pool over with the low-latency transport: Zenoh 1.10.2 \
-                     stalled with that now and then (README, Speed); give each pool a thread"
+                     stalled with that now and then (docs/speed.md); give each pool a thread"
                 );
             }
             settings.push(("transport/unicast/lowlatency", "true".to_string()));

@@ -40,10 +40,10 @@ use crate::wire::{
 pub(crate) const TICK: Duration = Duration::from_millis(20);
 /// How often the heartbeat is published.
 const HEARTBEAT: Duration = Duration::from_millis(50);
-/// Stepping in its own thread, the loop's next sample usually arrives within tens of µs:
+/// Stepping in its own thread, the loop's next sample usually arrives within a round trip:
 /// polling the inbox that long, giving the CPU away between tries, saves the futex sleep and
-/// wake-up of a blocking receive (`skidsim bench`: 8–11 % more steps/s). Past it the receive
-/// blocks, so an idle participant does not spin.
+/// wake-up of a blocking receive (docs/speed.md). Past it the receive blocks, so an idle
+/// participant does not spin.
 const POLLS_BEFORE_BLOCKING: u32 = 100;
 
 /// Why a participant stopped.

@@ -32,9 +32,8 @@ pub enum Driving {
 
 impl Driving {
     /// The driving to use on the low-latency transport or not. That transport writes a put to the
-    /// socket in the calling thread; from Zenoh's receiving thread the loop ran slower
-    /// (17 400–22 500 steps/s against 21 500–25 800 in the services' threads, `skidsim bench
-    /// --lowlatency`), so its steps stay in their own thread there.
+    /// socket in the calling thread; from Zenoh's receiving thread the loop ran slower than in
+    /// the services' threads (docs/speed.md), so its steps stay in their own thread there.
     pub fn on_transport(self, lowlatency: bool) -> Driving {
         if lowlatency {
             Driving::OnThread

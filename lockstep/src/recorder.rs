@@ -74,6 +74,15 @@ impl<F: FnMut(&Sample) + Send> Stepper for Recorder<F> {
         let AnySample::Control(control) = p.receive(Topic::ControlRecord, k).await? else {
             unreachable!("control topic")
         };
+        // The summary accumulates errors per segment: a segment the scenario does not have
+        // cannot be the trajectory's, and is refused rather than indexed.
+        let segments = self.scenario.segments.len();
+        if reference.segment == 0 || reference.segment as usize > segments {
+            return Err(Stop::Aborted(format!(
+                "the reference of step {k} names trajectory segment {}, the scenario has {segments}",
+                reference.segment
+            )));
+        }
         let sample = Sample {
             step: k,
             t: self.scenario.time_of(k),

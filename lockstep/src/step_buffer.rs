@@ -1,6 +1,6 @@
 //! The samples of one input topic waiting for their step, in a window that starts at the next
 //! step to be consumed: a sample is stored and taken in place. (A map of steps to samples moved
-//! its samples around its nodes on inserts and removals, 2 % of the loop's CPU in `perf`.)
+//! its samples around its nodes on inserts and removals: docs/speed.md.)
 
 use std::collections::VecDeque;
 

@@ -1,5 +1,5 @@
-//! The cost of one step of each core and of a whole in-process paper run (issue 2, "Speed": the
-//! goal is ≥ 300 000 steps/s on one core for the 100 000-step paper run).
+//! The cost of one step of each core and of a whole in-process paper run, against the speed goal
+//! of ≥ 300 000 steps/s on one core for the 100 000-step paper run.
 //!
 //! `cargo bench -p skidsim-model -- --warm-up-time 1 --measurement-time 3` keeps it short.
 

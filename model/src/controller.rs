@@ -1,4 +1,4 @@
-//! The controller (MODEL.md §8): Samson's kinematic law for the platform, arm references, and
+//! The controller (docs/model.md §8): Samson's kinematic law for the platform, arm references, and
 //! the sliding-mode dynamic law (the paper's (12)) with the virtual force held at zero by
 //! integrating the third reference velocity η3r.
 
@@ -17,7 +17,7 @@ use crate::trajectory::Reference;
 use crate::trig::sin_cos;
 use crate::Vec5;
 
-/// Controller gains (MODEL.md §8).
+/// Controller gains (docs/model.md §8).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Gains {
     /// Diagonal of K_d, in the order of ζ.
@@ -105,7 +105,7 @@ fn sgn(v: f64) -> f64 {
     }
 }
 
-/// The control law at one step, for the measured state, the reference, η3r and â (MODEL.md §8.1–8.3).
+/// The control law at one step, for the measured state, the reference, η3r and â (docs/model.md §8.1–8.3).
 pub fn control_law(
     k: &Constants,
     gains: &Gains,

@@ -1,4 +1,4 @@
-//! Exogenous events: what may change during a run besides the dynamics (MODEL.md §9; the
+//! Exogenous events: what may change during a run besides the dynamics (docs/model.md §9; the
 //! terrain schedule, the disturbance ε(t), the noise settings, the simulated faults of
 //! [`crate::faults`]).
 //!

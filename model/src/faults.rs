@@ -1,4 +1,4 @@
-//! Simulated faults in the robot's world (ARCHITECTURE.md, "Faults and recovery"): a link that
+//! Simulated faults in the robot's world (docs/faults.md): a link that
 //! delays or loses its messages, a sensor that sticks, drifts or gets noisier, actuators that
 //! saturate, lose a side's drive or a joint's torque.
 //!
@@ -44,7 +44,7 @@ impl Link {
     }
 }
 
-/// A side of the skid-steering platform: the right wheels take u1, the left ones u2 (MODEL.md §4).
+/// A side of the skid-steering platform: the right wheels take u1, the left ones u2 (docs/model.md §4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {

@@ -1,5 +1,5 @@
 //! Kinetic and potential energy, the inertia matrix, its partial derivatives and the
-//! Christoffel Coriolis matrix in generalised coordinates (MODEL.md §2).
+//! Christoffel Coriolis matrix in generalised coordinates (docs/model.md §2).
 //!
 //! This is the general (7-coordinate) path, written from T by hand; the plant and the controller
 //! use the closed-form reduced matrices of [`crate::reduced`], which tests check against it.
@@ -137,7 +137,7 @@ pub fn potential_energy(k: &Constants, q: &Vec7) -> f64 {
 mod tests {
     use super::*;
 
-    /// T written directly from MODEL.md §2, independent of [`mass_matrix`].
+    /// T written directly from docs/model.md §2, independent of [`mass_matrix`].
     fn kinetic_energy_from_definition(k: &Constants, q: &Vec7, qd: &Vec7) -> f64 {
         let psi = q[THETA] + q[Q1];
         let psid = qd[THETA] + qd[Q1];

@@ -1,4 +1,4 @@
-//! Constraints and auxiliary velocities (MODEL.md §3).
+//! Constraints and auxiliary velocities (docs/model.md §3).
 //!
 //! ζ = (η1, η2, η3, q̇1, q̇2) maps to q̇ = Ḡ(θ) ζ; the columns of G span the null space of the
 //! no-longitudinal-slip constraint A(θ) q̇_m = 0.
@@ -14,13 +14,13 @@ pub type Mat75 = SMatrix<f64, 7, 5>;
 /// G: 5×3.
 pub type Mat53 = SMatrix<f64, 5, 3>;
 
-/// A(θ), the 2×5 constraint matrix: rows are the right and the left side (MODEL.md §3).
+/// A(θ), the 2×5 constraint matrix: rows are the right and the left side (docs/model.md §3).
 pub fn constraint_matrix(k: &Constants, theta: f64) -> Matrix2x5<f64> {
     let (s, c) = sin_cos(theta);
     Matrix2x5::new(c, s, k.c, -k.r, 0.0, c, s, -k.c, 0.0, -k.r)
 }
 
-/// G(θ), 5×3: q̇_m = G η (MODEL.md §3).
+/// G(θ), 5×3: q̇_m = G η (docs/model.md §3).
 pub fn g_matrix(k: &Constants, theta: f64) -> Mat53 {
     let (s, c) = sin_cos(theta);
     let mut g = Mat53::zeros();

@@ -3,7 +3,7 @@
 //! `snapshot()` and `restore()` (the [`core::Core`] trait), and the in-process runner that
 //! composes them.
 //!
-//! The specification is `MODEL.md`; each module cites the section it implements.
+//! The specification is `docs/model.md`; each module cites the section it implements.
 
 pub mod controller;
 pub mod core;

@@ -1,4 +1,4 @@
-//! Seeded Gaussian noise (MODEL.md §9): each channel has its own ChaCha8 generator, so a seed
+//! Seeded Gaussian noise (docs/model.md §9): each channel has its own ChaCha8 generator, so a seed
 //! gives the same stream on every platform, and draws once per step while it is on.
 //!
 //! A draw is Box–Muller on two 53-bit uniforms from the generator, with the `libm` functions:
@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::trig::{cos, ln};
 
-/// The noise channels of MODEL.md §9.
+/// The noise channels of docs/model.md §9.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NoiseChannel {

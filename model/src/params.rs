@@ -1,8 +1,8 @@
-//! Physical parameters of the robot (MODEL.md §1) and the constants derived from them.
+//! Physical parameters of the robot (docs/model.md §1) and the constants derived from them.
 //!
 //! These numbers appear here once; every other module reads them from [`Constants`].
 
-/// The robot's physical parameters, as MODEL.md §1 tabulates them (SI units).
+/// The robot's physical parameters, as docs/model.md §1 tabulates them (SI units).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Params {
     /// Platform body mass m_p [kg].
@@ -33,12 +33,12 @@ pub struct Params {
     pub j1: f64,
     /// Gravity [m/s²].
     pub g: f64,
-    /// Width of the smooth sign in the terrain forces ε_s [m/s] (MODEL.md §5).
+    /// Width of the smooth sign in the terrain forces ε_s [m/s] (docs/model.md §5).
     pub eps_s: f64,
 }
 
 impl Params {
-    /// The values of MODEL.md §1 and §5.
+    /// The values of docs/model.md §1 and §5.
     pub const PAPER: Params = Params {
         m_p: 60.0,
         m_k: 3.0,
@@ -64,7 +64,7 @@ impl Default for Params {
     }
 }
 
-/// The constants the dynamics use, derived once from [`Params`] (MODEL.md §1).
+/// The constants the dynamics use, derived once from [`Params`] (docs/model.md §1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Constants {
     /// Everything that translates rigidly with (x, y): m_p + 4 m_k + m1 [kg].

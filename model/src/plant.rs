@@ -1,5 +1,5 @@
 //! The plant: the reduced equations of motion integrated with classical RK4 over N_sub equal
-//! substeps per control period, the input held (zero-order hold) (MODEL.md §6, §9). The input
+//! substeps per control period, the input held (zero-order hold) (docs/model.md §6, §9). The input
 //! reaches it through the control link and the actuators, with their faults
 //! ([`crate::faults`]).
 
@@ -51,9 +51,9 @@ pub fn state_derivative(k: &Constants, x: &Vec12, u: &Vec5, env: &Environment) -
 
 /// Solves A x = b for a symmetric positive definite A by A = L D Lᵀ (L unit lower triangular),
 /// written out for the fixed size, with one division per pivot: nalgebra's general Cholesky and
-/// triangular solves took 40 % of a plant step, and divisions in the dependency chain most of
-/// the rest. Reads the lower triangle only. `None` when a pivot is not positive (A not positive
-/// definite, or not finite).
+/// triangular solves, and divisions in the dependency chain, took most of a plant step
+/// (docs/speed.md). Reads the lower triangle only. `None` when a pivot is not positive (A not
+/// positive definite, or not finite).
 fn solve_spd(a: &Matrix5<f64>, b: &Vec5) -> Option<Vec5> {
     const N: usize = 5;
     let mut l = [[0.0; N]; N];

@@ -1,5 +1,5 @@
-//! The sliding-mode robustness condition of the paper (§5.3) for a scenario (MODEL.md §11):
-//! on each row i, k_i > Σ_j Z_ij ã_max,j + E_M, with Z the bound of |Y_F|, ã_max the largest
+//! The sliding-mode robustness condition of the paper's section 5.3 for a scenario
+//! (docs/model.md §11.1): on each row i, k_i > Σ_j Z_ij ã_max,j + E_M, with Z the bound of |Y_F|, ã_max the largest
 //! friction estimate error over the run's terrains and E_M the largest disturbance.
 
 use serde::Serialize;

@@ -71,11 +71,12 @@ pub struct InProcessRun {
     next_event: usize,
 }
 
-/// The whole run's state between two steps.
+/// The whole run's state between two steps. The events are not part of it: a snapshot restored
+/// into a run whose events agree before `next_step` (the run itself, or a fork of it with other
+/// events from there on) continues that run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSnapshot {
     pub next_step: u64,
-    next_event: usize,
     plant: PlantSnapshot,
     sensor: SensorSnapshot,
     controller: ControllerSnapshot,
@@ -111,6 +112,11 @@ impl InProcessRun {
 
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
+    }
+
+    /// The events of the run, in step order.
+    pub fn events(&self) -> &[ScheduledEvent] {
+        &self.events
     }
 
     /// The next step to compute.
@@ -174,7 +180,6 @@ impl InProcessRun {
     pub fn snapshot(&self) -> RunSnapshot {
         RunSnapshot {
             next_step: self.next_step,
-            next_event: self.next_event,
             plant: self.plant.snapshot(),
             sensor: self.sensor.snapshot(),
             controller: self.controller.snapshot(),
@@ -183,7 +188,8 @@ impl InProcessRun {
 
     pub fn restore(&mut self, snapshot: &RunSnapshot) {
         self.next_step = snapshot.next_step;
-        self.next_event = snapshot.next_event;
+        // Every event below the snapshot's step was applied before it was taken.
+        self.next_event = self.events.partition_point(|e| e.step < snapshot.next_step);
         self.plant.restore(&snapshot.plant);
         self.sensor.restore(&snapshot.sensor);
         self.controller.restore(&snapshot.controller);

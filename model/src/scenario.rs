@@ -236,6 +236,51 @@ impl Scenario {
         k as f64 * self.dt
     }
 
+    /// Whether `other` is the same run as this one up to step `k`: every setting equal (the
+    /// name and description aside) and the same events before `k`. A run forked at `k` from a
+    /// checkpoint of this one then computes the same steps below `k` as `other` run from step 0.
+    /// The error names the first setting that differs.
+    pub fn same_run_before(&self, other: &Scenario, k: u64) -> Result<(), String> {
+        // Destructured so that a new setting cannot be left out of the comparison.
+        let Scenario {
+            name: _,
+            description: _,
+            steps,
+            dt,
+            substeps,
+            initial,
+            gains,
+            estimate,
+            initial_friction,
+            arm_reference,
+            segments,
+            events,
+            checkpoint_every,
+        } = self;
+        let settings = [
+            ("duration", *steps == other.steps),
+            ("dt", *dt == other.dt),
+            ("substeps", *substeps == other.substeps),
+            ("initial", *initial == other.initial),
+            ("controller", *gains == other.gains),
+            ("controller.ahat", *estimate == other.estimate),
+            (
+                "terrain (at t = 0)",
+                *initial_friction == other.initial_friction,
+            ),
+            ("trajectory.arm", *arm_reference == other.arm_reference),
+            ("trajectory.segments", *segments == other.segments),
+            (
+                "checkpoint_every",
+                *checkpoint_every == other.checkpoint_every,
+            ),
+        ];
+        if let Some((name, _)) = settings.iter().find(|(_, same)| !same) {
+            return Err(format!("the scenarios differ in `{name}`"));
+        }
+        same_events_before(events, &other.events, k)
+    }
+
     pub fn trajectory(&self) -> Trajectory {
         Trajectory::new(
             TrajectoryPath::new(&self.segments),
@@ -251,6 +296,35 @@ impl Scenario {
 
 fn step_of(t: f64, dt: f64) -> u64 {
     (t / dt).round() as u64
+}
+
+/// Whether two event lists (in step order) hold the same events before step `k`; the error
+/// names the first one that differs.
+pub fn same_events_before(
+    a: &[ScheduledEvent],
+    b: &[ScheduledEvent],
+    k: u64,
+) -> Result<(), String> {
+    let before = |events: &[ScheduledEvent]| events.iter().take_while(|e| e.step < k).count();
+    let (a, b) = (&a[..before(a)], &b[..before(b)]);
+    match a.iter().zip(b).position(|(x, y)| x != y) {
+        Some(i) => Err(format!(
+            "their events differ before step {k}: {:?} at step {} against {:?} at step {}",
+            a[i].event, a[i].step, b[i].event, b[i].step
+        )),
+        None if a.len() != b.len() => {
+            let (more, extra) = if a.len() > b.len() {
+                ("first", &a[b.len()])
+            } else {
+                ("second", &b[a.len()])
+            };
+            Err(format!(
+                "their events differ before step {k}: only the {more} has {:?} at step {}",
+                extra.event, extra.step
+            ))
+        }
+        None => Ok(()),
+    }
 }
 
 impl ScenarioFile {

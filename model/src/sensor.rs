@@ -1,5 +1,5 @@
 //! The sensor between plant and controller: the measured state is the true state with additive
-//! Gaussian noise on the wheel velocities η1 and η2 (MODEL.md §9), and the sensor faults of
+//! Gaussian noise on the wheel velocities η1 and η2 (docs/model.md §9), and the sensor faults of
 //! [`crate::faults`] on any measurement.
 
 use serde::{Deserialize, Serialize};

@@ -1,4 +1,4 @@
-//! The plant state (q, ζ) ∈ R¹² (MODEL.md §6).
+//! The plant state (q, ζ) ∈ R¹² (docs/model.md §6).
 
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};

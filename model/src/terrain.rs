@@ -1,4 +1,4 @@
-//! Terrain forces and their regressor (MODEL.md §5): four wheels with a smooth-sign friction,
+//! Terrain forces and their regressor (docs/model.md §5): four wheels with a smooth-sign friction,
 //! lateral coefficient a1 and longitudinal rolling resistance a2.
 
 use nalgebra::Matrix5x2;
@@ -103,7 +103,7 @@ pub fn generalised_friction(k: &Constants, theta: f64, zeta: &Vec5, a: &Friction
 }
 
 /// Entry-wise bounds Z of |Y_F| over all velocities (every smooth sign at ±1): the Z_ij of the
-/// paper's robustness condition k_i > Σ_j Z_ij ã_max,j + E_M (MODEL.md §11).
+/// paper's robustness condition k_i > Σ_j Z_ij ã_max,j + E_M (docs/model.md §11).
 pub fn regressor_bound(k: &Constants) -> Matrix5x2<f64> {
     let two_n = 2.0 * k.normal_load;
     let lateral_moment = two_n * (k.a_front + k.b_rear) / k.c;

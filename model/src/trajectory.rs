@@ -1,4 +1,4 @@
-//! The desired trajectory (MODEL.md §7): a path of line and circular-arc pieces joined
+//! The desired trajectory (docs/model.md §7): a path of line and circular-arc pieces joined
 //! continuously in position, switched by the integer step, and a constant arm reference.
 
 use serde::{Deserialize, Serialize};

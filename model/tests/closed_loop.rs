@@ -1,4 +1,4 @@
-//! The four scenarios of MODEL.md §11, run to the end in process: the virtual force stays zero,
+//! The four scenarios of docs/model.md §11, run to the end in process: the virtual force stays zero,
 //! exact friction and the robust K track the path, the paper's printed gains stay bounded.
 //!
 //! Each scenario is run once per test binary and its record shared by the tests.

@@ -1,4 +1,4 @@
-//! Reproducibility (MODEL.md §9, issue 2): a scenario gives the same digest on every run, and a
+//! Reproducibility (docs/model.md §9): a scenario gives the same digest on every run, and a
 //! run snapshotted between two steps, carried through JSON and restored into fresh cores,
 //! finishes with the same digest, for the noiseless and the noisy paper runs (the noise
 //! generators' states travel in the snapshot).

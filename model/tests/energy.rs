@@ -1,4 +1,4 @@
-//! Energy (MODEL.md §2, §5, §6). Without friction, input and gravity the reduced equations
+//! Energy (docs/model.md §2, §5, §6). Without friction, input and gravity the reduced equations
 //! conserve the kinetic energy (the constraint forces do no work and Ṁ* = C* + C*ᵀ), so the RK4
 //! plant keeps it to its fourth order; the terrain forces only ever take energy out.
 //!

@@ -1,4 +1,4 @@
-//! Structural properties of the model (MODEL.md §3, §4, §6): the auxiliary velocities satisfy
+//! Structural properties of the model (docs/model.md §3, §4, §6): the auxiliary velocities satisfy
 //! the constraints (A G = 0), B* = Ḡᵀ B̄ is the diagonal §4 states, and Property 1 of the paper
 //! (Ṁ* = C* + C*ᵀ, so C_K = 0) holds along a simulated motion.
 //!
@@ -49,7 +49,7 @@ fn auxiliary_velocities_satisfy_the_constraints() {
     }
 }
 
-/// B̄(θ) = blockdiag(B, I₂) with B's columns e4, e5 and (−sin θ, cos θ, 0, 0, 0) (MODEL.md §4).
+/// B̄(θ) = blockdiag(B, I₂) with B's columns e4, e5 and (−sin θ, cos θ, 0, 0, 0) (docs/model.md §4).
 fn b_bar(theta: f64) -> SMatrix<f64, 7, 5> {
     let mut b = SMatrix::<f64, 7, 5>::zeros();
     b[(3, 0)] = 1.0;
@@ -93,7 +93,7 @@ fn largest_c_k(samples: &[Sample], h: f64) -> (f64, f64) {
     (c_k_max, mdot_max)
 }
 
-/// Property 1 (MODEL.md §6): C_K = ½(Ṁ* − C* − C*ᵀ) = 0 along the first 10 s of the paper run
+/// Property 1 (docs/model.md §6): C_K = ½(Ṁ* − C* − C*ᵀ) = 0 along the first 10 s of the paper run
 /// (the start transient, the arm settling, the platform swinging), every 10th step.
 #[test]
 fn c_k_vanishes_along_a_simulated_motion() {

@@ -1,4 +1,4 @@
-//! Bad scenario files (issue 2): each kind of error is rejected with a message that names the
+//! Bad scenario files: each kind of error is rejected with a message that names the
 //! key and, for a value out of range, the allowed range. Each case is an edit of
 //! `scenarios/paper.toml`.
 

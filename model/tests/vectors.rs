@@ -1,8 +1,9 @@
 //! The model, trajectory, controller, plant step and first closed-loop steps against the
-//! reference values of `shared/vectors/*.json`, each to the tolerance its file states.
+//! reference values of `model/tests/vectors/*.json` (values of an independent implementation of
+//! docs/model.md, each file stating its keys and the tolerance it is met to; see
+//! `model/tests/vectors/README.md`), each to the tolerance its file states.
 //!
-//! The vectors are looked up in `$SKIDSIM_VECTORS`, else in `../shared/vectors` beside the
-//! checkout.
+//! `$SKIDSIM_VECTORS` names another folder of vectors in the same format.
 
 use std::path::PathBuf;
 
@@ -27,7 +28,7 @@ use skidsim_model::{Vec5, Vec7};
 fn vectors_dir() -> PathBuf {
     std::env::var_os("SKIDSIM_VECTORS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/vectors"))
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/vectors"))
 }
 
 fn load(name: &str) -> Value {

@@ -21,7 +21,7 @@ use skidsim_model::sensor::{Sensor, SensorSnapshot};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "plant-service",
-    about: "skidsim plant service: integrates the robot's dynamics (MODEL.md §6) in lockstep.",
+    about: "skidsim plant service: integrates the robot's dynamics (docs/model.md §6) in lockstep.",
     role: Role::Plant,
     inputs: &[(Topic::Control, "controller")],
     driving: Driving::OnArrival,

@@ -221,6 +221,7 @@ fn measure_distributed(
         credentials: credentials.map(Path::to_path_buf),
         checkpoint_file: None,
         resume: false,
+        keep_checkpoints: None,
         real_time: None,
         restarts: 0,
         faults: vec![],

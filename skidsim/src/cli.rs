@@ -20,8 +20,12 @@ pub enum Command {
     /// Join a run started elsewhere (e.g. under docker compose) as its recorder.
     Record(RecordArgs),
     /// Continue a distributed run that stopped (its time-master died, or a service could not be
-    /// replaced) from its last checkpoint, in the same output directory.
+    /// replaced) from its last checkpoint, in the same output directory; or, with --at, fork a
+    /// new run from a kept checkpoint of a run.
     Resume(ResumeArgs),
+    /// Compare two runs (output folders or samples.csv files): the first step and columns that
+    /// differ, the checkpoint before it, and the largest difference per column.
+    Diff(DiffArgs),
     /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
     Bench(BenchArgs),
     /// Make the credentials of secured runs: a certificate authority and, in DIR/<identity>/,
@@ -71,9 +75,8 @@ pub struct PlacementArgs {
     #[arg(long)]
     pub no_pin: bool,
     /// Zenoh's low-latency transport (clients of either transport connect). Not the default: it
-    /// was slower than the default in 4 of 4 alternated pairs here, and with it Zenoh 1.10.2
-    /// stalled now and then at the start of a run or after a service was restarted (README,
-    /// Speed). Not with a secured run.
+    /// is not faster than the default, and with it Zenoh 1.10.2 stalled now and then at the
+    /// start of a run or after a service was restarted (docs/speed.md). Not with a secured run.
     #[arg(long)]
     pub lowlatency: bool,
 }
@@ -93,8 +96,8 @@ pub struct SecureArgs {
 
 impl PlacementArgs {
     /// Whether the run's services use Zenoh's low-latency transport. Not for a secured run: with
-    /// mutual TLS, 2 of 32 runs here left the controller and the trajectory without an answer
-    /// from the time-master at join (0 of 32 with the universal transport).
+    /// mutual TLS it now and then left the controller and the trajectory without an answer from
+    /// the time-master at join, which the universal transport did not (docs/speed.md).
     pub fn lowlatency(&self, secured: bool) -> anyhow::Result<bool> {
         if self.lowlatency && secured {
             anyhow::bail!(
@@ -136,6 +139,11 @@ pub struct RunArgs {
     /// it live or to let clients that act on the wall clock keep up [default: as fast as it goes].
     #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time, conflicts_with = "in_process")]
     pub real_time: Option<f64>,
+    /// Keep every checkpoint (each `checkpoint_every` of the scenario) in <out>/checkpoints/,
+    /// so that runs which differ from this one only from some time on can start there
+    /// (`skidsim resume <out> --at T`).
+    #[arg(long)]
+    pub keep_checkpoints: bool,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]
@@ -203,8 +211,27 @@ fn parse_hang(text: &str) -> Result<Fault, String> {
 #[derive(Args)]
 pub struct ResumeArgs {
     /// The output directory of the run (with its summary.json, samples.csv and
-    /// checkpoint.bin).
+    /// checkpoint.bin); with --at, the run to fork.
     pub out: PathBuf,
+    /// Fork instead: start a new run from this run's checkpoint at T seconds (kept by `skidsim
+    /// run --keep-checkpoints`), with --scenario and --events from T on, into --out. Its digest
+    /// is that of the new run computed from step 0.
+    #[arg(long, value_name = "T", requires = "fork_out")]
+    pub at: Option<f64>,
+    /// The fork's scenario: the same run as DIR's before T, with other faults or events from T
+    /// on [default: DIR's scenario].
+    #[arg(long, value_name = "FILE", requires = "at")]
+    pub scenario: Option<PathBuf>,
+    /// The fork's event log (JSON, as a run writes it to events.json) [default: its
+    /// scenario's events].
+    #[arg(long, value_name = "LOG", requires = "at")]
+    pub events: Option<PathBuf>,
+    /// The fork's output directory.
+    #[arg(long = "out", value_name = "DIR", requires = "at")]
+    pub fork_out: Option<PathBuf>,
+    /// Keep the fork's checkpoints in <out>/checkpoints/, as `skidsim run --keep-checkpoints`.
+    #[arg(long, requires = "at")]
+    pub keep_checkpoints: bool,
     /// Pace the resumed run at this multiple of real time, as `skidsim run --real-time` does
     /// (the clock starts at the checkpoint) [default: as fast as it goes].
     #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time)]
@@ -248,6 +275,17 @@ pub struct RecordArgs {
 }
 
 #[derive(Args)]
+pub struct DiffArgs {
+    /// A run's output directory (`skidsim run --out DIR`) or its samples.csv.
+    pub a: PathBuf,
+    /// The other run, compared with A.
+    pub b: PathBuf,
+    /// Write the comparison as JSON to FILE (`-`: standard output, instead of the text).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Args)]
 pub struct BenchArgs {
     /// The scenario to run in-process and distributed.
     #[arg(long, default_value = "scenarios/paper.toml")]
@@ -258,8 +296,8 @@ pub struct BenchArgs {
     pub round_trips: usize,
     /// Distributed runs to make, each between two halves of its round trips; the figures
     /// printed are those of the run with the median ratio, and `--json` lists every run. Five by
-    /// default: one run can land in another speed phase of the machine than its round trips (on
-    /// the 2-core development VM, nine runs in a row gave 0.74-1.15 of their bounds).
+    /// default: one run can land in another speed phase of the machine than its round trips
+    /// (docs/speed.md).
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=50))]
     pub repeat: u32,
     /// Write the figures as JSON here.

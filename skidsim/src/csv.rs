@@ -1,6 +1,6 @@
-//! samples.csv, formatted and written on a thread of its own: printing a float costs about as
-//! much as a tenth of a simulation step, so on two cores the writing overlaps the run instead of
-//! adding to it. Rows travel in batches through a bounded channel, so memory stays bounded.
+//! samples.csv, formatted and written on a thread of its own: printing a row's floats costs more
+//! than computing its step (docs/speed.md), so on two cores the writing overlaps the run instead
+//! of adding to it. Rows travel in batches through a bounded channel, so memory stays bounded.
 
 use std::fmt::Write as _;
 use std::fs::File;
@@ -17,6 +17,12 @@ type Row = (u64, [f64; Sample::COLUMNS.len()]);
 const BATCH: usize = 1024;
 const IN_FLIGHT: usize = 8;
 
+/// The header row of samples.csv: [`Sample::COLUMNS`], then `step` (read back by
+/// [`crate::samples`]).
+pub fn header() -> String {
+    format!("{},step", Sample::COLUMNS.join(","))
+}
+
 pub struct CsvWriter {
     batch: Vec<Row>,
     tx: Option<SyncSender<Vec<Row>>>,
@@ -27,7 +33,7 @@ impl CsvWriter {
     /// Creates the file with its header row: [`Sample::COLUMNS`], then `step`.
     pub fn create(path: &Path) -> io::Result<CsvWriter> {
         let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
-        writeln!(out, "{},step", Sample::COLUMNS.join(","))?;
+        writeln!(out, "{}", header())?;
         let (tx, rx) = sync_channel::<Vec<Row>>(IN_FLIGHT);
         let thread = std::thread::Builder::new()
             .name("samples.csv".into())

@@ -2,18 +2,22 @@
 //!
 //! Exit codes: 0 success, 1 the run failed (diverged, or the output could not be written),
 //! 2 bad usage or a bad scenario file.
+//! `skidsim diff`: 0 the runs are identical, 1 they differ, 2 bad input.
 
 mod bench;
 mod cli;
 mod credentials;
 mod csv;
+mod diff;
 mod faults;
+mod fork;
 mod network;
 mod placement;
 mod plots;
 mod record;
 mod resume;
 mod run;
+mod samples;
 mod summary;
 
 use std::process::ExitCode;
@@ -26,6 +30,7 @@ fn main() -> ExitCode {
         cli::Command::Run(args) => run::run(&args),
         cli::Command::Record(args) => run::record(&args),
         cli::Command::Resume(args) => resume::resume(&args),
+        cli::Command::Diff(args) => diff::diff(&args),
         cli::Command::Bench(args) => bench::bench(&args),
         cli::Command::Credentials(args) => credentials::credentials(&args),
         cli::Command::Pong(args) => bench::pong(&args),

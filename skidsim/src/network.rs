@@ -52,7 +52,7 @@ pub struct Launch {
     pub event_log: Option<PathBuf>,
     pub lowlatency: bool,
     /// Pin the plant and the controller, whose round trip is every step's critical path, to this
-    /// CPU (a round trip on one CPU is the fastest here).
+    /// CPU (a round trip within one CPU is the cheapest: docs/speed.md).
     pub cpu: Option<usize>,
     /// Pin the others (time-master, trajectory, this recorder), which run beside the loop, to
     /// this CPU.
@@ -68,6 +68,8 @@ pub struct Launch {
     pub checkpoint_file: Option<PathBuf>,
     /// Resume the run saved in `checkpoint_file` instead of starting it.
     pub resume: bool,
+    /// Where the time-master keeps every checkpoint (for forks), if anywhere.
+    pub keep_checkpoints: Option<PathBuf>,
     /// Pace the run at this multiple of real time.
     pub real_time: Option<f64>,
     /// How often each service may be restarted after it was lost (0: a lost service fails the
@@ -300,7 +302,7 @@ impl Drop for Children {
 }
 
 /// A run id unique on this machine: the scenario's name, this process and the time.
-fn run_id(scenario: &Scenario) -> String {
+pub(crate) fn new_run_id(scenario: &Scenario) -> String {
     let name: String = scenario
         .name
         .chars()
@@ -635,7 +637,10 @@ pub fn run_network(
 ) -> anyhow::Result<NetworkOutcome> {
     std::fs::create_dir_all(&launch.log_dir)
         .with_context(|| format!("creating {}", launch.log_dir.display()))?;
-    let run = launch.run_id.clone().unwrap_or_else(|| run_id(scenario));
+    let run = launch
+        .run_id
+        .clone()
+        .unwrap_or_else(|| new_run_id(scenario));
     Keys::new(&run)?;
     let mut children = Children {
         children: Vec::new(),
@@ -731,6 +736,9 @@ fn spawn(
         };
         if let Some(file) = &launch.checkpoint_file {
             cmd.arg("--checkpoint-file").arg(file);
+        }
+        if let Some(dir) = &launch.keep_checkpoints {
+            cmd.arg("--keep-checkpoints").arg(dir);
         }
         if launch.restarts == 0 {
             cmd.arg("--recovery-timeout-ms").arg("0");

@@ -1,5 +1,5 @@
 //! CPU placement and scheduling of a run's processes. On a small machine a Zenoh round trip
-//! between two processes on one CPU costs about a third of one split across CPUs (ZENOH.md), so
+//! between two processes on one CPU costs about a third of one split across CPUs (docs/speed.md), so
 //! the lockstep loop (the plant and the controller) shares one CPU, with batch scheduling.
 
 use std::os::unix::process::CommandExt;
@@ -43,8 +43,8 @@ pub fn pin_command(cmd: &mut Command, cpu: usize) {
 /// threads (each end's Zenoh rx threads, which step its service and send its samples); under
 /// the default policy each woken thread preempts its waker, often before the waker has released
 /// the lock the woken one needs, and the two bounce. Under SCHED_BATCH the woken thread runs
-/// when the waker blocks: 10.5 context switches a step instead of 16.7, and 24 500 steps/s
-/// instead of 17 000 on the paper run (README, Speed).
+/// when the waker blocks, so a step costs only the context switches of its chain of threads
+/// (docs/speed.md).
 pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
     // SAFETY: the closure only calls sched_setaffinity and sched_setscheduler, both
     // async-signal-safe.
@@ -58,8 +58,8 @@ pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
 
 /// Zenoh's runtime for the universal transport: every pool but app handed over to rx, which has
 /// two threads. The thread that reads a link polls its socket (acc accepts, net connects) and
-/// sends what a callback put (tx), so a step stays on the thread its sample arrived on:
-/// 34 700-37 200 steps/s against 31 800-33 400 with a thread for tx (README, Speed). The second
+/// sends what a callback put (tx), so a step stays on the thread its sample arrived on, with
+/// no wake-up of a tx thread (docs/speed.md). The second
 /// thread is for a put that waits for a full queue inside a callback (a peer that stopped
 /// reading): with one thread nothing else is then sent, heartbeats included, and the time-master
 /// restarted the plant as hung; with two, the other thread still polls and sends, so the loop
@@ -69,7 +69,8 @@ const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),t
 
 /// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The
 /// low-latency transport writes to a link from the sending thread, under the link's lock; with
-/// acc and net handed to rx, 2 of 80 runs with a restart stalled (0 of 80 with this one). In
+/// acc and net handed to rx, runs with a restart stalled now and then, and never with this one
+/// (docs/speed.md). In
 /// `gdb`, Zenoh's gossip handler held the routing tables while its send waited for the link's
 /// socket, whose readiness only the rx pool's other thread could deliver, and that thread waited
 /// for the tables. Every pool on one thread stalled the same way at the start of runs.

@@ -27,7 +27,10 @@ use crate::summary::Summary;
 
 pub fn resume(args: &ResumeArgs) -> ExitCode {
     let started = Instant::now();
-    report(resume_run(args, started), &args.out)
+    match (args.at, &args.fork_out) {
+        (Some(at), Some(out)) => report(crate::fork::fork(args, at, out, started), out),
+        _ => report(resume_run(args, started), &args.out),
+    }
 }
 
 fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
@@ -98,6 +101,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         port: None,
         checkpoint_file: Some(checkpoint.clone()),
         resume: true,
+        keep_checkpoints: None,
         real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
@@ -127,7 +131,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
 /// Hands the rows of steps below `until` of an earlier samples.csv to the recorder, checking
 /// that none is missing. Reads the file a line at a time: a long run's file need not fit in
 /// memory.
-fn replay_rows(
+pub(crate) fn replay_rows(
     path: &Path,
     scenario: &Scenario,
     until: u64,
@@ -142,15 +146,8 @@ fn replay_rows(
             break;
         }
         let row = row.with_context(cannot_read)?;
-        let fields: Vec<&str> = row.split(',').collect();
         let mut values = [0.0; Sample::COLUMNS.len()];
-        let parsed = fields.len() == values.len() + 1
-            && values
-                .iter_mut()
-                .zip(&fields)
-                .all(|(v, f)| f.parse().map(|x| *v = x).is_ok());
-        let step: Option<u64> = fields.last().and_then(|f| f.parse().ok());
-        if !parsed || step != Some(next) {
+        if crate::samples::parse_row(&row, &mut values).ok() != Some(next) {
             bail!(
                 "{} line {}: expected the row of step {next}",
                 path.display(),

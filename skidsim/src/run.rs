@@ -14,7 +14,8 @@ use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::Scenario;
 
-use crate::cli::{OutputArgs, RecordArgs, RunArgs, RunMode};
+use crate::cli::{RecordArgs, RunArgs, RunMode};
+use crate::fork::{checkpoints_dir, InProcessCheckpoint};
 use crate::network::{
     default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, Source,
 };
@@ -52,11 +53,31 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
+    if let Err(e) = save_scenario(&args.scenario, &dir) {
+        eprintln!("error: {e:#}");
+        return ExitCode::from(1);
+    }
     let summary = match args.mode() {
-        RunMode::InProcess => record_in_process(&scenario, events, &dir, &args.output, started),
+        RunMode::InProcess => record_in_process(args, &scenario, events, &dir, started),
         RunMode::Distributed => record_distributed(args, &scenario, &dir, lowlatency, started),
     };
     report(summary, &dir)
+}
+
+/// The scenario a run ran, as given, in its output directory.
+pub(crate) const SCENARIO_FILE: &str = "scenario.toml";
+
+/// Writes the scenario file as given into the output directory as `scenario.toml`, so that
+/// `skidsim diff` can tell runs of one scenario (faults aside) from runs of different ones, and
+/// a fork (`skidsim resume --at`) finds the time of its base's checkpoints.
+/// Read whole before writing: the file given may be that very `scenario.toml`.
+fn save_scenario(scenario: &Path, dir: &Path) -> anyhow::Result<()> {
+    let text =
+        std::fs::read(scenario).with_context(|| format!("cannot read {}", scenario.display()))?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
+    let path = dir.join(SCENARIO_FILE);
+    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// `skidsim record`: joins a run started elsewhere as its recorder.
@@ -197,6 +218,9 @@ fn record_distributed(
         credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
         checkpoint_file: Some(dir.join("checkpoint.bin")),
         resume: false,
+        keep_checkpoints: args
+            .keep_checkpoints
+            .then(|| dir.join(crate::fork::CHECKPOINTS_DIR)),
         real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
@@ -283,24 +307,64 @@ fn default_out_dir(name: &str) -> PathBuf {
     Path::new("out").join(safe)
 }
 
-/// Steps the in-process cores into the recorder; a divergence ends the run but keeps its record.
+/// Runs the scenario's cores in this process into a new recorder.
 fn record_in_process(
+    args: &RunArgs,
     scenario: &Scenario,
     events: Option<Vec<ScheduledEvent>>,
     dir: &Path,
-    output: &OutputArgs,
     started: Instant,
 ) -> anyhow::Result<Summary> {
-    let mut recorder = Recorder::create(scenario, dir, output.every)?;
-    let bar = progress_bar(scenario.steps, output.quiet);
-    let mut run = match events {
+    let recorder = Recorder::create(scenario, dir, args.output.every)?;
+    let run = match events {
         Some(events) => InProcessRun::with_events(scenario, events),
         None => InProcessRun::new(scenario),
     };
+    let keep = match args.keep_checkpoints {
+        true => Some(KeptCheckpoints {
+            dir: checkpoints_dir(dir)?,
+            scenario_toml: std::fs::read_to_string(dir.join(SCENARIO_FILE))
+                .with_context(|| format!("cannot read {}", dir.join(SCENARIO_FILE).display()))?,
+        }),
+        false => None,
+    };
+    record_in_process_run(run, recorder, keep, args.output.quiet, started)
+}
+
+/// Where an in-process run keeps its checkpoints, and the scenario they are of.
+pub(crate) struct KeptCheckpoints {
+    pub dir: PathBuf,
+    pub scenario_toml: String,
+}
+
+/// Steps in-process cores (from wherever `run` stands) into the recorder; a divergence ends the
+/// run but keeps its record. With `keep`, the run's state before each checkpoint step (the
+/// scenario's `checkpoint_every`, as a distributed run's) is written there.
+pub(crate) fn record_in_process_run(
+    mut run: InProcessRun,
+    mut recorder: Recorder,
+    keep: Option<KeptCheckpoints>,
+    quiet: bool,
+    started: Instant,
+) -> anyhow::Result<Summary> {
+    let (every, steps) = (run.scenario().checkpoint_every, run.scenario().steps);
+    let bar = progress_bar(run.scenario().steps, quiet);
     let mut error = None;
     let mut simulating = Duration::ZERO;
     let loop_start = Instant::now();
     loop {
+        let k = run.next_step();
+        if let Some(keep) = keep
+            .as_ref()
+            .filter(|_| every > 0 && k > 0 && k % every == 0 && k < steps)
+        {
+            InProcessCheckpoint {
+                scenario_toml: keep.scenario_toml.clone(),
+                events: run.events().to_vec(),
+                snapshot: run.snapshot(),
+            }
+            .write(&keep.dir)?;
+        }
         let step_start = Instant::now();
         let Some(sample) = run.step() else { break };
         simulating += step_start.elapsed();

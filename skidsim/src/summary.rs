@@ -1,6 +1,6 @@
 //! What a run achieved, accumulated while the samples stream past (no sample is kept): errors per
 //! trajectory segment, peak inputs, the faults of the run with the errors while each was active,
-//! and the robustness condition of MODEL.md §11 for the scenario.
+//! and the robustness condition of docs/model.md §11 for the scenario.
 //!
 //! The faults are read from the samples' `faults` column, not from the scenario: so injected
 //! faults and replayed event logs are covered, and what is listed is what the cores did.
@@ -240,7 +240,7 @@ fn robustness_warning(r: &RobustnessReport) -> Option<String> {
     .collect();
     Some(format!(
         "WARNING: the sliding gain K is below the robustness bound on {}: the {} is not expected \
-         to converge to its reference (a bounded limit cycle instead; MODEL.md §11)",
+         to converge to its reference (a bounded limit cycle instead; docs/model.md §11)",
         rows.join(", "),
         parts.join(" and ")
     ))
@@ -416,7 +416,7 @@ impl fmt::Display for Summary {
         let r = &self.stats.robustness;
         writeln!(
             f,
-            "\nrobustness condition k_i > sum_j Z_ij a~max_j + E_M (MODEL.md §11), \
+            "\nrobustness condition k_i > sum_j Z_ij a~max_j + E_M (docs/model.md §11), \
              a~max = ({}, {}):",
             r.report.friction_error_max[0], r.report.friction_error_max[1]
         )?;

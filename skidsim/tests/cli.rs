@@ -190,7 +190,7 @@ fn summary_json_reports_segments_peaks_and_the_robustness_warning() {
         assert!(s["peak_abs"][u].as_f64().unwrap() > 1.0, "{u}");
     }
     assert!(s["peak_abs"]["u_v"].as_f64().unwrap() < 1e-9);
-    // The paper's K = 10 is far below the bound on the platform rows (MODEL.md §11).
+    // The paper's K = 10 is far below the bound on the platform rows (docs/model.md §11).
     let r = &s["robustness"];
     assert_eq!(r["satisfied"], Value::Bool(false));
     assert_eq!(r["rows_below"], serde_json::json!([0, 1, 2]));

@@ -1,7 +1,7 @@
 //! An observer that stops reading: a Zenoh peer whose callback on the state key sleeps until the
 //! loop, whose puts wait for it (Block), has stopped, then reads on. The run waits for it and goes
 //! on: no restart, the in-process digest, and the observer gets every state sample from its first
-//! on, each once. This guards Zenoh's runtime (`skidsim/src/placement.rs`, README, Speed): with
+//! on, each once. This guards Zenoh's runtime (`skidsim/src/placement.rs`, docs/speed.md): with
 //! one rx thread the plant's heartbeats stopped with it and the time-master restarted the plant;
 //! with a tx thread of its own Zenoh dropped the observer after 5 s.
 //!

@@ -278,7 +278,7 @@ fi
 # time the time-master sees the service vanish, the new one joins, every participant goes back to
 # the last checkpoint, and the run ends with the digest of the run without the faults. The run is
 # the paper's, made 300 simulated seconds long: the kills go by the recorder's file, which trails
-# the loop by up to 40 000 steps, and at 24 000 steps/s the paper's 100 s ended before the third
+# the loop by up to 40 000 steps, and on a fast run the paper's 100 s ended before the third
 # kill (the trajectory, done with its work, was then not missed).
 LONG_PAPER=300
 fault_run() {

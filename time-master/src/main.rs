@@ -39,6 +39,10 @@ struct Cli {
     /// and injection, so that a run whose time-master died can be resumed with --resume.
     #[arg(long, env = "SKIDSIM_CHECKPOINT_FILE")]
     checkpoint_file: Option<PathBuf>,
+    /// Also keep every checkpoint of the run in this folder, one file a checkpoint
+    /// (`step-<K>.bin`), for runs forked from it (`skidsim resume DIR --at T`).
+    #[arg(long, value_name = "DIR")]
+    keep_checkpoints: Option<PathBuf>,
     /// Resume the run saved in this checkpoint file (its scenario and events; --scenario and
     /// --events are not used): everyone restores its last checkpoint after the barrier.
     #[arg(long, conflicts_with = "events")]
@@ -99,6 +103,10 @@ fn configure(cli: &Cli) -> Result<(Keys, MasterConfig, f64, Option<SavedRun>), S
         (None, Some(path)) => read_event_log(path)?,
         (None, None) => scenario.events.clone(),
     };
+    if let Some(dir) = &cli.keep_checkpoints {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("--keep-checkpoints {}: {e}", dir.display()))?;
+    }
     let expected = parse_participants(&cli.participants).map_err(|e| format!("--{e}"))?;
     if let Some(dir) = &cli.service.credentials {
         let credentials = Credentials::open(dir).map_err(|e| e.to_string())?;
@@ -395,9 +403,14 @@ fn serve(
                 Ok((h, snapshot)) if h.source == name => {
                     match master.checkpoint(&name, h.epoch, h.step, snapshot.state) {
                         Ok(Some(checkpoint)) => {
-                            tracing::debug!("time-master: checkpoint of step {}", checkpoint.step);
+                            let step = checkpoint.step;
+                            tracing::debug!("time-master: checkpoint of step {step}");
                             if let Some(path) = &cli.checkpoint_file {
                                 write_saved_run(path, &header, &master)?;
+                            }
+                            if let Some(dir) = &cli.keep_checkpoints {
+                                let path = SavedRun::kept_file(dir, step);
+                                write_saved_run(&path, &header, &master)?;
                             }
                         }
                         Ok(None) => {}

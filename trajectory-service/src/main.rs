@@ -17,7 +17,7 @@ use skidsim_model::trajectory::{Reference, Trajectory};
 const KIND: ServiceKind = ServiceKind {
     binary: "trajectory-service",
     about:
-        "skidsim trajectory service: the desired path and arm reference (MODEL.md §7) in lockstep.",
+        "skidsim trajectory service: the desired path and arm reference (docs/model.md §7) in lockstep.",
     role: Role::Trajectory,
     inputs: &[],
     // It computes up to a grant's window of steps at once: in its own thread, so that Zenoh's

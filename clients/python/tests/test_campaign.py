@@ -231,3 +231,15 @@ def test_cli_exit_codes(tmp_path: Path, bin_dir: Path) -> None:
     f.write_text(f.read_text().replace('mode = "in-process"', 'mode = "parallel"'))
     run = subprocess.run([*cmd, "--out", str(tmp_path / "o3")], capture_output=True, text=True, timeout=60, env=env)
     assert run.returncode == 2 and "`mode` = 'parallel': allowed in-process, distributed" in run.stderr
+
+
+def test_case_end_tells_completed_recovered_diverged_failed() -> None:
+    def row(**kw: str) -> Dict[str, str]:
+        return {"completed": "True", "recovered": "", "error": "", **kw}
+
+    assert cp.case_end(row()) == "completed"
+    assert cp.case_end(row(recovered="False")) == "completed"  # a process fault that did not bite
+    assert cp.case_end(row(recovered="True")) == "recovered"
+    assert cp.case_end(row(completed="False", error="the plant state is no longer finite at step 3 "
+                                                    "(t = 0.003 s): the closed loop diverged")) == "diverged"
+    assert cp.case_end(row(completed="False", error="timed out after 1 s (killed)")) == "failed"

@@ -1,4 +1,4 @@
-//! The reduced equations of motion in ζ (MODEL.md §6): M*, C*, D*, B*.
+//! The reduced equations of motion in ζ (docs/model.md §6): M*, C*, D*, B*.
 //!
 //! M* and C* come in closed form from `tools/derive_reduced.py` ([`generated`]); they depend on
 //! the arm angles only, not on θ. [`mstar_general`] and [`cstar_general`] build the same matrices
@@ -52,7 +52,7 @@ pub fn dstar(k: &Constants, arm: &ArmAngles) -> Vec5 {
     Vec5::new(0.0, 0.0, 0.0, 0.0, k.m2 * k.g * k.ell * arm.c2)
 }
 
-/// The diagonal of B* = Ḡᵀ B̄ = diag(2/r, 2/r, 1, 1, 1) (MODEL.md §4).
+/// The diagonal of B* = Ḡᵀ B̄ = diag(2/r, 2/r, 1, 1, 1) (docs/model.md §4).
 pub fn bstar_diag(k: &Constants) -> Vec5 {
     Vec5::new(2.0 / k.r, 2.0 / k.r, 1.0, 1.0, 1.0)
 }

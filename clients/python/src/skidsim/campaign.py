@@ -32,6 +32,11 @@ plots).
 Why a subprocess per case rather than the library: ``skidsim run`` is the product a user runs, so
 a campaign measures exactly that, and a crashed or hung case cannot take the campaign with it
 (its whole process group is killed at its timeout, on Ctrl-C and on any error).
+
+On a Dask cluster (``--scheduler tcp://HOST:PORT``, or ``run_campaign(..., client=...)``; the
+``cluster`` extra) each case is a task that runs the same ``skidsim run`` in a temporary folder
+of its worker and returns its outcome with the folder zipped; a case whose worker is lost is run
+again elsewhere (a case is pure), and ``--bench`` prints cases per hour locally and on a cluster.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ import concurrent.futures
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import math
@@ -50,13 +56,20 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from pathlib import Path
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+import warnings
+import zipfile
+from pathlib import Path, PurePosixPath
+from typing import (TYPE_CHECKING, Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence,
+                    Tuple, Union)
 
 from .errors import SkidsimError
 from .launch import find_binary
+
+if TYPE_CHECKING:  # pragma: no cover - dask is the optional `cluster` extra
+    import distributed
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -83,8 +96,15 @@ __all__ = [
     "derive_seed",
     "dumps_toml",
     "run_campaign",
+    "connect_scheduler",
+    "bench",
+    "BenchRow",
+    "same_outcomes",
+    "ALLOWED_FAILURES",
+    "TIMING_COLUMNS",
     "read_outcomes",
     "plot_campaign",
+    "case_end",
     "main",
 ]
 
@@ -99,6 +119,14 @@ MEASUREMENTS = ("x", "y", "theta", "phi1", "phi2", "q1", "q2", "eta1", "eta2", "
 ERRORS = ("e_x", "e_y", "e_theta")
 #: Friction coefficients a1, a2 are accepted in [0, 5] (the time-master's range).
 FRICTION_RANGE = (0.0, 5.0)
+#: The columns of outcomes.csv that measure the machine rather than the case: they differ from
+#: run to run (and between a local run and a cluster's), every other column is the case's own.
+TIMING_COLUMNS = ("wall_seconds", "steps_per_second")
+#: Worker losses a case survives on a cluster that this module starts (``bench``), and Dask's
+#: default elsewhere: a case whose worker dies while running it is run again on another worker
+#: (it is pure: the same outcome); one loss more and it is a failed case (KilledWorker), since a
+#: case that keeps taking its workers down is the cause rather than the victim.
+ALLOWED_FAILURES = 3
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9.-]*$")
 
@@ -644,6 +672,8 @@ class Outcome:
     restarts: Optional[int]
     wall_seconds: float
     summary: Optional[Dict[str, Any]]
+    #: The Dask worker that ran it ("" locally); not a column of outcomes.csv.
+    worker: str = ""
 
     @property
     def recovered(self) -> Optional[bool]:
@@ -688,10 +718,30 @@ class CampaignResult:
         return all(o.as_expected for o in self.outcomes)
 
 
+#: Run as ``python -c`` between the campaign and a case's ``skidsim run``: it is the leader of the
+#: case's process group (``skidsim run`` and its services stay in it), exits as the case did, and
+#: kills the group when its stdin closes, that is when the process that started it is gone (a Dask
+#: worker lost mid-case, a campaign runner killed by SIGKILL): no case outlives its runner.
+_GUARD = """
+import os, resource, signal, subprocess, sys, threading
+def orphaned():
+    while os.read(0, 65536):
+        pass
+    os.killpg(0, signal.SIGKILL)
+threading.Thread(target=orphaned, daemon=True).start()
+rc = subprocess.call(sys.argv[1:], stdin=subprocess.DEVNULL)
+if rc < 0:
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    signal.signal(-rc, signal.SIG_DFL)
+    os.kill(os.getpid(), -rc)
+os._exit(rc)
+"""
+
+
 class _Children:
-    """The live case processes, each the leader of its own process group (``skidsim run`` and the
-    services it starts), so that one ``killpg`` ends a case; :meth:`kill_all` ends every case and
-    refuses new ones (Ctrl-C, an error)."""
+    """The live case processes, each the leader of its own process group (its guard, ``skidsim
+    run`` and the services it starts), so that one ``killpg`` ends a case; :meth:`kill_all` ends
+    every case and refuses new ones (Ctrl-C, an error)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -703,14 +753,18 @@ class _Children:
             if self._stopping:
                 return None
             with open(log, "wb") as f:
-                proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=f,
-                                        stderr=subprocess.STDOUT, start_new_session=True)
+                # stdin: the pipe whose end tells the guard that this process is gone
+                proc = subprocess.Popen([sys.executable, "-I", "-S", "-c", _GUARD, *cmd],
+                                        stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
             self._procs[proc.pid] = proc
             return proc
 
     def done(self, proc: subprocess.Popen[bytes]) -> None:
         with self._lock:
             self._procs.pop(proc.pid, None)
+        if proc.stdin is not None:
+            proc.stdin.close()  # after the case's end: its guard would kill it
 
     @staticmethod
     def kill(proc: subprocess.Popen[bytes]) -> None:
@@ -741,58 +795,173 @@ def _last_line(path: Path) -> str:
     return (errors or lines or [""])[-1][:500]
 
 
-def _run_case(case: Case, campaign: Campaign, out_dir: Path, token: str, skidsim: Path,
-              children: _Children) -> Outcome:
-    case_dir = out_dir / "cases" / case.name
-    run_dir = case_dir / "run"
-    scenario = case_dir / "scenario.toml"
-    cmd = [str(skidsim), "run", str(scenario), "--out", str(run_dir), "--quiet"]
+@dataclasses.dataclass(frozen=True)
+class _CaseJob:
+    """A case as its runner gets it, with no path of the submitting machine, so that it runs the
+    same in a thread of the campaign and on a Dask worker (it pickles). Its outcome depends on
+    these fields only (the case is pure): a case run again after its worker was lost gives the
+    same outcome."""
+
+    name: str
+    scenario: str  # the text of its scenario.toml
+    args: Tuple[str, ...]  # `skidsim run` options after SCENARIO --out RUN
+    run_id: str  # "" in-process
+    distributed: bool
+    timeout: float
+    skidsim: Optional[str] = None  # on a worker: its binary (None: find_binary there)
+    stop_event: str = ""  # on a worker: the Dask Event set when the campaign stops
+
+
+@dataclasses.dataclass
+class _CaseRun:
+    """What running a case gave, before it is joined to its :class:`Case` (an :class:`Outcome`)."""
+
+    completed: bool
+    error: str
+    digest: str
+    restarts: Optional[int]
+    wall_seconds: float
+    summary: Optional[Dict[str, Any]]
+    worker: str = ""
+    files: bytes = b""  # from a worker: the case's folder, zipped
+
+
+def _case_job(case: Case, campaign: Campaign, token: str, scenario: str) -> _CaseJob:
+    args: List[str] = []
     run_id = ""
     if campaign.mode == "in-process":
-        cmd.append("--in-process")
+        args.append("--in-process")
     else:
         run_id = f"{campaign.name}-{token}-{case.name}"
         # --no-pin: skidsim pins every run's plant and controller to CPU 0, which would
         # serialise the cases of a campaign that runs several at once.
-        cmd += ["--run-id", run_id, "--no-pin"]
+        args += ["--run-id", run_id, "--no-pin"]
         if campaign.restarts is not None:
-            cmd += ["--restarts", str(campaign.restarts)]
+            args += ["--restarts", str(campaign.restarts)]
         for pf in case.process_faults:
-            cmd += pf.argument()
+            args += pf.argument()
+    return _CaseJob(case.name, scenario, tuple(args), run_id, campaign.mode == "distributed",
+                    campaign.timeout)
+
+
+def _wait(proc: subprocess.Popen[bytes], timeout: float, stopped: Optional[Callable[[], bool]]) -> str:
+    """Waits for a case's process to exit: "" when it did, else why it must be killed (its
+    timeout; ``stopped()``, asked every 2 s, said the campaign stopped)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return f"timed out after {timeout} s (killed)"
+        try:
+            proc.wait(timeout=left if stopped is None else min(left, 2.0))
+            return ""
+        except subprocess.TimeoutExpired:
+            if stopped is not None and stopped():
+                return "stopped with the campaign (killed)"
+
+
+def _execute(job: _CaseJob, case_dir: Path, skidsim: Path, children: _Children,
+             stopped: Optional[Callable[[], bool]] = None) -> _CaseRun:
+    """Runs one case in ``case_dir`` (``scenario.toml``, ``skidsim.log``, ``run/``): the one way a
+    case runs, in a thread of a local campaign as on a Dask worker."""
+    run_dir = case_dir / "run"
+    scenario = case_dir / "scenario.toml"
+    case_dir.mkdir(parents=True, exist_ok=True)
+    scenario.write_text(job.scenario)
+    cmd = [str(skidsim), "run", str(scenario), "--out", str(run_dir), "--quiet", *job.args]
     log = case_dir / "skidsim.log"
     started = time.monotonic()
     proc = children.start(cmd, log)
     if proc is None:
-        return Outcome(case, run_id, False, "not started: the campaign was stopped", "", None, 0.0, None)
-    timed_out = False
+        return _CaseRun(False, "not started: the campaign was stopped", "", None, 0.0, None)
+    killed = ""
     try:
-        proc.wait(timeout=campaign.timeout)
-    except subprocess.TimeoutExpired:
-        timed_out = True
-        children.kill(proc)
-        proc.wait(timeout=10)
+        killed = _wait(proc, job.timeout, stopped)
+        if killed:
+            children.kill(proc)
+            proc.wait(timeout=10)
     finally:
         if proc.poll() is None:  # an exception in this thread: never leave the case running
             children.kill(proc)
         children.done(proc)
     wall = time.monotonic() - started
     summary = None
-    if not timed_out and (run_dir / "summary.json").is_file():
+    if not killed and (run_dir / "summary.json").is_file():
         with open(run_dir / "summary.json") as f:
             summary = json.load(f)
-    if timed_out:
-        error = f"timed out after {campaign.timeout} s (killed)"
+    if killed:
+        error = killed
     elif summary is None:
         error = f"exit code {proc.returncode}, no summary.json: {_last_line(log)}"
     elif proc.returncode != 0 and summary.get("error") is None:
         error = f"exit code {proc.returncode}: {_last_line(log)}"
     else:
         error = summary.get("error") or ""
-    completed = bool(summary and summary.get("completed")) and proc.returncode == 0 and not timed_out
+    completed = bool(summary and summary.get("completed")) and proc.returncode == 0 and not killed
     network = (summary or {}).get("network") or {}
-    restarts = network.get("restarts") if campaign.mode == "distributed" else None
-    return Outcome(case, run_id, completed, error, (summary or {}).get("digest") or "",
-                   restarts, wall, summary)
+    restarts = network.get("restarts") if job.distributed else None
+    return _CaseRun(completed, error, (summary or {}).get("digest") or "", restarts, wall, summary)
+
+
+def _outcome(case: Case, job: _CaseJob, run: _CaseRun) -> Outcome:
+    return Outcome(case, job.run_id, run.completed, run.error, run.digest, run.restarts,
+                   run.wall_seconds, run.summary, run.worker)
+
+
+def _run_case(case: Case, job: _CaseJob, out_dir: Path, skidsim: Path, children: _Children) -> Outcome:
+    return _outcome(case, job, _execute(job, out_dir / "cases" / case.name, skidsim, children))
+
+
+def _pack(folder: Path) -> bytes:
+    """The files under ``folder`` as a zip archive (paths relative to it)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                z.write(p, p.relative_to(folder).as_posix())
+    return buf.getvalue()
+
+
+def _unpack(data: bytes, folder: Path, what: str) -> None:
+    """Unpacks a :func:`_pack` archive into ``folder``, refusing paths that would leave it."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        for name in z.namelist():
+            p = PurePosixPath(name)
+            if p.is_absolute() or ".." in p.parts:
+                raise CampaignError(f"{what}: the case's files hold {name!r}, outside its folder")
+        z.extractall(folder)
+
+
+def _run_on_worker(job: _CaseJob) -> _CaseRun:
+    """A case as a Dask task: run in a temporary folder of the worker, its files sent back zipped
+    with the outcome (the worker shares no filesystem with the submitter)."""
+    from distributed import Event, get_worker
+
+    where = get_worker().address
+    try:
+        binary = Path(job.skidsim) if job.skidsim else find_binary("skidsim")
+    except FileNotFoundError as e:
+        raise CampaignError(f"worker {where}: {e}") from None
+    if not (binary.is_file() and os.access(binary, os.X_OK)):
+        raise CampaignError(f"worker {where}: {binary} is not an executable file")
+    stop = Event(job.stop_event)
+
+    def stopped() -> bool:
+        try:
+            return bool(stop.is_set())
+        except Exception:  # the scheduler out of reach for now: the case's timeout still holds
+            return False
+
+    children = _Children()
+    with tempfile.TemporaryDirectory(prefix="skidsim-case-") as tmp:
+        case_dir = Path(tmp) / job.name
+        try:
+            run = _execute(job, case_dir, binary, children, stopped)
+        finally:
+            children.kill_all()
+        run.worker = where
+        run.files = _pack(case_dir)
+    return run
 
 
 def _segment_columns(n_segments: int) -> List[str]:
@@ -867,49 +1036,211 @@ def read_outcomes(path: Union[str, Path]) -> List[Dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+#: How a case ended, as campaign.png shows it: legend text, marker, colour.
+_ENDS = {
+    "completed": ("completed", "o", "#2b8a3e"),
+    "recovered": ("recovered (completed after a restart)", "^", "#1c7ed6"),
+    "diverged": ("diverged (the closed loop blew up)", "X", "#e03131"),
+    "failed": ("failed otherwise (timeout, crash)", "s", "#212529"),
+}
+#: The fault levels' colours in campaign.png: none of the green, blue and red of :data:`_ENDS`.
+_LEVEL_COLOURS = ("#e8590c", "#7048e8", "#a0522d", "#c2255c", "#f59f00", "#15aabf", "#5f3dc4", "#868e96")
+#: Time bins of campaign.png's bands: each bin shows the largest error of a case in it.
+_PLOT_BINS = 150
+
+
+def case_end(row: Mapping[str, str]) -> str:
+    """A row of outcomes.csv's end: ``"completed"``, ``"recovered"`` (completed after a restart
+    of a killed or hung service), ``"diverged"`` (the plant state stopped being finite) or
+    ``"failed"`` (any other failure: a timeout, a crash)."""
+    if row["completed"] == "True":
+        return "recovered" if row["recovered"] == "True" else "completed"
+    return "diverged" if "diverged" in row["error"] else "failed"
+
+
+def _position_error(samples_csv: Path) -> Optional[Tuple[Any, Any]]:
+    """(t, |(e_x, e_y)|) of a case's samples.csv; None without one."""
+    import numpy as np
+
+    if not samples_csv.is_file():
+        return None
+    with open(samples_csv, newline="") as f:
+        header = next(csv.reader(f), [])
+    if not all(c in header for c in ("t", "e_x", "e_y")):
+        return None
+    data = np.loadtxt(samples_csv, delimiter=",", skiprows=1, ndmin=2,
+                      usecols=[header.index(c) for c in ("t", "e_x", "e_y")])
+    if not len(data):
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        return data[:, 0], np.hypot(data[:, 1], data[:, 2])
+
+
+def _rms_position_error(row: Mapping[str, str]) -> Optional[float]:
+    """The whole run's RMS of |(e_x, e_y)| from the row's RMS of e_x and e_y."""
+    try:
+        value = math.hypot(float(row["rms_e_x"]), float(row["rms_e_y"]))
+    except (KeyError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _fault_levels(campaign_json: Path) -> Tuple[Optional[List[str]], Dict[str, List[Tuple[float, str]]]]:
+    """From campaign.json: the fault levels without fault tables or process faults (None: no
+    faults axis, or no campaign.json), and per level the times its faults start and end."""
+    try:
+        faults = json.loads(campaign_json.read_text())["campaign"]["faults"]
+    except (OSError, ValueError, KeyError):
+        return None, {}
+    events: Dict[str, List[Tuple[float, str]]] = {}
+    for f in faults:
+        marks = events.setdefault(f["name"], [])
+        for t in f.get("tables") or ():
+            marks.append((float(t["from"]), f"{t['kind']} from {t['from']:g} s"))
+            if "to" in t:
+                marks.append((float(t["to"]), f"to {t['to']:g} s"))
+        for p in f.get("process") or ():
+            marks.append((float(p["at"]), f"{p['action']} {p['service']} at {p['at']:g} s"))
+    if not faults:
+        return None, events
+    return [f["name"] for f in faults if not f.get("tables") and not f.get("process")], events
+
+
 def plot_campaign(outcomes_csv: Union[str, Path], dest: Union[str, Path], title: str = "") -> Optional[Path]:
-    """The summary plot: the whole run's RMS of e_x, e_y and e_theta per case, grouped by fault
-    level, failed cases marked; ``None`` (and a message on stderr) when matplotlib is missing."""
+    """campaign.png: one panel per fault level, over time, the position error |(e_x, e_y)| of the
+    level's cases as a band (from the smallest to the largest case; each time bin shows a case's
+    largest error in it) on the undisturbed cases' band (the levels without fault tables or
+    process faults), the change of the whole run's RMS error from each case's undisturbed
+    counterpart (same scenario, seed, terrain), and where each case ended: completed,
+    recovered, diverged or failed (:func:`case_end`). The samples are read from
+    ``cases/<case>/run/samples.csv`` beside ``outcomes_csv``. ``None`` (and a message on stderr)
+    when matplotlib is missing."""
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import numpy as np
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
     except ImportError:
         print("campaign: matplotlib is not installed, so no campaign.png "
               "(pip install 'skidsim[plot]'); outcomes.csv has every number", file=sys.stderr)
         return None
+    outcomes_csv = Path(outcomes_csv)
     rows = read_outcomes(outcomes_csv)
-    faults = list(dict.fromkeys(r["fault"] or "(base)" for r in rows))
-    others = list(dict.fromkeys((r["scenario"], r["seed"], r["terrain"]) for r in rows))
-    fig, axes = plt.subplots(len(ERRORS), 1, figsize=(max(6.0, 1.6 * len(faults) * max(1, len(others)) ** 0.5 + 3), 8),
-                             sharex=True, squeeze=False)
-    width = 0.8 / len(others)
-    cmap = plt.get_cmap("tab10")
-    for ax, err, unit in zip(axes[:, 0], ERRORS, ("m", "m", "rad")):
-        for j, other in enumerate(others):
-            label = " ".join(x if i != 1 else f"seed {x}" for i, x in enumerate(other) if x)
-            for i, fault in enumerate(faults):
-                match = [r for r in rows if (r["fault"] or "(base)") == fault
-                         and (r["scenario"], r["seed"], r["terrain"]) == other]
-                if not match:
-                    continue
-                r = match[0]
-                x = i - 0.4 + width * (j + 0.5)
-                value = float(r[f"rms_{err}"]) if r[f"rms_{err}"] else 0.0
-                ax.bar(x, value, width * 0.9, color=cmap(j % 10), label=label if i == 0 else None,
-                       hatch="" if r["completed"] == "True" else "xx", edgecolor="black", linewidth=0.5)
-                ax.annotate("failed" if r["completed"] != "True" else f"{value:.3f}", (x, value),
-                            ha="center", va="bottom", fontsize=7,
-                            color="red" if r["completed"] != "True" else "black")
-        ax.set_ylabel(f"RMS {err} [{unit}]")
-        ax.margins(y=0.15)  # room for the value labels
-        ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
-    axes[-1, 0].set_xticks(range(len(faults)))
-    axes[-1, 0].set_xticklabels(faults)
-    axes[-1, 0].set_xlabel("fault level")
-    fig.suptitle(title or "tracking error over the whole run, per case")
-    fig.tight_layout()
+    levels = list(dict.fromkeys(r["fault"] or "(no faults axis)" for r in rows))
+    undisturbed, events = _fault_levels(outcomes_csv.parent / "campaign.json")
+    reference = set(undisturbed) if undisturbed is not None else set(levels)
+    series = {r["case"]: _position_error(outcomes_csv.parent / "cases" / r["case"] / "run" / "samples.csv")
+              for r in rows}
+    t_max = max((float(s[0][-1]) for s in series.values() if s is not None), default=1.0) or 1.0
+    edges = np.linspace(0.0, t_max, _PLOT_BINS + 1)
+
+    def binned(s: Tuple[Any, Any]) -> Any:
+        out = np.full(_PLOT_BINS, np.nan)
+        finite = np.isfinite(s[1])
+        i = np.clip(np.searchsorted(edges, s[0][finite], side="right") - 1, 0, _PLOT_BINS - 1)
+        np.fmax.at(out, i, s[1][finite])
+        return out
+
+    curves = {case: binned(s) for case, s in series.items() if s is not None}
+    # the panels' top: a little above every case that did not diverge (a diverged case's error
+    # grows without bound: it leaves through the top, where its marker is)
+    calm = [float(np.nanmax(curves[r["case"]])) for r in rows if r["case"] in curves
+            and case_end(r) != "diverged" and np.isfinite(curves[r["case"]]).any()]
+    top = 1.12 * max(calm) if calm else 1.0
+
+    def band(cases: Sequence[str]) -> Optional[Tuple[Any, Any]]:
+        stack = np.array([np.minimum(curves[c], top) for c in cases if c in curves])
+        if not len(stack):
+            return None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the bins no case reached
+            lo, hi = np.nanmin(stack, axis=0), np.nanmax(stack, axis=0)
+        # as steps over the bins' edges
+        return np.repeat(edges, 2)[1:-1], np.repeat(lo, 2), np.repeat(hi, 2)
+
+    def rows_of(level: str) -> List[Dict[str, str]]:
+        return [r for r in rows if (r["fault"] or "(no faults axis)") == level]
+
+    ref_rows = [r for r in rows if (r["fault"] or "(no faults axis)") in reference]
+    ref_band = band([r["case"] for r in ref_rows]) if undisturbed else None
+    ref_rms = {(r["scenario"], r["seed"], r["terrain"]): _rms_position_error(r) for r in ref_rows}
+    fig, axes = plt.subplots(len(levels), 1, figsize=(10, 1.3 + 1.75 * len(levels)), sharex=True,
+                             sharey=True, squeeze=False)
+    others = 0
+    for ax, level in zip(axes[:, 0], levels):
+        level_rows = rows_of(level)
+        is_ref = level in reference
+        colour = "#495057" if is_ref else _LEVEL_COLOURS[others % len(_LEVEL_COLOURS)]
+        others += 0 if is_ref else 1
+        if ref_band is not None and not is_ref:
+            ax.fill_between(ref_band[0], ref_band[1], ref_band[2], color="#ced4da", lw=0)
+        own = band([r["case"] for r in level_rows])
+        if own is not None:
+            ax.fill_between(own[0], own[1], own[2], color=colour, alpha=0.3 if is_ref else 0.4, lw=0)
+            ax.plot(own[0], own[2], color=colour, lw=1.0)
+        counts: Dict[str, int] = {}
+        changes: List[float] = []  # the cases' RMS change from their undisturbed counterparts, in %
+        diverged_at: List[float] = []
+        for r in level_rows:
+            end = case_end(r)
+            counts[end] = counts.get(end, 0) + 1
+            s = series[r["case"]]
+            rms, base = _rms_position_error(r), ref_rms.get((r["scenario"], r["seed"], r["terrain"]))
+            if not is_ref and end != "diverged" and rms is not None and base:
+                changes.append(100.0 * (rms - base) / base)
+            if s is None:
+                continue
+            finite = np.isfinite(s[1])
+            t_end = float(s[0][-1])
+            y_end = top if end == "diverged" or not finite.any() else min(float(s[1][finite][-1]), top)
+            if end == "diverged":
+                diverged_at.append(t_end)
+            _, marker, c = _ENDS[end]
+            ax.plot([t_end], [y_end], marker=marker, color=c, ms=10, mec="white", mew=1.0,
+                    ls="none", zorder=5, clip_on=False)
+        ends = ", ".join(f"{counts[e]} {e}" for e in _ENDS if e in counts)
+        name = f"{level} (undisturbed)" if is_ref and undisturbed else level
+        n = len(level_rows)
+        ax.set_title(f"{name}: {n} case{'s' if n != 1 else ''}, {ends}", loc="left", fontsize=10,
+                     fontweight="bold", color=colour)
+        notes = []
+        if changes:
+            lo, hi = min(changes), max(changes)
+            notes.append(f"RMS |e| vs undisturbed: {lo:+.1f} %" + (f" to {hi:+.1f} %" if hi - lo >= 0.05 else ""))
+        if diverged_at:
+            lo, hi = min(diverged_at), max(diverged_at)
+            notes.append(f"diverged at {lo:.1f} s" if hi - lo < 0.05 else f"diverged at {lo:.1f} to {hi:.1f} s")
+        if notes:
+            ax.text(0.99, 0.93, "; ".join(notes), transform=ax.transAxes, ha="right", va="top",
+                    fontsize=9, color="#212529", bbox=dict(fc="white", ec="#dee2e6", alpha=0.9, pad=2.5))
+        for k, (t, label) in enumerate(sorted(events.get(level, []))):
+            if 0.0 < t < t_max:  # a fault from the start needs no line
+                ax.axvline(t, color="#212529", lw=0.9, ls=":", zorder=4)
+                ax.text(t, 0.04 + 0.12 * (k % 3), f" {label}", transform=ax.get_xaxis_transform(),
+                        fontsize=8, color="#212529", va="bottom")
+        ax.set_ylabel("|e| [m]")
+        ax.grid(alpha=0.25)
+    axes[0, 0].set_ylim(0.0, top)
+    axes[0, 0].set_xlim(0.0, t_max)
+    axes[-1, 0].set_xlabel("time [s]")
+    if undisturbed:
+        handles = [Patch(color="#ced4da", label="undisturbed cases"),
+                   Patch(color=_LEVEL_COLOURS[0], alpha=0.4, label="the level's cases")]
+    else:
+        handles = [Patch(color="#495057", alpha=0.3, label="the cases")]
+    handles += [Line2D([], [], marker=m, color=c, mec="white", ls="none", ms=9, label=label)
+                for label, m, c in _ENDS.values()]
+    h = fig.get_figheight()
+    fig.legend(handles=handles, loc="upper center", ncol=3, fontsize=8.5, frameon=False,
+               bbox_to_anchor=(0.5, 1.0 - 0.55 / h))
+    fig.suptitle(f"{title or 'campaign'}: position error |(e_x, e_y)| per fault level, and how each case ended",
+                 fontsize=11, y=1.0 - 0.08 / h)
+    fig.text(0.5, 1.0 - 0.4 / h, f"bands: from the smallest to the largest case, each case's largest "
+             f"|e| in bins of {t_max / _PLOT_BINS:.2g} s; markers: where each case ended",
+             ha="center", fontsize=8.5, color="#495057")
+    fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.95 / h))
     fig.savefig(dest, dpi=110)
     plt.close(fig)
     return Path(dest)
@@ -922,21 +1253,197 @@ def _cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def _run_locally(cases: Sequence[Case], jobs_of: Mapping[str, _CaseJob], out: Path, binary: Path,
+                 n_jobs: int, finished: Callable[[Outcome], None]) -> None:
+    """The cases in ``n_jobs`` threads of this process, each case a process group of its own."""
+    children = _Children()
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="campaign")
+    try:
+        futures = [pool.submit(_run_case, c, jobs_of[c.name], out, binary, children) for c in cases]
+        for fut in concurrent.futures.as_completed(futures):
+            finished(fut.result())
+    finally:
+        children.kill_all()  # nothing left running after Ctrl-C or an error (a no-op when done)
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_on_cluster(client: "distributed.Client", cases: Sequence[Case], jobs_of: Mapping[str, _CaseJob],
+                    out: Path, prefix: str, skidsim: Optional[str],
+                    finished: Callable[[Outcome], None]) -> None:
+    """The cases as Dask tasks (keys ``<campaign>-<token>-<case>``); each result's files are
+    unpacked into ``out/cases/<case>/`` as it arrives. On an error or Ctrl-C the tasks left are
+    cancelled and the Event ``<prefix>-stop`` kills the cases running (within 2 s)."""
+    from distributed import Event, KilledWorker, as_completed
+
+    stop = Event(f"{prefix}-stop", client=client)
+    pending: Dict[Any, Case] = {}
+    for c in cases:
+        job = dataclasses.replace(jobs_of[c.name], skidsim=skidsim, stop_event=stop.name)
+        pending[client.submit(_run_on_worker, job, key=f"{prefix}-{c.name}", retries=0)] = c
+    try:
+        for fut in as_completed(list(pending), loop=client.loop):  # not the default client's
+            case = pending.pop(fut)
+            try:
+                run = fut.result()
+            except KilledWorker as e:  # its worker died while running it, allowed-failures + 1 times
+                run = _CaseRun(False, f"lost every worker that ran it (Dask KilledWorker: {e})"[:500],
+                               "", None, 0.0, None)
+            fut.release()
+            if run.files:
+                _unpack(run.files, out / "cases" / case.name, f"case {case.name} from {run.worker}")
+                run.files = b""
+            finished(_outcome(case, jobs_of[case.name], run))
+    finally:
+        if pending:
+            stop.set()
+            client.cancel(list(pending))
+
+
+def connect_scheduler(address: str, timeout: float = 10.0) -> "distributed.Client":
+    """A client of the Dask scheduler at ``address`` (``tcp://HOST:PORT``) that has a worker.
+
+    Raises:
+        CampaignError: dask.distributed is not installed, the scheduler cannot be reached within
+            ``timeout`` seconds, or it has no worker after another ``timeout`` (the message
+            names the address).
+    """
+    try:
+        import distributed
+    except ImportError:
+        raise CampaignError("--scheduler needs dask.distributed: pip install 'skidsim[cluster]'") from None
+    try:
+        client = distributed.Client(address, timeout=timeout, set_as_default=False)
+    except Exception as e:  # OSError or TimeoutError, ValueError for a malformed address
+        raise CampaignError(f"cannot reach the Dask scheduler at {address} within {timeout} s: "
+                            f"{type(e).__name__}: {e}") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (TimeoutError, OSError):
+        client.close()
+        raise CampaignError(f"the Dask scheduler at {address} has no worker after {timeout} s: "
+                            f"start some (dask worker {address})") from None
+    return client
+
+
+def _comparable(row: Mapping[str, str]) -> Dict[str, str]:
+    """A row of outcomes.csv without what differs between two runs of the same case: the
+    :data:`TIMING_COLUMNS`, and the campaign token in a distributed case's run id."""
+    r = {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+    if r.get("run_id"):
+        r["run_id"] = re.sub(rf"-\d+-\d+-{re.escape(r['case'])}$", f"-*-{r['case']}", r["run_id"])
+    return r
+
+
+def same_outcomes(a: Union[str, Path], b: Union[str, Path]) -> List[str]:
+    """The differences between two outcomes.csv of the same campaign, one line each (empty: the
+    same cases with the same outcomes, wall time apart)."""
+    rows_a = {r["case"]: _comparable(r) for r in read_outcomes(a)}
+    rows_b = {r["case"]: _comparable(r) for r in read_outcomes(b)}
+    diffs = [f"{c}: only in {a if c in rows_a else b}" for c in sorted(set(rows_a) ^ set(rows_b))]
+    for c in sorted(set(rows_a) & set(rows_b)):
+        for k in sorted(set(rows_a[c]) | set(rows_b[c])):
+            if rows_a[c].get(k) != rows_b[c].get(k):
+                diffs.append(f"{c}: {k} = {rows_a[c].get(k)!r} vs {rows_b[c].get(k)!r}")
+    return diffs
+
+
+@dataclasses.dataclass
+class BenchRow:
+    """One line of :func:`bench`: how the cases ran, their number and the campaign's wall time
+    (submission of the first case to the last outcome; the cluster's start-up apart)."""
+
+    label: str
+    cases: int
+    seconds: float
+
+    @property
+    def cases_per_hour(self) -> float:
+        return self.cases * 3600.0 / self.seconds if self.seconds > 0 else math.inf
+
+
+def _timed(label: str, campaign: Campaign, out: Path, **kwargs: Any) -> Tuple[BenchRow, CampaignResult]:
+    started = time.monotonic()
+    result = run_campaign(campaign, out, plot=False, progress=None, **kwargs)
+    return BenchRow(label, len(result.outcomes), time.monotonic() - started), result
+
+
+def bench(campaign: Campaign, out_dir: Union[str, Path], *, scheduler: Optional[str] = None,
+          jobs: Optional[int] = None, skidsim: Optional[Union[str, Path]] = None,
+          say: Callable[[str], None] = print) -> List[BenchRow]:
+    """Cases per hour of ``campaign``: run locally into ``out_dir/local`` (``jobs`` at once), then
+    on a Dask cluster into ``out_dir/cluster`` (the one at ``scheduler``, else a LocalCluster of
+    two worker processes of one thread started here, with :data:`ALLOWED_FAILURES`); the two
+    tables must agree (:func:`same_outcomes`, else a CampaignError)."""
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()):
+        raise CampaignError(f"--out {out} is not empty: choose a new folder")
+    local, local_result = _timed(f"local ({jobs or campaign.jobs or _cpu_count()} at once)", campaign,
+                                 out / "local", jobs=jobs, skidsim=skidsim)
+    rows = [local]
+    say(f"{local.label}: {local.cases} cases in {local.seconds:.1f} s")
+    cluster = None
+    if scheduler is None:
+        try:
+            import dask
+            import distributed
+        except ImportError:
+            raise CampaignError("--bench needs dask.distributed: pip install 'skidsim[cluster]'") from None
+        with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+            cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                               dashboard_address=None)
+        address = cluster.scheduler_address
+    else:
+        address = scheduler
+    try:
+        with connect_scheduler(address) as client:
+            workers = client.scheduler_info(n_workers=-1)["workers"].values()
+            n, threads = len(workers), sum(w["nthreads"] for w in workers)
+            label = (f"Dask cluster ({n} worker{'s' if n != 1 else ''}, {threads} thread"
+                     f"{'s' if threads != 1 else ''}{', started here' if cluster else ''})")
+            row, result = _timed(label, campaign, out / "cluster", client=client,
+                                 skidsim=skidsim if cluster else None)
+            rows.append(row)
+            say(f"{row.label}: {row.cases} cases in {row.seconds:.1f} s")
+    finally:
+        if cluster is not None:
+            cluster.close()
+    diffs = same_outcomes(local_result.outcomes_csv, result.outcomes_csv)
+    if diffs:
+        raise CampaignError("the cluster's outcomes differ from the local run's:\n  " + "\n  ".join(diffs[:20]))
+    # The third row, "with forks" (the cases forked from a shared checkpoint), is appended here
+    # when forks exist; until then it is printed as not measured.
+    say(f"campaign {campaign.name}, {local.cases} cases, {time.strftime('%Y-%m-%d')}: "
+        "outcomes identical on both")
+    for r in rows:
+        say(f"  {r.label:<48} {r.cases_per_hour:10.0f} cases/h")
+    say(f"  {'with forks (from a shared checkpoint)':<48} {'-':>10}  not measured: forks do not exist yet")
+    return rows
+
+
 def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optional[int] = None,
                  skidsim: Optional[Union[str, Path]] = None, plot: bool = True,
-                 progress: Optional[Callable[[str], None]] = print) -> CampaignResult:
+                 progress: Optional[Callable[[str], None]] = print,
+                 client: Optional["distributed.Client"] = None) -> CampaignResult:
     """Runs every case of ``campaign`` into ``out_dir`` (which must be new or empty): writes
     ``campaign.json``, each case's scenario, ``outcomes.csv`` and ``campaign.png``.
 
     Args:
-        jobs: cases at once (default: the campaign's ``jobs``, else the number of CPUs).
-        skidsim: the ``skidsim`` binary (default: :func:`skidsim.launch.find_binary`).
+        jobs: cases at once (default: the campaign's ``jobs``, else the number of CPUs); local
+            runs only.
+        skidsim: the ``skidsim`` binary (default: :func:`skidsim.launch.find_binary`); with a
+            ``client``, its path on the workers (default: ``find_binary`` on each worker).
         plot: draw ``campaign.png`` (needs matplotlib).
         progress: called with one line per finished case (``None``: quiet).
+        client: a ``distributed.Client``: the cases run as tasks on its cluster's workers, each
+            worker as many at once as it has threads, each in a temporary folder of the worker
+            whose files come back into ``out_dir/cases/<case>/``; a case whose worker is lost
+            is run again on another (up to the scheduler's ``allowed-failures``, Dask's default
+            :data:`ALLOWED_FAILURES`; then it is a failed case). The outcomes are the local run's.
 
     Raises:
         CampaignError: the definition does not fit the scenarios (e.g. a kill after the end),
-            or ``out_dir`` holds files.
+            ``out_dir`` holds files, ``jobs`` with a ``client``, or a worker cannot run cases
+            (no skidsim binary: the message names the worker).
         KeyboardInterrupt: after every case's processes were killed (the outcomes so far are
             written).
     """
@@ -944,34 +1451,41 @@ def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optiona
     if out.exists() and any(out.iterdir()):
         raise CampaignError(f"--out {out} is not empty: choose a new folder (a campaign's outcomes "
                             "must come from its own runs)")
-    binary = Path(skidsim) if skidsim is not None else find_binary("skidsim")
-    if not (binary.is_file() and os.access(binary, os.X_OK)):
-        raise CampaignError(f"--skidsim {binary} is not an executable file")
-    n_jobs = jobs if jobs is not None else (campaign.jobs or _cpu_count())
-    _check_number("jobs", n_jobs, "int", 1, 4096)
+    if client is None:
+        binary = Path(skidsim) if skidsim is not None else find_binary("skidsim")
+        if not (binary.is_file() and os.access(binary, os.X_OK)):
+            raise CampaignError(f"--skidsim {binary} is not an executable file")
+        n_jobs = jobs if jobs is not None else (campaign.jobs or _cpu_count())
+        _check_number("jobs", n_jobs, "int", 1, 4096)
+    elif jobs is not None:
+        raise CampaignError("--jobs applies to a local run: on a Dask cluster each worker runs as "
+                            "many cases at once as it has threads (dask worker --nthreads)")
     cases = campaign.cases()
-    scenarios = {c.name: case_scenario(c, campaign) for c in cases}  # every error before any run
+    scenarios = {c.name: dumps_toml(case_scenario(c, campaign)) for c in cases}  # every error before any run
     out.mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(
         {"campaign": campaign.to_json(), "cases": [c.name for c in cases]}, indent=2) + "\n")
     for c in cases:
         (out / "cases" / c.name).mkdir(parents=True)
-        (out / "cases" / c.name / "scenario.toml").write_text(dumps_toml(scenarios[c.name]))
+        (out / "cases" / c.name / "scenario.toml").write_text(scenarios[c.name])
     token = f"{os.getpid()}-{time.time_ns() % 10**9}"
-    children = _Children()
+    jobs_of = {c.name: _case_job(c, campaign, token, scenarios[c.name]) for c in cases}
     outcomes: List[Outcome] = []
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="campaign")
+
+    def finished(o: Outcome) -> None:
+        outcomes.append(o)
+        if progress is not None:
+            where = f" on {o.worker}" if o.worker else ""
+            progress(f"[{len(outcomes)}/{len(cases)}] {o.case.name}: {o.describe()} "
+                     f"({o.wall_seconds:.1f} s{where})")
+
     try:
-        futures = [pool.submit(_run_case, c, campaign, out, token, binary, children) for c in cases]
-        for fut in concurrent.futures.as_completed(futures):
-            o = fut.result()
-            outcomes.append(o)
-            if progress is not None:
-                progress(f"[{len(outcomes)}/{len(cases)}] {o.case.name}: {o.describe()} "
-                         f"({o.wall_seconds:.1f} s)")
+        if client is None:
+            _run_locally(cases, jobs_of, out, binary, n_jobs, finished)
+        else:
+            _run_on_cluster(client, cases, jobs_of, out, f"{campaign.name}-{token}",
+                            None if skidsim is None else str(skidsim), finished)
     finally:
-        children.kill_all()  # nothing left running after Ctrl-C or an error (a no-op when done)
-        pool.shutdown(wait=True, cancel_futures=True)
         if outcomes:  # the cases that finished, also when stopped early
             write_outcomes(outcomes, out / "outcomes.csv")
     csv_path = out / "outcomes.csv"
@@ -998,17 +1512,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="the skidsim binary (default: $SKIDSIM_BIN_DIR/skidsim, else the "
                         "workspace's target/release/skidsim, else on PATH)")
     parser.add_argument("--no-plot", action="store_true", help="do not draw campaign.png")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                        help="run the cases on this Dask scheduler's workers (pip install "
+                        "'skidsim[cluster]'), each worker as many at once as it has threads; "
+                        "--skidsim is then the binary's path on the workers")
+    parser.add_argument("--bench", action="store_true",
+                        help="print cases per hour: the campaign run locally (DIR/local) and on a "
+                        "Dask cluster (DIR/cluster): --scheduler's, else two local workers started here")
     args = parser.parse_args(argv)
+    client = None
     try:
         campaign = load_campaign(args.campaign)
+        if args.bench:
+            bench(campaign, args.out, scheduler=args.scheduler, jobs=args.jobs, skidsim=args.skidsim)
+            return 0
+        if args.scheduler is not None:
+            client = connect_scheduler(args.scheduler)
         result = run_campaign(campaign, args.out, jobs=args.jobs, skidsim=args.skidsim,
-                              plot=not args.no_plot)
+                              plot=not args.no_plot, client=client)
     except (CampaignError, FileNotFoundError) as e:
         print(f"campaign: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("campaign: interrupted; every case's processes were killed", file=sys.stderr)
         return 130
+    finally:
+        if client is not None:
+            client.close()
     bad = [o for o in result.outcomes if not o.as_expected]
     print(f"{len(result.outcomes) - len(bad)}/{len(result.outcomes)} cases as expected; "
           f"{result.outcomes_csv}" + (f", {result.plot}" if result.plot else ""))
@@ -1018,4 +1548,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Through the module as imported, not this __main__ copy: the Dask tasks must name
+    # skidsim.campaign's functions, which the workers import.
+    from skidsim.campaign import main as _main
+
+    sys.exit(_main())

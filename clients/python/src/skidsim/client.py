@@ -460,7 +460,7 @@ class _Injector:
                            at_step: Optional[int] = None, to_time: Optional[float] = None,
                            to_step: Optional[int] = None) -> int:
         """A force disturbance ε = (ε1, ε2, ε3) [N] on the platform rows of the reduced
-        equations (MODEL.md §6), each component in [-1e5, 1e5], from a time or step on; with
+        equations (docs/model.md §6), each component in [-1e5, 1e5], from a time or step on; with
         ``to_time`` / ``to_step`` it returns to zero there. Returns the step it starts at."""
         event = disturbance_event(force)
         end = _when(to_time, to_step, "to")

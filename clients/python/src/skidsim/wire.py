@@ -842,7 +842,7 @@ class Reference:
 
 @dataclass(frozen=True)
 class ControlTerms:
-    """The controller's intermediate terms and its output u (MODEL.md §7)."""
+    """The controller's intermediate terms and its output u (docs/model.md §8)."""
 
     e_x: float
     e_y: float
@@ -901,7 +901,7 @@ def _flatten(value: Any) -> List[float]:
 
 
 class NoiseChannel(str, enum.Enum):
-    """The noise channels (MODEL.md §9); the values are the names the JSON protocol uses."""
+    """The noise channels (docs/model.md §9); the values are the names the JSON protocol uses."""
 
     #: Additive noise on the measured η1 [m/s].
     ETA1 = "eta1"

@@ -1,0 +1,72 @@
+# Set-up shared by scripts/paper and scripts/test (sourced, not run): what the two commands need
+# beyond Rust and Python 3, installed on first use so that a fresh machine needs no other step.
+#   need_packages [--optional] CMD_OR_PATH=DEBIAN_PACKAGE ...
+#                                                 installs the packages whose command (or file
+#                                                 glob) is missing; --optional: where they cannot
+#                                                 be installed, a warning instead of exit 2
+#   install_packages DEBIAN_PACKAGE ...           apt-get installs them when run as root;
+#                                                 otherwise names them and exits 2
+#   python_env                                    the Python client and its test tools in .venv
+#                                                 under the checkout, put first on PATH
+
+setup_say() { echo "setup: $*" >&2; }
+
+need_packages() {
+    local missing=() spec what pkg optional=0
+    [ "${1:-}" = --optional ] && { optional=1; shift; }
+    for spec in "$@"; do
+        what=${spec%%=*} pkg=${spec#*=}
+        if [[ $what == /* ]]; then
+            compgen -G "$what" >/dev/null && continue
+        else
+            command -v "$what" >/dev/null && continue
+        fi
+        missing+=("$pkg")
+    done
+    [ ${#missing[@]} -eq 0 ] && return 0
+    if [ $optional = 1 ] && ! can_install; then
+        setup_say "warning: missing Debian packages: ${missing[*]} (sudo apt-get install ${missing[*]})"
+        return 0
+    fi
+    install_packages "${missing[@]}"
+}
+
+can_install() { [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; }
+
+install_packages() {
+    if ! can_install; then
+        setup_say "missing Debian packages: $*"
+        setup_say "install them (sudo apt-get install $*) and run this again"
+        exit 2
+    fi
+    setup_say "installing $* with apt-get"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -q >/dev/null
+    apt-get install -y -q --no-install-recommends "$@" >/dev/null
+}
+
+# The virtual environment is made again when clients/python/pyproject.toml changes (its hash is
+# kept in .venv/skidsim-stamp); the package is installed editable, so edits to its source count
+# at once.
+python_env() {
+    local repo venv stamp want
+    repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
+    venv=$repo/.venv
+    stamp=$venv/skidsim-stamp
+    want=$(sha256sum "$repo/clients/python/pyproject.toml" | cut -d' ' -f1)
+    if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        command -v python3 >/dev/null || { setup_say "python3 is needed"; exit 2; }
+        if ! python3 -c 'import ensurepip, venv' 2>/dev/null; then
+            install_packages python3-venv
+        fi
+        setup_say "making the Python environment in $venv (the skidsim client and its test tools)"
+        rm -rf "$venv"
+        python3 -m venv "$venv"
+        "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+        "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
+            -e "$repo/clients/python[test]"
+        echo "$want" >"$stamp"
+    fi
+    export VIRTUAL_ENV=$venv
+    export PATH=$venv/bin:$PATH
+}

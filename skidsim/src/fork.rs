@@ -1,0 +1,299 @@
+//! Forks: a run continued from a kept checkpoint of another run with its own scenario and events
+//! from there on (`skidsim resume BASE --at T --scenario CASE --out DIR`).
+//!
+//! Cases of a fault campaign are often the same run up to the time their faults begin. The
+//! prefix is then computed once: the base run keeps its checkpoints (`skidsim run
+//! --keep-checkpoints`), and each case starts from the base's checkpoint at T. The steps below
+//! T are the base's (read back from its samples.csv, so the fork's samples.csv, summary and
+//! digest cover the whole run); a fork's digest is that of the case run from step 0, because a
+//! checkpoint holds the whole state of the run and the case is checked to be the same run as
+//! the base before T ([`Scenario::same_run_before`]).
+//!
+//! A fork runs as its base did: in-process from an in-process base, distributed (a new run id,
+//! the services started on this machine) from a distributed one.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context};
+use serde::{Deserialize, Serialize};
+use skidsim_lockstep::keys::MASTER_NAME;
+use skidsim_lockstep::master::SavedRun;
+use skidsim_lockstep::wire::{decode, encode, Header, PROTOCOL_VERSION};
+use skidsim_model::events::ScheduledEvent;
+use skidsim_model::runner::{InProcessRun, RunSnapshot};
+use skidsim_model::scenario::{same_events_before, Scenario};
+
+use crate::cli::ResumeArgs;
+use crate::network::{default_bin_dir, new_run_id, run_network, Launch};
+use crate::record::Recorder;
+use crate::resume::replay_rows;
+use crate::run::{
+    finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
+    record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
+};
+use crate::summary::Summary;
+
+/// The folder of a run's kept checkpoints.
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
+
+/// The run id in the envelope of an in-process checkpoint, which belongs to no network.
+const IN_PROCESS_RUN: &str = "in-process";
+
+/// An in-process run's checkpoint: what the in-process runner needs to go on from a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InProcessCheckpoint {
+    pub scenario_toml: String,
+    pub events: Vec<ScheduledEvent>,
+    pub snapshot: RunSnapshot,
+}
+
+impl InProcessCheckpoint {
+    /// Writes it as `<dir>/step-<K>.bin`, in the envelope of the lockstep's messages (a
+    /// versioned header, then the bincode body), as the time-master keeps its checkpoints.
+    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        let step = self.snapshot.next_step;
+        let header = Header {
+            protocol: PROTOCOL_VERSION,
+            run: IN_PROCESS_RUN.into(),
+            source: "skidsim".into(),
+            step,
+            epoch: 0,
+        };
+        let path = SavedRun::kept_file(dir, step);
+        std::fs::write(&path, encode(&header, self))
+            .with_context(|| format!("cannot write the checkpoint {}", path.display()))
+    }
+}
+
+/// The base run's checkpoint a fork starts from.
+enum BaseCheckpoint {
+    InProcess(Box<InProcessCheckpoint>),
+    Distributed { run_id: String, saved: SavedRun },
+}
+
+impl BaseCheckpoint {
+    fn scenario_toml(&self) -> &str {
+        match self {
+            BaseCheckpoint::InProcess(c) => &c.scenario_toml,
+            BaseCheckpoint::Distributed { saved, .. } => &saved.run.scenario_toml,
+        }
+    }
+
+    fn events(&self) -> &[ScheduledEvent] {
+        match self {
+            BaseCheckpoint::InProcess(c) => &c.events,
+            BaseCheckpoint::Distributed { saved, .. } => &saved.events,
+        }
+    }
+}
+
+/// `skidsim resume BASE --at T ...`.
+pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow::Result<Summary> {
+    let base = &args.out;
+    if out == base.as_path() || out.join("summary.json").exists() {
+        bail!(
+            "{} holds a run already: a fork needs an output folder of its own",
+            out.display()
+        );
+    }
+    let summary = read_summary(base)?;
+    if summary["every"] != 1 {
+        bail!(
+            "{} keeps every {}th step only: a fork needs every row before its checkpoint",
+            base.join("samples.csv").display(),
+            summary["every"]
+        );
+    }
+    let base_scenario = Scenario::load(&base.join(SCENARIO_FILE))
+        .map_err(|e| anyhow!("the scenario of the base run: {e}"))?;
+    if !(at.is_finite() && at > 0.0) {
+        bail!("--at {at}: a fork starts at a checkpoint after t = 0");
+    }
+    let k = base_scenario.step_of(at);
+    let kept = base.join(CHECKPOINTS_DIR);
+    let file = SavedRun::kept_file(&kept, k);
+    let bytes = std::fs::read(&file).map_err(|e| {
+        anyhow!(
+            "no checkpoint of step {k} (t = {at} s) in {} ({e}); kept: {}. Checkpoints are kept \
+             by `skidsim run --keep-checkpoints`, every `checkpoint_every` = {} s",
+            kept.display(),
+            kept_steps(&kept),
+            base_scenario.time_of(base_scenario.checkpoint_every)
+        )
+    })?;
+    let checkpoint = match summary["network"]["run_id"].as_str() {
+        None => BaseCheckpoint::InProcess(
+            decode(&bytes, IN_PROCESS_RUN)
+                .map(|(_, c)| Box::new(c))
+                .map_err(|e| anyhow!("{}: {e}", file.display()))?,
+        ),
+        Some(run_id) => BaseCheckpoint::Distributed {
+            run_id: run_id.to_string(),
+            saved: decode(&bytes, run_id)
+                .map(|(_, s)| s)
+                .map_err(|e| anyhow!("{}: {e}", file.display()))?,
+        },
+    };
+    let base_scenario = Scenario::parse(checkpoint.scenario_toml())
+        .with_context(|| format!("the scenario saved in {}", file.display()))?;
+
+    let case_toml = match &args.scenario {
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?,
+        None => checkpoint.scenario_toml().to_string(),
+    };
+    let case = Scenario::parse(&case_toml).map_err(|e| match &args.scenario {
+        Some(path) => anyhow!("{}: {e}", path.display()),
+        None => anyhow!("{e}"),
+    })?;
+    let events = match &args.events {
+        Some(log) => read_event_log(log)?,
+        None => case.events.clone(),
+    };
+    let not_a_fork = |why: String| {
+        anyhow!(
+            "the fork is not the run of {} before t = {at} s, so it cannot start from its \
+             checkpoint: {why}",
+            base.display()
+        )
+    };
+    base_scenario
+        .same_run_before(&case, k)
+        .map_err(not_a_fork)?;
+    same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
+
+    let mut recorder = Recorder::create(&case, out, 1)?;
+    std::fs::write(out.join(SCENARIO_FILE), &case_toml)
+        .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
+    replay_rows(&base.join("samples.csv"), &case, k, &mut recorder)?;
+    println!(
+        "forking {} at its checkpoint of step {k} (t = {at} s) into {}",
+        base.display(),
+        out.display()
+    );
+    match checkpoint {
+        BaseCheckpoint::InProcess(c) => {
+            let mut run = InProcessRun::with_events(&case, events);
+            run.restore(&c.snapshot);
+            let keep = match args.keep_checkpoints {
+                true => Some(KeptCheckpoints {
+                    dir: checkpoints_dir(out)?,
+                    scenario_toml: case_toml,
+                }),
+                false => None,
+            };
+            record_in_process_run(run, recorder, keep, args.quiet, started)
+        }
+        BaseCheckpoint::Distributed { run_id, saved } => fork_distributed(
+            args, &case, case_toml, events, saved, &run_id, recorder, out, started,
+        ),
+    }
+}
+
+/// Writes the fork's saved run (the base's checkpoint with the case's scenario and events, under
+/// a run id of its own) and resumes it with services started here.
+#[allow(clippy::too_many_arguments)]
+fn fork_distributed(
+    args: &ResumeArgs,
+    case: &Scenario,
+    case_toml: String,
+    events: Vec<ScheduledEvent>,
+    saved: SavedRun,
+    base_run: &str,
+    mut recorder: Recorder,
+    out: &Path,
+    started: Instant,
+) -> anyhow::Result<Summary> {
+    let secured = args.security.secured();
+    let lowlatency = args.placement.lowlatency(secured)?;
+    let credentials = args.security.credentials()?;
+    let run_id = new_run_id(case);
+    let from = saved.checkpoint.step;
+    let forked = SavedRun {
+        run: skidsim_lockstep::wire::RunConfig {
+            scenario_toml: case_toml,
+            events: events.clone(),
+            ..saved.run
+        },
+        events,
+        checkpoint: saved.checkpoint,
+    };
+    let header = Header {
+        protocol: PROTOCOL_VERSION,
+        run: run_id.clone(),
+        source: MASTER_NAME.into(),
+        step: from,
+        epoch: 0,
+    };
+    let checkpoint = out.join("checkpoint.bin");
+    std::fs::write(&checkpoint, encode(&header, &forked))
+        .with_context(|| format!("cannot write {}", checkpoint.display()))?;
+    println!("run {run_id}: forked from run {base_run} at step {from}");
+    let launch = Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: out.join("logs"),
+        events: None,
+        event_log: Some(out.join("events.json")),
+        lowlatency,
+        cpu: args.placement.cpu(),
+        aux_cpu: args.placement.aux_cpu(),
+        run_id: Some(run_id),
+        port: None,
+        checkpoint_file: Some(checkpoint.clone()),
+        resume: true,
+        keep_checkpoints: args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
+        real_time: args.real_time,
+        restarts: args.recovery.restarts,
+        faults: args.recovery.faults(),
+        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
+    };
+    let bar = progress_bar(case.steps, args.quiet);
+    let outcome = run_network(
+        &checkpoint,
+        case,
+        from,
+        &launch,
+        &interrupt_flag(),
+        into_recorder(&mut recorder, &bar),
+    )?;
+    bar.finish_and_clear();
+    finish_network(recorder, resume_hint(outcome, out), started)
+}
+
+fn read_summary(dir: &Path) -> anyhow::Result<serde_json::Value> {
+    let path = dir.join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", path.display()))
+}
+
+/// The steps of the checkpoints kept in `dir`, for a message.
+fn kept_steps(dir: &Path) -> String {
+    let mut steps: Vec<u64> = std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| {
+                    let name = e.ok()?.file_name().into_string().ok()?;
+                    name.strip_prefix("step-")?
+                        .strip_suffix(".bin")?
+                        .parse()
+                        .ok()
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    steps.sort_unstable();
+    if steps.is_empty() {
+        return "none".into();
+    }
+    let list: Vec<String> = steps.iter().map(u64::to_string).collect();
+    format!("steps {}", list.join(", "))
+}
+
+/// Where a run keeps its checkpoints, created.
+pub fn checkpoints_dir(out: &Path) -> anyhow::Result<PathBuf> {
+    let dir = out.join(CHECKPOINTS_DIR);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir)
+}
