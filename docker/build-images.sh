@@ -4,6 +4,7 @@
 #   2. the Rust release binaries (cargo build --release on the host, a Debian bookworm userland)
 #   3. the build contexts in docker/context/ (gitignored): stripped binaries + scenarios, and
 #      the Python wheels (pip download --only-binary=:all: for cp311 manylinux, this architecture)
+#      with the client's own, built here by maturin (a cp39-abi3 wheel: its native module is Rust)
 #   4. docker build of skidsim/services:$TAG (docker/services.Dockerfile) and
 #      skidsim/python:$TAG (docker/python.Dockerfile)
 #
@@ -11,7 +12,8 @@
 #   --public-base  build FROM debian:bookworm-slim and python:3.11-slim (a machine that can pull)
 #                  instead of the local skidsim/debian:bookworm{,-python}
 #   --force-base   rebuild the local base images even if they exist
-#   --no-cargo     do not run cargo; use the binaries already in target/release
+#   --no-cargo     do not run cargo for the services; use the binaries already in target/release
+#                  (the client's wheel is still compiled: maturin runs cargo)
 #   --tag TAG      image tag (default $SKIDSIM_IMAGE_TAG or "local"; compose.yaml reads the same)
 # Environment: SERVICES_BASE, PYTHON_BASE override the base images; CARGO (default cargo),
 #              PIP (default "python3 -m pip") for the host tools.
@@ -112,17 +114,17 @@ stage_python() {
         --dest "$ctx/wheels" -r "$ctx/wheels/requirements.txt" \
         || die "pip download of the wheels failed (is PyPI reachable? is pip installed on the host?)"
     rm -rf "$ctx/wheels/local"
-    if [ -f "$REPO/clients/python/pyproject.toml" ]; then
-        # The repository's own Python package, as a wheel built on the host (pure Python),
-        # from a copy: setuptools would leave build/ and *.egg-info in the source tree.
-        local src
-        src=$(mktemp -d)
-        tar -C "$REPO/clients/python" --exclude=build --exclude='*.egg-info' --exclude=__pycache__ \
-            --exclude=.pytest_cache -c . | tar -C "$src" -x
-        $PIP wheel --quiet --disable-pip-version-check --no-deps --wheel-dir "$ctx/wheels/local" "$src" \
-            || { rm -rf "$src"; die "building the wheel of clients/python failed"; }
-        rm -rf "$src"
-    fi
+    # The repository's own Python package, as a wheel built on the host: pip runs its build
+    # backend, maturin, in the source tree (the native module's crate is a member of this
+    # workspace, built in its target directory; the tree is left as it was), which compiles
+    # skidsim._native in release and packs it with the Python sources: cp39-abi3, for the
+    # image's 3.11 as for any CPython >= 3.9 on this architecture and glibc.
+    command -v "${CARGO%% *}" >/dev/null \
+        || die "cargo not found: the Python client's wheel compiles its native module (Rust)"
+    $PIP wheel --quiet --disable-pip-version-check --no-deps --wheel-dir "$ctx/wheels/local" \
+        "$REPO/clients/python" || die "building the wheel of clients/python (maturin) failed"
+    compgen -G "$ctx/wheels/local/skidsim-*-cp39-abi3-*.whl" >/dev/null \
+        || die "no cp39-abi3 wheel of clients/python in $ctx/wheels/local"
 }
 step "stage docker/context/services" stage_services
 step "stage docker/context/python (wheels)" stage_python

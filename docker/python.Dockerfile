@@ -3,7 +3,9 @@
 # from wheels that docker/build-images.sh downloads on the host into docker/context/python:
 #   wheels/requirements.txt   a copy of docker/python-requirements.txt
 #   wheels/*.whl              its wheels, for cp311 manylinux on this architecture
-#   wheels/local/*.whl        optional: wheels built from this repository (clients/python)
+#   wheels/local/*.whl        the wheel of this repository's client (clients/python), built on the
+#                             host by maturin: the skidsim package with its native module
+#                             (skidsim._native, cp39-abi3)
 #
 # BASE: skidsim/debian:bookworm-python (made here by docker/make-base-image.sh), or on a machine
 #       that can pull: --build-arg BASE=python:3.11-slim
@@ -19,14 +21,12 @@ ENV VIRTUAL_ENV=/opt/skidsim \
 COPY wheels/ /tmp/wheels/
 RUN python3 -m venv /opt/skidsim \
     && pip install --no-index --find-links /tmp/wheels -r /tmp/wheels/requirements.txt \
-    && if ls /tmp/wheels/local/*.whl >/dev/null 2>&1; then \
-        pip install --no-index --find-links /tmp/wheels /tmp/wheels/local/*.whl; \
-    fi \
+    && pip install --no-index --find-links /tmp/wheels /tmp/wheels/local/*.whl \
     && rm -rf /tmp/wheels \
-    && python -c "import zenoh, numpy; print('zenoh', zenoh.__version__ if hasattr(zenoh, '__version__') else '?', 'numpy', numpy.__version__)"
+    && python -c "import zenoh, numpy, skidsim.wire; print('zenoh', zenoh.__version__ if hasattr(zenoh, '__version__') else '?', 'numpy', numpy.__version__, 'skidsim protocol', skidsim.wire.PROTOCOL_VERSION)"
 
 WORKDIR /work
 LABEL org.skidsim.image=python \
       org.opencontainers.image.title="skidsim python" \
-      org.opencontainers.image.description="Python 3.11 with eclipse-zenoh and numpy for skidsim's clients"
+      org.opencontainers.image.description="Python 3.11 with eclipse-zenoh, numpy and skidsim's client"
 CMD ["python"]

@@ -9,11 +9,11 @@ use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
-use skidsim_lockstep::wire::{AnySample, Role, Topic};
 use skidsim_model::controller::{Controller, ControllerInput, ControllerOutput};
 use skidsim_model::core::Core;
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
+use skidsim_protocol::wire::{AnySample, Role, Topic};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "controller-service",

@@ -12,7 +12,7 @@
 //! and a note of the identity's name and the run's participants. The authority's own key is
 //! never written: nobody can mint another identity for the same credentials, and adding one
 //! means making them all anew. Identities: every participant by its name, the time-master,
-//! [`INJECTOR`] and [`OBSERVER`] for clients.
+//! [`INJECTOR`] and [`OBSERVER`] for clients, and the routers that link hosts (docs/hosts.md).
 //!
 //! What the ACL allows (every peer enforces it on what it receives; the run id is a wildcard, so
 //! credentials serve any run of the same participants):
@@ -23,7 +23,9 @@
 //! - only the time-master may grant, declare the queryables and reply;
 //! - only participants may query `ctl/join` and `ctl/ready`;
 //! - only [`INJECTOR`] and the federates (the clients that inject at exact steps from inside the
-//!   lockstep) may query `inject`.
+//!   lockstep) may query `inject`;
+//! - a router may send everything under `skidsim/`: what it forwards was checked by the ACL of
+//!   the router it first entered, against the certificate of the process that sent it.
 //!
 //! Everything else is denied, silently: Zenoh drops a refused message without telling its sender.
 
@@ -36,9 +38,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use zenoh::Config;
 
-use crate::keys::{Keys, MASTER_NAME};
 use crate::network::ConfigError;
-use crate::wire::{Role, Topic};
+use skidsim_protocol::keys::{Keys, MASTER_NAME};
+use skidsim_protocol::wire::{Role, Topic};
 
 /// The identity of clients that may inject events and read the run.
 pub const INJECTOR: &str = "injector";
@@ -107,19 +109,40 @@ fn participant_list(participants: &[(String, Role)]) -> Vec<String> {
         .collect()
 }
 
-/// Every identity of a run: the participants, the time-master and the two client identities.
-fn identities(participants: &[(String, Role)]) -> Vec<String> {
+/// Every identity of a run: the participants, the time-master, the two client identities and the
+/// routers.
+fn identities(participants: &[(String, Role)], routers: &[String]) -> Vec<String> {
     let mut names: Vec<String> = participants.iter().map(|(n, _)| n.clone()).collect();
     for extra in [MASTER_NAME, INJECTOR, OBSERVER] {
         if !names.iter().any(|n| n == extra) {
             names.push(extra.to_string());
         }
     }
+    names.extend(routers.iter().cloned());
     names
 }
 
-/// The `access_control` section of every peer's Zenoh configuration (see the module's doc).
-pub fn access_control(participants: &[(String, Role)]) -> Value {
+/// The routers' identities from NAME items: valid names, none another identity's of the run.
+pub fn parse_routers<S: AsRef<str>>(
+    items: &[S],
+    participants: &[(String, Role)],
+) -> Result<Vec<String>, String> {
+    let mut routers: Vec<String> = Vec::new();
+    for name in items.iter().map(AsRef::as_ref) {
+        Keys::new(name).map_err(|_| format!("routers: `{name}` is not a valid name"))?;
+        if identities(participants, &routers).iter().any(|n| n == name) {
+            return Err(format!(
+                "routers: `{name}` is named twice (or is a participant's, the time-master's or a client's name)"
+            ));
+        }
+        routers.push(name.to_string());
+    }
+    Ok(routers)
+}
+
+/// The `access_control` section of every peer's Zenoh configuration (see the module's doc), for
+/// these participants and routers.
+pub fn access_control(participants: &[(String, Role)], routers: &[String]) -> Value {
     let key = |rest: &str| format!("skidsim/*/{rest}");
     let rule = |id: &str, messages: &[&str], flows: &[&str], keys: Vec<String>| {
         json!({ "id": id, "messages": messages, "flows": flows, "permission": "allow",
@@ -177,7 +200,7 @@ pub fn access_control(participants: &[(String, Role)]) -> Value {
         json!({ "rules": [own(MASTER_NAME)], "subjects": [own(MASTER_NAME)] }),
     ];
     let mut subjects = vec![
-        subject("members".into(), identities(participants)),
+        subject("members".into(), identities(participants, routers)),
         subject(
             "participants".into(),
             participants.iter().map(|(n, _)| n.clone()).collect(),
@@ -214,6 +237,18 @@ pub fn access_control(participants: &[(String, Role)]) -> Value {
         subjects.push(subject(own(name), vec![name.clone()]));
         policies.push(json!({ "rules": [own(name)], "subjects": [own(name)] }));
     }
+    if !routers.is_empty() {
+        // A router forwards what other routers and its clients sent; each of those messages was
+        // checked on entering the network, by the first router's ingress rules above.
+        rules.push(rule(
+            "forward",
+            &all_messages,
+            &["ingress"],
+            vec![key("**")],
+        ));
+        subjects.push(subject("routers".into(), routers.to_vec()));
+        policies.push(json!({ "rules": ["forward"], "subjects": ["routers"] }));
+    }
     json!({
         "enabled": true,
         "default_permission": "deny",
@@ -223,11 +258,14 @@ pub fn access_control(participants: &[(String, Role)]) -> Value {
     })
 }
 
-/// The note in each identity's folder: whose it is and for which participants it was made.
+/// The note in each identity's folder: whose it is and for which participants (and routers) it
+/// was made.
 #[derive(Serialize, Deserialize)]
 struct IdentityNote {
     name: String,
     participants: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    routers: Vec<String>,
 }
 
 /// Writes `contents` to a new file readable by its owner only.
@@ -257,12 +295,13 @@ pub enum CredentialsError {
     Participants(String),
 }
 
-/// Makes a certificate authority and one identity per participant, the time-master, [`INJECTOR`]
-/// and [`OBSERVER`], valid for `days` days, in `dir/<identity>/` (`dir` is created, owner-only;
-/// it must not exist). Returns the identities' names.
+/// Makes a certificate authority and one identity per participant, the time-master, [`INJECTOR`],
+/// [`OBSERVER`] and each router, valid for `days` days, in `dir/<identity>/` (`dir` is created,
+/// owner-only; it must not exist). Returns the identities' names.
 pub fn write_credentials(
     dir: &Path,
     participants: &[(String, Role)],
+    routers: &[String],
     days: u32,
 ) -> Result<Vec<String>, CredentialsError> {
     use rcgen::{
@@ -296,9 +335,9 @@ pub fn write_credentials(
         move |e| CredentialsError::Io(path, e)
     };
     private_dir(dir).map_err(io(dir))?;
-    let access = serde_json::to_string_pretty(&access_control(participants))
+    let access = serde_json::to_string_pretty(&access_control(participants, routers))
         .expect("the access control serialises");
-    let names = identities(participants);
+    let names = identities(participants, routers);
     for name in &names {
         // Peers are told apart by the CN alone: names are not checked against addresses
         // (`verify_name_on_connect` is off), as gossip connects peers by addresses no
@@ -320,6 +359,7 @@ pub fn write_credentials(
         let note = IdentityNote {
             name: name.clone(),
             participants: participant_list(participants),
+            routers: routers.to_vec(),
         };
         let note = serde_json::to_string_pretty(&note).expect("the note serialises");
         for (file, contents) in [
@@ -342,6 +382,7 @@ pub struct Credentials {
     dir: PathBuf,
     name: String,
     participants: Vec<String>,
+    routers: Vec<String>,
 }
 
 fn config_error(path: &Path, reason: impl std::fmt::Display) -> ConfigError {
@@ -376,6 +417,7 @@ impl Credentials {
             dir,
             name: note.name,
             participants: note.participants,
+            routers: note.routers,
         })
     }
 
@@ -392,6 +434,21 @@ impl Credentials {
         } else {
             Err(format!(
                 "the credentials in {} are `{}`'s, not `{name}`'s",
+                self.dir.display(),
+                self.name
+            ))
+        }
+    }
+
+    /// Refuses to run a router with the credentials of an identity that is not one: the other
+    /// routers and the clients would refuse what it forwards.
+    pub fn check_router(&self) -> Result<(), String> {
+        if self.routers.contains(&self.name) {
+            Ok(())
+        } else {
+            Err(format!(
+                "the credentials in {} are `{}`'s, not a router's: make router identities with \
+                 `skidsim credentials DIR --routers NAME,...` and give a router its own folder",
                 self.dir.display(),
                 self.name
             ))
@@ -474,7 +531,7 @@ mod tests {
     #[test]
     fn the_acl_gives_each_participant_its_own_keys_and_injection_to_injectors() {
         let parsed = parse_participants(&["plant=plant", "terrain=federate"]).unwrap();
-        let acl = access_control(&parsed);
+        let acl = access_control(&parsed, &[]);
         let entry = |section: &str, id: &str| {
             acl[section]
                 .as_array()
@@ -509,12 +566,67 @@ mod tests {
     }
 
     #[test]
+    fn routers_are_members_that_may_forward_everything_and_have_their_own_identities() {
+        let parsed = parse_participants(&["plant=plant"]).unwrap();
+        for bad in [&["plant"][..], &["observer"], &["a", "a"], &["a/b"]] {
+            assert!(parse_routers(bad, &parsed).is_err(), "{bad:?} accepted");
+        }
+        let routers = parse_routers(&["site-a", "site-b"], &parsed).unwrap();
+        let acl = access_control(&parsed, &routers);
+        let find = |section: &str, id: &str| {
+            acl[section]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|e| e["id"] == id)
+                .cloned()
+        };
+        let forward = find("rules", "forward").expect("a forward rule");
+        assert_eq!(forward["flows"], json!(["ingress"]));
+        assert_eq!(forward["key_exprs"], json!(["skidsim/*/**"]));
+        assert!(forward["messages"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("put")));
+        assert_eq!(
+            find("subjects", "routers").unwrap()["cert_common_names"],
+            json!(["site-a", "site-b"])
+        );
+        let members = find("subjects", "members").unwrap()["cert_common_names"].clone();
+        assert!(members.as_array().unwrap().contains(&json!("site-b")));
+        // Without routers the ACL is what it was: no forward rule at all.
+        let plain = access_control(&parsed, &[]);
+        assert!(plain["rules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["id"] != "forward"));
+
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("creds");
+        let names = write_credentials(&dir, &parsed, &routers, 2).unwrap();
+        assert!(names.contains(&"site-a".to_string()));
+        assert!(Credentials::open(&dir.join("site-a"))
+            .unwrap()
+            .check_router()
+            .is_ok());
+        let plant = Credentials::open(&dir.join("plant")).unwrap();
+        assert!(plant.check_router().unwrap_err().contains("not a router's"));
+        assert!(plant.check_participants(&parsed).is_ok());
+        let mut config = Config::default();
+        Credentials::open(&dir.join("site-b"))
+            .unwrap()
+            .apply(&mut config)
+            .unwrap();
+    }
+
+    #[test]
     fn credentials_are_private_and_checked_against_the_run() {
         use std::os::unix::fs::PermissionsExt;
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("creds");
         let parsed = parse_participants(&["plant=plant", "recorder=recorder"]).unwrap();
-        let names = write_credentials(&dir, &parsed, 2).unwrap();
+        let names = write_credentials(&dir, &parsed, &[], 2).unwrap();
         assert_eq!(
             names,
             ["plant", "recorder", "time-master", "injector", "observer"]
@@ -530,7 +642,7 @@ mod tests {
         let mut config = Config::default();
         plant.apply(&mut config).unwrap();
         assert!(matches!(
-            write_credentials(&dir, &parsed, 2),
+            write_credentials(&dir, &parsed, &[], 2),
             Err(CredentialsError::Exists(_))
         ));
         assert_eq!(

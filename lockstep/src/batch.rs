@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::participant::{Participant, Stop};
-use crate::wire::{Topic, BATCH};
+use skidsim_protocol::wire::{Topic, BATCH};
 
 /// Consecutive samples waiting to be published on one topic.
 pub struct Batcher<T> {

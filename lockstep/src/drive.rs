@@ -10,7 +10,7 @@ use skidsim_model::events::ScheduledEvent;
 
 use crate::participant::{Participant, Stop, TICK};
 use crate::poller::{run_here, Driving};
-use crate::wire::Report;
+use skidsim_protocol::wire::Report;
 
 /// A service's cores behind the lockstep.
 pub trait Stepper {
@@ -49,7 +49,8 @@ pub fn encode_snapshot<T: serde::Serialize>(state: &T) -> Vec<u8> {
 
 /// Decodes a snapshot of [`encode_snapshot`]; it comes from the network, so it may be anything.
 pub fn decode_snapshot<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
-    let config = bincode::config::standard().with_limit::<{ crate::wire::MAX_MESSAGE_BYTES }>();
+    let config =
+        bincode::config::standard().with_limit::<{ skidsim_protocol::wire::MAX_MESSAGE_BYTES }>();
     match bincode::serde::decode_from_slice(bytes, config) {
         Ok((state, used)) if used == bytes.len() => Ok(state),
         Ok((_, used)) => Err(format!("{} trailing bytes", bytes.len() - used)),

@@ -5,8 +5,6 @@
 pub mod access;
 pub mod batch;
 pub mod drive;
-pub mod inject;
-pub mod keys;
 pub mod liveliness;
 pub mod master;
 pub mod network;
@@ -14,7 +12,7 @@ pub mod participant;
 pub mod pingpong;
 pub mod poller;
 pub mod recorder;
+pub mod router;
 pub mod service;
 mod step_buffer;
-mod validate;
-pub mod wire;
+pub mod time_master;

@@ -15,10 +15,11 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
 use skidsim_model::events::{Event, ScheduledEvent};
 
-use crate::wire::{
+use skidsim_protocol::inject::{parse_inject, InjectReply};
+use skidsim_protocol::saved::{Checkpoint, SavedRun};
+use skidsim_protocol::wire::{
     JoinReply, Lost, MasterMessage, Progress, Report, RestorePoint, Role, RunConfig,
     PROTOCOL_VERSION,
 };
@@ -49,32 +50,6 @@ struct Member {
     last_heard_ms: u64,
     /// Why it was lost, until its replacement joins.
     lost: Option<Lost>,
-}
-
-/// Every participant's snapshot at one step: what a restore starts from.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Checkpoint {
-    pub step: u64,
-    pub snapshots: BTreeMap<String, Vec<u8>>,
-}
-
-/// What a time-master needs to resume a run in a new process: the run's configuration (the
-/// scenario among it), its event log and its last complete checkpoint. Written to disk at every
-/// checkpoint and every accepted injection.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SavedRun {
-    pub run: RunConfig,
-    /// The event log when it was written (events injected after the checkpoint included).
-    pub events: Vec<ScheduledEvent>,
-    pub checkpoint: Checkpoint,
-}
-
-impl SavedRun {
-    /// The file that keeps the saved run of the checkpoint at `step` in a folder of kept
-    /// checkpoints (`time-master --keep-checkpoints DIR`), where a fork of the run starts from.
-    pub fn kept_file(dir: &std::path::Path, step: u64) -> std::path::PathBuf {
-        dir.join(format!("step-{step}.bin"))
-    }
 }
 
 /// The master's configuration.
@@ -511,6 +486,33 @@ impl TimeMaster {
     pub fn fail(&mut self, reason: String) {
         if !matches!(self.phase, Phase::Finished | Phase::Failed(_)) {
             self.phase = Phase::Failed(reason);
+        }
+    }
+
+    /// Parses, validates and places an injection request (the `inject` queryable's JSON); the
+    /// reply says where it landed or why not.
+    pub fn handle_inject(
+        &mut self,
+        dt: f64,
+        payload: &[u8],
+    ) -> (InjectReply, Option<ScheduledEvent>) {
+        let (at, event) = match parse_inject(payload, dt) {
+            Ok(request) => request,
+            Err(refused) => return (refused, None),
+        };
+        match self.inject(at, event) {
+            Ok(step) => (
+                InjectReply::accepted(step, dt),
+                Some(ScheduledEvent { step, event }),
+            ),
+            Err(e) => {
+                let kind = match e {
+                    InjectError::Past { .. } => "past",
+                    InjectError::AfterEnd { .. } => "after_end",
+                    InjectError::NotRunning(_) => "not_running",
+                };
+                (InjectReply::refused(kind, e.to_string()), None)
+            }
         }
     }
 

@@ -1,10 +1,45 @@
 //! Zenoh session settings for a run: peer mode with explicit endpoints, multicast scouting off
 //! (a run only talks to the peers it is told about), gossip on so that peers which all connect to
-//! one endpoint (the time-master's) find and connect to each other directly.
+//! one endpoint (the time-master's) find and connect to each other directly. Across hosts, each
+//! process is instead a client of its site's router and the routers link to each other
+//! ([`Mode`], docs/hosts.md).
 
 use zenoh::Config;
 
 use crate::access::Credentials;
+
+/// How a process takes part in a run's Zenoh network.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// A peer: it listens, connects to the endpoints given, and gossip connects it directly to
+    /// every other peer that connects to the same endpoint (a run on one host or one network).
+    #[default]
+    Peer,
+    /// A client of the router it connects to: it listens nowhere, learns no other address, and
+    /// everything it sends or receives goes through that router (a host behind a router). A
+    /// peer behind a router is no substitute: Zenoh 1.10.2 routes nothing between two peers of
+    /// one router that have no link of their own (docs/hosts.md).
+    Client,
+    /// A Zenoh router (`skidsim router`): it forwards between its clients and the routers it is
+    /// linked to, and connects only to the endpoints given (no gossip).
+    #[value(skip)]
+    Router,
+}
+
+impl Mode {
+    /// Zenoh's name of the mode.
+    pub fn zenoh_name(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// How long a client waits for its router when its session opens; it then fails with Zenoh's
+/// "Unable to connect" (a peer or a router keeps trying in the background instead).
+const CLIENT_CONNECT_TIMEOUT_MS: u64 = 30_000;
 
 /// Where a participant listens and whom it connects to.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -20,6 +55,8 @@ pub struct NetworkOptions {
     /// Run secured with the credentials in this folder ([`crate::access`]): mutual TLS on every
     /// endpoint and the run's access control.
     pub credentials: Option<std::path::PathBuf>,
+    /// Peer (the default), client of a router, or router.
+    pub mode: Mode,
 }
 
 /// A setting Zenoh refused.
@@ -74,24 +111,48 @@ impl NetworkOptions {
                 None => list.to_vec(),
             }
         };
+        let peer = self.mode == Mode::Peer;
+        // A client listens nowhere: its router is its only link.
+        let listen = match self.mode {
+            Mode::Client => vec![],
+            Mode::Peer | Mode::Router => endpoints(&self.listen),
+        };
         let mut settings = vec![
-            ("mode", "\"peer\"".to_string()),
+            ("mode", format!("{:?}", self.mode.zenoh_name())),
             ("transport/link/rx/buffer_size", RX_BUFFER_BYTES.to_string()),
             ("scouting/multicast/enabled", "false".to_string()),
-            ("scouting/gossip/enabled", "true".to_string()),
-            // One side of each pair connects: redundant links break the low-latency transport.
-            (
-                "scouting/gossip/autoconnect_strategy",
-                "{peer: {to_router: \"always\", to_peer: \"greater-zid\"}}".to_string(),
-            ),
-            ("listen/endpoints", json_list(&endpoints(&self.listen))),
+            // Routers and their clients use the links they are given, nothing else.
+            ("scouting/gossip/enabled", peer.to_string()),
+            ("listen/endpoints", json_list(&listen)),
             ("connect/endpoints", json_list(&endpoints(&self.connect))),
-            // Retry soon: services may start before the endpoint they connect to listens.
+            // Retry soon: services may start before the endpoint they connect to listens, and a
+            // router comes back soon after a restart.
             (
                 "connect/retry",
                 "{period_init_ms: 20, period_max_ms: 500, period_increase_factor: 2}".to_string(),
             ),
         ];
+        match self.mode {
+            // One side of each pair connects: redundant links break the low-latency transport.
+            Mode::Peer => settings.push((
+                "scouting/gossip/autoconnect_strategy",
+                "{peer: {to_router: \"always\", to_peer: \"greater-zid\"}}".to_string(),
+            )),
+            // Zenoh's client tries its router once at open by default: wait for it instead.
+            Mode::Client => {
+                settings.push(("connect/timeout_ms", CLIENT_CONNECT_TIMEOUT_MS.to_string()))
+            }
+            // A router stamps every sample with its clock by default; nothing here reads stamps.
+            Mode::Router => settings.push(("timestamping/enabled", "false".to_string())),
+        }
+        if self.mode == Mode::Client
+            && std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("tx:(handover"))
+        {
+            tracing::warn!(
+                "ZENOH_RUNTIME hands tx over to rx: behind a router that stalled the controller \
+                 (docs/hosts.md); leave ZENOH_RUNTIME unset there"
+            );
+        }
         if self.lowlatency {
             if std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("handover")) {
                 tracing::warn!(

@@ -24,13 +24,13 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::keys::{Keys, MASTER_NAME};
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
 use crate::poller::{until_polled_again, Driving, Poller};
 use crate::step_buffer::StepBuffer;
-use crate::validate::check_sample;
-use crate::wire::{
+use skidsim_protocol::keys::{Keys, MASTER_NAME};
+use skidsim_protocol::validate::check_sample;
+use skidsim_protocol::wire::{
     decode, decode_data, encode, AnySample, Data, Header, HeaderRef, JoinReply, JoinRequest, Lost,
     MasterMessage, Progress, Report, RestorePoint, Role, RunConfig, Snapshot, Topic,
     PROTOCOL_VERSION,

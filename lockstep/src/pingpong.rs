@@ -10,10 +10,10 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crate::keys::Keys;
 use crate::network::NetworkOptions;
 use crate::poller::Driving;
-use crate::wire::Topic;
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::Topic;
 
 fn open(network: &NetworkOptions) -> Result<Session, String> {
     let config = network.zenoh_config().map_err(|e| e.to_string())?;

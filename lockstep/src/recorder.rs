@@ -11,7 +11,7 @@ use skidsim_model::scenario::Scenario;
 
 use crate::drive::{decode_snapshot, encode_snapshot, Stepper};
 use crate::participant::{Participant, Stop};
-use crate::wire::{AnySample, Topic};
+use skidsim_protocol::wire::{AnySample, Topic};
 
 /// The recorder's name and the sources it expects.
 pub const RECORDER_INPUTS: [(Topic, &str); 3] = [

@@ -11,10 +11,10 @@ use skidsim_model::scenario::Scenario;
 
 use crate::access::outputs;
 use crate::drive::{drive, Stepper};
-use crate::network::NetworkOptions;
+use crate::network::{Mode, NetworkOptions};
 use crate::participant::{Participant, ParticipantSpec, Stop};
 use crate::poller::Driving;
-use crate::wire::{Role, Topic};
+use skidsim_protocol::wire::{Role, Topic};
 
 /// Exit codes of the services, documented in their `--help`.
 pub const EXIT_CODES: &str = "Exit codes: 0 the run completed; 1 the run failed or was aborted (a participant died, hung or \
@@ -52,6 +52,11 @@ pub struct ServiceArgs {
     /// Seconds to wait for the time-master to answer and for the readiness barrier.
     #[arg(long, env = "SKIDSIM_JOIN_TIMEOUT", default_value_t = 30.0)]
     pub join_timeout: f64,
+    /// Zenoh's mode: `peer` (gossip connects this process directly to the other peers) or
+    /// `client` (listen nowhere, everything through the router given with --connect: a host
+    /// behind a router, docs/hosts.md).
+    #[arg(long, env = "SKIDSIM_ZENOH_MODE", value_enum, default_value_t = Mode::Peer)]
+    pub zenoh_mode: Mode,
 }
 
 impl ServiceArgs {
@@ -62,6 +67,7 @@ impl ServiceArgs {
             lowlatency: self.lowlatency,
             config_file: self.zenoh_config.clone(),
             credentials: self.credentials.clone(),
+            mode: self.zenoh_mode,
         }
     }
 
@@ -119,7 +125,7 @@ pub fn run_participant<S: Stepper + Send + 'static>(
     let network = args.network();
     network.check_identity(&spec.name).map_err(Stop::Refused)?;
     let mut participant = Participant::join(&network, &args.run_id, spec)?;
-    let scenario = Scenario::parse(&participant.config().scenario_toml).map_err(|e| {
+    let scenario = skidsim_scenario::parse(&participant.config().scenario_toml).map_err(|e| {
         Stop::Refused(format!(
             "the time-master's scenario does not parse here: {e}"
         ))

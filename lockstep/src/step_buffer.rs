@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use crate::wire::AnySample;
+use skidsim_protocol::wire::AnySample;
 
 /// Samples by step, from [`StepBuffer::next`] on.
 #[derive(Debug, Default)]

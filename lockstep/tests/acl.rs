@@ -164,7 +164,7 @@ fn master(listen: &[String], connect: &[String], credentials: &Path) -> Session 
 
 fn credentials(dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
-    write_credentials(&path, &[], 1).expect("credentials are written");
+    write_credentials(&path, &[], &[], 1).expect("credentials are written");
     path
 }
 

@@ -1,4 +1,4 @@
-//! Fuzzing the `inject` queryable's decoder ([`handle_inject`]) with proptest: arbitrary bytes,
+//! Fuzzing the `inject` queryable's decoder ([`TimeMaster::handle_inject`]) with proptest: arbitrary bytes,
 //! JSON-ish token soup, and well-formed requests whose numbers are NaN, infinite, huge,
 //! negative or in range, placed in the past, the future, after the end or nowhere. Properties:
 //! no panic; a refusal of a known kind with a message; an acceptance exactly when an independent
@@ -9,10 +9,9 @@
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
-use skidsim_lockstep::inject::handle_inject;
 use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
-use skidsim_lockstep::wire::{JoinReply, MasterMessage, Role, RunConfig, PROTOCOL_VERSION};
 use skidsim_model::events::Event;
+use skidsim_protocol::wire::{JoinReply, MasterMessage, Role, RunConfig, PROTOCOL_VERSION};
 
 const STEPS: u64 = 100_000;
 const WINDOW: u64 = 4096;
@@ -69,7 +68,7 @@ fn running_master() -> TimeMaster {
 fn submit(payload: &[u8]) -> Result<bool, TestCaseError> {
     let mut m = running_master();
     let before = m.event_log().len();
-    let (reply, placed) = handle_inject(&mut m, DT, payload);
+    let (reply, placed) = m.handle_inject(DT, payload);
     prop_assert!(serde_json::to_vec(&reply).is_ok());
     if reply.accepted {
         let placed = placed.expect("an accepted injection is placed");
@@ -275,7 +274,7 @@ fn out_of_range_values_are_refused_naming_field_value_and_range() {
         ),
     ] {
         let mut m = running_master();
-        let (reply, placed) = handle_inject(&mut m, DT, text.as_bytes());
+        let (reply, placed) = m.handle_inject(DT, text.as_bytes());
         assert!(!reply.accepted && placed.is_none(), "{text}");
         assert_eq!(reply.kind.as_deref(), Some("invalid"), "{text}");
         let error = reply.error.unwrap();
@@ -289,7 +288,7 @@ fn out_of_range_values_are_refused_naming_field_value_and_range() {
         r#"{"event": {"terrain": {"a1": 1e999, "a2": 0.1}}}"#,
         r#"{"event": {"disturbance": {"force": [Infinity, 0, 0]}}}"#,
     ] {
-        let (reply, _) = handle_inject(&mut running_master(), DT, text.as_bytes());
+        let (reply, _) = running_master().handle_inject(DT, text.as_bytes());
         assert_eq!(reply.kind.as_deref(), Some("malformed"), "{text}");
     }
     // Through the model's check, which the master applies, NaN and infinities are invalid.

@@ -20,7 +20,7 @@ fn scenario(name: &str) -> Scenario {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../scenarios")
         .join(format!("{name}.toml"));
-    Scenario::load(&path).expect("scenario loads")
+    skidsim_scenario::load(&path).expect("scenario loads")
 }
 
 /// A representative moment of the paper run (moving, on the circle, after the terrain change):

@@ -41,15 +41,10 @@ impl Event {
     /// Checks the event's values against the ranges a scenario file allows for them; the message
     /// names the field, the value and the range. NaN and infinities are rejected.
     pub fn validate(&self) -> Result<(), String> {
-        use crate::scenario::{MAX_FORCE, MAX_FRICTION, MAX_SIGMA};
-        let check = |name: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err(format!(
-                    "{name} = {v} is out of range: allowed [{lo}, {hi}]"
-                ))
-            }
+        use crate::limits::{out_of_range, MAX_FORCE, MAX_FRICTION, MAX_SIGMA};
+        let check = |name: &str, v: f64, lo: f64, hi: f64| match out_of_range(v, lo, hi, "") {
+            None => Ok(()),
+            Some(why) => Err(format!("{name} = {why}")),
         };
         match self {
             Event::Terrain(a) => {

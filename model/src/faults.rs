@@ -21,6 +21,9 @@ use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::limits::{
+    out_of_range, out_of_range_int, MAX_BIAS, MAX_DELAY_STEPS, MAX_SIGMA, MAX_TORQUE,
+};
 use crate::noise::{NoiseSlot, NoiseSpec};
 use crate::state::State;
 use crate::Vec5;
@@ -163,13 +166,6 @@ pub enum FaultSlot {
     JointLimit(u32),
 }
 
-/// Largest link delay, in steps: the delay line holds one value per step.
-pub const MAX_DELAY_STEPS: u32 = 10_000;
-/// Largest sensor bias, in the measurement's unit.
-pub const MAX_BIAS: f64 = 1.0e3;
-/// Largest torque limit [N m].
-pub const MAX_TORQUE: f64 = 1.0e5;
-
 /// A field that is out of range or not allowed: its name and what is wrong with it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldError {
@@ -188,26 +184,24 @@ impl fmt::Display for FieldError {
 }
 
 fn check(field: &'static str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), FieldError> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(FieldError {
+    match out_of_range(v, lo, hi, unit) {
+        None => Ok(()),
+        Some(message) => Err(FieldError {
             field,
-            message: format!("{v} is out of range: allowed [{lo}, {hi}]{unit}"),
+            message,
             about_value: true,
-        })
+        }),
     }
 }
 
 fn check_int(field: &'static str, v: i64, lo: i64, hi: i64) -> Result<(), FieldError> {
-    if (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(FieldError {
+    match out_of_range_int(v, lo, hi) {
+        None => Ok(()),
+        Some(message) => Err(FieldError {
             field,
-            message: format!("{v} is out of range: allowed {lo} to {hi}"),
+            message,
             about_value: true,
-        })
+        }),
     }
 }
 
@@ -238,9 +232,7 @@ impl Fault {
             }
             Fault::LinkLoss { probability, .. } => check("probability", probability, 0.0, 1.0, ""),
             Fault::SensorBias { bias, .. } => check("bias", bias, -MAX_BIAS, MAX_BIAS, ""),
-            Fault::SensorNoise { sigma, .. } => {
-                check("sigma", sigma, 0.0, crate::scenario::MAX_SIGMA, "")
-            }
+            Fault::SensorNoise { sigma, .. } => check("sigma", sigma, 0.0, MAX_SIGMA, ""),
             Fault::Saturation { limit } => check("limit", limit, 0.0, MAX_TORQUE, " N m"),
             Fault::JointLimit { limit, .. } => {
                 self.slot().validate()?;

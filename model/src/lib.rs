@@ -11,6 +11,7 @@ pub mod events;
 pub mod faults;
 pub mod inertia;
 pub mod kinematics;
+pub mod limits;
 pub mod noise;
 pub mod params;
 pub mod plant;

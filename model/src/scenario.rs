@@ -1,161 +1,15 @@
-//! Scenario files (TOML): everything that defines a run, validated into a [`Scenario`].
-//!
-//! Unknown and missing keys are rejected by the parser with the key's name; every value is then
-//! checked against its allowed range, and the message names the key, the value and the range.
-//! Times in seconds become steps once, here, by `step = round(t / dt)` (half away from zero).
+//! The validated configuration of a run: its settings and its scheduled events, whatever
+//! format it was written in (the TOML scenario file is read by the `skidsim-scenario` crate).
+//! Times in seconds become steps once, by `step = round(t / dt)` (half away from zero).
 
 use std::fmt;
-use std::path::Path;
-
-use serde::Deserialize;
 
 use crate::controller::{FrictionEstimate, Gains};
-use crate::events::{Event, ScheduledEvent};
-use crate::faults::FaultTable;
-use crate::noise::{NoiseChannel, NoiseSpec};
+use crate::events::ScheduledEvent;
 use crate::params::Constants;
 use crate::state::State;
 use crate::terrain::Friction;
-use crate::trajectory::{Path as TrajectoryPath, Piece, SegmentSpec, Trajectory};
-use crate::{Vec5, Vec7};
-
-/// A scenario file that could not be read, parsed or validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScenarioError {
-    /// The offending key (dotted path), or empty for a syntax error.
-    pub key: String,
-    pub message: String,
-}
-
-impl fmt::Display for ScenarioError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.key.is_empty() {
-            write!(f, "{}", self.message)
-        } else {
-            write!(f, "`{}`: {}", self.key, self.message)
-        }
-    }
-}
-
-impl std::error::Error for ScenarioError {}
-
-fn err(key: impl Into<String>, message: impl Into<String>) -> ScenarioError {
-    ScenarioError {
-        key: key.into(),
-        message: message.into(),
-    }
-}
-
-/// The file as written.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ScenarioFile {
-    name: String,
-    #[serde(default)]
-    description: String,
-    duration: f64,
-    dt: f64,
-    substeps: i64,
-    initial: InitialFile,
-    controller: ControllerFile,
-    trajectory: TrajectoryFile,
-    terrain: Vec<TerrainFile>,
-    #[serde(default)]
-    disturbance: Vec<DisturbanceFile>,
-    #[serde(default)]
-    noise: NoiseFile,
-    /// `[[faults]]`: each a [`FaultTable`] with `from` and an optional `to`.
-    #[serde(default)]
-    faults: Vec<FaultTable>,
-    /// Seconds between coordinated checkpoints of a distributed run (0: none).
-    #[serde(default = "default_checkpoint_every")]
-    checkpoint_every: f64,
-}
-
-/// A checkpoint every 10 simulated seconds: ten cuts in the paper's run, each a pause of about
-/// one round trip to the time-master, so recovery costs at most 10 s of recomputation.
-fn default_checkpoint_every() -> f64 {
-    10.0
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct InitialFile {
-    q: [f64; 7],
-    zeta: [f64; 5],
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ControllerFile {
-    kd: [f64; 5],
-    k: [f64; 5],
-    k1: f64,
-    k2: f64,
-    kx: f64,
-    lambda: [f64; 2],
-    ahat: AhatFile,
-}
-
-#[derive(Deserialize)]
-#[serde(
-    untagged,
-    expecting = "`controller.ahat` must be [a1, a2] (two numbers) or \"exact\""
-)]
-enum AhatFile {
-    Fixed([f64; 2]),
-    Named(String),
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TrajectoryFile {
-    arm: [f64; 2],
-    segments: Vec<SegmentFile>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SegmentFile {
-    from: f64,
-    kind: String,
-    start: Option<[f64; 2]>,
-    velocity: Option<[f64; 2]>,
-    center: Option<[f64; 2]>,
-    rate: Option<f64>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TerrainFile {
-    from: f64,
-    a: [f64; 2],
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct DisturbanceFile {
-    from: f64,
-    to: Option<f64>,
-    force: [f64; 3],
-}
-
-#[derive(Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct NoiseFile {
-    eta1: Option<NoiseChannelFile>,
-    eta2: Option<NoiseChannelFile>,
-    eta3r: Option<NoiseChannelFile>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct NoiseChannelFile {
-    sigma: f64,
-    seed: u64,
-    from: Option<f64>,
-    to: Option<f64>,
-}
+use crate::trajectory::{Path as TrajectoryPath, SegmentSpec, Trajectory};
 
 /// A validated scenario: the run's configuration and its scheduled events.
 #[derive(Clone, Debug, PartialEq)]
@@ -179,53 +33,7 @@ pub struct Scenario {
     pub checkpoint_every: u64,
 }
 
-/// Allowed ranges, in one place so that messages and checks agree.
-const MAX_DURATION: f64 = 1.0e6;
-const MAX_DT: f64 = 0.1;
-const MAX_SUBSTEPS: i64 = 1000;
-const MAX_GAIN: f64 = 1.0e6;
-pub(crate) const MAX_FRICTION: f64 = 5.0;
-pub(crate) const MAX_SIGMA: f64 = 10.0;
-pub(crate) const MAX_FORCE: f64 = 1.0e5;
-const MAX_POSITION: f64 = 1.0e6;
-const MAX_SPEED: f64 = 100.0;
-
-fn check_range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ScenarioError> {
-    if value.is_finite() && (lo..=hi).contains(&value) {
-        Ok(())
-    } else {
-        Err(err(
-            key,
-            format!("{value} is out of range: allowed [{lo}, {hi}]{unit}"),
-        ))
-    }
-}
-
-fn check_all(key: &str, values: &[f64], lo: f64, hi: f64, unit: &str) -> Result<(), ScenarioError> {
-    values
-        .iter()
-        .enumerate()
-        .try_for_each(|(i, &v)| check_range(&format!("{key}[{i}]"), v, lo, hi, unit))
-}
-
 impl Scenario {
-    /// Reads and validates a scenario file; errors name the file.
-    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| err("", format!("cannot read {}: {e}", path.display())))?;
-        Scenario::parse(&text).map_err(|e| ScenarioError {
-            message: format!("{}: {}", path.display(), e.message),
-            ..e
-        })
-    }
-
-    /// Parses and validates scenario text.
-    pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
-        let file: ScenarioFile =
-            toml::from_str(text).map_err(|e| err("", e.to_string().trim_end().to_string()))?;
-        file.validate()
-    }
-
     /// Converts a time in seconds to the step it falls on: round(t / dt), half away from zero.
     pub fn step_of(&self, t: f64) -> u64 {
         step_of(t, self.dt)
@@ -236,11 +44,21 @@ impl Scenario {
         k as f64 * self.dt
     }
 
-    /// Whether `other` is the same run as this one up to step `k`: every setting equal (the
-    /// name and description aside) and the same events before `k`. A run forked at `k` from a
-    /// checkpoint of this one then computes the same steps below `k` as `other` run from step 0.
-    /// The error names the first setting that differs.
-    pub fn same_run_before(&self, other: &Scenario, k: u64) -> Result<(), String> {
+    /// The settings in which `other` differs from this scenario, the name, the description and
+    /// the events aside, each as "key (A's value in A, B's in B)" with the file's key.
+    pub fn setting_differences(&self, other: &Scenario) -> Vec<String> {
+        fn check<T: PartialEq + fmt::Debug>(out: &mut Vec<String>, key: &str, a: T, b: T) {
+            if a != b {
+                let short = |v: &T| {
+                    let text = format!("{v:?}");
+                    match text.char_indices().nth(100) {
+                        Some((i, _)) => format!("{}…", &text[..i]),
+                        None => text,
+                    }
+                };
+                out.push(format!("{key} ({} in A, {} in B)", short(&a), short(&b)));
+            }
+        }
         // Destructured so that a new setting cannot be left out of the comparison.
         let Scenario {
             name: _,
@@ -254,31 +72,79 @@ impl Scenario {
             initial_friction,
             arm_reference,
             segments,
-            events,
+            events: _,
             checkpoint_every,
         } = self;
-        let settings = [
-            ("duration", *steps == other.steps),
-            ("dt", *dt == other.dt),
-            ("substeps", *substeps == other.substeps),
-            ("initial", *initial == other.initial),
-            ("controller", *gains == other.gains),
-            ("controller.ahat", *estimate == other.estimate),
-            (
-                "terrain (at t = 0)",
-                *initial_friction == other.initial_friction,
-            ),
-            ("trajectory.arm", *arm_reference == other.arm_reference),
-            ("trajectory.segments", *segments == other.segments),
-            (
-                "checkpoint_every",
-                *checkpoint_every == other.checkpoint_every,
-            ),
-        ];
-        if let Some((name, _)) = settings.iter().find(|(_, same)| !same) {
-            return Err(format!("the scenarios differ in `{name}`"));
+        let b = other;
+        let mut out = Vec::new();
+        check(&mut out, "dt", dt, &b.dt);
+        check(
+            &mut out,
+            "duration",
+            self.time_of(*steps),
+            b.time_of(b.steps),
+        );
+        check(&mut out, "substeps", substeps, &b.substeps);
+        check(
+            &mut out,
+            "initial.q",
+            initial.q.as_slice(),
+            b.initial.q.as_slice(),
+        );
+        check(
+            &mut out,
+            "initial.zeta",
+            initial.zeta.as_slice(),
+            b.initial.zeta.as_slice(),
+        );
+        check(&mut out, "controller.kd", gains.kd, b.gains.kd);
+        check(&mut out, "controller.k", gains.k, b.gains.k);
+        check(&mut out, "controller.k1", gains.k1, b.gains.k1);
+        check(&mut out, "controller.k2", gains.k2, b.gains.k2);
+        check(&mut out, "controller.kx", gains.kx, b.gains.kx);
+        check(&mut out, "controller.lambda", gains.lambda, b.gains.lambda);
+        check(&mut out, "controller.ahat", estimate, &b.estimate);
+        check(&mut out, "trajectory.arm", arm_reference, &b.arm_reference);
+        let segments_of = |segments: &[SegmentSpec]| -> Vec<_> {
+            segments
+                .iter()
+                .map(|s| (s.from_time, s.start, s.piece))
+                .collect()
+        };
+        check(
+            &mut out,
+            "trajectory.segments",
+            segments_of(segments),
+            segments_of(&b.segments),
+        );
+        check(
+            &mut out,
+            "terrain (at t = 0)",
+            initial_friction,
+            &b.initial_friction,
+        );
+        check(
+            &mut out,
+            "checkpoint_every",
+            self.time_of(*checkpoint_every),
+            b.time_of(b.checkpoint_every),
+        );
+        out
+    }
+
+    /// Whether `other` is the same run as this one up to step `k`: every setting equal (the
+    /// name and description aside) and the same events before `k`. A run forked at `k` from a
+    /// checkpoint of this one then computes the same steps below `k` as `other` run from step 0.
+    /// The error names what differs.
+    pub fn same_run_before(&self, other: &Scenario, k: u64) -> Result<(), String> {
+        let differences = self.setting_differences(other);
+        if !differences.is_empty() {
+            return Err(format!(
+                "the scenarios differ in {}",
+                differences.join(", ")
+            ));
         }
-        same_events_before(events, &other.events, k)
+        same_events_before(&self.events, &other.events, k)
     }
 
     pub fn trajectory(&self) -> Trajectory {
@@ -294,7 +160,8 @@ impl Scenario {
     }
 }
 
-fn step_of(t: f64, dt: f64) -> u64 {
+/// round(t / dt), half away from zero: the step a time falls on.
+pub fn step_of(t: f64, dt: f64) -> u64 {
     (t / dt).round() as u64
 }
 
@@ -324,440 +191,5 @@ pub fn same_events_before(
             ))
         }
         None => Ok(()),
-    }
-}
-
-impl ScenarioFile {
-    fn validate(self) -> Result<Scenario, ScenarioError> {
-        if self.name.trim().is_empty() {
-            return Err(err("name", "must not be empty"));
-        }
-        // dt > 0 strictly: checked on its own so that the message shows (0, MAX_DT], not the
-        // smallest positive float.
-        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= MAX_DT) {
-            return Err(err(
-                "dt",
-                format!("{} is out of range: allowed (0, {MAX_DT}] s", self.dt),
-            ));
-        }
-        check_range("duration", self.duration, self.dt, MAX_DURATION, " s")?;
-        let steps = step_of(self.duration, self.dt);
-        if (steps as f64 * self.dt - self.duration).abs() > 1e-9 * self.duration {
-            return Err(err(
-                "duration",
-                format!(
-                    "{} s is not a whole number of steps of dt = {} s",
-                    self.duration, self.dt
-                ),
-            ));
-        }
-        if !(1..=MAX_SUBSTEPS).contains(&self.substeps) {
-            return Err(err(
-                "substeps",
-                format!(
-                    "{} is out of range: allowed 1 to {MAX_SUBSTEPS}",
-                    self.substeps
-                ),
-            ));
-        }
-        // Times after the end are allowed (they never apply), so a run can be shortened by
-        // changing its duration alone.
-        let time = |key: &str, t: f64| -> Result<u64, ScenarioError> {
-            check_range(key, t, 0.0, MAX_DURATION, " s")?;
-            Ok(step_of(t, self.dt))
-        };
-        let checkpoint_every = time("checkpoint_every", self.checkpoint_every)?;
-        if self.checkpoint_every > 0.0 && checkpoint_every == 0 {
-            return Err(err(
-                "checkpoint_every",
-                format!(
-                    "{} s is shorter than one step of dt = {} s (0 switches checkpoints off)",
-                    self.checkpoint_every, self.dt
-                ),
-            ));
-        }
-
-        check_all(
-            "initial.q",
-            &self.initial.q,
-            -MAX_POSITION,
-            MAX_POSITION,
-            "",
-        )?;
-        check_all(
-            "initial.zeta",
-            &self.initial.zeta,
-            -MAX_SPEED,
-            MAX_SPEED,
-            "",
-        )?;
-        let initial = State {
-            q: Vec7::from(self.initial.q),
-            zeta: Vec5::from(self.initial.zeta),
-        };
-
-        let c = &self.controller;
-        check_all("controller.kd", &c.kd, 0.0, MAX_GAIN, "")?;
-        check_all("controller.k", &c.k, 0.0, MAX_GAIN, "")?;
-        check_range("controller.k1", c.k1, 0.0, MAX_GAIN, "")?;
-        check_range("controller.k2", c.k2, 0.0, MAX_GAIN, "")?;
-        check_range("controller.kx", c.kx, 0.0, MAX_GAIN, "")?;
-        check_all("controller.lambda", &c.lambda, 0.0, MAX_GAIN, "")?;
-        let gains = Gains {
-            kd: c.kd,
-            k: c.k,
-            k1: c.k1,
-            k2: c.k2,
-            kx: c.kx,
-            lambda: c.lambda,
-        };
-        let estimate = match &c.ahat {
-            AhatFile::Fixed(a) => {
-                check_all("controller.ahat", a, 0.0, MAX_FRICTION, "")?;
-                FrictionEstimate::Fixed(Friction::new(a[0], a[1]))
-            }
-            AhatFile::Named(n) if n == "exact" => FrictionEstimate::Exact,
-            AhatFile::Named(n) => {
-                return Err(err(
-                    "controller.ahat",
-                    format!("\"{n}\" is not allowed: give [a1, a2] or \"exact\""),
-                ));
-            }
-        };
-
-        let segments = self.segments(&time)?;
-        check_all(
-            "trajectory.arm",
-            &self.trajectory.arm,
-            -std::f64::consts::TAU,
-            std::f64::consts::TAU,
-            " rad",
-        )?;
-
-        let mut events = Vec::new();
-        let mut initial_friction = None;
-        let mut last_step = None;
-        for (i, t) in self.terrain.iter().enumerate() {
-            let key = format!("terrain[{i}]");
-            let step = time(&format!("{key}.from"), t.from)?;
-            check_all(&format!("{key}.a"), &t.a, 0.0, MAX_FRICTION, "")?;
-            if last_step.is_some_and(|s| step <= s) {
-                return Err(err(
-                    format!("{key}.from"),
-                    "terrain changes must be in increasing order of time",
-                ));
-            }
-            last_step = Some(step);
-            let a = Friction::new(t.a[0], t.a[1]);
-            if i == 0 {
-                if step != 0 {
-                    return Err(err(
-                        format!("{key}.from"),
-                        "the first terrain entry gives the terrain at the start: from = 0",
-                    ));
-                }
-                initial_friction = Some(a);
-            } else {
-                events.push(ScheduledEvent {
-                    step,
-                    event: Event::Terrain(a),
-                });
-            }
-        }
-        let initial_friction = initial_friction.ok_or_else(|| {
-            err(
-                "terrain",
-                "needs at least one entry, the terrain at from = 0",
-            )
-        })?;
-
-        for (i, d) in self.disturbance.iter().enumerate() {
-            let key = format!("disturbance[{i}]");
-            check_all(
-                &format!("{key}.force"),
-                &d.force,
-                -MAX_FORCE,
-                MAX_FORCE,
-                " N",
-            )?;
-            let from = time(&format!("{key}.from"), d.from)?;
-            events.push(ScheduledEvent {
-                step: from,
-                event: Event::Disturbance(d.force),
-            });
-            if let Some(to) = d.to {
-                let to_step = time(&format!("{key}.to"), to)?;
-                if to_step <= from {
-                    return Err(err(
-                        format!("{key}.to"),
-                        format!("{to} s must be after from = {} s", d.from),
-                    ));
-                }
-                events.push(ScheduledEvent {
-                    step: to_step,
-                    event: Event::Disturbance([0.0; 3]),
-                });
-            }
-        }
-
-        for (channel, spec) in NoiseChannel::ALL.into_iter().zip([
-            &self.noise.eta1,
-            &self.noise.eta2,
-            &self.noise.eta3r,
-        ]) {
-            let Some(n) = spec else { continue };
-            let key = format!("noise.{}", channel.name());
-            check_range(&format!("{key}.sigma"), n.sigma, 0.0, MAX_SIGMA, "")?;
-            let from = time(&format!("{key}.from"), n.from.unwrap_or(0.0))?;
-            events.push(ScheduledEvent {
-                step: from,
-                event: Event::Noise {
-                    channel,
-                    spec: NoiseSpec {
-                        sigma: n.sigma,
-                        seed: n.seed,
-                    },
-                },
-            });
-            if let Some(to) = n.to {
-                let to_step = time(&format!("{key}.to"), to)?;
-                if to_step <= from {
-                    return Err(err(
-                        format!("{key}.to"),
-                        format!("{to} s must be after from = {} s", n.from.unwrap_or(0.0)),
-                    ));
-                }
-                events.push(ScheduledEvent {
-                    step: to_step,
-                    event: Event::Noise {
-                        channel,
-                        spec: NoiseSpec {
-                            sigma: 0.0,
-                            seed: n.seed,
-                        },
-                    },
-                });
-            }
-        }
-        self.faults(&time, &mut events)?;
-        // At one step, a fault's end comes before what starts there, so that a fault may follow
-        // another of its slot directly; otherwise the file's order.
-        events.sort_by_key(|e| (e.step, !matches!(e.event, Event::ClearFault(_))));
-
-        Ok(Scenario {
-            name: self.name,
-            description: self.description,
-            steps,
-            dt: self.dt,
-            substeps: self.substeps as u32,
-            initial,
-            gains,
-            estimate,
-            initial_friction,
-            arm_reference: self.trajectory.arm,
-            segments,
-            events,
-            checkpoint_every,
-        })
-    }
-
-    /// The `[[faults]]` as events: the fault at `from`, its clear at `to`. Two faults of one
-    /// slot must not overlap (the later would replace the earlier, and the earlier's end clear
-    /// the later).
-    fn faults(
-        &self,
-        time: &dyn Fn(&str, f64) -> Result<u64, ScenarioError>,
-        events: &mut Vec<ScheduledEvent>,
-    ) -> Result<(), ScenarioError> {
-        let mut intervals = Vec::new();
-        for (i, f) in self.faults.iter().enumerate() {
-            let key = format!("faults[{i}]");
-            let fault = f
-                .fault()
-                .map_err(|e| err(format!("{key}.{}", e.field), e.message))?;
-            let from_t = f.from.ok_or_else(|| {
-                err(
-                    format!("{key}.from"),
-                    "missing: a fault needs from (its start, in s)",
-                )
-            })?;
-            let from = time(&format!("{key}.from"), from_t)?;
-            let to = match f.to {
-                Some(to_t) => {
-                    let to = time(&format!("{key}.to"), to_t)?;
-                    if to <= from {
-                        return Err(err(
-                            format!("{key}.to"),
-                            format!("{to_t} s must be after from = {from_t} s"),
-                        ));
-                    }
-                    Some(to)
-                }
-                None => None,
-            };
-            let slot = fault.slot();
-            if let Some(j) = intervals
-                .iter()
-                .position(|&(s, a, b): &(_, u64, Option<u64>)| {
-                    s == slot && from < b.unwrap_or(u64::MAX) && a < to.unwrap_or(u64::MAX)
-                })
-            {
-                return Err(err(
-                    format!("{key}.from"),
-                    format!(
-                        "overlaps faults[{j}], a {} fault on the same target",
-                        slot.kind()
-                    ),
-                ));
-            }
-            intervals.push((slot, from, to));
-            events.push(ScheduledEvent {
-                step: from,
-                event: Event::Fault(fault),
-            });
-            if let Some(to) = to {
-                events.push(ScheduledEvent {
-                    step: to,
-                    event: Event::ClearFault(slot),
-                });
-            }
-        }
-        Ok(())
-    }
-
-    fn segments(
-        &self,
-        time: &dyn Fn(&str, f64) -> Result<u64, ScenarioError>,
-    ) -> Result<Vec<SegmentSpec>, ScenarioError> {
-        if self.trajectory.segments.is_empty() {
-            return Err(err("trajectory.segments", "needs at least one segment"));
-        }
-        let mut specs: Vec<SegmentSpec> = Vec::new();
-        for (i, s) in self.trajectory.segments.iter().enumerate() {
-            let key = format!("trajectory.segments[{i}]");
-            let from_step = time(&format!("{key}.from"), s.from)?;
-            if i == 0 && from_step != 0 {
-                return Err(err(
-                    format!("{key}.from"),
-                    "the first segment starts at from = 0",
-                ));
-            }
-            if specs.last().is_some_and(|p| from_step <= p.from_step) {
-                return Err(err(
-                    format!("{key}.from"),
-                    "segments must start in increasing order of time",
-                ));
-            }
-            if let Some(p) = s.start {
-                check_all(
-                    &format!("{key}.start"),
-                    &p,
-                    -MAX_POSITION,
-                    MAX_POSITION,
-                    " m",
-                )?;
-            } else if i == 0 {
-                return Err(err(
-                    format!("{key}.start"),
-                    "missing: the first segment needs a start point",
-                ));
-            }
-            let forbid = |name: &str, present: bool| {
-                if present {
-                    Err(err(
-                        format!("{key}.{name}"),
-                        format!("not allowed for kind = \"{}\"", s.kind),
-                    ))
-                } else {
-                    Ok(())
-                }
-            };
-            let piece = match s.kind.as_str() {
-                "line" => {
-                    forbid("center", s.center.is_some())?;
-                    forbid("rate", s.rate.is_some())?;
-                    let v = s.velocity.ok_or_else(|| {
-                        err(
-                            format!("{key}.velocity"),
-                            "missing: a line needs velocity = [vx, vy] in m/s",
-                        )
-                    })?;
-                    check_all(
-                        &format!("{key}.velocity"),
-                        &v,
-                        -MAX_SPEED,
-                        MAX_SPEED,
-                        " m/s",
-                    )?;
-                    if v[0] == 0.0 && v[1] == 0.0 {
-                        return Err(err(
-                            format!("{key}.velocity"),
-                            "must not be zero: the heading reference needs motion",
-                        ));
-                    }
-                    Piece::Line { velocity: v }
-                }
-                "arc" => {
-                    forbid("velocity", s.velocity.is_some())?;
-                    let center = s.center.ok_or_else(|| {
-                        err(
-                            format!("{key}.center"),
-                            "missing: an arc needs center = [x, y] in m",
-                        )
-                    })?;
-                    check_all(
-                        &format!("{key}.center"),
-                        &center,
-                        -MAX_POSITION,
-                        MAX_POSITION,
-                        " m",
-                    )?;
-                    let rate = s.rate.ok_or_else(|| {
-                        err(
-                            format!("{key}.rate"),
-                            "missing: an arc needs rate (rad/s, > 0 counter-clockwise)",
-                        )
-                    })?;
-                    check_range(
-                        &format!("{key}.rate"),
-                        rate,
-                        -MAX_SPEED,
-                        MAX_SPEED,
-                        " rad/s",
-                    )?;
-                    if rate == 0.0 {
-                        return Err(err(format!("{key}.rate"), "must not be zero"));
-                    }
-                    Piece::Arc { center, rate }
-                }
-                other => {
-                    return Err(err(
-                        format!("{key}.kind"),
-                        format!("\"{other}\" is not a segment kind: allowed \"line\", \"arc\""),
-                    ))
-                }
-            };
-            specs.push(SegmentSpec {
-                from_step,
-                from_time: s.from,
-                start: s.start,
-                piece,
-            });
-        }
-        // Arcs need a start point off their centre (radius > 0).
-        let path = TrajectoryPath::new(&specs);
-        let traj = Trajectory::new(path, self.trajectory.arm, self.dt);
-        for (i, spec) in specs.iter().enumerate() {
-            if let Piece::Arc { center, .. } = spec.piece {
-                let r = traj.reference(spec.from_step);
-                if (r.x_d - center[0]).hypot(r.y_d - center[1]) < 1e-9 {
-                    return Err(err(
-                        format!("trajectory.segments[{i}].center"),
-                        "the arc starts at its centre: its radius would be 0",
-                    ));
-                }
-            }
-        }
-        Ok(specs)
     }
 }

@@ -10,7 +10,6 @@ use skidsim_model::faults::{
 };
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::sample::RunDigest;
-use skidsim_model::scenario::Scenario;
 use skidsim_model::sensor::Sensor;
 use skidsim_model::state::State;
 use skidsim_model::Vec5;
@@ -221,7 +220,7 @@ fn actuator_faults_clamp_and_zero_what_they_act_on() {
 
 /// The digest of a run of `text` over its first `steps` steps.
 fn digest(text: &str, steps: u64) -> String {
-    let mut scenario = Scenario::parse(text).unwrap();
+    let mut scenario = skidsim_scenario::parse(text).unwrap();
     scenario.steps = steps;
     let mut run = InProcessRun::new(&scenario);
     let mut digest = RunDigest::new();
@@ -236,8 +235,8 @@ fn the_fault_scenario_is_reproducible_and_differs_from_the_paper_run() {
     assert_eq!(faulted, digest(FAULTS, steps));
     assert_ne!(faulted, digest(PAPER, steps));
     // Each fault alone, for 2 s, changes the run, and is flagged in exactly its samples.
-    let scenario = Scenario::parse(FAULTS).unwrap();
-    let mut paper = Scenario::parse(PAPER).unwrap();
+    let scenario = skidsim_scenario::parse(FAULTS).unwrap();
+    let mut paper = skidsim_scenario::parse(PAPER).unwrap();
     let mut seen = std::collections::HashSet::new();
     for e in &scenario.events {
         let Event::Fault(fault) = e.event else {
@@ -276,7 +275,7 @@ fn clear_after(e: ScheduledEvent) -> ScheduledEvent {
 
 #[test]
 fn a_run_restored_in_the_middle_of_its_faults_equals_the_uninterrupted_one() {
-    let mut scenario = Scenario::parse(FAULTS).unwrap();
+    let mut scenario = skidsim_scenario::parse(FAULTS).unwrap();
     scenario.steps = 60_000;
     let mut whole = InProcessRun::new(&scenario);
     let bits = |s: &skidsim_model::sample::Sample| s.values().map(f64::to_bits);

@@ -173,8 +173,10 @@ fn stated_tolerance(file: &Value, tol: f64, written: &str) -> f64 {
 }
 
 fn paper_scenario() -> Scenario {
-    Scenario::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml"))
-        .expect("paper scenario")
+    skidsim_scenario::load(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml"),
+    )
+    .expect("paper scenario")
 }
 
 #[test]

@@ -12,12 +12,12 @@ use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
-use skidsim_lockstep::wire::{AnySample, PlantRecord, Role, StateSample, Topic};
 use skidsim_model::core::Core;
 use skidsim_model::events::{Event, ScheduledEvent};
 use skidsim_model::plant::{Plant, PlantSnapshot};
 use skidsim_model::runner::Cores;
 use skidsim_model::sensor::{Sensor, SensorSnapshot};
+use skidsim_protocol::wire::{AnySample, PlantRecord, Role, StateSample, Topic};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "plant-service",

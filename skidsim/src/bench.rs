@@ -10,13 +10,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use serde::Serialize;
-use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
 use skidsim_lockstep::pingpong::{ping, pong as echo};
-use skidsim_lockstep::wire::{encode, Data, Header, StateSample, PROTOCOL_VERSION};
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::{encode, Data, Header, StateSample, PROTOCOL_VERSION};
 
 use crate::cli::{BenchArgs, PingArgs, PongArgs};
 use crate::network::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
@@ -145,7 +145,7 @@ pub fn bench(args: &BenchArgs) -> ExitCode {
 }
 
 fn measure(args: &BenchArgs) -> anyhow::Result<Figures> {
-    let scenario = Scenario::load(&args.scenario)?;
+    let scenario = skidsim_scenario::load(&args.scenario)?;
     let cpu = args.placement.cpu();
     let lowlatency = args.placement.lowlatency(args.secure)?;
 
@@ -355,11 +355,12 @@ fn round_trips(
 /// `skidsim ping`: measures round trips and prints them (ns) as JSON.
 pub fn ping_command(args: &PingArgs) -> ExitCode {
     let network = NetworkOptions {
-        listen: vec![args.listen.clone()],
-        connect: vec![],
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
         lowlatency: args.lowlatency,
         config_file: None,
         credentials: args.credentials.clone(),
+        mode: args.zenoh_mode,
     };
     let result = Keys::new(&args.run_id)
         .map_err(|e| e.to_string())
@@ -383,11 +384,12 @@ pub fn ping_command(args: &PingArgs) -> ExitCode {
 /// `skidsim pong`: echoes the bench's pings.
 pub fn pong(args: &PongArgs) -> ExitCode {
     let network = NetworkOptions {
-        listen: vec![],
-        connect: vec![args.connect.clone()],
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
         lowlatency: args.lowlatency,
         config_file: None,
         credentials: args.credentials.clone(),
+        mode: args.zenoh_mode,
     };
     let result = Keys::new(&args.run_id)
         .map_err(|e| e.to_string())

@@ -29,9 +29,12 @@ pub enum Command {
     /// Measure the in-process run, the distributed run and a raw Zenoh round trip.
     Bench(BenchArgs),
     /// Make the credentials of secured runs: a certificate authority and, in DIR/<identity>/,
-    /// a certificate, key and access control for every participant, the time-master and the
-    /// `injector` and `observer` clients.
+    /// a certificate, key and access control for every participant, the time-master, the
+    /// `injector` and `observer` clients and the routers.
     Credentials(CredentialsArgs),
+    /// A Zenoh router linking the hosts of a run: the services of its site connect to it as
+    /// clients (--zenoh-mode client), and it links to the other sites' routers (docs/hosts.md).
+    Router(RouterArgs),
     /// The far end of the bench's Zenoh round trip (started by `skidsim bench`).
     #[command(hide = true)]
     Pong(PongArgs),
@@ -229,6 +232,9 @@ pub struct ResumeArgs {
     /// The fork's output directory.
     #[arg(long = "out", value_name = "DIR", requires = "at")]
     pub fork_out: Option<PathBuf>,
+    /// The fork's run id, when its base is a distributed run [default: <scenario name>-<pid>-<time>].
+    #[arg(long, value_name = "ID", requires = "at")]
+    pub run_id: Option<String>,
     /// Keep the fork's checkpoints in <out>/checkpoints/, as `skidsim run --keep-checkpoints`.
     #[arg(long, requires = "at")]
     pub keep_checkpoints: bool,
@@ -326,6 +332,26 @@ pub struct CredentialsArgs {
     /// Days the certificates are valid.
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=3650))]
     pub days: u32,
+    /// Router identities to make as well (`skidsim router --credentials DIR/<NAME>`), which the
+    /// access control lets forward the run's messages between hosts.
+    #[arg(long, value_name = "NAME,...", value_delimiter = ',')]
+    pub routers: Vec<String>,
+}
+
+#[derive(Args)]
+pub struct RouterArgs {
+    /// Zenoh endpoint(s) to listen on, where this site's services and the other routers connect,
+    /// e.g. tcp/10.0.0.1:7447.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub listen: Vec<String>,
+    /// Other routers to link to (each pair of routers needs one side to connect).
+    #[arg(long, value_delimiter = ',')]
+    pub connect: Vec<String>,
+    /// Run secured: this router's credentials folder (`skidsim credentials DIR --routers NAME`).
+    /// Every endpoint is then TLS with client certificates (tcp/ is read as tls/) and the run's
+    /// access control applies to what this router receives.
+    #[arg(long, value_name = "DIR", env = "SKIDSIM_CREDENTIALS")]
+    pub credentials: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -334,8 +360,13 @@ pub struct PingArgs {
     pub run_id: String,
     #[arg(long)]
     pub credentials: Option<PathBuf>,
-    #[arg(long)]
-    pub listen: String,
+    #[arg(long, value_delimiter = ',')]
+    pub listen: Vec<String>,
+    /// Across hosts: the router to connect to (with --zenoh-mode client).
+    #[arg(long, value_delimiter = ',')]
+    pub connect: Vec<String>,
+    #[arg(long, value_enum, default_value_t = skidsim_lockstep::network::Mode::Peer)]
+    pub zenoh_mode: skidsim_lockstep::network::Mode,
     #[arg(long)]
     pub lowlatency: bool,
     #[arg(long)]
@@ -350,8 +381,12 @@ pub struct PongArgs {
     pub run_id: String,
     #[arg(long)]
     pub credentials: Option<PathBuf>,
-    #[arg(long)]
-    pub connect: String,
+    #[arg(long, value_delimiter = ',')]
+    pub connect: Vec<String>,
+    #[arg(long, value_delimiter = ',')]
+    pub listen: Vec<String>,
+    #[arg(long, value_enum, default_value_t = skidsim_lockstep::network::Mode::Peer)]
+    pub zenoh_mode: skidsim_lockstep::network::Mode,
     #[arg(long)]
     pub lowlatency: bool,
 }

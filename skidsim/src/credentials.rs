@@ -2,7 +2,9 @@
 
 use std::process::ExitCode;
 
-use skidsim_lockstep::access::{parse_participants, write_credentials, INJECTOR, OBSERVER};
+use skidsim_lockstep::access::{
+    parse_participants, parse_routers, write_credentials, INJECTOR, OBSERVER,
+};
 
 use crate::cli::CredentialsArgs;
 
@@ -14,7 +16,14 @@ pub fn credentials(args: &CredentialsArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match write_credentials(&args.dir, &participants, args.days) {
+    let routers = match parse_routers(&args.routers, &participants) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: --{e}");
+            return ExitCode::from(2);
+        }
+    };
+    match write_credentials(&args.dir, &participants, &routers, args.days) {
         Ok(names) => {
             let dir = args.dir.display();
             println!(
@@ -26,6 +35,9 @@ pub fn credentials(args: &CredentialsArgs) -> ExitCode {
             println!(
                 "clients: {dir}/{INJECTOR} may inject, {dir}/{OBSERVER} may only read the run"
             );
+            if !routers.is_empty() {
+                println!("routers: skidsim router --credentials {dir}/<router> (docs/hosts.md)");
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {

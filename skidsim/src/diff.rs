@@ -22,7 +22,6 @@ use serde::Serialize;
 use skidsim_model::events::Event;
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
-use skidsim_model::trajectory::SegmentSpec;
 
 use crate::cli::DiffArgs;
 use crate::samples::SamplesReader;
@@ -140,7 +139,7 @@ impl Run {
             let text = std::fs::read_to_string(&scenario_path)
                 .with_context(|| format!("cannot read {}", scenario_path.display()))?;
             Some(
-                Scenario::parse(&text)
+                skidsim_scenario::parse(&text)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", scenario_path.display()))?,
             )
         } else {
@@ -620,93 +619,19 @@ fn faults_of(scenario: &Scenario) -> Vec<(i64, Event)> {
 /// descriptions and `[[faults]]`. Times are compared in seconds, not in steps: a run of another
 /// dt is reported as that, not as every event moved.
 fn scenario_differences(a: &Scenario, b: &Scenario) -> Vec<String> {
-    fn check<T: PartialEq + fmt::Debug>(out: &mut Vec<String>, key: &str, a: T, b: T) {
-        if a != b {
-            let short = |v: &T| {
-                let text = format!("{v:?}");
-                match text.char_indices().nth(100) {
-                    Some((i, _)) => format!("{}…", &text[..i]),
-                    None => text,
-                }
-            };
-            out.push(format!("{key} ({} in A, {} in B)", short(&a), short(&b)));
+    type Kind = fn(&Event) -> bool;
+    let kinds: [(&str, Kind); 3] = [
+        ("terrain changes", |e| matches!(e, Event::Terrain(_))),
+        ("disturbance", |e| matches!(e, Event::Disturbance(_))),
+        ("noise", |e| matches!(e, Event::Noise { .. })),
+    ];
+    let mut out = a.setting_differences(b);
+    for (key, kind) in kinds {
+        let (ea, eb) = (events_of(a, kind), events_of(b, kind));
+        if ea != eb {
+            out.push(format!("{key} ({ea:?} in A, {eb:?} in B)"));
         }
     }
-    // Destructured so that a new setting cannot be left out of the comparison.
-    let Scenario {
-        name: _,
-        description: _,
-        steps: _,
-        dt,
-        substeps,
-        initial,
-        gains,
-        estimate,
-        initial_friction,
-        arm_reference,
-        segments,
-        events: _,
-        checkpoint_every: _,
-    } = a;
-    let segments_of = |segments: &[SegmentSpec]| -> Vec<_> {
-        segments
-            .iter()
-            .map(|s| (s.from_time, s.start, s.piece))
-            .collect()
-    };
-    let terrain = |e: &Event| matches!(e, Event::Terrain(_));
-    let disturbance = |e: &Event| matches!(e, Event::Disturbance(_));
-    let noise = |e: &Event| matches!(e, Event::Noise { .. });
-    let mut out = Vec::new();
-    check(&mut out, "dt", dt, &b.dt);
-    check(&mut out, "duration", a.time_of(a.steps), b.time_of(b.steps));
-    check(&mut out, "substeps", substeps, &b.substeps);
-    check(
-        &mut out,
-        "initial.q",
-        initial.q.as_slice(),
-        b.initial.q.as_slice(),
-    );
-    check(
-        &mut out,
-        "initial.zeta",
-        initial.zeta.as_slice(),
-        b.initial.zeta.as_slice(),
-    );
-    let (ga, gb) = (gains, &b.gains);
-    check(&mut out, "controller.kd", ga.kd, gb.kd);
-    check(&mut out, "controller.k", ga.k, gb.k);
-    check(&mut out, "controller.k1", ga.k1, gb.k1);
-    check(&mut out, "controller.k2", ga.k2, gb.k2);
-    check(&mut out, "controller.kx", ga.kx, gb.kx);
-    check(&mut out, "controller.lambda", ga.lambda, gb.lambda);
-    check(&mut out, "controller.ahat", estimate, &b.estimate);
-    check(&mut out, "trajectory.arm", arm_reference, &b.arm_reference);
-    check(
-        &mut out,
-        "trajectory.segments",
-        segments_of(segments),
-        segments_of(&b.segments),
-    );
-    check(
-        &mut out,
-        "terrain",
-        (initial_friction, events_of(a, terrain)),
-        (&b.initial_friction, events_of(b, terrain)),
-    );
-    check(
-        &mut out,
-        "disturbance",
-        events_of(a, disturbance),
-        events_of(b, disturbance),
-    );
-    check(&mut out, "noise", events_of(a, noise), events_of(b, noise));
-    check(
-        &mut out,
-        "checkpoint_every",
-        a.time_of(a.checkpoint_every),
-        b.time_of(b.checkpoint_every),
-    );
     out
 }
 

@@ -16,13 +16,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context};
-use serde::{Deserialize, Serialize};
-use skidsim_lockstep::keys::MASTER_NAME;
-use skidsim_lockstep::master::SavedRun;
-use skidsim_lockstep::wire::{decode, encode, Header, PROTOCOL_VERSION};
 use skidsim_model::events::ScheduledEvent;
-use skidsim_model::runner::{InProcessRun, RunSnapshot};
+use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::{same_events_before, Scenario};
+use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
 use crate::network::{default_bin_dir, new_run_id, run_network, Launch};
@@ -36,35 +33,6 @@ use crate::summary::Summary;
 
 /// The folder of a run's kept checkpoints.
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
-
-/// The run id in the envelope of an in-process checkpoint, which belongs to no network.
-const IN_PROCESS_RUN: &str = "in-process";
-
-/// An in-process run's checkpoint: what the in-process runner needs to go on from a step.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct InProcessCheckpoint {
-    pub scenario_toml: String,
-    pub events: Vec<ScheduledEvent>,
-    pub snapshot: RunSnapshot,
-}
-
-impl InProcessCheckpoint {
-    /// Writes it as `<dir>/step-<K>.bin`, in the envelope of the lockstep's messages (a
-    /// versioned header, then the bincode body), as the time-master keeps its checkpoints.
-    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
-        let step = self.snapshot.next_step;
-        let header = Header {
-            protocol: PROTOCOL_VERSION,
-            run: IN_PROCESS_RUN.into(),
-            source: "skidsim".into(),
-            step,
-            epoch: 0,
-        };
-        let path = SavedRun::kept_file(dir, step);
-        std::fs::write(&path, encode(&header, self))
-            .with_context(|| format!("cannot write the checkpoint {}", path.display()))
-    }
-}
 
 /// The base run's checkpoint a fork starts from.
 enum BaseCheckpoint {
@@ -105,37 +73,42 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
             summary["every"]
         );
     }
-    let base_scenario = Scenario::load(&base.join(SCENARIO_FILE))
+    let base_scenario = skidsim_scenario::load(&base.join(SCENARIO_FILE))
         .map_err(|e| anyhow!("the scenario of the base run: {e}"))?;
     if !(at.is_finite() && at > 0.0) {
         bail!("--at {at}: a fork starts at a checkpoint after t = 0");
     }
     let k = base_scenario.step_of(at);
     let kept = base.join(CHECKPOINTS_DIR);
-    let file = SavedRun::kept_file(&kept, k);
-    let bytes = std::fs::read(&file).map_err(|e| {
-        anyhow!(
-            "no checkpoint of step {k} (t = {at} s) in {} ({e}); kept: {}. Checkpoints are kept \
-             by `skidsim run --keep-checkpoints`, every `checkpoint_every` = {} s",
+    let file = kept_file(&kept, k);
+    if !file.exists() {
+        let steps: Vec<String> = kept_steps(&kept).iter().map(u64::to_string).collect();
+        bail!(
+            "no checkpoint of step {k} (t = {at} s) in {}; kept: {}. Checkpoints are kept by \
+             `skidsim run --keep-checkpoints`, every `checkpoint_every` = {} s",
             kept.display(),
-            kept_steps(&kept),
+            if steps.is_empty() {
+                "none".to_string()
+            } else {
+                format!("steps {}", steps.join(", "))
+            },
             base_scenario.time_of(base_scenario.checkpoint_every)
-        )
-    })?;
+        );
+    }
     let checkpoint = match summary["network"]["run_id"].as_str() {
-        None => BaseCheckpoint::InProcess(
-            decode(&bytes, IN_PROCESS_RUN)
-                .map(|(_, c)| Box::new(c))
-                .map_err(|e| anyhow!("{}: {e}", file.display()))?,
+        None if args.run_id.is_some() => bail!(
+            "--run-id: {} is an in-process run, so its fork is one too and has no run id",
+            base.display()
         ),
+        None => BaseCheckpoint::InProcess(Box::new(
+            InProcessCheckpoint::read(&file).map_err(|e| anyhow!(e))?,
+        )),
         Some(run_id) => BaseCheckpoint::Distributed {
             run_id: run_id.to_string(),
-            saved: decode(&bytes, run_id)
-                .map(|(_, s)| s)
-                .map_err(|e| anyhow!("{}: {e}", file.display()))?,
+            saved: SavedRun::read(&file, run_id).map_err(|e| anyhow!(e))?,
         },
     };
-    let base_scenario = Scenario::parse(checkpoint.scenario_toml())
+    let base_scenario = skidsim_scenario::parse(checkpoint.scenario_toml())
         .with_context(|| format!("the scenario saved in {}", file.display()))?;
 
     let case_toml = match &args.scenario {
@@ -143,7 +116,7 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
             .with_context(|| format!("cannot read {}", path.display()))?,
         None => checkpoint.scenario_toml().to_string(),
     };
-    let case = Scenario::parse(&case_toml).map_err(|e| match &args.scenario {
+    let case = skidsim_scenario::parse(&case_toml).map_err(|e| match &args.scenario {
         Some(path) => anyhow!("{}: {e}", path.display()),
         None => anyhow!("{e}"),
     })?;
@@ -208,10 +181,10 @@ fn fork_distributed(
     let secured = args.security.secured();
     let lowlatency = args.placement.lowlatency(secured)?;
     let credentials = args.security.credentials()?;
-    let run_id = new_run_id(case);
+    let run_id = args.run_id.clone().unwrap_or_else(|| new_run_id(case));
     let from = saved.checkpoint.step;
     let forked = SavedRun {
-        run: skidsim_lockstep::wire::RunConfig {
+        run: skidsim_protocol::wire::RunConfig {
             scenario_toml: case_toml,
             events: events.clone(),
             ..saved.run
@@ -219,16 +192,8 @@ fn fork_distributed(
         events,
         checkpoint: saved.checkpoint,
     };
-    let header = Header {
-        protocol: PROTOCOL_VERSION,
-        run: run_id.clone(),
-        source: MASTER_NAME.into(),
-        step: from,
-        epoch: 0,
-    };
     let checkpoint = out.join("checkpoint.bin");
-    std::fs::write(&checkpoint, encode(&header, &forked))
-        .with_context(|| format!("cannot write {}", checkpoint.display()))?;
+    forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
     let launch = Launch {
         bin_dir: default_bin_dir(),
@@ -266,29 +231,6 @@ fn read_summary(dir: &Path) -> anyhow::Result<serde_json::Value> {
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", path.display()))
-}
-
-/// The steps of the checkpoints kept in `dir`, for a message.
-fn kept_steps(dir: &Path) -> String {
-    let mut steps: Vec<u64> = std::fs::read_dir(dir)
-        .map(|entries| {
-            entries
-                .filter_map(|e| {
-                    let name = e.ok()?.file_name().into_string().ok()?;
-                    name.strip_prefix("step-")?
-                        .strip_suffix(".bin")?
-                        .parse()
-                        .ok()
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    steps.sort_unstable();
-    if steps.is_empty() {
-        return "none".into();
-    }
-    let list: Vec<String> = steps.iter().map(u64::to_string).collect();
-    format!("steps {}", list.join(", "))
 }
 
 /// Where a run keeps its checkpoints, created.

@@ -16,6 +16,7 @@ mod placement;
 mod plots;
 mod record;
 mod resume;
+mod router;
 mod run;
 mod samples;
 mod summary;
@@ -33,6 +34,7 @@ fn main() -> ExitCode {
         cli::Command::Diff(args) => diff::diff(&args),
         cli::Command::Bench(args) => bench::bench(&args),
         cli::Command::Credentials(args) => credentials::credentials(&args),
+        cli::Command::Router(args) => router::router(&args),
         cli::Command::Pong(args) => bench::pong(&args),
         cli::Command::Ping(args) => bench::ping_command(&args),
     }

@@ -19,15 +19,15 @@ use skidsim_lockstep::access::{
     parse_participants, write_credentials, Credentials, DEFAULT_PARTICIPANTS,
 };
 use skidsim_lockstep::drive::drive;
-use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::liveliness::TOKEN_GRACE;
 use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
 use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
 use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
-use skidsim_lockstep::wire::{Lost, Report, Role};
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::{Lost, Report, Role};
 
 use crate::faults::{Fault, FaultKind};
 
@@ -99,7 +99,7 @@ impl RunCredentials {
         ));
         let participants = parse_participants(&DEFAULT_PARTICIPANTS.split(',').collect::<Vec<_>>())
             .map_err(|e| anyhow!(e))?;
-        write_credentials(&dir, &participants, 1)?;
+        write_credentials(&dir, &participants, &[], 1)?;
         Ok(RunCredentials::Temporary(dir))
     }
 
@@ -408,7 +408,7 @@ pub fn record_run(
                 crate::placement::pin_current_thread(cpu);
             }
             let mut p = Participant::join(&network, &run, spec)?;
-            let scenario = Scenario::parse(&p.config().scenario_toml).map_err(|e| {
+            let scenario = skidsim_scenario::parse(&p.config().scenario_toml).map_err(|e| {
                 Stop::Refused(format!(
                     "the time-master's scenario does not parse here: {e}"
                 ))
@@ -669,6 +669,7 @@ pub fn run_network(
         lowlatency: launch.lowlatency,
         config_file: None,
         credentials: launch.credentials.as_ref().map(|d| d.join(RECORDER_NAME)),
+        ..NetworkOptions::default()
     };
     let source = Source {
         network,

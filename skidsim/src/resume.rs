@@ -11,11 +11,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use skidsim_lockstep::master::SavedRun;
-use skidsim_lockstep::wire::{decode, Header};
 use skidsim_model::core::Core;
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
+use skidsim_protocol::saved::SavedRun;
 
 use crate::cli::ResumeArgs;
 use crate::network::{default_bin_dir, run_network, Launch};
@@ -71,15 +70,14 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     let lowlatency = args.placement.lowlatency(secured)?;
     let credentials = args.security.credentials()?;
     let checkpoint = dir.join("checkpoint.bin");
-    let bytes = std::fs::read(&checkpoint).with_context(|| {
-        format!(
-            "cannot read {} (the run stopped before its first checkpoint?)",
+    if !checkpoint.exists() {
+        bail!(
+            "there is no {} (the run stopped before its first checkpoint?)",
             checkpoint.display()
-        )
-    })?;
-    let (_, saved): (Header, SavedRun) =
-        decode(&bytes, run_id).map_err(|e| anyhow::anyhow!("{}: {e}", checkpoint.display()))?;
-    let scenario = Scenario::parse(&saved.run.scenario_toml)
+        );
+    }
+    let saved = SavedRun::read(&checkpoint, run_id).map_err(|e| anyhow::anyhow!(e))?;
+    let scenario = skidsim_scenario::parse(&saved.run.scenario_toml)
         .with_context(|| format!("the scenario saved in {}", checkpoint.display()))?;
     let from = saved.checkpoint.step;
 

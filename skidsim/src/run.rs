@@ -15,19 +15,20 @@ use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::{RecordArgs, RunArgs, RunMode};
-use crate::fork::{checkpoints_dir, InProcessCheckpoint};
+use crate::fork::checkpoints_dir;
 use crate::network::{
     default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, Source,
 };
 use crate::record::{NetworkReport, Recorder, RunEnd};
 use crate::summary::Summary;
+use skidsim_protocol::saved::InProcessCheckpoint;
 
 /// Steps between progress-bar updates: often enough to look live, rare enough to cost nothing.
 const PROGRESS_EVERY: u64 = 1000;
 
 pub fn run(args: &RunArgs) -> ExitCode {
     let started = Instant::now();
-    let scenario = match Scenario::load(&args.scenario) {
+    let scenario = match skidsim_scenario::load(&args.scenario) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: {e}");
@@ -159,19 +160,9 @@ pub(crate) fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
     }
 }
 
-/// An event log as the time-master writes it: a JSON list of scheduled events.
+/// An event log as the time-master writes it (events.json).
 pub fn read_event_log(path: &Path) -> anyhow::Result<Vec<ScheduledEvent>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the event log {}", path.display()))?;
-    let events: Vec<ScheduledEvent> = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "the event log {} is not a JSON list of events",
-            path.display()
-        )
-    })?;
-    skidsim_model::events::validate_events(&events)
-        .map_err(|why| anyhow::anyhow!("the event log {}: {why}", path.display()))?;
-    Ok(events)
+    skidsim_protocol::saved::read_event_log(path).map_err(|e| anyhow::anyhow!(e))
 }
 
 /// Set by Ctrl-C (once installed; later calls share the first flag).
@@ -363,7 +354,8 @@ pub(crate) fn record_in_process_run(
                 events: run.events().to_vec(),
                 snapshot: run.snapshot(),
             }
-            .write(&keep.dir)?;
+            .write_kept(&keep.dir)
+            .map_err(|e| anyhow::anyhow!(e))?;
         }
         let step_start = Instant::now();
         let Some(sample) = run.step() else { break };

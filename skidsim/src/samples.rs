@@ -44,12 +44,15 @@ pub const FIELDS: usize = Sample::COLUMNS.len() + 1;
 /// Splits a data row (without its line end) into its fields, unparsed.
 pub fn split_fields(line: &str) -> Result<[&str; FIELDS], RowError> {
     let mut fields = [""; FIELDS];
-    let mut count = 0;
-    for field in line.split(',') {
+    let (mut count, mut start) = (0, 0);
+    // A byte loop: the fields are short, so a memchr per field costs more than it saves.
+    // ',' is ASCII, so every cut is at a character boundary.
+    for end in (0..=line.len()).filter(|&i| i == line.len() || line.as_bytes()[i] == b',') {
         if let Some(slot) = fields.get_mut(count) {
-            *slot = field;
+            *slot = &line[start..end];
         }
         count += 1;
+        start = end + 1;
     }
     if count != FIELDS {
         return Err(RowError::Fields(count));

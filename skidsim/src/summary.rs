@@ -449,7 +449,7 @@ mod tests {
     use crate::record::column;
 
     fn paper() -> Scenario {
-        Scenario::parse(include_str!("../../scenarios/paper.toml")).unwrap()
+        skidsim_scenario::parse(include_str!("../../scenarios/paper.toml")).unwrap()
     }
 
     #[test]

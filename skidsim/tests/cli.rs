@@ -8,7 +8,6 @@ use std::sync::OnceLock;
 use serde_json::Value;
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::sample::{RunDigest, Sample};
-use skidsim_model::scenario::Scenario;
 use tempfile::TempDir;
 
 /// 2 s of the paper's run (2 000 steps) with its three segments and terrain change moved inside.
@@ -97,7 +96,7 @@ fn short_run() -> &'static Run {
 }
 
 fn digest_of(scenario: &Path) -> String {
-    let scenario = Scenario::load(scenario).unwrap();
+    let scenario = skidsim_scenario::load(scenario).unwrap();
     let mut digest = RunDigest::new();
     InProcessRun::new(&scenario)
         .run_to_end(|s| digest.add(s))
@@ -136,7 +135,7 @@ fn samples_csv_has_the_columns_and_a_row_per_step() {
 #[test]
 fn samples_csv_values_parse_back_to_the_runner_samples_bit_for_bit() {
     let run = short_run();
-    let scenario = Scenario::load(&run.scenario).unwrap();
+    let scenario = skidsim_scenario::load(&run.scenario).unwrap();
     let mut samples = Vec::new();
     InProcessRun::new(&scenario)
         .run_to_end(|s| samples.push(s.values()))

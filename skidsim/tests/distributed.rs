@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use skidsim_lockstep::wire::{
+use skidsim_protocol::wire::{
     decode, encode, Data, Header, JoinReply, JoinRequest, Role, StateSample, Topic,
     PROTOCOL_VERSION,
 };
@@ -88,7 +88,7 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
     let (run, port, run_id) = start_joinable_run(&path, &out, "hostile", &[]);
 
     let session = client_session(port);
-    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let keys = skidsim_protocol::keys::Keys::new(&run_id).unwrap();
     let heard = session
         .declare_subscriber(keys.data(Topic::State))
         .wait()
@@ -196,7 +196,7 @@ fn a_participant_of_another_protocol_version_is_refused_naming_both_versions() {
     );
     let _ = dir;
     let session = client_session(port);
-    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let keys = skidsim_protocol::keys::Keys::new(&run_id).unwrap();
     let old = PROTOCOL_VERSION + 41;
     let request = encode(
         &Header {
@@ -309,7 +309,7 @@ fn a_live_injection_is_logged_and_replays_in_process_to_the_same_digest() {
     let out = dir.path().join("out");
     let (run, port, run_id) = start_joinable_run(&path, &out, "inject", &[]);
     let session = client_session(port);
-    let keys = skidsim_lockstep::keys::Keys::new(&run_id).unwrap();
+    let keys = skidsim_protocol::keys::Keys::new(&run_id).unwrap();
     let states = session
         .declare_subscriber(keys.data(Topic::StateRecord))
         .wait()

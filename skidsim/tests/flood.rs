@@ -12,11 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use skidsim_lockstep::keys::Keys;
 use skidsim_lockstep::network::NetworkOptions;
-use skidsim_lockstep::wire::{
-    decode, encode, Data, Header, MasterMessage, PlantRecord, StateSample, Topic, PROTOCOL_VERSION,
-};
 use skidsim_model::controller::{Controller, ControllerInput, FrictionEstimate, Gains};
 use skidsim_model::core::Core;
 use skidsim_model::params::Constants;
@@ -25,6 +21,10 @@ use skidsim_model::state::State;
 use skidsim_model::terrain::Friction;
 use skidsim_model::trajectory::Reference;
 use skidsim_model::{Vec5, Vec7};
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::{
+    decode, encode, Data, Header, MasterMessage, PlantRecord, StateSample, Topic, PROTOCOL_VERSION,
+};
 use tempfile::TempDir;
 use zenoh::Wait;
 
@@ -96,6 +96,7 @@ fn flood(port: u16, run_id: &str, stop: &AtomicBool) -> Flood {
         lowlatency: false,
         config_file: None,
         credentials: None,
+        ..NetworkOptions::default()
     };
     let session = zenoh::open(network.zenoh_config().unwrap()).wait().unwrap();
     let keys = Keys::new(run_id).unwrap();

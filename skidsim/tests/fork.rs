@@ -117,6 +117,17 @@ fn from_zero(case: &Path, events: Option<&Path>, out: &Path) -> String {
 }
 
 fn fork(base: &Path, case: &Path, events: Option<&Path>, out: &Path) -> Output {
+    fork_with(base, case, events, out, &[])
+}
+
+/// [`fork`] with more options.
+fn fork_with(
+    base: &Path,
+    case: &Path,
+    events: Option<&Path>,
+    out: &Path,
+    more: &[&dyn AsRef<std::ffi::OsStr>],
+) -> Output {
     let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
         &"resume",
         &base,
@@ -130,12 +141,13 @@ fn fork(base: &Path, case: &Path, events: Option<&Path>, out: &Path) -> Output {
     if let Some(log) = &events {
         args.extend([&"--events" as &dyn AsRef<std::ffi::OsStr>, log]);
     }
+    args.extend(more);
     skidsim(&args)
 }
 
 /// An event log: the base's events, and a terrain change at 5 s (step 5000).
 fn terrain_log(dir: &Path, base: &Path) -> PathBuf {
-    let scenario = skidsim_model::scenario::Scenario::load(base).unwrap();
+    let scenario = skidsim_scenario::load(base).unwrap();
     let mut events = scenario.events.clone();
     events.push(ScheduledEvent {
         step: 5000,
@@ -239,10 +251,14 @@ fn a_distributed_fork_equals_the_case_run_from_zero() {
             "{what}: the case must differ from the base"
         );
         let out = d.join(format!("{}-fork", what.replace(' ', "-")));
-        let output = fork(&base_out, case, events, &out);
+        let run_id = format!("fork-{}", what.replace(' ', "-"));
+        let output = fork_with(&base_out, case, events, &out, &[&"--run-id", &run_id]);
         assert_ok(&output, what);
         let stdout = String::from_utf8_lossy(&output.stdout);
-        assert!(stdout.contains("forked from run"), "{what}: {stdout}");
+        assert!(
+            stdout.contains(&format!("run {run_id}: forked from run")),
+            "{what}: {stdout}"
+        );
         assert_eq!(
             summary_digest(&out),
             expected,
@@ -293,7 +309,7 @@ fn a_case_that_is_not_the_base_before_the_fork_is_refused() {
     );
     refused(
         fork(&base_out, &other_gains, None, &d.join("f2")),
-        "the scenarios differ in `controller`",
+        "the scenarios differ in controller.k1 (10.0 in A, 12.0 in B)",
     );
     refused(
         skidsim(&[&"resume", &base_out, &"--at", &"5", &"--out", &d.join("f3")]),
@@ -306,6 +322,10 @@ fn a_case_that_is_not_the_base_before_the_fork_is_refused() {
     refused(
         skidsim(&[&"resume", &base_out, &"--at", &AT, &"--out", &base_out]),
         "holds a run already",
+    );
+    refused(
+        fork_with(&base_out, &base, None, &d.join("f5"), &[&"--run-id", &"f5"]),
+        "is an in-process run, so its fork is one too",
     );
     let usage = skidsim(&[&"resume", &base_out, &"--at", &AT]);
     assert_eq!(

@@ -10,8 +10,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use skidsim_lockstep::keys::Keys;
-use skidsim_lockstep::wire::{decode, Data, StateSample, Topic};
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::{decode, Data, StateSample, Topic};
 use tempfile::TempDir;
 use zenoh::Wait;
 

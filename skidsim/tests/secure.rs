@@ -21,44 +21,18 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use skidsim_lockstep::keys::Keys;
-use skidsim_lockstep::wire::{encode, Header, MasterMessage, Topic, PROTOCOL_VERSION};
+use skidsim_protocol::keys::Keys;
+use skidsim_protocol::wire::{encode, Header, MasterMessage, Topic, PROTOCOL_VERSION};
 use tempfile::TempDir;
 use zenoh::{Session, Wait};
 
 mod common;
 
 use common::{
-    client_session, client_session_as, digest, finish, in_process_digest, make_credentials,
-    rejections, run_distributed, scenario, shortened, start_joinable_run, start_run, Guard,
+    client_session, client_session_as, digest, finish, in_process_digest, make_credentials, query,
+    rejections, run_distributed, scenario, shortened, start_joinable_run, start_run, status_within,
+    Guard,
 };
-
-/// The first reply to a query on `key`, if one comes within `timeout`.
-fn query(s: &Session, key: &str, payload: &[u8], timeout: Duration) -> Option<Vec<u8>> {
-    let replies = s
-        .get(key)
-        .payload(payload.to_vec())
-        .timeout(timeout)
-        .wait()
-        .ok()?;
-    let reply = replies.recv().ok()?;
-    reply
-        .result()
-        .ok()
-        .map(|s| s.payload().to_bytes().into_owned())
-}
-
-/// The run's status (JSON), asked until answered or `within` has passed.
-fn status_within(s: &Session, keys: &Keys, within: Duration) -> Option<Value> {
-    let deadline = Instant::now() + within;
-    while Instant::now() < deadline {
-        if let Some(bytes) = query(s, &keys.status(), b"", Duration::from_millis(300)) {
-            return serde_json::from_slice(&bytes).ok();
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    None
-}
 
 /// Waits until the run is past its barrier, as seen by a client with a right to the status; if it
 /// does not get there, fails with what the run and its time-master said.

@@ -202,9 +202,10 @@ check_digest() { # name
     say "run '$1': digest matches the in-process run: $REF_DIGEST"
 }
 
-# A Python client on the host: host Python if it has eclipse-zenoh and numpy (the package's own
-# source on PYTHONPATH), else the Python image on the host's network (it has the package).
-if python3 -c 'import zenoh, numpy' 2>/dev/null; then
+# A Python client on the host: host Python if it has eclipse-zenoh and numpy and the package's own
+# source, on PYTHONPATH, has its native module (an editable install compiled it there:
+# scripts/lib/setup.sh), else the Python image on the host's network (it has the package).
+if PYTHONPATH=$REPO/clients/python/src python3 -c 'import zenoh, numpy, skidsim._native' 2>/dev/null; then
     HOST_PY=(env "PYTHONPATH=$REPO/clients/python/src${PYTHONPATH:+:$PYTHONPATH}" python3)
 else
     HOST_PY=(docker run --rm --network host -v "$HERE:$HERE:ro" -v "$REPO/clients/python:$REPO/clients/python:ro" -v "$WORK:$WORK:ro"

@@ -8,11 +8,11 @@ use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
 use skidsim_lockstep::service::{serve_participant, ServiceKind};
-use skidsim_lockstep::wire::{Role, Topic};
 use skidsim_model::core::Core;
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
 use skidsim_model::trajectory::{Reference, Trajectory};
+use skidsim_protocol::wire::{Role, Topic};
 
 const KIND: ServiceKind = ServiceKind {
     binary: "trajectory-service",

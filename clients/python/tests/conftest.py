@@ -14,7 +14,8 @@ from skidsim.launch import LocalRun, find_binary, scenario_with
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[2]
 SCENARIOS = REPO / "scenarios"
-GOLDEN = REPO / "lockstep" / "tests" / "golden" / "messages.json"
+GOLDEN = REPO / "protocol" / "tests" / "golden" / "messages.json"
+GOLDEN_CONSTANTS = REPO / "protocol" / "tests" / "golden" / "constants.json"
 
 #: Seconds of simulated time of the tests' runs (5000 steps at dt = 1 ms).
 DURATION = 5.0
@@ -22,9 +23,11 @@ DURATION = 5.0
 
 @pytest.fixture(scope="session")
 def bin_dir() -> Path:
-    """$SKIDSIM_BIN_DIR, else ../../target/release (relative to this package), else PATH."""
+    """$SKIDSIM_BIN_DIR, else cargo's release folder ($CARGO_TARGET_DIR or the checkout's
+    target/), else PATH."""
     env = os.environ.get("SKIDSIM_BIN_DIR")
-    candidates = [Path(env)] if env else [REPO / "target" / "release"]
+    target = Path(os.environ.get("CARGO_TARGET_DIR") or REPO / "target")
+    candidates = [Path(env)] if env else [target / "release"]
     for d in candidates:
         if (d / "time-master").exists():
             return d

@@ -335,6 +335,12 @@ def test_the_cluster_gives_the_local_outcomes(tmp_path: Path, bin_dir: Path, clu
     assert sorted(workers_of([l for l in cli.stdout.splitlines() if l.startswith("[")])) == ["paper_kill", "paper_none"]
     d_rows = assert_same_outcomes(d_local.outcomes_csv, tmp_path / "d-cluster" / "outcomes.csv")
     assert d_rows["paper_kill"]["recovered"] == "True" and d_rows["paper_kill"]["digest"] == d_rows["paper_none"]["digest"]
+    # the kill at 1 s was forked from the undisturbed case's checkpoint there, on the cluster too:
+    # its task took the base's result (its folder) wherever that ran
+    assert d_rows["paper_kill"]["forked_from"] == "paper_none @ 1 s" and d_rows["paper_none"]["forked_from"] == ""
+    assert "forks: 1 of 2 cases forked from a shared prefix\n  from paper_none @ 1 s: paper_kill" in cli.stdout
+    assert "at its checkpoint of step 1000 " in (tmp_path / "d-cluster" / "cases" / "paper_kill" / "skidsim.log").read_text()
+    assert (tmp_path / "d-cluster" / "cases" / "paper_none" / "run" / "checkpoints" / "step-1000.bin").is_file()
 
     # wrong use: --jobs with a cluster; a worker without the binary (named in the error)
     with pytest.raises(cp.CampaignError, match="--jobs applies to a local run"):
@@ -455,16 +461,20 @@ def test_an_unreachable_scheduler_is_a_campaign_error_naming_it() -> None:
 
 def test_bench_prints_cases_per_hour_locally_and_on_two_workers(tmp_path: Path, bin_dir: Path) -> None:
     f = tmp_path / "b.toml"
-    f.write_text(f'name = "b"\nmode = "in-process"\ntimeout = 60\nduration = 1.0\nseeds = [1, 2]\n'
-                 f'[[scenarios]]\nname = "paper"\npath = "{PAPER}"\n')
+    f.write_text(f'name = "b"\nmode = "in-process"\ntimeout = 60\nduration = 1.0\ncheckpoint_every = 0.5\n'
+                 f'seeds = [1, 2]\n[[scenarios]]\nname = "paper"\npath = "{PAPER}"\n[[faults]]\nname = "none"\n'
+                 f'[[faults]]\nname = "bias"\n[[faults.tables]]\nkind = "sensor-bias"\nmeasurement = "x"\n'
+                 f'bias = 0.05\nfrom = 0.5\n')
     run = subprocess.run([sys.executable, "-m", "skidsim.campaign", str(f), "--out", str(tmp_path / "o"), "--bench"],
                          capture_output=True, text=True, timeout=CAMPAIGN_TIMEOUT,
                          env={**os.environ, "SKIDSIM_BIN_DIR": str(bin_dir)})
     assert run.returncode == 0, run.stdout + run.stderr
     out = run.stdout
-    assert "outcomes identical on both" in out
+    assert "4 cases, 2 of them forked" in out and "outcomes identical in all three" in out
     rates = [l for l in out.splitlines() if l.endswith("cases/h")]
-    assert len(rates) == 2 and "local" in rates[0] and "Dask cluster (2 workers, 2 threads, started here)" in rates[1], out
+    assert len(rates) == 3 and "local, no forks" in rates[0] and "local, forks" in rates[1], out
+    assert "Dask cluster (2 workers, 2 threads, started here), forks" in rates[2], out
     assert all(float(l.split()[-2]) > 0 for l in rates)
-    assert "with forks" in out and "not measured" in out
-    assert (tmp_path / "o" / "local" / "outcomes.csv").is_file() and (tmp_path / "o" / "cluster" / "outcomes.csv").is_file()
+    assert "x the cases per hour without (local)" in out and "from paper_none_s1 @ 0.5 s: paper_bias_s1" in out
+    for d in ("local-no-forks", "local", "cluster"):
+        assert (tmp_path / "o" / d / "outcomes.csv").is_file()

@@ -180,3 +180,14 @@ def test_leaving_ends_the_run_and_later_injections_are_refused(
     # After the end nobody serves the run (a master that still answered would say not_running).
     with pytest.raises((NotRunning, RunNotFound)):
         run.inject_raw({"event": {"terrain": {"a1": 0.6, "a2": 0.4}}}, timeout=1.0)
+
+
+def test_a_non_finite_number_is_an_invalid_value(held: Tuple[LocalRun, Run, Federate]) -> None:
+    _, run, _ = held
+    for request in [b'{"event": {"terrain": {"a1": 1e999, "a2": 0.4}}}',
+                    '{"event": {"disturbance": {"force": [0, -1e999, 0]}}}',
+                    '{"event": {"noise": {"channel": "eta1", "sigma": NaN, "seed": 1}}}',
+                    {"event": {"terrain": {"a1": math.inf, "a2": 0.4}}}]:
+        with pytest.raises(InvalidValue) as e:
+            run.inject_raw(request)
+        assert e.value.client_side and e.value.kind == "invalid", request

@@ -1,4 +1,4 @@
-"""The codec against the golden messages of lockstep/tests/golden/messages.json, and its
+"""The codec against the golden messages of protocol/tests/golden/messages.json, and its
 strictness on malformed bytes."""
 
 from __future__ import annotations
@@ -10,12 +10,12 @@ from typing import Any, Dict, List
 
 import pytest
 
-from skidsim import wire
+from skidsim import _native, wire
 from skidsim.errors import WireError
 from skidsim.keys import Keys
 from skidsim.timing import step_of, time_of
 
-from conftest import GOLDEN
+from conftest import GOLDEN, GOLDEN_CONSTANTS
 
 CODECS = {
     "state sample": wire.STATE,
@@ -38,6 +38,12 @@ CODECS = {
     "snapshot in epoch 3": wire.SNAPSHOT,
     "recovering": wire.MASTER_MESSAGE,
     "restore in epoch 3": wire.MASTER_MESSAGE,
+    "grant with every fault target": wire.MASTER_MESSAGE,
+    "finished with every role": wire.MASTER_MESSAGE,
+    "join request of a plant": wire.JOIN_REQUEST,
+    "ready request": wire.READY_REQUEST,
+    "ready accepted": wire.READY_REPLY,
+    "ready refused": wire.READY_REPLY,
 }
 
 
@@ -62,6 +68,62 @@ def test_every_golden_message_has_a_codec() -> None:
     names = {m["name"] for m in golden()}
     assert names <= set(CODECS), names - set(CODECS)
     assert len(golden()) >= 20
+    # The codec is that of the Rust type the golden file names.
+    for m in golden():
+        assert CODECS[m["name"]].name == m["type"], m["name"]
+
+
+def _as_json(value: Any) -> Any:
+    """The native module's serde value as JSON (tuples as lists)."""
+    if isinstance(value, dict):
+        return {k: _as_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_as_json(v) for v in value]
+    return value
+
+
+@pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])
+def test_the_native_decoder_gives_each_golden_value(message: Dict[str, Any]) -> None:
+    codec = _native.Codec(message["type"])
+    data = bytes.fromhex(message["hex"])
+    (protocol, run, source, step, epoch), body = codec.decode(data, "golden-run")
+    header = {"protocol": protocol, "run": run, "source": source, "step": step, "epoch": epoch}
+    assert same_json(header, message["header"])
+    assert same_json(_as_json(body), message["body"])
+    assert codec.encode((protocol, run, source, step, epoch), body) == data
+
+
+def test_constants_and_enum_orders_are_the_golden_ones() -> None:
+    with open(GOLDEN_CONSTANTS) as f:
+        c = json.load(f)
+    assert (wire.PROTOCOL_VERSION, wire.MAX_MESSAGE_BYTES, wire.MASTER_NAME, wire.BATCH) == (
+        c["PROTOCOL_VERSION"], c["MAX_MESSAGE_BYTES"], c["MASTER_NAME"], c["BATCH"])
+    assert [t.value for t in wire.Topic] == [name for _, name in c["topics"]]
+    assert [[v, j] for v, _, j in _native.TOPICS] == c["topic_variants"]
+    for key, native, cls in [("roles", _native.ROLES, wire.Role), ("links", _native.LINKS, wire.Link),
+                             ("sides", _native.SIDES, wire.Side),
+                             ("measurements", _native.MEASUREMENTS, wire.Measurement),
+                             ("noise_channels", _native.NOISE_CHANNELS, wire.NoiseChannel)]:
+        assert [[v, j] for v, _, j in native] == c[key], key
+        assert [m.value for m in cls] == [name for _, name, _ in native], key
+    keys = Keys("golden-run")
+    assert c["keys"] == {
+        "data/record/state": keys.data(wire.Topic.STATE_RECORD), "join": keys.join,
+        "ready": keys.ready, "grant": keys.grant, "progress/pyfed": keys.progress("pyfed"),
+        "inject": keys.inject, "status": keys.status, "checkpoint/pyfed": keys.checkpoint("pyfed"),
+        "alive/pyfed/300": keys.alive("pyfed", 300), "alive_all": keys.alive_all,
+    }
+
+
+def test_non_finite_numbers_cross_the_codec_unchanged() -> None:
+    nan = struct.unpack("<d", struct.pack("<Q", 0x7FF8_0000_0000_0001))[0]
+    sample = wire.state_sample_from_values([nan, math.inf, -math.inf, -0.0] + [0.0] * 25)
+    h = wire.Header(wire.PROTOCOL_VERSION, "r", "plant", 3, 0)
+    data = wire.encode(h, sample, wire.STATE)
+    values = wire.decode_state_fast(data, "r", "plant")[2]
+    assert values is not None
+    for got in (values, wire.decode(data, wire.STATE)[1].as_array()):
+        assert struct.pack("<4d", *got[:4]) == struct.pack("<4d", nan, math.inf, -math.inf, -0.0)
 
 
 @pytest.mark.parametrize("message", golden(), ids=lambda m: m["name"])

@@ -9,5 +9,5 @@ pub fn scenario(name: &str) -> Scenario {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../scenarios")
         .join(format!("{name}.toml"));
-    Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"))
+    skidsim_scenario::load(&path).unwrap_or_else(|e| panic!("{e}"))
 }

@@ -3,6 +3,8 @@
 //! and a Zenoh session on loopback.
 #![allow(dead_code)] // each test file uses its part
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -10,7 +12,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::sample::RunDigest;
-use skidsim_model::scenario::Scenario;
+use skidsim_protocol::keys::Keys;
 use tempfile::TempDir;
 use zenoh::Wait;
 
@@ -43,7 +45,7 @@ pub fn shortened(name: &str, seconds: f64, dir: &Path) -> PathBuf {
 }
 
 pub fn in_process_digest(path: &Path) -> String {
-    let scenario = Scenario::load(path).unwrap();
+    let scenario = skidsim_scenario::load(path).unwrap();
     let mut digest = RunDigest::new();
     InProcessRun::new(&scenario)
         .run_to_end(|s| digest.add(s))
@@ -221,8 +223,36 @@ pub fn client_session_as(port: u16, credentials: Option<&Path>) -> zenoh::Sessio
         lowlatency: false,
         config_file: None,
         credentials: credentials.map(Path::to_path_buf),
+        ..Default::default()
     };
     zenoh::open(network.zenoh_config().unwrap()).wait().unwrap()
+}
+
+/// The first reply to a query on `key`, if one comes within `timeout`.
+pub fn query(s: &zenoh::Session, key: &str, payload: &[u8], timeout: Duration) -> Option<Vec<u8>> {
+    let replies = s
+        .get(key)
+        .payload(payload.to_vec())
+        .timeout(timeout)
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    reply
+        .result()
+        .ok()
+        .map(|s| s.payload().to_bytes().into_owned())
+}
+
+/// The run's status (JSON), asked until answered or `within` has passed.
+pub fn status_within(s: &zenoh::Session, keys: &Keys, within: Duration) -> Option<Value> {
+    let deadline = Instant::now() + within;
+    while Instant::now() < deadline {
+        if let Some(bytes) = query(s, &keys.status(), b"", Duration::from_millis(300)) {
+            return serde_json::from_slice(&bytes).ok();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    None
 }
 
 /// Makes credentials with `skidsim credentials DIR` (and these participants, if given).

@@ -37,6 +37,19 @@ On a Dask cluster (``--scheduler tcp://HOST:PORT``, or ``run_campaign(..., clien
 ``cluster`` extra) each case is a task that runs the same ``skidsim run`` in a temporary folder
 of its worker and returns its outcome with the folder zipped; a case whose worker is lost is run
 again elsewhere (a case is pure), and ``--bench`` prints cases per hour locally and on a cluster.
+
+Forks (on by default; ``--no-forks``, ``run_campaign(..., forks=False)``): the cases of one base
+scenario, seed and terrain are the same run until their faults begin, so that prefix is run once.
+The group's undisturbed case (a fault level without tables or process faults) runs with
+``--keep-checkpoints`` and serves as the base; without one, a base of the group's own is run in
+``DIR/bases/<group>/`` when its forks save more steps than it costs. Every other case of the
+group runs as ``skidsim resume BASE --at T --scenario CASE``, T the latest checkpoint (a multiple
+of ``checkpoint_every``, > 0) at or before its first fault (a table's ``from``, a kill or hang at
+its time). A fork gives the digest, and every column of outcomes.csv, of the case run from step
+0; the column ``forked_from`` names its prefix (``"<base> @ T s"``, empty for a case run from step
+0) and the printed summary says which cases were forked from which base, and why the others were
+not (e.g. faults before the first checkpoint). On a cluster the base is a task whose result (its
+folder, zipped) the fork tasks take as an argument, so they run after it, wherever it ran.
 """
 
 from __future__ import annotations
@@ -53,6 +66,7 @@ import math
 import os
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -63,10 +77,11 @@ import warnings
 import zipfile
 from pathlib import Path, PurePosixPath
 from typing import (TYPE_CHECKING, Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence,
-                    Tuple, Union)
+                    Set, Tuple, Union)
 
 from .errors import SkidsimError
 from .launch import find_binary
+from .wire import LIMITS, Link, Measurement
 
 if TYPE_CHECKING:  # pragma: no cover - dask is the optional `cluster` extra
     import distributed
@@ -100,6 +115,7 @@ __all__ = [
     "bench",
     "BenchRow",
     "same_outcomes",
+    "FORK_COLUMNS",
     "ALLOWED_FAILURES",
     "TIMING_COLUMNS",
     "read_outcomes",
@@ -113,15 +129,20 @@ MODES = ("in-process", "distributed")
 EXPECTS = ("completed", "failed", "any")
 #: The services ``skidsim run --kill/--hang`` accepts (skidsim/src/network.rs).
 SERVICES = ("time-master", "plant-service", "controller-service", "trajectory-service")
-LINKS = ("state", "control")
-MEASUREMENTS = ("x", "y", "theta", "phi1", "phi2", "q1", "q2", "eta1", "eta2", "eta3", "dq1", "dq2")
+LINKS = tuple(link.value for link in Link)
+MEASUREMENTS = tuple(m.value for m in Measurement)
 #: The errors of each segment written to outcomes.csv.
 ERRORS = ("e_x", "e_y", "e_theta")
-#: Friction coefficients a1, a2 are accepted in [0, 5] (the time-master's range).
-FRICTION_RANGE = (0.0, 5.0)
+#: Friction coefficients a1, a2 are accepted in the model's range (skidsim_model::limits).
+FRICTION_RANGE = (0.0, LIMITS["MAX_FRICTION"])
 #: The columns of outcomes.csv that measure the machine rather than the case: they differ from
 #: run to run (and between a local run and a cluster's), every other column is the case's own.
 TIMING_COLUMNS = ("wall_seconds", "steps_per_second")
+#: The columns of outcomes.csv that say how a case was run rather than what it gave: a campaign
+#: run with and without forks differs in them (and in :data:`TIMING_COLUMNS`) only.
+FORK_COLUMNS = ("forked_from",)
+#: A scenario's ``checkpoint_every`` [s] when it sets none (model/src/scenario.rs).
+DEFAULT_CHECKPOINT_EVERY = 10.0
 #: Worker losses a case survives on a cluster that this module starts (``bench``), and Dask's
 #: default elsewhere: a case whose worker dies while running it is run again on another worker
 #: (it is pure: the same outcome); one loss more and it is a failed case (KilledWorker), since a
@@ -657,6 +678,109 @@ def dumps_toml(data: Mapping[str, Any]) -> str:
 
 
 # --------------------------------------------------------------------------------------------
+# Forks: the cases of a group share the run before their faults
+
+
+def _step_of(t: float, dt: float) -> int:
+    """The step a time falls on as skidsim counts it: round(t / dt), half away from zero."""
+    q = t / dt
+    whole = math.floor(q)
+    return int(whole) + (1 if q - whole >= 0.5 else 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ForkPoint:
+    """Where a case starts as a fork: ``base`` (its name: the base case's, or ``bases/<group>``),
+    whose files are ``folder`` in the campaign's, at its checkpoint of ``step``, ``at`` seconds."""
+
+    base: str
+    folder: str
+    step: int
+    at: float
+
+    @property
+    def label(self) -> str:
+        """The ``forked_from`` of outcomes.csv."""
+        return f"{self.base} @ {self.at:g} s"
+
+
+@dataclasses.dataclass
+class _ForkPlan:
+    """Which case forks where (``forks``), why the others run from step 0 (``whole``), the cases
+    that are bases (their checkpoints kept: ``kept``) and the bases that are no case
+    (``own_bases``: folder → the fault-less case they run)."""
+
+    forks: Dict[str, _ForkPoint] = dataclasses.field(default_factory=dict)
+    whole: Dict[str, str] = dataclasses.field(default_factory=dict)
+    kept: Set[str] = dataclasses.field(default_factory=set)
+    own_bases: Dict[str, Case] = dataclasses.field(default_factory=dict)
+
+
+def _undisturbed(case: Case) -> bool:
+    return case.fault is None or not (case.fault.tables or case.fault.process)
+
+
+def _fork_point(case: Case, scenario: Mapping[str, Any], ref: Mapping[str, Any], base: str,
+                folder: str) -> Union[_ForkPoint, str]:
+    """Where ``case`` (its ``scenario``) can fork from the run of ``ref``, its group's undisturbed
+    scenario, kept by ``base``: the latest checkpoint at or before its first fault; else why it
+    cannot (a reason for the summary)."""
+    dt = scenario["dt"]
+    steps = _step_of(scenario["duration"], dt)
+    every = _step_of(scenario.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY), dt)
+    if every <= 0:
+        return "checkpoint_every = 0: no checkpoints to fork from"
+    own, theirs = scenario.get("faults", []), ref.get("faults", [])
+    if own[:len(theirs)] != theirs or \
+            {k: v for k, v in scenario.items() if k != "faults"} != {k: v for k, v in ref.items() if k != "faults"}:
+        return f"its scenario is not {base}'s with faults added"
+    starts = [float(t["from"]) for t in own[len(theirs):]] + [p.at for p in case.process_faults]
+    diverges = min([_step_of(t, dt) for t in starts] + [steps - 1])  # none: the last checkpoint
+    k = diverges // every * every
+    if k <= 0:
+        return f"faults before the first checkpoint, at {every * dt:g} s"
+    return _ForkPoint(base, folder, k, k * dt)
+
+
+def _plan_forks(cases: Sequence[Case], campaign: Campaign,
+                scenarios: Mapping[str, Mapping[str, Any]]) -> _ForkPlan:
+    """Groups the cases by base scenario, seed and terrain (the campaign has one mode) and finds
+    each case's fork point from its group's base (see the module's docstring)."""
+    plan = _ForkPlan()
+    groups: Dict[str, List[Case]] = {}
+    for c in cases:
+        groups.setdefault(dataclasses.replace(c, fault=None).name, []).append(c)
+    for group, members in groups.items():
+        base_case = next((c for c in members if _undisturbed(c)), None)
+        if base_case is not None:
+            base, folder, ref = base_case.name, f"cases/{base_case.name}", scenarios[base_case.name]
+        else:
+            own = dataclasses.replace(members[0], fault=None)
+            base, folder, ref = f"bases/{group}", f"bases/{group}", case_scenario(own, campaign)
+        points = {c.name: _fork_point(c, scenarios[c.name], ref, base, folder)
+                  for c in members if c is not base_case}
+        forks = {n: p for n, p in points.items() if isinstance(p, _ForkPoint)}
+        if base_case is None and sum(p.step for p in forks.values()) <= _step_of(ref["duration"], ref["dt"]):
+            # a base of its own is a whole run: worth it only if the forks skip more steps
+            why = "no undisturbed case to fork from, and a base of its own would cost more than the forks save"
+            points = {n: why if isinstance(p, _ForkPoint) else p for n, p in points.items()}
+            forks = {}
+        for n, p in points.items():
+            if isinstance(p, _ForkPoint):
+                plan.forks[n] = p
+            else:
+                plan.whole[n] = p
+        if base_case is not None:
+            plan.whole[base_case.name] = ("the base of its group's forks, its checkpoints kept" if forks
+                                          else "undisturbed")
+            if forks:
+                plan.kept.add(base_case.name)
+        elif forks:
+            plan.own_bases[folder] = dataclasses.replace(members[0], fault=None)
+    return plan
+
+
+# --------------------------------------------------------------------------------------------
 # Running
 
 
@@ -674,6 +798,10 @@ class Outcome:
     summary: Optional[Dict[str, Any]]
     #: The Dask worker that ran it ("" locally); not a column of outcomes.csv.
     worker: str = ""
+    #: The prefix it was forked from, ``"<base> @ T s"`` ("": run from step 0).
+    forked_from: str = ""
+    #: Why it was not forked (e.g. faults before the first checkpoint); not a column.
+    fork_note: str = ""
 
     @property
     def recovered(self) -> Optional[bool]:
@@ -716,6 +844,28 @@ class CampaignResult:
     def ok(self) -> bool:
         """Every case did what its fault level expects."""
         return all(o.as_expected for o in self.outcomes)
+
+    def fork_report(self) -> List[str]:
+        """Lines for the printed summary: which cases were forked from which prefix, and why the
+        others ran from step 0."""
+        forked: Dict[str, List[str]] = {}
+        whole: Dict[str, List[str]] = {}
+        for o in self.outcomes:
+            if o.forked_from:
+                forked.setdefault(o.forked_from, []).append(o.case.name)
+            else:
+                whole.setdefault(o.fork_note or "not forked", []).append(o.case.name)
+        n = sum(map(len, forked.values()))
+        lines = [f"forks: {n} of {len(self.outcomes)} cases forked from a shared prefix" if n else
+                 "forks: no case was forked, every case ran from step 0"]
+        lines += [f"  from {label}: {_names(names)}" for label, names in forked.items()]
+        lines += [f"  from step 0 ({why}): {_names(names)}" for why, names in whole.items()]
+        return lines
+
+
+def _names(names: Sequence[str], most: int = 8) -> str:
+    more = len(names) - most
+    return ", ".join(names[:most]) + (f" and {more} more" if more > 0 else "")
 
 
 #: Run as ``python -c`` between the campaign and a case's ``skidsim run``: it is the leader of the
@@ -800,16 +950,26 @@ class _CaseJob:
     """A case as its runner gets it, with no path of the submitting machine, so that it runs the
     same in a thread of the campaign and on a Dask worker (it pickles). Its outcome depends on
     these fields only (the case is pure): a case run again after its worker was lost gives the
-    same outcome."""
+    same outcome. A base of the forks that is no case of the campaign is a job too."""
 
-    name: str
+    name: str  # the case's, or bases/<group>
+    folder: str  # its folder in the campaign's: cases/<case> or bases/<group>
     scenario: str  # the text of its scenario.toml
-    args: Tuple[str, ...]  # `skidsim run` options after SCENARIO --out RUN
+    args: Tuple[str, ...]  # options of `skidsim run` and `skidsim resume` alike
     run_id: str  # "" in-process
     distributed: bool
     timeout: float
+    keep_checkpoints: bool = False  # a base: --keep-checkpoints
+    fork: Optional[_ForkPoint] = None  # run as `skidsim resume BASE --at T`
+    not_forked: str = ""  # without `fork`: why
     skidsim: Optional[str] = None  # on a worker: its binary (None: find_binary there)
     stop_event: str = ""  # on a worker: the Dask Event set when the campaign stops
+
+    @property
+    def tag(self) -> str:
+        """The end of its run id and Dask key: the case's name, ``<group>__base`` for a base of
+        its own (no case's name holds ``__``)."""
+        return f"{self.name.split('/', 1)[1]}__base" if self.folder.startswith("bases/") else self.name
 
 
 @dataclasses.dataclass
@@ -824,24 +984,44 @@ class _CaseRun:
     summary: Optional[Dict[str, Any]]
     worker: str = ""
     files: bytes = b""  # from a worker: the case's folder, zipped
+    forked_from: str = ""  # the fork's label, if it ran as one
+    fork_note: str = ""  # a fork that ran from step 0 after all: why
 
 
-def _case_job(case: Case, campaign: Campaign, token: str, scenario: str) -> _CaseJob:
+def _case_job(case: Case, campaign: Campaign, token: str, scenario: str, *, name: str = "",
+              keep_checkpoints: bool = False, fork: Optional[_ForkPoint] = None,
+              not_forked: str = "") -> _CaseJob:
+    """The job of ``case``; ``name`` (``bases/<group>``) makes it a base of its own."""
     args: List[str] = []
-    run_id = ""
-    if campaign.mode == "in-process":
-        args.append("--in-process")
-    else:
-        run_id = f"{campaign.name}-{token}-{case.name}"
+    if campaign.mode == "distributed":
         # --no-pin: skidsim pins every run's plant and controller to CPU 0, which would
         # serialise the cases of a campaign that runs several at once.
-        args += ["--run-id", run_id, "--no-pin"]
+        args.append("--no-pin")
         if campaign.restarts is not None:
             args += ["--restarts", str(campaign.restarts)]
         for pf in case.process_faults:
             args += pf.argument()
-    return _CaseJob(case.name, scenario, tuple(args), run_id, campaign.mode == "distributed",
-                    campaign.timeout)
+    job = _CaseJob(name or case.name, name or f"cases/{case.name}", scenario, tuple(args), "",
+                   campaign.mode == "distributed", campaign.timeout, keep_checkpoints, fork, not_forked)
+    return dataclasses.replace(job, run_id=f"{campaign.name}-{token}-{job.tag}") if job.distributed else job
+
+
+def _command(job: _CaseJob, skidsim: Path, case_dir: Path, base: Optional[Path]) -> List[str]:
+    """``skidsim run`` of the job, or with ``base`` (the base's run folder) ``skidsim resume`` of
+    its fork."""
+    scenario, run_dir = str(case_dir / "scenario.toml"), str(case_dir / "run")
+    if base is not None and job.fork is not None:
+        cmd = [str(skidsim), "resume", str(base), "--at", repr(job.fork.at), "--scenario", scenario,
+               "--out", run_dir]
+    else:
+        cmd = [str(skidsim), "run", scenario, "--out", run_dir]
+        if not job.distributed:
+            cmd.append("--in-process")  # a fork runs in its base's mode
+        if job.keep_checkpoints:
+            cmd.append("--keep-checkpoints")
+    if job.distributed:
+        cmd += ["--run-id", job.run_id]
+    return [*cmd, "--quiet", *job.args]
 
 
 def _wait(proc: subprocess.Popen[bytes], timeout: float, stopped: Optional[Callable[[], bool]]) -> str:
@@ -861,19 +1041,42 @@ def _wait(proc: subprocess.Popen[bytes], timeout: float, stopped: Optional[Calla
 
 
 def _execute(job: _CaseJob, case_dir: Path, skidsim: Path, children: _Children,
-             stopped: Optional[Callable[[], bool]] = None) -> _CaseRun:
+             stopped: Optional[Callable[[], bool]] = None, base: Optional[Path] = None) -> _CaseRun:
     """Runs one case in ``case_dir`` (``scenario.toml``, ``skidsim.log``, ``run/``): the one way a
-    case runs, in a thread of a local campaign as on a Dask worker."""
-    run_dir = case_dir / "run"
-    scenario = case_dir / "scenario.toml"
+    case runs, in a thread of a local campaign as on a Dask worker. A job with a fork point runs
+    as a fork of ``base`` (the run folder of its base, which completed); without one (its base
+    failed), or if skidsim refuses the fork, it runs from step 0 and ``fork_note`` says why."""
     case_dir.mkdir(parents=True, exist_ok=True)
-    scenario.write_text(job.scenario)
-    cmd = [str(skidsim), "run", str(scenario), "--out", str(run_dir), "--quiet", *job.args]
+    (case_dir / "scenario.toml").write_text(job.scenario)
+    note = ""
+    if job.fork is not None and base is None:
+        note = f"its base {job.fork.base} did not complete"
+    elif job.fork is not None:
+        run, proc = _launch(job, case_dir, _command(job, skidsim, case_dir, base), children, stopped)
+        if run.summary is not None or proc is None:  # it ran (or was killed, or stopped)
+            run.forked_from = job.fork.label
+            return run
+        # refused before it ran (e.g. not the same run before T): a bug of the plan, but the
+        # case still gets its outcome, from step 0
+        note = f"skidsim refused its fork from {job.fork.label}: {run.error}"
+        (case_dir / "skidsim.log").replace(case_dir / "fork-refused.log")
+        shutil.rmtree(case_dir / "run", ignore_errors=True)
+    run, _ = _launch(job, case_dir, _command(job, skidsim, case_dir, None), children, stopped)
+    run.fork_note = note
+    return run
+
+
+def _launch(job: _CaseJob, case_dir: Path, cmd: List[str], children: _Children,
+            stopped: Optional[Callable[[], bool]]) -> Tuple[_CaseRun, Optional[subprocess.Popen[bytes]]]:
+    """Runs ``cmd`` as the case's process group, logged to ``skidsim.log``, within its timeout:
+    what it gave (from ``run/summary.json``) and its process, None if it was not started or was
+    killed."""
+    run_dir = case_dir / "run"
     log = case_dir / "skidsim.log"
     started = time.monotonic()
     proc = children.start(cmd, log)
     if proc is None:
-        return _CaseRun(False, "not started: the campaign was stopped", "", None, 0.0, None)
+        return _CaseRun(False, "not started: the campaign was stopped", "", None, 0.0, None), None
     killed = ""
     try:
         killed = _wait(proc, job.timeout, stopped)
@@ -900,16 +1103,14 @@ def _execute(job: _CaseJob, case_dir: Path, skidsim: Path, children: _Children,
     completed = bool(summary and summary.get("completed")) and proc.returncode == 0 and not killed
     network = (summary or {}).get("network") or {}
     restarts = network.get("restarts") if job.distributed else None
-    return _CaseRun(completed, error, (summary or {}).get("digest") or "", restarts, wall, summary)
+    run = _CaseRun(completed, error, (summary or {}).get("digest") or "", restarts, wall, summary)
+    return run, (None if killed else proc)
 
 
 def _outcome(case: Case, job: _CaseJob, run: _CaseRun) -> Outcome:
     return Outcome(case, job.run_id, run.completed, run.error, run.digest, run.restarts,
-                   run.wall_seconds, run.summary, run.worker)
-
-
-def _run_case(case: Case, job: _CaseJob, out_dir: Path, skidsim: Path, children: _Children) -> Outcome:
-    return _outcome(case, job, _execute(job, out_dir / "cases" / case.name, skidsim, children))
+                   run.wall_seconds, run.summary, run.worker, run.forked_from,
+                   run.fork_note or ("" if run.forked_from else job.not_forked))
 
 
 def _pack(folder: Path) -> bytes:
@@ -922,19 +1123,29 @@ def _pack(folder: Path) -> bytes:
     return buf.getvalue()
 
 
-def _unpack(data: bytes, folder: Path, what: str) -> None:
-    """Unpacks a :func:`_pack` archive into ``folder``, refusing paths that would leave it."""
+def _unpack(data: bytes, folder: Path, what: str, only: Optional[Callable[[str], bool]] = None) -> None:
+    """Unpacks a :func:`_pack` archive into ``folder`` (the files for which ``only`` is true, if
+    given), refusing paths that would leave it."""
     with zipfile.ZipFile(io.BytesIO(data)) as z:
-        for name in z.namelist():
+        names = z.namelist()
+        for name in names:
             p = PurePosixPath(name)
             if p.is_absolute() or ".." in p.parts:
                 raise CampaignError(f"{what}: the case's files hold {name!r}, outside its folder")
-        z.extractall(folder)
+        z.extractall(folder, [n for n in names if only is None or only(n)])
 
 
-def _run_on_worker(job: _CaseJob) -> _CaseRun:
+def _base_files(step: int) -> Callable[[str], bool]:
+    """The files of a base's folder that ``skidsim resume BASE/run --at`` its ``step`` reads."""
+    wanted = {f"run/{n}" for n in ("summary.json", "samples.csv", "scenario.toml",
+                                    f"checkpoints/step-{step}.bin")}
+    return wanted.__contains__
+
+
+def _run_on_worker(job: _CaseJob, base: Optional[_CaseRun] = None) -> _CaseRun:
     """A case as a Dask task: run in a temporary folder of the worker, its files sent back zipped
-    with the outcome (the worker shares no filesystem with the submitter)."""
+    with the outcome (the worker shares no filesystem with the submitter). A fork takes its
+    base's task's result (``base``: Dask runs it after that task, and brings its result here)."""
     from distributed import Event, get_worker
 
     where = get_worker().address
@@ -954,9 +1165,14 @@ def _run_on_worker(job: _CaseJob) -> _CaseRun:
 
     children = _Children()
     with tempfile.TemporaryDirectory(prefix="skidsim-case-") as tmp:
-        case_dir = Path(tmp) / job.name
+        case_dir = Path(tmp) / job.folder
+        base_run = None
+        if job.fork is not None and base is not None and base.completed:
+            _unpack(base.files, Path(tmp) / job.fork.folder, f"base {job.fork.base} from {base.worker}",
+                    _base_files(job.fork.step))
+            base_run = Path(tmp) / job.fork.folder / "run"
         try:
-            run = _execute(job, case_dir, binary, children, stopped)
+            run = _execute(job, case_dir, binary, children, stopped, base_run)
         finally:
             children.kill_all()
         run.worker = where
@@ -999,6 +1215,7 @@ def _row(o: Outcome, n_segments: int) -> Dict[str, Any]:
         "restarts": "" if o.restarts is None else o.restarts,
         "digest": o.digest,
         "error": o.error,
+        "forked_from": o.forked_from,
         "wall_seconds": f"{o.wall_seconds:.3f}",
         "steps": s.get("steps", ""),
         "steps_per_second": s.get("steps_per_second", ""),
@@ -1017,9 +1234,9 @@ def _row(o: Outcome, n_segments: int) -> Dict[str, Any]:
 
 def write_outcomes(outcomes: Sequence[Outcome], path: Path) -> Path:
     """Writes outcomes.csv: the case's parameters, completed, recovered, restarts, digest, error,
-    wall_seconds (the case's process, start to exit), steps_per_second, the whole run's RMS of
-    e_x, e_y, e_theta, and per segment their max |.| and RMS (empty where a run did not reach the
-    segment)."""
+    forked_from (the prefix it was forked from: ``"<base> @ T s"``, or empty), wall_seconds (the
+    case's process, start to exit), steps_per_second, the whole run's RMS of e_x, e_y, e_theta,
+    and per segment their max |.| and RMS (empty where a run did not reach the segment)."""
     n_segments = max((len((o.summary or {}).get("segments", [])) for o in outcomes), default=0)
     rows = [_row(o, n_segments) for o in sorted(outcomes, key=lambda o: o.case.index)]
     fields = list(_row(outcomes[0], n_segments)) if outcomes else ["index", "case"]
@@ -1253,46 +1470,80 @@ def _cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def _run_locally(cases: Sequence[Case], jobs_of: Mapping[str, _CaseJob], out: Path, binary: Path,
-                 n_jobs: int, finished: Callable[[Outcome], None]) -> None:
-    """The cases in ``n_jobs`` threads of this process, each case a process group of its own."""
+@dataclasses.dataclass(frozen=True)
+class _Task:
+    """A job and the case whose outcome it gives (``None``: a base of its own, no case)."""
+
+    job: _CaseJob
+    case: Optional[Case]
+
+    @property
+    def base(self) -> Optional[str]:
+        """The folder of the task that it forks from, which runs first."""
+        return self.job.fork.folder if self.job.fork is not None else None
+
+
+def _run_locally(tasks: Sequence[_Task], out: Path, binary: Path, n_jobs: int,
+                 finished: Callable[[_Task, _CaseRun], None]) -> None:
+    """The tasks in ``n_jobs`` threads of this process, each a process group of its own, in the
+    order given once their base (if any) is done; a fork reads its base's folder in ``out``."""
     children = _Children()
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=n_jobs, thread_name_prefix="campaign")
+    done: Dict[str, _CaseRun] = {}
+    waiting = list(tasks)
+    running: Dict["concurrent.futures.Future[_CaseRun]", _Task] = {}
     try:
-        futures = [pool.submit(_run_case, c, jobs_of[c.name], out, binary, children) for c in cases]
-        for fut in concurrent.futures.as_completed(futures):
-            finished(fut.result())
+        while waiting or running:
+            ready = [t for t in waiting if t.base is None or t.base in done]
+            for t in ready[:n_jobs - len(running)]:
+                waiting.remove(t)
+                base = out / t.base / "run" if t.base is not None and done[t.base].completed else None
+                running[pool.submit(_execute, t.job, out / t.job.folder, binary, children, None, base)] = t
+            if not running:
+                raise AssertionError(f"forks without their base: {[t.job.name for t in waiting]}")  # a bug here
+            for fut in concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)[0]:
+                t = running.pop(fut)
+                done[t.job.folder] = fut.result()
+                finished(t, done[t.job.folder])
     finally:
         children.kill_all()  # nothing left running after Ctrl-C or an error (a no-op when done)
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_on_cluster(client: "distributed.Client", cases: Sequence[Case], jobs_of: Mapping[str, _CaseJob],
-                    out: Path, prefix: str, skidsim: Optional[str],
-                    finished: Callable[[Outcome], None]) -> None:
-    """The cases as Dask tasks (keys ``<campaign>-<token>-<case>``); each result's files are
-    unpacked into ``out/cases/<case>/`` as it arrives. On an error or Ctrl-C the tasks left are
-    cancelled and the Event ``<prefix>-stop`` kills the cases running (within 2 s)."""
+def _run_on_cluster(client: "distributed.Client", tasks: Sequence[_Task], out: Path, prefix: str,
+                    skidsim: Optional[str], finished: Callable[[_Task, _CaseRun], None]) -> None:
+    """The tasks as Dask tasks (keys ``<campaign>-<token>-<case>``, ``...-<group>__base`` for a
+    base of its own), the bases first; a fork's task takes its base's as an argument. Each
+    result's files are unpacked into its folder in ``out`` as it arrives. On an error or Ctrl-C
+    the tasks left are cancelled and the Event ``<prefix>-stop`` kills the cases running (within
+    2 s)."""
     from distributed import Event, KilledWorker, as_completed
 
     stop = Event(f"{prefix}-stop", client=client)
-    pending: Dict[Any, Case] = {}
-    for c in cases:
-        job = dataclasses.replace(jobs_of[c.name], skidsim=skidsim, stop_event=stop.name)
-        pending[client.submit(_run_on_worker, job, key=f"{prefix}-{c.name}", retries=0)] = c
+    pending: Dict[Any, _Task] = {}
+    submitted: Dict[str, Any] = {}  # folder → future, for the forks' arguments
+    for t in tasks:
+        job = dataclasses.replace(t.job, skidsim=skidsim, stop_event=stop.name)
+        base = submitted[t.base] if t.base is not None else None
+        fut = client.submit(_run_on_worker, job, base, key=f"{prefix}-{t.job.tag}", retries=0,
+                            priority=1 if t.job.keep_checkpoints else 0)
+        submitted[t.job.folder] = fut
+        pending[fut] = t
+    submitted.clear()  # the scheduler keeps a base's result until its forks are done
     try:
         for fut in as_completed(list(pending), loop=client.loop):  # not the default client's
-            case = pending.pop(fut)
+            t = pending.pop(fut)
             try:
                 run = fut.result()
             except KilledWorker as e:  # its worker died while running it, allowed-failures + 1 times
-                run = _CaseRun(False, f"lost every worker that ran it (Dask KilledWorker: {e})"[:500],
+                whose = "it" if str(getattr(e, "task", fut.key)) == str(fut.key) else f"its base {t.base}"
+                run = _CaseRun(False, f"lost every worker that ran {whose} (Dask KilledWorker: {e})"[:500],
                                "", None, 0.0, None)
             fut.release()
             if run.files:
-                _unpack(run.files, out / "cases" / case.name, f"case {case.name} from {run.worker}")
+                _unpack(run.files, out / t.job.folder, f"{t.job.name} from {run.worker}")
                 run.files = b""
-            finished(_outcome(case, jobs_of[case.name], run))
+            finished(t, run)
     finally:
         if pending:
             stop.set()
@@ -1325,20 +1576,22 @@ def connect_scheduler(address: str, timeout: float = 10.0) -> "distributed.Clien
     return client
 
 
-def _comparable(row: Mapping[str, str]) -> Dict[str, str]:
+def _comparable(row: Mapping[str, str], ignore: Sequence[str] = ()) -> Dict[str, str]:
     """A row of outcomes.csv without what differs between two runs of the same case: the
-    :data:`TIMING_COLUMNS`, and the campaign token in a distributed case's run id."""
-    r = {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+    :data:`TIMING_COLUMNS` (and ``ignore``), and the campaign token in a distributed case's run
+    id."""
+    r = {k: v for k, v in row.items() if k not in TIMING_COLUMNS and k not in ignore}
     if r.get("run_id"):
         r["run_id"] = re.sub(rf"-\d+-\d+-{re.escape(r['case'])}$", f"-*-{r['case']}", r["run_id"])
     return r
 
 
-def same_outcomes(a: Union[str, Path], b: Union[str, Path]) -> List[str]:
+def same_outcomes(a: Union[str, Path], b: Union[str, Path], ignore: Sequence[str] = ()) -> List[str]:
     """The differences between two outcomes.csv of the same campaign, one line each (empty: the
-    same cases with the same outcomes, wall time apart)."""
-    rows_a = {r["case"]: _comparable(r) for r in read_outcomes(a)}
-    rows_b = {r["case"]: _comparable(r) for r in read_outcomes(b)}
+    same cases with the same outcomes, wall time apart); ``ignore``: columns left out too, e.g.
+    :data:`FORK_COLUMNS` between a campaign run with and without forks."""
+    rows_a = {r["case"]: _comparable(r, ignore) for r in read_outcomes(a)}
+    rows_b = {r["case"]: _comparable(r, ignore) for r in read_outcomes(b)}
     diffs = [f"{c}: only in {a if c in rows_a else b}" for c in sorted(set(rows_a) ^ set(rows_b))]
     for c in sorted(set(rows_a) & set(rows_b)):
         for k in sorted(set(rows_a[c]) | set(rows_b[c])):
@@ -1370,17 +1623,24 @@ def _timed(label: str, campaign: Campaign, out: Path, **kwargs: Any) -> Tuple[Be
 def bench(campaign: Campaign, out_dir: Union[str, Path], *, scheduler: Optional[str] = None,
           jobs: Optional[int] = None, skidsim: Optional[Union[str, Path]] = None,
           say: Callable[[str], None] = print) -> List[BenchRow]:
-    """Cases per hour of ``campaign``: run locally into ``out_dir/local`` (``jobs`` at once), then
-    on a Dask cluster into ``out_dir/cluster`` (the one at ``scheduler``, else a LocalCluster of
-    two worker processes of one thread started here, with :data:`ALLOWED_FAILURES`); the two
-    tables must agree (:func:`same_outcomes`, else a CampaignError)."""
+    """Cases per hour of ``campaign``: run locally (``jobs`` at once) without forks into
+    ``out_dir/local-no-forks`` and with forks into ``out_dir/local``, then with forks on a Dask
+    cluster into ``out_dir/cluster`` (the one at ``scheduler``, else a LocalCluster of two worker
+    processes of one thread started here, with :data:`ALLOWED_FAILURES`). The three tables must
+    agree (:func:`same_outcomes`; the forked and the unforked apart from :data:`FORK_COLUMNS`),
+    else a CampaignError."""
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()):
         raise CampaignError(f"--out {out} is not empty: choose a new folder")
-    local, local_result = _timed(f"local ({jobs or campaign.jobs or _cpu_count()} at once)", campaign,
-                                 out / "local", jobs=jobs, skidsim=skidsim)
-    rows = [local]
-    say(f"{local.label}: {local.cases} cases in {local.seconds:.1f} s")
+    at_once = jobs or campaign.jobs or _cpu_count()
+    rows: List[BenchRow] = []
+    results: List[CampaignResult] = []
+    for label, folder, forks in ((f"local, no forks ({at_once} at once)", "local-no-forks", False),
+                                 (f"local, forks ({at_once} at once)", "local", True)):
+        row, result = _timed(label, campaign, out / folder, jobs=jobs, skidsim=skidsim, forks=forks)
+        rows.append(row)
+        results.append(result)
+        say(f"{row.label}: {row.cases} cases in {row.seconds:.1f} s")
     cluster = None
     if scheduler is None:
         try:
@@ -1399,31 +1659,35 @@ def bench(campaign: Campaign, out_dir: Union[str, Path], *, scheduler: Optional[
             workers = client.scheduler_info(n_workers=-1)["workers"].values()
             n, threads = len(workers), sum(w["nthreads"] for w in workers)
             label = (f"Dask cluster ({n} worker{'s' if n != 1 else ''}, {threads} thread"
-                     f"{'s' if threads != 1 else ''}{', started here' if cluster else ''})")
+                     f"{'s' if threads != 1 else ''}{', started here' if cluster else ''}), forks")
             row, result = _timed(label, campaign, out / "cluster", client=client,
                                  skidsim=skidsim if cluster else None)
             rows.append(row)
+            results.append(result)
             say(f"{row.label}: {row.cases} cases in {row.seconds:.1f} s")
     finally:
         if cluster is not None:
             cluster.close()
-    diffs = same_outcomes(local_result.outcomes_csv, result.outcomes_csv)
-    if diffs:
-        raise CampaignError("the cluster's outcomes differ from the local run's:\n  " + "\n  ".join(diffs[:20]))
-    # The third row, "with forks" (the cases forked from a shared checkpoint), is appended here
-    # when forks exist; until then it is printed as not measured.
-    say(f"campaign {campaign.name}, {local.cases} cases, {time.strftime('%Y-%m-%d')}: "
-        "outcomes identical on both")
+    whole, forked, remote = (r.outcomes_csv for r in results)
+    for what, diffs in (("with forks differ from those without", same_outcomes(whole, forked, FORK_COLUMNS)),
+                        ("of the cluster differ from the local run's", same_outcomes(forked, remote))):
+        if diffs:
+            raise CampaignError(f"the outcomes {what}:\n  " + "\n  ".join(diffs[:20]))
+    n_forked = sum(1 for o in results[1].outcomes if o.forked_from)
+    say(f"campaign {campaign.name} ({campaign.mode}), {rows[0].cases} cases, {n_forked} of them forked, "
+        f"{time.strftime('%Y-%m-%d')}: outcomes identical in all three")
     for r in rows:
-        say(f"  {r.label:<48} {r.cases_per_hour:10.0f} cases/h")
-    say(f"  {'with forks (from a shared checkpoint)':<48} {'-':>10}  not measured: forks do not exist yet")
+        say(f"  {r.label:<56} {r.cases_per_hour:10.0f} cases/h")
+    say(f"  forks: {rows[1].cases_per_hour / rows[0].cases_per_hour:.2f} x the cases per hour without (local)")
+    for line in results[1].fork_report():
+        say(f"  {line}")
     return rows
 
 
 def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optional[int] = None,
                  skidsim: Optional[Union[str, Path]] = None, plot: bool = True,
                  progress: Optional[Callable[[str], None]] = print,
-                 client: Optional["distributed.Client"] = None) -> CampaignResult:
+                 client: Optional["distributed.Client"] = None, forks: bool = True) -> CampaignResult:
     """Runs every case of ``campaign`` into ``out_dir`` (which must be new or empty): writes
     ``campaign.json``, each case's scenario, ``outcomes.csv`` and ``campaign.png``.
 
@@ -1439,6 +1703,9 @@ def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optiona
             whose files come back into ``out_dir/cases/<case>/``; a case whose worker is lost
             is run again on another (up to the scheduler's ``allowed-failures``, Dask's default
             :data:`ALLOWED_FAILURES`; then it is a failed case). The outcomes are the local run's.
+        forks: run the cases that share their run up to a checkpoint as forks of one base (see
+            the module's docstring; bases of their own in ``out_dir/bases/``); the outcomes are
+            those without forks but for :data:`FORK_COLUMNS` and :data:`TIMING_COLUMNS`.
 
     Raises:
         CampaignError: the definition does not fit the scenarios (e.g. a kill after the end),
@@ -1461,29 +1728,48 @@ def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optiona
         raise CampaignError("--jobs applies to a local run: on a Dask cluster each worker runs as "
                             "many cases at once as it has threads (dask worker --nthreads)")
     cases = campaign.cases()
-    scenarios = {c.name: dumps_toml(case_scenario(c, campaign)) for c in cases}  # every error before any run
+    parsed = {c.name: case_scenario(c, campaign) for c in cases}  # every error before any run
+    scenarios = {name: dumps_toml(s) for name, s in parsed.items()}
+    plan = _plan_forks(cases, campaign, parsed) if forks else \
+        _ForkPlan(whole={c.name: "forks off" for c in cases})
     out.mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(
-        {"campaign": campaign.to_json(), "cases": [c.name for c in cases]}, indent=2) + "\n")
-    for c in cases:
-        (out / "cases" / c.name).mkdir(parents=True)
-        (out / "cases" / c.name / "scenario.toml").write_text(scenarios[c.name])
+        {"campaign": campaign.to_json(), "cases": [c.name for c in cases],
+         "forks": {n: p.label for n, p in plan.forks.items()} if forks else None}, indent=2) + "\n")
     token = f"{os.getpid()}-{time.time_ns() % 10**9}"
-    jobs_of = {c.name: _case_job(c, campaign, token, scenarios[c.name]) for c in cases}
+    tasks = [_Task(_case_job(c, campaign, token, dumps_toml(case_scenario(c, campaign)), name=folder,
+                             keep_checkpoints=True), None)
+             for folder, c in plan.own_bases.items()]
+    for c in cases:
+        job = _case_job(c, campaign, token, scenarios[c.name], keep_checkpoints=c.name in plan.kept,
+                        fork=plan.forks.get(c.name), not_forked=plan.whole.get(c.name, ""))
+        tasks.append(_Task(job, c))
+    tasks.sort(key=lambda t: not t.job.keep_checkpoints)  # the bases first, else in case order
+    for t in tasks:
+        (out / t.job.folder).mkdir(parents=True)
+        (out / t.job.folder / "scenario.toml").write_text(t.job.scenario)
     outcomes: List[Outcome] = []
 
-    def finished(o: Outcome) -> None:
+    def finished(task: _Task, run: _CaseRun) -> None:
+        where = f" on {run.worker}" if run.worker else ""
+        if task.case is None:  # a base of its own: no outcome
+            if progress is not None:
+                what = "completed" if run.completed else f"FAILED: {run.error}; its forks run from step 0"
+                progress(f"[base] {task.job.name}: {what} ({run.wall_seconds:.1f} s{where})")
+            return
+        o = _outcome(task.case, task.job, run)
         outcomes.append(o)
         if progress is not None:
-            where = f" on {o.worker}" if o.worker else ""
+            how = f", forked from {o.forked_from}" if o.forked_from else \
+                (f", from step 0: {run.fork_note}" if run.fork_note else "")
             progress(f"[{len(outcomes)}/{len(cases)}] {o.case.name}: {o.describe()} "
-                     f"({o.wall_seconds:.1f} s{where})")
+                     f"({o.wall_seconds:.1f} s{where}{how})")
 
     try:
         if client is None:
-            _run_locally(cases, jobs_of, out, binary, n_jobs, finished)
+            _run_locally(tasks, out, binary, n_jobs, finished)
         else:
-            _run_on_cluster(client, cases, jobs_of, out, f"{campaign.name}-{token}",
+            _run_on_cluster(client, tasks, out, f"{campaign.name}-{token}",
                             None if skidsim is None else str(skidsim), finished)
     finally:
         if outcomes:  # the cases that finished, also when stopped early
@@ -1500,36 +1786,50 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         prog="python -m skidsim.campaign",
         description="Run a fault-experiment campaign: every case of a grid (or random sample) of "
                     "base scenarios x faults x seeds x terrains as a `skidsim run`, several at "
-                    "once; writes DIR/outcomes.csv, DIR/campaign.png and DIR/cases/<case>/.")
+                    "once, the cases that share a run up to a checkpoint forked from it; writes "
+                    "DIR/outcomes.csv, DIR/campaign.png and DIR/cases/<case>/.")
     parser.add_argument("campaign", type=Path, help="the campaign file (TOML; see the skidsim.campaign docstring "
                         "or clients/python/README.md)")
     parser.add_argument("--out", type=Path, required=True,
                         help="output folder, new or empty: outcomes.csv, campaign.png, campaign.json, "
-                        "cases/<case>/{scenario.toml,skidsim.log,run/}")
+                        "cases/<case>/{scenario.toml,skidsim.log,run/}, bases/<group>/ (bases of forks "
+                        "that are no case)")
     parser.add_argument("--jobs", type=int, default=None,
                         help="cases run at once (default: the campaign file's `jobs`, else the number of CPUs)")
     parser.add_argument("--skidsim", type=Path, default=None,
                         help="the skidsim binary (default: $SKIDSIM_BIN_DIR/skidsim, else the "
                         "workspace's target/release/skidsim, else on PATH)")
     parser.add_argument("--no-plot", action="store_true", help="do not draw campaign.png")
+    parser.add_argument("--no-forks", action="store_true",
+                        help="run every case from step 0 (by default the cases of a base scenario, "
+                        "seed and terrain start from their undisturbed run's checkpoint before "
+                        "their first fault: `skidsim resume BASE --at T`)")
+    parser.add_argument("--mode", choices=MODES, default=None,
+                        help="run the cases in this mode instead of the campaign file's")
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                         help="run the cases on this Dask scheduler's workers (pip install "
                         "'skidsim[cluster]'), each worker as many at once as it has threads; "
                         "--skidsim is then the binary's path on the workers")
     parser.add_argument("--bench", action="store_true",
-                        help="print cases per hour: the campaign run locally (DIR/local) and on a "
-                        "Dask cluster (DIR/cluster): --scheduler's, else two local workers started here")
+                        help="print cases per hour: the campaign run locally without forks "
+                        "(DIR/local-no-forks) and with them (DIR/local), and with forks on a Dask "
+                        "cluster (DIR/cluster): --scheduler's, else two local workers started here")
     args = parser.parse_args(argv)
     client = None
     try:
         campaign = load_campaign(args.campaign)
+        if args.mode is not None:
+            try:
+                campaign = dataclasses.replace(campaign, mode=args.mode)
+            except CampaignError as e:
+                raise CampaignError(f"--mode {args.mode}: {e}") from None
         if args.bench:
             bench(campaign, args.out, scheduler=args.scheduler, jobs=args.jobs, skidsim=args.skidsim)
             return 0
         if args.scheduler is not None:
             client = connect_scheduler(args.scheduler)
         result = run_campaign(campaign, args.out, jobs=args.jobs, skidsim=args.skidsim,
-                              plot=not args.no_plot, client=client)
+                              plot=not args.no_plot, client=client, forks=not args.no_forks)
     except (CampaignError, FileNotFoundError) as e:
         print(f"campaign: error: {e}", file=sys.stderr)
         return 2
@@ -1542,6 +1842,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     bad = [o for o in result.outcomes if not o.as_expected]
     print(f"{len(result.outcomes) - len(bad)}/{len(result.outcomes)} cases as expected; "
           f"{result.outcomes_csv}" + (f", {result.plot}" if result.plot else ""))
+    print("\n".join(result.fork_report()))
     for o in bad:
         print(f"  {o.case.name}: {o.describe()}", file=sys.stderr)
     return 0 if not bad else 1

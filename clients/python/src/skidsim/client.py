@@ -84,13 +84,13 @@ __all__ = [
     "NOISE_CHANNELS",
 ]
 
-#: The allowed ranges of event values (``model/src/scenario.rs``): friction a1, a2 in
-#: [0, MAX_FRICTION], σ in [0, MAX_SIGMA], force components in [-MAX_FORCE, MAX_FORCE] N.
-MAX_FRICTION = 5.0
-MAX_SIGMA = 10.0
-MAX_FORCE = 1.0e5
+#: The allowed ranges of event values (``model/src/limits.rs``, through the binding): friction
+#: a1, a2 in [0, MAX_FRICTION], σ in [0, MAX_SIGMA], force components in [-MAX_FORCE, MAX_FORCE] N.
+MAX_FRICTION: float = wire.LIMITS["MAX_FRICTION"]
+MAX_SIGMA: float = wire.LIMITS["MAX_SIGMA"]
+MAX_FORCE: float = wire.LIMITS["MAX_FORCE"]
 #: The noise channels an injection may name.
-NOISE_CHANNELS = ("eta1", "eta2", "eta3r")
+NOISE_CHANNELS: Tuple[str, ...] = tuple(c.value for c in wire.NoiseChannel)
 
 
 @dataclass(frozen=True)
@@ -303,14 +303,40 @@ def disturbance_event(force: Sequence[float]) -> Dict[str, Any]:
     }
 
 
+def _non_finite(value: Any) -> Optional[float]:
+    """The first NaN or infinity in a JSON-like value, if any."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else value
+    if isinstance(value, Mapping):
+        value = list(value.values())
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            bad = _non_finite(v)
+            if bad is not None:
+                return bad
+    return None
+
+
 def _payload(request: Union[bytes, str, Mapping[str, Any]]) -> bytes:
     """The bytes of an inject request (a mapping as JSON, keys sorted: equal requests give
-    equal bytes)."""
+    equal bytes). A NaN or an infinity (``1e999`` in JSON text) is an invalid value, refused as
+    the time-master refuses one out of range (JSON cannot carry it: its parser would call the
+    request malformed)."""
+    if isinstance(request, Mapping):
+        parsed: Any = request
+    else:
+        text = request.encode() if isinstance(request, str) else bytes(request)
+        try:
+            parsed = json.loads(text)
+        except ValueError:  # not JSON: the time-master says so
+            return text
+    bad = _non_finite(parsed)
+    if bad is not None:
+        raise InvalidValue(f"the request has the number {bad}: values must be finite",
+                           client_side=True)
     if isinstance(request, Mapping):
         return json.dumps(request, allow_nan=False, sort_keys=True).encode()
-    if isinstance(request, str):
-        return request.encode()
-    return bytes(request)
+    return text
 
 
 #: The fault kinds and their target parameter (None: saturation acts on every actuator), as a
@@ -355,16 +381,18 @@ class _Injector:
 
     def inject_raw(self, request: Union[bytes, str, Mapping[str, Any]], *,
                    timeout: Optional[float] = None) -> int:
-        """Sends an inject request as it is (no client-side checks) and returns the step the
-        event applies at, or raises the exception of the time-master's rejection kind.
+        """Sends an inject request as it is (no client-side checks but for NaN and infinities,
+        which JSON cannot carry) and returns the step the event applies at, or raises the
+        exception of the time-master's rejection kind.
 
         Args:
             request: the JSON request, as bytes, text or a mapping (see
-                ``lockstep/src/inject.rs``).
+                ``protocol/src/inject.rs``).
             timeout: seconds to wait for a reply (default :attr:`query_timeout`).
 
         Raises:
             RunNotFound: no time-master answered.
+            InvalidValue: a NaN or an infinity in the request (``1e999``; client-side).
             InjectionRejected: a subclass per rejection kind.
         """
         payload = _payload(request)

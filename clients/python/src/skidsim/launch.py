@@ -53,6 +53,9 @@ def _candidates() -> List[Path]:
     env = os.environ.get("SKIDSIM_BIN_DIR")
     if env:
         dirs.append(Path(env))
+    target = os.environ.get("CARGO_TARGET_DIR")
+    if target and (Path(target) / "release").is_dir():
+        dirs.append(Path(target) / "release")
     for start in (Path.cwd(), Path(__file__).resolve().parent):
         for d in (start, *start.parents):
             if (d / "Cargo.toml").exists() and (d / "target" / "release").is_dir():

@@ -6,8 +6,9 @@
 //! versions named rather than misread.
 //!
 //! A message is accepted in exactly one encoding, the one [`encode`] writes: bincode would also
-//! read integers in wider varint forms than needed, which the decoders refuse (as the Python
-//! client's does), so that whatever decodes re-encodes to the same bytes.
+//! read integers in wider varint forms than needed, which the decoders refuse, so that whatever
+//! decodes re-encodes to the same bytes. The Python client encodes and decodes with this codec
+//! too, through its binding (`clients/python/native`).
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use skidsim_model::controller::ControllerOutput;
@@ -128,6 +129,19 @@ impl bincode::enc::write::Writer for Append<'_> {
     }
 }
 
+/// The bytes of a value alone, as it follows a header (a body), or as a part of one.
+pub fn encode_body<B: Serialize + ?Sized>(body: &B) -> Vec<u8> {
+    let mut out = Vec::new();
+    encode_body_into(body, &mut out);
+    out
+}
+
+/// [`encode_body`], appended to `out`.
+pub fn encode_body_into<B: Serialize + ?Sized>(body: &B, out: &mut Vec<u8>) {
+    bincode::serde::encode_into_writer(body, Append(out), config())
+        .expect("encoding a body cannot fail");
+}
+
 /// Encodes a header (a [`Header`] or a [`HeaderRef`]) and a body.
 pub fn encode<'a, B: Serialize>(header: impl Into<HeaderRef<'a>>, body: &B) -> Vec<u8> {
     // One buffer, sized for a step sample: no reallocation on the loop's critical path.
@@ -149,24 +163,31 @@ pub fn decode_header_ref<'a>(
     bytes: &'a [u8],
     run: &str,
 ) -> Result<(HeaderRef<'a>, usize), WireError> {
+    let (header, used) = decode_header_of_any_run(bytes)?;
+    if header.run != run {
+        return Err(WireError::WrongRun {
+            got: header.run.to_string(),
+            sender: header.source.to_string(),
+        });
+    }
+    Ok((header, used))
+}
+
+/// [`decode_header_ref`] without the check of the run id: for a reader that is on no run's keys
+/// (a tool, a test), which then compares the run id itself.
+pub fn decode_header_of_any_run(bytes: &[u8]) -> Result<(HeaderRef<'_>, usize), WireError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(WireError::TooLarge(bytes.len()));
     }
-    let (header, used): (HeaderRef<'a>, usize) =
+    let (header, used): (HeaderRef<'_>, usize) =
         bincode::serde::borrow_decode_from_slice(bytes, config())
-            .map_err(|e| WireError::Malformed(format!("header: {e}")))?;
+            .map_err(|e| WireError::Malformed(format!("header: {}", describe(&e))))?;
     if !encodes_to(&header, &bytes[..used]) {
         return Err(WireError::NonCanonical("header"));
     }
     if header.protocol != PROTOCOL_VERSION {
         return Err(WireError::Version {
             got: header.protocol,
-            sender: header.source.to_string(),
-        });
-    }
-    if header.run != run {
-        return Err(WireError::WrongRun {
-            got: header.run.to_string(),
             sender: header.source.to_string(),
         });
     }
@@ -185,12 +206,24 @@ pub fn decode<B: DeserializeOwned + Serialize>(
 }
 
 /// Decodes a body from `source` that uses all of `bytes`, in the one encoding accepted.
-fn decode_body<B: DeserializeOwned + Serialize>(
+pub fn decode_body<B: DeserializeOwned + Serialize>(
     bytes: &[u8],
     source: &str,
 ) -> Result<B, WireError> {
+    decode_value(bytes).map_err(|e| match e {
+        WireError::Malformed(why) => WireError::Malformed(format!("body from `{source}`: {why}")),
+        e => e,
+    })
+}
+
+/// Decodes a value that uses all of `bytes` (a body, or a part of one), in the one encoding
+/// accepted.
+pub fn decode_value<B: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<B, WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge(bytes.len()));
+    }
     let (body, used): (B, usize) = bincode::serde::decode_from_slice(bytes, config())
-        .map_err(|e| WireError::Malformed(format!("body from `{source}`: {e}")))?;
+        .map_err(|e| WireError::Malformed(describe(&e)))?;
     if used != bytes.len() {
         return Err(WireError::Trailing(bytes.len() - used));
     }
@@ -198,6 +231,64 @@ fn decode_body<B: DeserializeOwned + Serialize>(
         return Err(WireError::NonCanonical("body"));
     }
     Ok(body)
+}
+
+/// What bincode's error says, in words (its own text is the error's debug form).
+fn describe(e: &bincode::error::DecodeError) -> String {
+    use bincode::error::{DecodeError as E, IntegerType};
+    let bits = |t: &IntegerType| match t {
+        IntegerType::U8 | IntegerType::I8 => "8-bit",
+        IntegerType::U16 | IntegerType::I16 => "16-bit",
+        IntegerType::U32 | IntegerType::I32 => "32-bit",
+        IntegerType::U64 | IntegerType::I64 | IntegerType::Usize | IntegerType::Isize => "64-bit",
+        _ => "128-bit",
+    };
+    match e {
+        E::UnexpectedEnd { additional } => format!(
+            "truncated: {additional} more bytes needed where the message ends (it was cut, or a \
+             length cannot fit in the bytes left)"
+        ),
+        E::LimitExceeded => {
+            format!("a length that cannot fit in a message of at most {MAX_MESSAGE_BYTES} bytes")
+        }
+        // (bincode names the expected width wrongly for a u64 read from a slice, hence none
+        // for the tags that no integer of the protocol may have.)
+        E::InvalidIntegerType {
+            found: IntegerType::U128,
+            ..
+        } => "varint tag 0xfe (a 128-bit integer) is not valid for any integer of the protocol"
+            .to_string(),
+        E::InvalidIntegerType {
+            found: IntegerType::Reserved,
+            ..
+        } => "varint tag 0xff is not valid for any integer".to_string(),
+        E::InvalidIntegerType { expected, found } => format!(
+            "varint tag of a {} integer is not valid for a {} integer",
+            bits(found),
+            bits(expected)
+        ),
+        E::UnexpectedVariant {
+            type_name: "Option<T>",
+            found,
+            ..
+        } => format!("option tag {found} is not 0 or 1"),
+        E::UnexpectedVariant {
+            type_name, found, ..
+        } => format!("{type_name}: unknown variant {found}"),
+        E::InvalidBooleanValue(b) => format!("byte {b} is not a bool (0 or 1)"),
+        E::Utf8 { inner } => format!("a string that is not valid UTF-8: {inner}"),
+        E::OutsideUsizeRange(n) => format!("length {n} cannot fit in memory"),
+        // serde's derived enums refuse an index beyond their variants with "invalid value:
+        // integer `6`, expected variant index 0 <= i < 6".
+        E::OtherString(text) => match text
+            .strip_prefix("invalid value: integer `")
+            .and_then(|rest| rest.split_once("`, expected variant index "))
+        {
+            Some((found, allowed)) => format!("unknown variant {found} (allowed: {allowed})"),
+            None => text.clone(),
+        },
+        other => format!("{other:?}"),
+    }
 }
 
 /// The participants' roles.

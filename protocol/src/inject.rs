@@ -31,11 +31,11 @@
 
 use serde::{Deserialize, Serialize};
 use skidsim_model::events::{Event, ScheduledEvent};
+
+use crate::wire::{Lost, Report};
 use skidsim_model::faults::FaultTable;
 use skidsim_model::noise::{NoiseChannel, NoiseSpec};
 use skidsim_model::terrain::Friction;
-
-use crate::master::{InjectError, TimeMaster};
 
 /// An event as a client writes it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -121,7 +121,20 @@ pub struct InjectReply {
 }
 
 impl InjectReply {
-    fn refused(kind: &str, error: impl Into<String>) -> Self {
+    /// The reply to an injection placed at `step`.
+    pub fn accepted(step: u64, dt: f64) -> Self {
+        InjectReply {
+            accepted: true,
+            step: Some(step),
+            time: Some(step as f64 * dt),
+            kind: None,
+            error: None,
+        }
+    }
+
+    /// A refusal of `kind` (`malformed`, `unknown_target`, `invalid`, `past`, `after_end`,
+    /// `not_running`).
+    pub fn refused(kind: &str, error: impl Into<String>) -> Self {
         InjectReply {
             accepted: false,
             step: None,
@@ -132,73 +145,42 @@ impl InjectReply {
     }
 }
 
-/// Parses, validates and places an injection request; the reply says where it landed or why not.
-pub fn handle_inject(
-    master: &mut TimeMaster,
-    dt: f64,
-    payload: &[u8],
-) -> (InjectReply, Option<ScheduledEvent>) {
-    let request: InjectRequest = match serde_json::from_slice(payload) {
-        Ok(r) => r,
-        Err(e) => {
-            let text = e.to_string();
-            let kind = if text.contains("unknown variant") {
-                "unknown_target"
-            } else {
-                "malformed"
-            };
-            return (
-                InjectReply::refused(kind, format!("inject request not understood: {text}")),
-                None,
-            );
-        }
-    };
-    let event = match request.event.to_event() {
-        Ok(event) => event,
-        Err(why) => return (InjectReply::refused("invalid", why), None),
-    };
-    if let Err(why) = event.validate() {
-        return (InjectReply::refused("invalid", why), None);
-    }
+/// Parses and validates an injection request: the step it asks for (none: the first not yet
+/// granted) and its event, or the refusal to reply.
+pub fn parse_inject(payload: &[u8], dt: f64) -> Result<(Option<u64>, Event), InjectReply> {
+    let request: InjectRequest = serde_json::from_slice(payload).map_err(|e| {
+        let text = e.to_string();
+        let kind = if text.contains("unknown variant") {
+            "unknown_target"
+        } else {
+            "malformed"
+        };
+        InjectReply::refused(kind, format!("inject request not understood: {text}"))
+    })?;
+    let event = request
+        .event
+        .to_event()
+        .map_err(|why| InjectReply::refused("invalid", why))?;
+    event
+        .validate()
+        .map_err(|why| InjectReply::refused("invalid", why))?;
     let at = match (request.at_time, request.at_step) {
         (Some(_), Some(_)) => {
-            return (
-                InjectReply::refused("malformed", "give at_time or at_step, not both"),
-                None,
-            )
+            return Err(InjectReply::refused(
+                "malformed",
+                "give at_time or at_step, not both",
+            ))
         }
         (Some(t), None) if !t.is_finite() || t < 0.0 => {
-            return (
-                InjectReply::refused(
-                    "invalid",
-                    format!("at_time = {t} must be a finite time >= 0 s"),
-                ),
-                None,
-            );
+            return Err(InjectReply::refused(
+                "invalid",
+                format!("at_time = {t} must be a finite time >= 0 s"),
+            ))
         }
         (Some(t), None) => Some((t / dt).round() as u64),
         (None, step) => step,
     };
-    match master.inject(at, event) {
-        Ok(step) => {
-            let reply = InjectReply {
-                accepted: true,
-                step: Some(step),
-                time: Some(step as f64 * dt),
-                kind: None,
-                error: None,
-            };
-            (reply, Some(ScheduledEvent { step, event }))
-        }
-        Err(e) => {
-            let kind = match e {
-                InjectError::Past { .. } => "past",
-                InjectError::AfterEnd { .. } => "after_end",
-                InjectError::NotRunning(_) => "not_running",
-            };
-            (InjectReply::refused(kind, e.to_string()), None)
-        }
-    }
+    Ok((at, event))
 }
 
 /// The `status` queryable's reply.
@@ -211,11 +193,11 @@ pub struct Status<'a> {
     /// One more after each restore from a checkpoint.
     pub epoch: u64,
     /// The participants lost and not yet replaced.
-    pub lost: Vec<crate::wire::Lost>,
+    pub lost: Vec<Lost>,
     pub steps: u64,
     pub dt: f64,
     /// Steps below this are granted.
     pub granted: u64,
-    pub participants: Vec<crate::wire::Report>,
+    pub participants: Vec<Report>,
     pub events: &'a [ScheduledEvent],
 }

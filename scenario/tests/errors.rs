@@ -2,8 +2,6 @@
 //! key and, for a value out of range, the allowed range. Each case is an edit of
 //! `scenarios/paper.toml`.
 
-use skidsim_model::scenario::Scenario;
-
 const PAPER: &str = include_str!("../../scenarios/paper.toml");
 
 /// The paper scenario with `from` (which must stand in it exactly once) replaced by `to`.
@@ -402,14 +400,14 @@ fn cases() -> Vec<Case> {
 
 #[test]
 fn the_unedited_file_is_valid() {
-    let sc = Scenario::parse(PAPER).expect("paper.toml parses");
+    let sc = skidsim_scenario::parse(PAPER).expect("paper.toml parses");
     assert_eq!(sc.steps, 100_000);
 }
 
 #[test]
 fn each_kind_of_error_names_its_key() {
     for c in cases() {
-        let e = Scenario::parse(&c.text)
+        let e = skidsim_scenario::parse(&c.text)
             .err()
             .unwrap_or_else(|| panic!("{}: accepted", c.what));
         let message = e.to_string();
@@ -432,11 +430,15 @@ fn a_file_error_names_the_file() {
     let dir = tempfile::tempdir().expect("temporary folder");
     let path = dir.path().join("bad.toml");
     std::fs::write(&path, edited("dt = 0.001", "dt = 0.5")).expect("written");
-    let message = Scenario::load(&path).expect_err("rejected").to_string();
+    let message = skidsim_scenario::load(&path)
+        .expect_err("rejected")
+        .to_string();
     assert!(message.starts_with("`dt`: "), "{message}");
     assert!(message.contains(&path.display().to_string()), "{message}");
     let missing = dir.path().join("missing.toml");
-    let message = Scenario::load(&missing).expect_err("rejected").to_string();
+    let message = skidsim_scenario::load(&missing)
+        .expect_err("rejected")
+        .to_string();
     assert!(
         message.contains("cannot read") && message.contains("missing.toml"),
         "{message}"
@@ -518,7 +520,7 @@ fn at<'a>(doc: &'a mut toml::Value, key: &str) -> &'a mut toml::Value {
 fn every_float_key_refuses_nan_infinities_and_out_of_range_values_naming_key_value_and_range() {
     let text = full();
     let doc: toml::Value = toml::from_str(&text).unwrap();
-    Scenario::parse(&text).expect("the full scenario is valid");
+    skidsim_scenario::parse(&text).expect("the full scenario is valid");
     let mut keys = Vec::new();
     float_keys(&doc, String::new(), &mut keys);
     assert!(keys.len() >= 60, "only {} float keys found", keys.len());
@@ -532,7 +534,7 @@ fn every_float_key_refuses_nan_infinities_and_out_of_range_values_naming_key_val
             let mut bad = doc.clone();
             *at(&mut bad, key) = toml::Value::Float(value);
             let bad_text = toml::to_string(&bad).unwrap();
-            let e = Scenario::parse(&bad_text)
+            let e = skidsim_scenario::parse(&bad_text)
                 .err()
                 .unwrap_or_else(|| panic!("{key} = {shown} accepted"));
             let message = e.to_string();
@@ -563,7 +565,7 @@ fn integer_keys_refuse_nan_and_out_of_range_values_naming_the_key() {
         for bad_value in [toml::Value::Float(f64::NAN), toml::Value::Integer(-1)] {
             let mut bad = doc.clone();
             *at(&mut bad, key) = bad_value.clone();
-            let message = Scenario::parse(&toml::to_string(&bad).unwrap())
+            let message = skidsim_scenario::parse(&toml::to_string(&bad).unwrap())
                 .expect_err("refused")
                 .to_string();
             let last = key.rsplit('.').next().unwrap();

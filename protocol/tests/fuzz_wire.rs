@@ -15,14 +15,14 @@ use std::time::{Duration, Instant};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
 use serde::Serialize;
-use skidsim_lockstep::master::SavedRun;
-use skidsim_lockstep::wire::{
+use skidsim_model::controller::ControllerOutput;
+use skidsim_model::trajectory::Reference;
+use skidsim_protocol::saved::SavedRun;
+use skidsim_protocol::wire::{
     decode, decode_data, decode_header, encode, Data, Header, JoinReply, JoinRequest,
     MasterMessage, PlantRecord, Progress, Role, Snapshot, StateSample, Topic, WireError,
     MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
-use skidsim_model::controller::ControllerOutput;
-use skidsim_model::trajectory::Reference;
 
 // ---- a counting allocator: the largest single allocation and the bytes allocated, per thread
 
@@ -300,12 +300,23 @@ fn every_golden_message_decodes_with_its_type_and_re_encodes_exactly() {
             "control sample" => decode_data(Topic::Control, &bytes, RUN).is_ok(),
             "plant record" => decode_data(Topic::StateRecord, &bytes, RUN).is_ok(),
             "force sample" => decode_data(Topic::Force, &bytes, RUN).is_ok(),
-            "join request" => decode::<JoinRequest>(&bytes, RUN).is_ok(),
+            "join request" | "join request of a plant" => {
+                decode::<JoinRequest>(&bytes, RUN).is_ok()
+            }
             "join accepted" | "join refused" => decode::<JoinReply>(&bytes, RUN).is_ok(),
-            "barrier" | "grant" | "grant with faults" | "finished" | "abort" | "recovering"
+            "barrier"
+            | "grant"
+            | "grant with faults"
+            | "grant with every fault target"
+            | "finished"
+            | "finished with every role"
+            | "abort"
+            | "recovering"
             | "restore in epoch 3" => decode::<MasterMessage>(&bytes, RUN).is_ok(),
             "snapshot in epoch 3" => decode::<Snapshot>(&bytes, RUN).is_ok(),
             "progress" | "final progress" => decode::<Progress>(&bytes, RUN).is_ok(),
+            "ready request" => decode::<()>(&bytes, RUN).is_ok(),
+            "ready accepted" | "ready refused" => decode::<Result<(), String>>(&bytes, RUN).is_ok(),
             other => panic!("golden message {other} has no decoder here"),
         };
         assert!(ok, "{name} does not decode as its type");
