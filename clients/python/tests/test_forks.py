@@ -101,7 +101,10 @@ def test_in_process_forks_give_the_outcomes_of_the_runs_from_step_0(tmp_path: Pa
 
 
 def test_a_distributed_campaign_forks_faults_and_process_faults(tmp_path: Path, bin_dir: Path) -> None:
-    c = campaign(tmp_path, mode="distributed", scenarios=[{"name": "paper", "path": str(PAPER)}],
+    # 12 s: a service may run up to the grant window (4.096 s) ahead of the samples recorded, by
+    # which --kill and --hang are timed; a shorter run could be done before its fault fires.
+    c = campaign(tmp_path, mode="distributed", duration=12.0,
+                 scenarios=[{"name": "paper", "path": str(PAPER)}],
                  faults=[LATE[0], LATE[1], LATE[4],
                          {"name": "kill", "kill": ["plant-service@4.5"]},
                          {"name": "hang", "hang": ["controller-service@5.0"]}])
