@@ -93,22 +93,23 @@ impl Layout {
     }
 }
 
-/// The `Net` is dropped last, after every process (fields drop in order).
+/// A run's processes on their hosts. Fields drop in order: the processes first, then their
+/// files, then the network.
 struct Deployment {
     layout: Layout,
     run_id: String,
     keys: Keys,
-    dir: TempDir,
     scenario: PathBuf,
     credentials: Option<PathBuf>,
     master_args: Vec<String>,
-    routers: Vec<Option<Guard>>,
-    processes: BTreeMap<&'static str, Guard>,
     /// Lost instances (name, instance) already started again.
     replaced: BTreeSet<(String, u64)>,
     /// Why each of them was lost, as the time-master said.
     losses: Vec<String>,
+    routers: Vec<Option<Guard>>,
+    processes: BTreeMap<&'static str, Guard>,
     session: Option<zenoh::Session>,
+    dir: TempDir,
     hosts: BTreeMap<String, Host>,
     net: Net,
 }
@@ -136,20 +137,10 @@ fn deployment(test: &str, layout: Layout, seconds: f64, secured: bool) -> Option
         hosts.insert(name.to_string(), host);
     }
     let credentials = secured.then(|| {
-        let dir = dir.path().join("credentials");
-        let out = Command::new(env!("CARGO_BIN_EXE_skidsim"))
-            .arg("credentials")
-            .arg(&dir)
-            .args(["--routers", &ROUTERS.join(",")])
-            .stdout(Stdio::null())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        dir
+        make_credentials_with(
+            &dir.path().join("credentials"),
+            &["--routers", &ROUTERS.join(",")],
+        )
     });
     let run_id = format!("hosts-{}", std::process::id());
     Some(Deployment {
@@ -363,8 +354,12 @@ impl Deployment {
     }
 
     /// This test's session: a client of the last router (the time-master's) on the routers'
-    /// LAN, or a peer on the hosts' LAN; with credentials, the observer's.
+    /// LAN, or a peer on the hosts' LAN; with credentials, the observer's. None on loopback: that
+    /// is another namespace's.
     fn open_session(&mut self) {
+        if self.layout == Layout::Loopback {
+            return;
+        }
         let lan = match self.layout.routers() {
             0 => 0,
             _ => self.layout.backbone(),
@@ -428,15 +423,8 @@ impl Deployment {
         let mut text = format!("{:?} on {}\n", self.layout, self.net.describe());
         for name in ROUTERS.iter().chain(&PROCESSES).chain(&["injector"]) {
             let log = std::fs::read_to_string(self.log(name)).unwrap_or_default();
-            let tail: String = log
-                .lines()
-                .rev()
-                .take(15)
-                .collect::<Vec<_>>()
-                .into_iter()
-                .rev()
-                .collect::<Vec<_>>()
-                .join("\n");
+            let lines: Vec<&str> = log.lines().collect();
+            let tail = lines[lines.len().saturating_sub(15)..].join("\n");
             text += &format!("--- {name}\n{tail}\n");
         }
         text
@@ -495,10 +483,7 @@ impl Deployment {
             "--run-id".to_string(),
             format!("ping-{}", std::process::id()),
         ];
-        let mode_args = vec![
-            "--zenoh-mode".to_string(),
-            format!("{mode:?}").to_lowercase(),
-        ];
+        let mode_args = vec!["--zenoh-mode".to_string(), mode.zenoh_name().to_string()];
         let link = |name: &str| -> Vec<String> {
             match self.layout.routers() {
                 0 if name == "plant" => {
@@ -523,25 +508,27 @@ impl Deployment {
         .concat();
         let pong_args = [vec!["pong".into()], run, link("controller")].concat();
         let _pong = self.spawn("controller", skidsim, &pong_args);
+        // Into a file: the round trips are more than a pipe holds before the ping would wait.
+        let path = self.dir.path().join("round-trips.json");
         let mut ping = Guard(
             self.host("plant")
                 .command(skidsim)
                 .args(&ping_args)
                 .env_remove("ZENOH_RUNTIME")
                 .stdin(Stdio::null())
-                .stdout(Stdio::piped())
+                .stdout(File::create(&path).unwrap())
                 .stderr(Stdio::piped())
                 .spawn()
                 .unwrap(),
         );
         let status = ping.wait_timeout(Duration::from_secs(120));
-        let (stdout, stderr) = ping.take_output();
+        let (_, stderr) = ping.take_output();
         assert!(
             status.success(),
             "ping: {status}\n{stderr}\n{}",
             self.logs()
         );
-        serde_json::from_str(&stdout).unwrap()
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
     }
 
     /// Puts junk on the plant's and the controller's data keys from this test's session: a
@@ -603,7 +590,7 @@ fn a_secured_run_through_two_routers_keeps_its_access_control() {
     assert_eq!(rejections(&summary), 0, "{}", summary["network"]);
 }
 
-/// The run in which a Python client on a sixth host (a peer of router A) injects a terrain
+/// The run in which a Python client on a sixth host (a client of router A) injects a terrain
 /// change, once the run has started: the run gives the digest of the in-process replay of its
 /// event log (`skidsim run --in-process SCENARIO --events LOG`).
 #[test]
@@ -617,7 +604,9 @@ fn a_python_client_on_a_sixth_host_injects_and_the_event_log_replays_in_process(
             "{} is missing (scripts/test makes it)",
             python.display()
         );
-        eprintln!("SKIPPED, NOT PASSED: {test}: no {}", python.display());
+        use std::io::Write;
+        let skipped = format!("SKIPPED, NOT PASSED: {test}: no {}", python.display());
+        let _ = writeln!(std::io::stderr(), "{skipped}");
         return;
     }
     let Some(mut d) = deployment(test, Layout::TwoRouters, 20.0, false) else {
@@ -628,7 +617,7 @@ fn a_python_client_on_a_sixth_host_injects_and_the_event_log_replays_in_process(
     d.start();
     let script = "import sys\n\
                   from skidsim import Run\n\
-                  with Run(sys.argv[1], sys.argv[2], query_timeout=30.0) as run:\n\
+                  with Run(sys.argv[1], sys.argv[2], mode=\"client\", query_timeout=30.0) as run:\n\
                   \x20   run.wait_started(timeout=60.0)\n\
                   \x20   print(run.inject_terrain(0.6, 0.4))\n";
     let mut client = Guard(

@@ -257,12 +257,21 @@ pub fn status_within(s: &zenoh::Session, keys: &Keys, within: Duration) -> Optio
 
 /// Makes credentials with `skidsim credentials DIR` (and these participants, if given).
 pub fn make_credentials(dir: &Path, participants: Option<&str>) -> PathBuf {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_skidsim"));
-    cmd.arg("credentials").arg(dir).stdout(Stdio::null());
-    if let Some(p) = participants {
-        cmd.args(["--participants", p]);
+    match participants {
+        Some(p) => make_credentials_with(dir, &["--participants", p]),
+        None => make_credentials_with(dir, &[]),
     }
-    let output = cmd.output().expect("run skidsim credentials");
+}
+
+/// Makes credentials with `skidsim credentials DIR ARGS...`.
+pub fn make_credentials_with(dir: &Path, args: &[&str]) -> PathBuf {
+    let output = Command::new(env!("CARGO_BIN_EXE_skidsim"))
+        .arg("credentials")
+        .arg(dir)
+        .args(args)
+        .stdout(Stdio::null())
+        .output()
+        .expect("run skidsim credentials");
     assert!(
         output.status.success(),
         "skidsim credentials: {}",

@@ -251,7 +251,12 @@ pub fn net_or_skip(test: &str, lans: usize) -> Option<Net> {
             panic!("{test}: network namespaces are needed in CI: {why}")
         }
         Err(why) => {
-            eprintln!("SKIPPED, NOT PASSED: {test}: no network namespaces here ({why})");
+            // Past the test harness's capture, which hides what a passing test prints.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED, NOT PASSED: {test}: no network namespaces here ({why})"
+            );
             None
         }
     }

@@ -561,6 +561,8 @@ class Run(_Injector):
         credentials: for a secured run, this client's credentials folder (``DIR/injector`` to
             inject, ``DIR/observer`` to only read; see :mod:`skidsim.net`).
         config_file: a Zenoh JSON5 file to start the session's configuration from.
+        mode: ``"client"`` to reach the run through the router ``endpoint`` names (a host behind
+            a router, docs/hosts.md), ``"peer"`` otherwise.
 
     Use it as a context manager, or call :meth:`close`.
     """
@@ -569,13 +571,13 @@ class Run(_Injector):
                  listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
                  query_timeout: float = 5.0, session: Optional[zenoh.Session] = None,
                  credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
-                 config_file: Optional[str] = None) -> None:
+                 config_file: Optional[str] = None, mode: str = "peer") -> None:
         self.keys = Keys(run_id)
         self.query_timeout = query_timeout
         self._owns_session = session is None
         self.session = session if session is not None else open_session(
             endpoint, listen, lowlatency=lowlatency, credentials=credentials,
-            config_file=config_file,
+            config_file=config_file, mode=mode,
         )
         self._cond = threading.Condition()
         self._progress: Dict[str, Progress] = {}

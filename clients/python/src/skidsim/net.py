@@ -75,34 +75,46 @@ def zenoh_config(
     lowlatency: bool = False,
     config_file: Optional[str] = None,
     credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
+    mode: str = "peer",
 ) -> zenoh.Config:
-    """The Zenoh configuration of a skidsim peer.
+    """The Zenoh configuration of a skidsim peer, or of a client of a router.
 
     Args:
-        connect: endpoint(s) to connect to, usually the time-master's ``tcp/127.0.0.1:PORT``.
+        connect: endpoint(s) to connect to, usually the time-master's ``tcp/127.0.0.1:PORT``
+            (with ``mode="client"``: a router of the run, docs/hosts.md).
         listen: endpoint(s) to listen on (port 0: any free port), so gossip can connect the
-            other peers to this one.
+            other peers to this one (a client listens nowhere).
         lowlatency: Zenoh's low-latency transport; every peer of the run must agree.
         config_file: a Zenoh JSON5 file to start from.
         credentials: for a secured run, the folder of this client's identity
             (:func:`secure_settings`); its endpoints are then TLS.
+        mode: ``"peer"`` (gossip connects it directly to the run's peers) or ``"client"``
+            (everything through the router it connects to, as the services behind a router:
+            ``--zenoh-mode client``).
     """
+    if mode not in ("peer", "client"):
+        raise ValueError(f"mode {mode!r}: give 'peer' or 'client'")
     config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     connect, listen = _list(connect), _list(listen)
     if credentials is not None:
         connect, listen = [_tls(e) for e in connect], [_tls(e) for e in listen]
+    peer = mode == "peer"
     settings = [
-        ("mode", '"peer"'),
+        ("mode", json.dumps(mode)),
         ("scouting/multicast/enabled", "false"),
-        ("scouting/gossip/enabled", "true"),
-        (
-            "scouting/gossip/autoconnect_strategy",
-            '{peer: {to_router: "always", to_peer: "greater-zid"}}',
-        ),
-        ("listen/endpoints", json.dumps(listen)),
+        ("scouting/gossip/enabled", json.dumps(peer)),
+        ("listen/endpoints", json.dumps(listen if peer else [])),
         ("connect/endpoints", json.dumps(connect)),
         ("connect/retry", "{period_init_ms: 20, period_max_ms: 500, period_increase_factor: 2}"),
     ]
+    if peer:
+        settings.append((
+            "scouting/gossip/autoconnect_strategy",
+            '{peer: {to_router: "always", to_peer: "greater-zid"}}',
+        ))
+    else:
+        # Zenoh's client tries its router once at open by default: wait for it, as the services do.
+        settings.append(("connect/timeout_ms", "30000"))
     if lowlatency:
         settings += [
             ("transport/unicast/lowlatency", "true"),
@@ -122,12 +134,13 @@ def open_session(
     lowlatency: bool = False,
     config_file: Optional[str] = None,
     credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
+    mode: str = "peer",
 ) -> zenoh.Session:
     """Opens a Zenoh session configured by :func:`zenoh_config`."""
     return zenoh.open(
         zenoh_config(
             connect, listen, lowlatency=lowlatency, config_file=config_file,
-            credentials=credentials,
+            credentials=credentials, mode=mode,
         )
     )
 
