@@ -22,9 +22,9 @@ use skidsim_model::scenario::{same_events_before, Scenario};
 use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
-use crate::network::{default_bin_dir, new_run_id, run_network, Launch};
+use crate::network::{new_run_id, run_network};
 use crate::record::Recorder;
-use crate::resume::replay_rows;
+use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
     record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
@@ -195,24 +195,15 @@ fn fork_distributed(
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
-    let launch = Launch {
-        bin_dir: default_bin_dir(),
-        log_dir: out.join("logs"),
-        events: None,
-        event_log: Some(out.join("events.json")),
+    let launch = resume_launch(
+        args,
+        out,
+        run_id,
+        &checkpoint,
         lowlatency,
-        cpu: args.placement.cpu(),
-        aux_cpu: args.placement.aux_cpu(),
-        run_id: Some(run_id),
-        port: None,
-        checkpoint_file: Some(checkpoint.clone()),
-        resume: true,
-        keep_checkpoints: args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
-        real_time: args.real_time,
-        restarts: args.recovery.restarts,
-        faults: args.recovery.faults(),
-        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
-    };
+        credentials.as_ref().map(|c| c.root()),
+        args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
+    );
     let bar = progress_bar(case.steps, args.quiet);
     let outcome = run_network(
         &checkpoint,

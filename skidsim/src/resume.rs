@@ -6,7 +6,7 @@
 //! digest cover the whole run and equal those of a run that never stopped.
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -87,24 +87,15 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     let mut recorder = Recorder::create(&scenario, dir, 1)?;
     replay_rows(&before, &scenario, from, &mut recorder)?;
 
-    let launch = Launch {
-        bin_dir: default_bin_dir(),
-        log_dir: dir.join("logs"),
-        events: None,
-        event_log: Some(dir.join("events.json")),
+    let launch = resume_launch(
+        args,
+        dir,
+        run_id.to_string(),
+        &checkpoint,
         lowlatency,
-        cpu: args.placement.cpu(),
-        aux_cpu: args.placement.aux_cpu(),
-        run_id: Some(run_id.to_string()),
-        port: None,
-        checkpoint_file: Some(checkpoint.clone()),
-        resume: true,
-        keep_checkpoints: None,
-        real_time: args.real_time,
-        restarts: args.recovery.restarts,
-        faults: args.recovery.faults(),
-        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
-    };
+        credentials.as_ref().map(|c| c.root()),
+        None,
+    );
     println!(
         "resuming run {run_id} from its checkpoint of step {from} (t = {} s)",
         scenario.time_of(from)
@@ -163,4 +154,35 @@ pub(crate) fn replay_rows(
         );
     }
     Ok(())
+}
+
+/// The services of a run that continues from `checkpoint` (its own, or a fork's) in `out`, under
+/// `run_id`, placed and faulted as the command line says.
+pub(crate) fn resume_launch(
+    args: &ResumeArgs,
+    out: &Path,
+    run_id: String,
+    checkpoint: &Path,
+    lowlatency: bool,
+    credentials: Option<&Path>,
+    keep_checkpoints: Option<PathBuf>,
+) -> Launch {
+    Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: out.join("logs"),
+        events: None,
+        event_log: Some(out.join("events.json")),
+        lowlatency,
+        cpu: args.placement.cpu(),
+        aux_cpu: args.placement.aux_cpu(),
+        run_id: Some(run_id),
+        port: None,
+        checkpoint_file: Some(checkpoint.to_path_buf()),
+        resume: true,
+        keep_checkpoints,
+        real_time: args.real_time,
+        restarts: args.recovery.restarts,
+        faults: args.recovery.faults(),
+        credentials: credentials.map(Path::to_path_buf),
+    }
 }
