@@ -1,82 +1,13 @@
-//! The controller service: the controller core behind the lockstep. At step k it waits for the
-//! state sample and the reference of k, and publishes u(k) with the terms of the control law,
-//! to the plant at once and to the recorders in batches.
+//! The `controller-service` binary: [`controller_service`] behind the lockstep's service command line.
 
 use std::process::ExitCode;
 
-use skidsim_lockstep::batch::Batcher;
-use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
-use skidsim_lockstep::participant::{Participant, Stop};
-use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::service::{serve_participant, ServiceKind};
-use skidsim_model::controller::{Controller, ControllerInput, ControllerOutput};
-use skidsim_model::core::Core;
-use skidsim_model::events::ScheduledEvent;
-use skidsim_model::runner::Cores;
-use skidsim_protocol::wire::{AnySample, Role, Topic};
-
-const KIND: ServiceKind = ServiceKind {
-    binary: "controller-service",
-    about: "skidsim controller service: the paper's kinematic and sliding-mode control law (docs/model.md §8) in lockstep.",
-    role: Role::Controller,
-    inputs: &[(Topic::State, "plant"), (Topic::Reference, "trajectory")],
-    driving: Driving::OnArrival,
-};
-
-struct ControllerService {
-    controller: Controller,
-    record: Batcher<ControllerOutput>,
-}
-
-impl Stepper for ControllerService {
-    async fn step(
-        &mut self,
-        p: &mut Participant,
-        k: u64,
-        events: &[ScheduledEvent],
-    ) -> Result<(), Stop> {
-        for e in events {
-            self.controller.apply(&e.event);
-        }
-        let AnySample::State(state) = p.receive(Topic::State, k).await? else {
-            unreachable!("state topic carries states")
-        };
-        let AnySample::Reference(reference) = p.receive(Topic::Reference, k).await? else {
-            unreachable!("reference topic carries references")
-        };
-        let out = self.controller.step(
-            k,
-            &ControllerInput {
-                measured: state.measured,
-                reference,
-            },
-        );
-        p.publish(Topic::Control, k, &out)?;
-        self.record.push(p, k, out)
-    }
-
-    fn flush(&mut self, p: &mut Participant) -> Result<(), Stop> {
-        self.record.flush(p)
-    }
-
-    fn snapshot(&mut self) -> Vec<u8> {
-        encode_snapshot(&self.controller.snapshot())
-    }
-
-    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
-        self.controller.restore(&decode_snapshot(snapshot)?);
-        self.record.discard();
-        Ok(())
-    }
-}
+use skidsim_lockstep::service::serve_participant;
 
 fn main() -> ExitCode {
     serve_participant(
-        &KIND,
+        &controller_service::KIND,
         |_| Ok(()),
-        |_, scenario| ControllerService {
-            controller: Cores::new(scenario).controller,
-            record: Batcher::new(Topic::ControlRecord),
-        },
+        controller_service::make,
     )
 }

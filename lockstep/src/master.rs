@@ -19,9 +19,10 @@ use skidsim_model::events::{Event, ScheduledEvent};
 
 use skidsim_protocol::inject::{parse_inject, InjectReply};
 use skidsim_protocol::saved::{Checkpoint, SavedRun};
+use skidsim_protocol::seal::{random_key, KeyBytes, SealKey};
 use skidsim_protocol::wire::{
-    JoinReply, Lost, MasterMessage, Progress, Report, RestorePoint, Role, RunConfig,
-    PROTOCOL_VERSION,
+    Admission, JoinReply, Lost, MasterMessage, Progress, ReadyReply, Report, RestorePoint, Role,
+    RunConfig, SenderKey, PROTOCOL_VERSION,
 };
 
 /// Where the run is.
@@ -45,7 +46,11 @@ struct Member {
     blocking: bool,
     ready: bool,
     instance: u64,
+    /// The key the instance that joined seals with ([`skidsim_protocol::seal`]).
+    key: KeyBytes,
     progress: Progress,
+    /// Messages rejected by the instances it replaced: its count in the reports is the run's.
+    rejected_by_replaced: u64,
     /// When it was last heard from, in the caller's milliseconds.
     last_heard_ms: u64,
     /// Why it was lost, until its replacement joins.
@@ -105,6 +110,8 @@ pub struct TimeMaster {
     /// wall clock allows now.
     pace_origin: Option<(u64, u64)>,
     pace_limit: Option<u64>,
+    /// The key of this master's messages, given to every participant that joins.
+    master_key: KeyBytes,
 }
 
 impl TimeMaster {
@@ -119,13 +126,16 @@ impl TimeMaster {
                     blocking: false,
                     ready: false,
                     instance: 0,
+                    key: [0; 32],
                     progress: Progress {
                         next_step: 0,
                         request: None,
                         finished: false,
                         rejected: 0,
                         digest: None,
+                        conflict: None,
                     },
+                    rejected_by_replaced: 0,
                     last_heard_ms: 0,
                     lost: None,
                 };
@@ -152,6 +162,7 @@ impl TimeMaster {
             restores: 0,
             pace_origin: None,
             pace_limit: None,
+            master_key: random_key(),
         }
     }
 
@@ -206,6 +217,18 @@ impl TimeMaster {
         })
     }
 
+    /// The key this master seals its messages with.
+    pub fn master_key(&self) -> SealKey {
+        SealKey::new(&self.master_key)
+    }
+
+    /// The instance of `name` in the run and its key, once it has joined: only messages sealed
+    /// with that key are its.
+    pub fn sender_key(&self, name: &str) -> Option<(u64, SealKey)> {
+        let member = self.members.get(name).filter(|m| m.joined)?;
+        Some((member.instance, SealKey::new(&member.key)))
+    }
+
     /// The participants lost and not yet replaced.
     pub fn lost(&self) -> Vec<Lost> {
         self.members
@@ -252,31 +275,59 @@ impl TimeMaster {
                 member.role.name()
             ));
         }
+        if member.joined && member.instance != instance {
+            // Whoever joined first holds the name until its token vanishes: a second instance
+            // must not take over the run's samples, and the one it would displace must not
+            // lose its place silently.
+            return JoinReply::Refused(format!(
+                "`{name}` has already joined (another instance is in the run)"
+            ));
+        }
+        if !member.joined || member.instance != instance {
+            member.key = random_key();
+        }
         member.joined = true;
         member.blocking = blocking;
         member.instance = instance;
         member.last_heard_ms = now_ms;
         member.lost = None;
+        let admission = Admission {
+            config: self.config.run.clone(),
+            key: member.key,
+            master_key: self.master_key,
+        };
         if replacing && self.members.values().all(|m| m.lost.is_none()) {
             self.start_restore(now_ms);
         }
-        JoinReply::Accepted(self.config.run.clone())
+        JoinReply::Accepted(Box::new(admission))
     }
 
-    /// A participant has heard every input it needs (in `epoch`); returns an error text for an
-    /// unknown one or a report from another epoch.
-    pub fn ready(&mut self, name: &str, epoch: u64, now_ms: u64) -> Result<(), String> {
+    /// A participant has heard every input it needs (in `epoch`). Once everyone has joined, it
+    /// gets the keys of the run's instances; before, or for a report of an epoch the run has
+    /// left, it is told to report again.
+    pub fn ready(&mut self, name: &str, epoch: u64, now_ms: u64) -> ReadyReply {
         if epoch != self.epoch {
-            return Err(format!(
+            return ReadyReply::NotYet(format!(
                 "`{name}` is ready in epoch {epoch}, the run is in epoch {}",
                 self.epoch
             ));
         }
-        let member = self
+        if !self.members.get(name).is_some_and(|m| m.joined) {
+            return ReadyReply::Refused(format!("`{name}` has not joined"));
+        }
+        if let Some((waiting, _)) = self.members.iter().find(|(_, m)| !m.joined) {
+            return ReadyReply::NotYet(format!("waiting for `{waiting}` to join"));
+        }
+        let keys = self
             .members
-            .get_mut(name)
-            .filter(|m| m.joined)
-            .ok_or_else(|| format!("`{name}` has not joined"))?;
+            .iter()
+            .map(|(name, m)| SenderKey {
+                name: name.clone(),
+                instance: m.instance,
+                key: m.key,
+            })
+            .collect();
+        let member = self.members.get_mut(name).expect("checked above");
         member.ready = true;
         member.last_heard_ms = now_ms;
         let waiting = matches!(self.phase, Phase::Barrier | Phase::Restoring);
@@ -291,12 +342,17 @@ impl TimeMaster {
                 self.pace_origin = Some((now_ms, self.granted));
             }
         }
-        Ok(())
+        ReadyReply::Ready(keys)
     }
 
     /// A progress report (also the heartbeat); reports of unknown or lost participants and from
     /// another epoch are ignored.
     pub fn progress(&mut self, name: &str, epoch: u64, progress: Progress, now_ms: u64) {
+        if let Some(conflict) = &progress.conflict {
+            // Whatever its epoch: a producer's key made two different samples.
+            self.fail(format!("`{name}` received {conflict}"));
+            return;
+        }
         if epoch != self.epoch {
             return;
         }
@@ -384,6 +440,7 @@ impl TimeMaster {
                 tracing::warn!("time-master: `{name}` {why}: recovering from the last checkpoint");
                 member.joined = false;
                 member.ready = false;
+                member.rejected_by_replaced += std::mem::take(&mut member.progress.rejected);
                 member.lost = Some(Lost {
                     name: name.to_string(),
                     instance: member.instance,
@@ -422,6 +479,7 @@ impl TimeMaster {
                 finished: false,
                 rejected: member.progress.rejected,
                 digest: None,
+                conflict: None,
             };
         }
         let instances = self
@@ -627,7 +685,10 @@ impl TimeMaster {
             .map(|(n, m)| Report {
                 name: n.clone(),
                 role: m.role,
-                progress: m.progress.clone(),
+                progress: Progress {
+                    rejected: m.progress.rejected + m.rejected_by_replaced,
+                    ..m.progress.clone()
+                },
             })
             .collect()
     }
@@ -659,6 +720,11 @@ mod tests {
         })
     }
 
+    fn assert_ready(m: &mut TimeMaster, name: &str, epoch: u64, now_ms: u64) {
+        let reply = m.ready(name, epoch, now_ms);
+        assert!(matches!(reply, ReadyReply::Ready(_)), "{name}: {reply:?}");
+    }
+
     fn progress(next_step: u64, request: Option<u64>, finished: bool) -> Progress {
         Progress {
             next_step,
@@ -666,6 +732,7 @@ mod tests {
             finished,
             rejected: 0,
             digest: None,
+            conflict: None,
         }
     }
 
@@ -678,9 +745,9 @@ mod tests {
             m.join("fed", PROTOCOL_VERSION, Role::Federate, fed_blocking, 2, 0),
             JoinReply::Accepted(_)
         ));
-        m.ready("plant", 0, 0).unwrap();
+        assert_ready(m, "plant", 0, 0);
         assert_eq!(m.poll(), None, "no grant before everyone is ready");
-        m.ready("fed", 0, 0).unwrap();
+        assert_ready(m, "fed", 0, 0);
         assert_eq!(*m.phase(), Phase::Running);
     }
 
@@ -705,7 +772,50 @@ mod tests {
             m.join("plant", PROTOCOL_VERSION, Role::Controller, false, 1, 0),
             JoinReply::Refused(_)
         ));
-        assert!(m.ready("plant", 0, 0).is_err(), "ready before join");
+        assert!(
+            matches!(m.ready("plant", 0, 0), ReadyReply::Refused(_)),
+            "ready before join"
+        );
+    }
+
+    #[test]
+    fn a_name_is_held_by_the_instance_that_joined_it_and_keys_come_once_all_joined() {
+        let mut m = master(10);
+        let JoinReply::Accepted(first) =
+            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0)
+        else {
+            panic!()
+        };
+        let JoinReply::Refused(why) = m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 9, 0)
+        else {
+            panic!("a second instance took the name")
+        };
+        assert!(why.contains("already joined"), "{why}");
+        let JoinReply::Accepted(again) =
+            m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0)
+        else {
+            panic!("a repeated join of the same instance")
+        };
+        assert_eq!(
+            again.key, first.key,
+            "a repeated join keeps the instance's key"
+        );
+        let ReadyReply::NotYet(why) = m.ready("plant", 0, 0) else {
+            panic!()
+        };
+        assert!(why.contains("`fed`"), "{why}");
+        let JoinReply::Accepted(fed) = m.join("fed", PROTOCOL_VERSION, Role::Federate, false, 2, 0)
+        else {
+            panic!()
+        };
+        assert_ne!(fed.key, first.key);
+        assert_eq!(fed.master_key, first.master_key);
+        let ReadyReply::Ready(keys) = m.ready("plant", 0, 0) else {
+            panic!()
+        };
+        let plant = keys.iter().find(|k| k.name == "plant").unwrap();
+        assert_eq!((plant.instance, plant.key), (1, first.key));
+        assert_eq!(m.sender_key("fed").unwrap().0, 2);
     }
 
     #[test]
@@ -907,15 +1017,58 @@ mod tests {
         assert_eq!((point.epoch, point.step), (1, 20));
         assert_eq!(point.snapshot_of("plant"), Some(&[1u8][..]));
         assert_eq!(point.instance_of("plant"), Some(3));
-        assert!(m.ready("plant", 0, 6).is_err(), "ready of the old epoch");
-        m.ready("plant", 1, 6).unwrap();
-        m.ready("fed", 1, 6).unwrap();
+        assert!(
+            matches!(m.ready("plant", 0, 6), ReadyReply::NotYet(_)),
+            "ready of the old epoch"
+        );
+        assert_ready(&mut m, "plant", 1, 6);
+        assert_ready(&mut m, "fed", 1, 6);
         assert_eq!(*m.phase(), Phase::Running);
         assert!(matches!(
             m.poll(),
             Some(MasterMessage::Grant { horizon: 40, .. })
         ));
         assert_eq!(m.restores(), 1);
+    }
+
+    #[test]
+    fn a_conflict_reported_by_a_participant_fails_the_run_naming_it() {
+        let mut m = master(10);
+        start(&mut m, false);
+        let mut p = progress(5, None, false);
+        p.conflict = Some("two different samples of step 7 on state".into());
+        m.progress("fed", 0, p, 1);
+        let Phase::Failed(why) = m.phase().clone() else {
+            panic!("{:?}", m.phase())
+        };
+        assert!(
+            why.contains("`fed`") && why.contains("step 7 on state"),
+            "{why}"
+        );
+        assert!(matches!(m.poll(), Some(MasterMessage::Abort(_))));
+    }
+
+    #[test]
+    fn rejections_of_a_replaced_instance_stay_counted() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        let mut p = progress(5, None, false);
+        p.rejected = 7;
+        m.progress("plant", 0, p, 1);
+        m.vanished("plant", 1, 2);
+        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 3, 3);
+        assert_ready(&mut m, "plant", 1, 4);
+        assert_ready(&mut m, "fed", 1, 4);
+        let mut p = progress(6, None, false);
+        p.rejected = 2;
+        m.progress("plant", 1, p, 5);
+        let plant = m.reports().into_iter().find(|r| r.name == "plant").unwrap();
+        assert_eq!(
+            plant.progress.rejected, 9,
+            "7 before the restart and 2 after"
+        );
     }
 
     #[test]
@@ -968,7 +1121,8 @@ mod tests {
     fn start_epoch(m: &mut TimeMaster) {
         m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0);
         m.join("fed", PROTOCOL_VERSION, Role::Federate, false, 2, 0);
-        m.ready("plant", m.epoch(), 0).unwrap();
-        m.ready("fed", m.epoch(), 0).unwrap();
+        let epoch = m.epoch();
+        assert_ready(m, "plant", epoch, 0);
+        assert_ready(m, "fed", epoch, 0);
     }
 }

@@ -3,9 +3,11 @@
 //! progress (which is also its heartbeat), and stops when the time-master says so.
 //!
 //! Everything from the network is checked before use: a message that is malformed, of another
-//! protocol version or run, from an unexpected source, a duplicate, from a step already
-//! consumed, beyond the run or too far ahead, or with non-finite numbers is rejected, logged with
-//! its source and counted; the run goes on with the valid samples.
+//! protocol version or run, not sealed by the instance that joined under its sender's name
+//! ([`skidsim_protocol::seal`]), from an unexpected source, a duplicate, from a step already
+//! consumed, beyond the run or too far ahead, or with non-finite numbers is rejected, counted by
+//! reason and sender ([`crate::rejections`]); the run goes on with the valid samples. Two
+//! different sealed samples of one step end the run: only their producer can have made them.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::hash::{BuildHasher, Hasher};
@@ -20,20 +22,22 @@ use skidsim_model::events::ScheduledEvent;
 use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
 use crate::poller::{until_polled_again, Driving, Poller};
+use crate::rejections::Rejections;
 use crate::step_buffer::StepBuffer;
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
+use skidsim_protocol::seal::{open_from, unsealed, SealKey};
 use skidsim_protocol::validate::check_sample;
 use skidsim_protocol::wire::{
     decode, decode_data, encode, AnySample, Data, Header, HeaderRef, JoinReply, JoinRequest, Lost,
-    MasterMessage, Progress, Report, RestorePoint, Role, RunConfig, Snapshot, Topic,
-    PROTOCOL_VERSION,
+    MasterMessage, Progress, ReadyReply, Report, RestorePoint, Role, RunConfig, Snapshot, Topic,
+    WireError, PROTOCOL_VERSION,
 };
 
 /// How often hellos, and progress reports, are sent.
@@ -119,6 +123,7 @@ struct Shared {
     finished: AtomicBool,
     rejected: AtomicU64,
     digest: Mutex<Option<String>>,
+    conflict: Mutex<Option<String>>,
     stop: AtomicBool,
 }
 
@@ -131,8 +136,16 @@ impl Shared {
             finished: self.finished.load(Ordering::Relaxed),
             rejected: self.rejected.load(Ordering::Relaxed),
             digest: self.digest.lock().map(|d| d.clone()).unwrap_or_default(),
+            conflict: self.conflict.lock().map(|c| c.clone()).unwrap_or_default(),
         }
     }
+}
+
+/// How many consumed steps an input remembers, to tell a late repeat from a conflict: a
+/// producer's sample of a step is sent while the run is at most a grant window past it, and
+/// samples up to two windows ahead are buffered.
+fn remembered(config: &RunConfig) -> usize {
+    usize::try_from(config.window.max(1).saturating_mul(2)).unwrap_or(usize::MAX)
 }
 
 /// Why a sample was not buffered.
@@ -146,6 +159,8 @@ enum Refusal {
     TooFarAhead { consumed: u64 },
     #[error("duplicate")]
     Duplicate,
+    #[error("a different sample of a step already received")]
+    Conflict,
     #[error("invalid values: {0}")]
     Invalid(String),
 }
@@ -173,13 +188,11 @@ impl Refusal {
             Refusal::OutOfRange { .. } => "out of range",
             Refusal::TooFarAhead { .. } => "too far ahead",
             Refusal::Duplicate => "duplicate",
+            Refusal::Conflict => "conflict",
             Refusal::Invalid(_) => "invalid values",
         }
     }
 }
-
-/// Rejected messages, by reason, for the summary.
-pub type Rejections = BTreeMap<String, u64>;
 
 pub struct Participant {
     session: Session,
@@ -203,6 +216,13 @@ pub struct Participant {
     on_recovering: Option<RecoveryHook>,
     shared: Arc<Shared>,
     rejections: Rejections,
+    /// This instance's key: everything it sends is sealed with it.
+    seal: SealKey,
+    /// The key of the time-master's messages.
+    master_seal: SealKey,
+    /// The keys of the instances in the run in this epoch, by name, from the readiness
+    /// barrier: only samples sealed with their sender's are used.
+    senders: BTreeMap<String, SealKey>,
     /// The reports the time-master sent with the end of the run.
     final_reports: Vec<Report>,
     heartbeat: Option<JoinHandle<()>>,
@@ -291,11 +311,20 @@ impl Participant {
                 instance,
             },
         );
-        let config = query_until_answered(&session, &keys.join(), &request, run, spec.join_timeout)
-            .and_then(|reply: JoinReply| match reply {
-                JoinReply::Accepted(c) => Ok(c),
-                JoinReply::Refused(why) => Err(Stop::Refused(why)),
-            })?;
+        let admission = query_until_answered(
+            &session,
+            &keys.join(),
+            &request,
+            run,
+            None,
+            spec.join_timeout,
+        )
+        .and_then(|reply: JoinReply| match reply {
+            JoinReply::Accepted(a) => Ok(a),
+            JoinReply::Refused(why) => Err(Stop::Refused(why)),
+        })?;
+        let config = admission.config;
+        let seal = SealKey::new(&admission.key);
 
         let mut publishers = BTreeMap::new();
         for topic in &spec.outputs {
@@ -309,17 +338,19 @@ impl Participant {
             session.clone(),
             keys.progress(&spec.name),
             header.clone(),
+            seal.clone(),
             shared.clone(),
         )?);
         let inputs = spec
             .inputs
             .iter()
-            .map(|(t, _)| (*t, StepBuffer::default()))
+            .map(|(t, _)| (*t, StepBuffer::new(remembered(&config))))
             .collect();
         let mut events: Vec<ScheduledEvent> = config.events.clone();
         events.sort_by_key(|e| e.step);
         let events = events.into();
         let next_event_index = config.events.len() as u64;
+        let rejections = Rejections::new(&spec.name);
         Ok(Participant {
             session,
             keys,
@@ -336,8 +367,11 @@ impl Participant {
             instance,
             restored: None,
             on_recovering: None,
+            rejections,
             shared,
-            rejections: Rejections::new(),
+            seal,
+            master_seal: SealKey::new(&admission.master_key),
+            senders: BTreeMap::new(),
             final_reports: Vec::new(),
             heartbeat,
             _token: token,
@@ -361,7 +395,8 @@ impl Participant {
         )?;
         self._subscribers.push(sub);
         self.spec.inputs.push((topic, source.to_string()));
-        self.inputs.insert(topic, StepBuffer::default());
+        self.inputs
+            .insert(topic, StepBuffer::new(remembered(&self.config)));
         Ok(())
     }
 
@@ -401,16 +436,15 @@ impl Participant {
         let mut deadline = Instant::now() + self.spec.join_timeout;
         loop {
             let hello_header = self.header(0);
+            let hello = self.seal.seal(encode(hello_header, &Data::<()>::Hello));
             for p in self.publishers.values() {
-                p.put(encode(hello_header, &Data::<()>::Hello))
-                    .wait()
-                    .map_err(zerr)?;
+                p.put(hello.clone()).wait().map_err(zerr)?;
             }
             let tick_end = Instant::now() + TICK;
             while let Some(msg) = self.next_inbound_blocking(tick_end)? {
                 match msg {
                     Inbound::Data(topic, bytes) => {
-                        if let Some(topic) = self.accept_data(topic, &bytes.to_bytes()) {
+                        if let Some(topic) = self.accept_data(topic, &bytes.to_bytes())? {
                             heard.insert(topic);
                         }
                     }
@@ -433,21 +467,29 @@ impl Participant {
             }
             let all_inputs = self.spec.inputs.iter().all(|(t, _)| heard.contains(t));
             if all_inputs && heard_master && !reported {
-                let msg = encode(self.header(0), &());
-                let ack: Result<(), String> = query_until_answered(
+                let msg = self.seal.seal(encode(self.header(0), &()));
+                let ack: ReadyReply = query_until_answered(
                     &self.session,
                     &self.keys.ready(),
                     &msg,
                     self.keys.run(),
+                    Some(&self.master_seal),
                     self.spec.join_timeout,
                 )?;
                 match ack {
-                    Ok(()) => reported = true,
-                    // Ready in an epoch the master has left: its restore is on the way.
-                    Err(why) if why.contains("epoch") => {
-                        tracing::info!(participant = %self.spec.name, "{why}")
+                    ReadyReply::Ready(keys) => {
+                        self.senders = keys
+                            .iter()
+                            .map(|k| (k.name.clone(), SealKey::new(&k.key)))
+                            .collect();
+                        reported = true;
                     }
-                    Err(why) => return Err(Stop::Refused(why)),
+                    // Someone has yet to join, or the master has left this epoch (its restore
+                    // is on the way): report again.
+                    ReadyReply::NotYet(why) => {
+                        tracing::debug!(participant = %self.spec.name, "{why}")
+                    }
+                    ReadyReply::Refused(why) => return Err(Stop::Refused(why)),
                 }
             }
             if Instant::now() > deadline {
@@ -473,7 +515,7 @@ impl Participant {
         self.session
             .put(
                 self.keys.checkpoint(&self.spec.name),
-                encode(self.header(k), &Snapshot { state }),
+                self.seal.seal(encode(self.header(k), &Snapshot { state })),
             )
             .congestion_control(CongestionControl::Block)
             .wait()
@@ -543,34 +585,59 @@ impl Participant {
         }
     }
 
-    fn reject(&mut self, reason: &str, detail: &str) {
-        tracing::warn!(participant = %self.spec.name, "rejected a message: {reason}: {detail}");
-        *self.rejections.entry(reason.to_string()).or_default() += 1;
+    fn reject(&mut self, reason: &'static str, sender: &str, detail: impl FnOnce() -> String) {
+        self.rejections.add(reason, sender, detail);
         self.shared.rejected.fetch_add(1, Ordering::Relaxed);
     }
 
-    /// Checks a data message and buffers its sample; returns the topic for a valid hello.
-    fn accept_data(&mut self, topic: Topic, bytes: &[u8]) -> Option<Topic> {
-        let (header, samples) = match decode_data(topic, bytes, self.keys.run()) {
+    /// Checks a data message's seal with its sender's key, or, before the barrier told the
+    /// keys, lets only a hello through unchecked (it carries nothing but its route).
+    fn open_data<'a>(&self, topic: Topic, frame: &'a [u8]) -> Result<&'a [u8], WireError> {
+        if !self.senders.is_empty() {
+            return open_from(frame, self.keys.run(), |name| {
+                self.senders.get(name).cloned()
+            });
+        }
+        let message = unsealed(frame)?;
+        match decode_data(topic, message, self.keys.run())? {
+            (_, None) => Ok(message),
+            (header, Some(_)) => Err(WireError::UnknownSender(header.source.to_string())),
+        }
+    }
+
+    /// Checks a data message and buffers its sample; returns the topic for a valid hello. Two
+    /// different samples of one step from its sender end the run.
+    fn accept_data(&mut self, topic: Topic, frame: &[u8]) -> Result<Option<Topic>, Stop> {
+        let decoded = self
+            .open_data(topic, frame)
+            .and_then(|message| decode_data(topic, message, self.keys.run()));
+        let (header, samples) = match decoded {
             Ok(v) => v,
             Err(e) => {
-                self.reject("undecodable", &format!("on {}: {e}", topic.name()));
-                return None;
+                let reason = match e {
+                    WireError::Unauthenticated => "unauthenticated",
+                    WireError::UnknownSender(_) => "unknown sender",
+                    _ => "undecodable",
+                };
+                let sender = unsealed(frame)
+                    .and_then(|m| decode_data(topic, m, self.keys.run()))
+                    .map_or_else(|_| "?".to_string(), |(h, _)| h.source.to_string());
+                self.reject(reason, &sender, || format!("on {}: {e}", topic.name()));
+                return Ok(None);
             }
         };
         if header.epoch != self.epoch {
             // Sent before a restore (or by a replaced instance): computed again in this epoch.
-            self.reject(
-                "other epoch",
-                &format!(
-                    "epoch {} on {} from `{}`, this participant is in epoch {}",
+            let epoch = self.epoch;
+            self.reject("other epoch", header.source, || {
+                format!(
+                    "epoch {} on {} from `{}`, this participant is in epoch {epoch}",
                     header.epoch,
                     topic.name(),
                     header.source,
-                    self.epoch
-                ),
-            );
-            return None;
+                )
+            });
+            return Ok(None);
         }
         let expected = self
             .spec
@@ -579,39 +646,77 @@ impl Participant {
             .find(|(t, _)| *t == topic)
             .map(|(_, s)| s.as_str());
         if expected != Some(header.source) {
-            self.reject(
-                "unexpected source",
-                &format!("`{}` on {}", header.source, topic.name()),
-            );
-            return None;
+            self.reject("unexpected source", header.source, || {
+                format!("`{}` on {}", header.source, topic.name())
+            });
+            return Ok(None);
         }
         let Some(samples) = samples else {
-            return Some(topic);
+            return Ok(Some(topic));
         };
         for (i, sample) in samples.into_iter().enumerate() {
             let k = header.step.saturating_add(i as u64);
             match self.check_step(topic, k, &sample) {
-                Err(reason) => {
-                    let detail = format!(
-                        "step {k} on {} from `{}`: {reason}",
+                Err(Refusal::Conflict) => {
+                    let conflict = format!(
+                        "two different samples of step {k} on {} in epoch {}, both sealed with \
+                         the key of `{}`, the instance that joined under that name: its \
+                         computation is not deterministic, or its key is known to another \
+                         process",
                         topic.name(),
+                        header.epoch,
                         header.source
                     );
-                    self.reject(reason.kind(), &detail);
+                    return Err(self.report_conflict(conflict));
+                }
+                Err(reason) => {
+                    self.reject(reason.kind(), header.source, || {
+                        format!(
+                            "step {k} on {} from `{}`: {reason}",
+                            topic.name(),
+                            header.source
+                        )
+                    });
                 }
                 Ok(()) => {
-                    self.inputs.entry(topic).or_default().insert(k, sample);
+                    if let Some(buffer) = self.inputs.get_mut(&topic) {
+                        buffer.insert(k, sample);
+                    }
                 }
             }
         }
-        None
+        Ok(None)
+    }
+
+    /// Tells the time-master, which fails the run, and stops: a result from these inputs cannot
+    /// be trusted.
+    fn report_conflict(&mut self, conflict: String) -> Stop {
+        tracing::error!(participant = %self.spec.name, "{conflict}");
+        *self
+            .shared
+            .conflict
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(conflict.clone());
+        let report = self
+            .seal
+            .seal(encode(self.header(0), &self.shared.progress()));
+        let _ = self
+            .session
+            .put(self.keys.progress(&self.spec.name), report)
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::RealTime)
+            .wait();
+        Stop::Aborted(conflict)
     }
 
     /// Whether a sample of step k on `topic` may be buffered.
-    fn check_step(&self, topic: Topic, k: u64, sample: &AnySample) -> Result<(), Refusal> {
-        let buffer = self.inputs.get(&topic);
-        let consumed = buffer.map_or(0, StepBuffer::next);
+    fn check_step(&mut self, topic: Topic, k: u64, sample: &AnySample) -> Result<(), Refusal> {
+        let mut buffer = self.inputs.get_mut(&topic);
+        let consumed = buffer.as_ref().map_or(0, |b| b.next());
         if k < consumed {
+            if let Some(true) = buffer.and_then(|b| b.differs_from_consumed(k, sample)) {
+                return Err(Refusal::Conflict);
+            }
             return Err(Refusal::Past { consumed });
         }
         if k >= self.config.steps {
@@ -622,25 +727,35 @@ impl Participant {
         if k >= consumed.saturating_add(2 * self.config.window.max(1)) {
             return Err(Refusal::TooFarAhead { consumed });
         }
-        if buffer.is_some_and(|b| b.contains(k)) {
-            return Err(Refusal::Duplicate);
+        match buffer.as_mut().and_then(|b| b.get(k)) {
+            Some(first) if *first == *sample => return Err(Refusal::Duplicate),
+            Some(_) => return Err(Refusal::Conflict),
+            None => {}
         }
         check_sample(sample).map_err(Refusal::Invalid)
     }
 
     /// Decodes a master message and applies a grant or a restore.
-    fn accept_master(&mut self, bytes: &[u8]) -> Result<Option<MasterMessage>, Stop> {
-        let (epoch, msg) = match decode::<MasterMessage>(bytes, self.keys.run()) {
+    fn accept_master(&mut self, frame: &[u8]) -> Result<Option<MasterMessage>, Stop> {
+        let decoded = self
+            .master_seal
+            .open(frame)
+            .and_then(|message| decode::<MasterMessage>(message, self.keys.run()));
+        let (epoch, msg) = match decoded {
             Ok((h, m)) if h.source == MASTER_NAME => (h.epoch, m),
             Ok((h, _)) => {
-                self.reject(
-                    "unexpected source",
-                    &format!("`{}` on the grant key", h.source),
-                );
+                self.reject("unexpected source", &h.source, || {
+                    format!("`{}` on the grant key", h.source)
+                });
                 return Ok(None);
             }
             Err(e) => {
-                self.reject("undecodable", &format!("on the grant key: {e}"));
+                let reason = if e == WireError::Unauthenticated {
+                    "unauthenticated"
+                } else {
+                    "undecodable"
+                };
+                self.reject(reason, MASTER_NAME, || format!("on the grant key: {e}"));
                 return Ok(None);
             }
         };
@@ -703,6 +818,9 @@ impl Participant {
         let k = point.step;
         tracing::info!(participant = %self.spec.name, "restoring the checkpoint of step {k} (epoch {})", point.epoch);
         self.epoch = point.epoch;
+        // The instances of the new epoch (a replacement has a key of its own) are told at its
+        // barrier.
+        self.senders.clear();
         self.shared.epoch.store(point.epoch, Ordering::Relaxed);
         self.shared.next_step.store(k, Ordering::Relaxed);
         self.shared.request.store(u64::MAX, Ordering::Relaxed);
@@ -734,7 +852,7 @@ impl Participant {
     async fn pump(&mut self, deadline: Instant) -> Result<bool, Stop> {
         match self.next_inbound(deadline).await? {
             Some(Inbound::Data(topic, bytes)) => {
-                self.accept_data(topic, &bytes.to_bytes());
+                self.accept_data(topic, &bytes.to_bytes())?;
                 Ok(true)
             }
             Some(Inbound::Master(bytes)) => self.accept_master(&bytes).map(|_| true),
@@ -802,7 +920,10 @@ impl Participant {
             .get(&topic)
             .expect("publish only on declared outputs");
         publisher
-            .put(encode(self.header(k), &Data::Sample(sample)))
+            .put(
+                self.seal
+                    .seal(encode(self.header(k), &Data::Sample(sample))),
+            )
             .wait()
             .map_err(zerr)
     }
@@ -823,14 +944,9 @@ impl Participant {
             .expect("publish only on declared outputs");
         let data: Data<&T> = Data::Batch(samples.iter().collect());
         publisher
-            .put(encode(self.header(first), &data))
+            .put(self.seal.seal(encode(self.header(first), &data)))
             .wait()
             .map_err(zerr)
-    }
-
-    /// The messages rejected so far, by reason.
-    pub fn rejections(&self) -> &Rejections {
-        &self.rejections
     }
 
     /// Reports the end of its work (with a digest, for the recorder) and waits for the master to
@@ -844,7 +960,10 @@ impl Participant {
         self.shared.next_step.store(steps_done, Ordering::Relaxed);
         *self.shared.digest.lock().expect("digest lock") = digest;
         self.shared.finished.store(true, Ordering::Relaxed);
-        let report = encode(self.header(steps_done), &self.shared.progress());
+        self.rejections.summarise(true);
+        let report = self
+            .seal
+            .seal(encode(self.header(steps_done), &self.shared.progress()));
         self.session
             .put(self.keys.progress(&self.spec.name), report)
             .congestion_control(CongestionControl::Block)
@@ -906,16 +1025,20 @@ fn declare_publisher(session: &Session, key: String) -> Result<Publisher<'static
 
 /// Publishes the participant's progress every [`HEARTBEAT`] until told to stop. A heartbeat
 /// that finds its queue full is dropped, not waited for: the next one says the same, and a
-/// heartbeat thread blocked behind data would look like a hung participant.
+/// heartbeat thread blocked behind data would look like a hung participant. It goes out at
+/// Zenoh's highest priority, whose queue on every link is sent before the data's, so samples
+/// held up by a slow reader or a flood do not hold it up.
 fn spawn_heartbeat(
     session: Session,
     key: String,
     header: Header,
+    seal: SealKey,
     shared: Arc<Shared>,
 ) -> Result<JoinHandle<()>, Stop> {
     let publisher = session
         .declare_publisher(key)
         .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
         .express(true)
         .wait()
         .map_err(zerr)?;
@@ -929,7 +1052,8 @@ fn spawn_heartbeat(
                     epoch: shared.epoch.load(Ordering::Relaxed),
                     ..header.clone()
                 };
-                if publisher.put(encode(&header, &progress)).wait().is_err() {
+                let message = seal.seal(encode(&header, &progress));
+                if publisher.put(message).wait().is_err() {
                     break;
                 }
                 std::thread::sleep(HEARTBEAT);
@@ -939,12 +1063,13 @@ fn spawn_heartbeat(
 }
 
 /// Sends a query until some queryable answers (routes appear only after discovery), decoding
-/// the reply body; gives up after `timeout`.
+/// the reply body, opened with `sealed_by` where the reply is sealed; gives up after `timeout`.
 pub fn query_until_answered<R: serde::de::DeserializeOwned + Serialize>(
     session: &Session,
     key: &str,
     payload: &[u8],
     run: &str,
+    sealed_by: Option<&SealKey>,
     timeout: Duration,
 ) -> Result<R, Stop> {
     let deadline = Instant::now() + timeout;
@@ -959,7 +1084,12 @@ pub fn query_until_answered<R: serde::de::DeserializeOwned + Serialize>(
             match reply.result() {
                 Ok(sample) => {
                     let bytes = sample.payload().to_bytes();
-                    return decode::<R>(&bytes, run)
+                    let message = match sealed_by {
+                        Some(seal) => seal.open(&bytes),
+                        None => Ok(&bytes[..]),
+                    };
+                    return message
+                        .and_then(|m| decode::<R>(m, run))
                         .map(|(_, r)| r)
                         .map_err(|e| Stop::Zenoh(format!("reply on {key}: {e}")));
                 }

@@ -17,7 +17,7 @@ use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
 /// The steps of one epoch, from the barrier to the end of the run or the next restore.
-pub(crate) type Phase = Pin<Box<dyn Future<Output = ()> + Send>>;
+pub(crate) type EpochSteps = Pin<Box<dyn Future<Output = ()> + Send>>;
 
 /// Which thread runs a participant's steps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,14 +46,14 @@ impl Driving {
 /// Where a participant's phase lives while it runs, shared with its subscribers' callbacks.
 #[derive(Default)]
 pub(crate) struct Poller {
-    phase: Mutex<Option<Phase>>,
+    phase: Mutex<Option<EpochSteps>>,
     /// A poll is owed: set by whoever could not take `phase` because another poll held it,
     /// and honoured by that poll before it lets go.
     wanted: AtomicBool,
     running: AtomicBool,
     /// The phase once it has ended, dropped by its runner: a phase that panicked still holds
     /// the participant, whose session must not be closed from within a Zenoh callback.
-    ended: Mutex<Option<Phase>>,
+    ended: Mutex<Option<EpochSteps>>,
     /// Wakes the thread that waits for the phase to end.
     woken: Mutex<bool>,
     wake: Condvar,
@@ -102,7 +102,7 @@ impl Poller {
 
     /// Runs `phase` to its end, polled on each arrival and at least every `tick` (its timeouts
     /// and the time-master's absence are noticed when it is polled).
-    pub(crate) fn run_on_arrival(&self, phase: Phase, tick: Duration) {
+    pub(crate) fn run_on_arrival(&self, phase: EpochSteps, tick: Duration) {
         *self.phase.lock().unwrap_or_else(PoisonError::into_inner) = Some(phase);
         self.running.store(true, Ordering::SeqCst);
         loop {
@@ -128,7 +128,7 @@ impl Poller {
 
 /// Runs `phase` to its end in this thread: its waits block here ([`Driving::OnThread`]), so it
 /// is ready at its first poll, and only a panic (caught, as on arrival) ends it otherwise.
-pub(crate) fn run_here(mut phase: Phase) {
+pub(crate) fn run_here(mut phase: EpochSteps) {
     let mut cx = Context::from_waker(Waker::noop());
     while let Ok(Poll::Pending) = catch_unwind(AssertUnwindSafe(|| phase.as_mut().poll(&mut cx))) {}
 }
@@ -157,7 +157,7 @@ mod tests {
     fn counting_phase(
         inbox: std::sync::mpsc::Receiver<u32>,
         done: std::sync::mpsc::Sender<u32>,
-    ) -> Phase {
+    ) -> EpochSteps {
         Box::pin(async move {
             let mut sum = 0;
             let mut seen = 0;
@@ -205,7 +205,7 @@ mod tests {
         let (tx, inbox) = channel::<u32>();
         let (done, outcome) = channel();
         let within = poller.clone();
-        let phase: Phase = Box::pin(async move {
+        let phase: EpochSteps = Box::pin(async move {
             tx.send(7).unwrap();
             within.arrived();
             until_polled_again().await;
@@ -237,9 +237,9 @@ mod tests {
 
     #[test]
     fn a_panicking_phase_ends_without_an_outcome() {
-        let panicking = || -> (Phase, std::sync::mpsc::Receiver<u32>) {
+        let panicking = || -> (EpochSteps, std::sync::mpsc::Receiver<u32>) {
             let (done, outcome) = channel::<u32>();
-            let phase: Phase = Box::pin(async move {
+            let phase: EpochSteps = Box::pin(async move {
                 let _keep = done;
                 panic!("a step panicked");
             });

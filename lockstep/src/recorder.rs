@@ -9,9 +9,11 @@ use skidsim_model::events::ScheduledEvent;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
 
+use std::time::Duration;
+
 use crate::drive::{decode_snapshot, encode_snapshot, Stepper};
-use crate::participant::{Participant, Stop};
-use skidsim_protocol::wire::{AnySample, Topic};
+use crate::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_protocol::wire::{AnySample, Role, Topic};
 
 /// The recorder's name and the sources it expects.
 pub const RECORDER_INPUTS: [(Topic, &str); 3] = [
@@ -19,6 +21,25 @@ pub const RECORDER_INPUTS: [(Topic, &str); 3] = [
     (Topic::Reference, "trajectory"),
     (Topic::ControlRecord, "controller"),
 ];
+
+/// The recorder's participant name.
+pub const RECORDER_NAME: &str = "recorder";
+
+/// The recorder participant's specification.
+pub fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
+    ParticipantSpec {
+        name: RECORDER_NAME.into(),
+        role: Role::Recorder,
+        blocking: false,
+        inputs: RECORDER_INPUTS
+            .iter()
+            .map(|(t, s)| (*t, s.to_string()))
+            .collect(),
+        outputs: vec![],
+        join_timeout,
+        stall_timeout: Duration::from_secs(30),
+    }
+}
 
 /// Records every step of the run in order, handing each sample to `on_sample` once.
 pub struct Recorder<F: FnMut(&Sample)> {

@@ -10,9 +10,10 @@ use std::time::{Duration, Instant};
 use skidsim_protocol::inject::Status;
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
 use skidsim_protocol::saved::{kept_file, write_event_log, SavedRun};
+use skidsim_protocol::seal::{open_from, unsealed};
 use skidsim_protocol::wire::{
-    decode, encode, Header, JoinReply, JoinRequest, MasterMessage, Progress, Snapshot,
-    PROTOCOL_VERSION,
+    decode, decode_header_of_any_run, encode, Header, JoinReply, JoinRequest, MasterMessage,
+    Progress, ReadyReply, Snapshot, WireError, PROTOCOL_VERSION,
 };
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
@@ -22,6 +23,7 @@ use zenoh::Wait;
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::master::{MasterConfig, Phase, TimeMaster};
 use crate::network::NetworkOptions;
+use crate::rejections::Rejections;
 
 /// Where a run's files go.
 #[derive(Clone, Debug, Default)]
@@ -88,6 +90,33 @@ enum Inbound {
     Alive(String, u64, bool),
     Inject(Query),
     Status(Query),
+}
+
+/// A participant's sealed message, opened with the key of the instance that joined under the
+/// name it claims, and decoded.
+fn open_participant<B: serde::de::DeserializeOwned + serde::Serialize>(
+    master: &TimeMaster,
+    frame: &[u8],
+    run: &str,
+) -> Result<(Header, B), WireError> {
+    let message = open_from(frame, run, |name| master.sender_key(name).map(|(_, k)| k))?;
+    decode(message, run)
+}
+
+/// The sender a rejected message claims, for the count by sender.
+fn claimed_sender(frame: &[u8]) -> String {
+    unsealed(frame)
+        .and_then(decode_header_of_any_run)
+        .map_or_else(|_| "?".into(), |(h, _)| h.source.to_string())
+}
+
+/// The reason a message was rejected, for the count by reason.
+fn reason(e: &WireError) -> &'static str {
+    match e {
+        WireError::Unauthenticated => "unauthenticated",
+        WireError::UnknownSender(_) => "unknown sender",
+        _ => "undecodable",
+    }
 }
 
 /// Runs the master until the run ends; true if it completed.
@@ -203,6 +232,8 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
     let mut alive: std::collections::BTreeSet<(String, u64)> = Default::default();
     let mut vanished: Vanished<(String, u64)> = Vanished::default();
     let mut waiting_sent: Option<MasterMessage> = None;
+    let seal = master.master_key();
+    let mut rejections = Rejections::new(MASTER_NAME);
     tracing::info!(
         "time-master: run `{run}` on {:?}, waiting for {}",
         network.listen,
@@ -253,47 +284,60 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                     .wait();
             }
             Ok(Inbound::Ready(q)) => {
-                let answer: Result<(), String> =
-                    match q.payload().map(|p| decode::<()>(&p.to_bytes(), &run)) {
-                        Some(Ok((h, ()))) => master.ready(&h.source, h.epoch, now_ms()),
-                        Some(Err(e)) => Err(format!("ready report not understood: {e}")),
-                        None => Err("ready report without payload".into()),
-                    };
+                let payload = q.payload().map(|p| p.to_bytes().into_owned());
+                let answer = match payload
+                    .as_deref()
+                    .map(|p| open_participant(&master, p, &run))
+                {
+                    Some(Ok((h, ()))) => master.ready(&h.source, h.epoch, now_ms()),
+                    Some(Err(e)) => {
+                        let sender = claimed_sender(payload.as_deref().unwrap_or_default());
+                        rejections.add(reason(&e), &sender, || format!("a ready report: {e}"));
+                        ReadyReply::Refused(format!("ready report not accepted: {e}"))
+                    }
+                    None => ReadyReply::Refused("ready report without payload".into()),
+                };
                 let _ = q
-                    .reply(q.key_expr().clone(), encode(&header, &answer))
+                    .reply(q.key_expr().clone(), seal.seal(encode(&header, &answer)))
                     .wait();
             }
-            Ok(Inbound::Progress(name, bytes)) => match decode::<Progress>(&bytes, &run) {
-                Ok((h, p)) if h.source == name => master.progress(&name, h.epoch, p, now_ms()),
-                Ok((h, _)) => tracing::warn!(
-                    "time-master: progress of `{name}` sent by `{}`: ignored",
-                    h.source
-                ),
-                Err(e) => tracing::warn!("time-master: progress of `{name}` not understood: {e}"),
-            },
-            Ok(Inbound::Checkpoint(name, bytes)) => match decode::<Snapshot>(&bytes, &run) {
-                Ok((h, snapshot)) if h.source == name => {
-                    match master.checkpoint(&name, h.epoch, h.step, snapshot.state) {
-                        Ok(Some(checkpoint)) => {
-                            let step = checkpoint.step;
-                            tracing::debug!("time-master: checkpoint of step {step}");
-                            if let Some(path) = &files.checkpoint_file {
-                                save(&master, path, &run)?;
-                            }
-                            if let Some(dir) = &files.keep_checkpoints {
-                                save(&master, &kept_file(dir, step), &run)?;
-                            }
-                        }
-                        Ok(None) => {}
-                        Err(why) => tracing::warn!("time-master: {why}: ignored"),
-                    }
+            Ok(Inbound::Progress(name, bytes)) => {
+                match open_participant::<Progress>(&master, &bytes, &run) {
+                    Ok((h, p)) if h.source == name => master.progress(&name, h.epoch, p, now_ms()),
+                    Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
+                        format!("progress of `{name}` sent by `{}`", h.source)
+                    }),
+                    Err(e) => rejections.add(reason(&e), &claimed_sender(&bytes), || {
+                        format!("progress of `{name}`: {e}")
+                    }),
                 }
-                Ok((h, _)) => tracing::warn!(
-                    "time-master: snapshot of `{name}` sent by `{}`: ignored",
-                    h.source
-                ),
-                Err(e) => tracing::warn!("time-master: snapshot of `{name}` not understood: {e}"),
-            },
+            }
+            Ok(Inbound::Checkpoint(name, bytes)) => {
+                match open_participant::<Snapshot>(&master, &bytes, &run) {
+                    Ok((h, snapshot)) if h.source == name => {
+                        match master.checkpoint(&name, h.epoch, h.step, snapshot.state) {
+                            Ok(Some(checkpoint)) => {
+                                let step = checkpoint.step;
+                                tracing::debug!("time-master: checkpoint of step {step}");
+                                if let Some(path) = &files.checkpoint_file {
+                                    save(&master, path, &run)?;
+                                }
+                                if let Some(dir) = &files.keep_checkpoints {
+                                    save(&master, &kept_file(dir, step), &run)?;
+                                }
+                            }
+                            Ok(None) => {}
+                            Err(why) => tracing::warn!("time-master: {why}: ignored"),
+                        }
+                    }
+                    Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
+                        format!("snapshot of `{name}` sent by `{}`", h.source)
+                    }),
+                    Err(e) => rejections.add(reason(&e), &claimed_sender(&bytes), || {
+                        format!("snapshot of `{name}`: {e}")
+                    }),
+                }
+            }
             Ok(Inbound::Inject(q)) => {
                 let payload = q
                     .payload()
@@ -361,7 +405,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                 epoch: master.epoch(),
                 ..header.clone()
             };
-            let _ = grants.put(encode(&header, message)).wait();
+            let _ = grants.put(seal.seal(encode(&header, message))).wait();
             waiting_sent = waiting;
         }
         master.pace(now_ms());
@@ -372,7 +416,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                 ..header.clone()
             };
             grants
-                .put(encode(&header, &msg))
+                .put(seal.seal(encode(&header, &msg)))
                 .wait()
                 .map_err(|e| e.to_string())?;
             match msg {
@@ -391,6 +435,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
         }
     };
 
+    rejections.summarise(true);
     if let Some(path) = &files.event_log {
         write_event_log(path, master.event_log())?;
     }

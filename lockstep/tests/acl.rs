@@ -16,15 +16,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use skidsim_lockstep::access::write_credentials;
+use skidsim_test_support::free_port;
 use zenoh::{Config, Session, Wait};
-
-fn port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// Only injectors may query `inject`; observers (and injectors) may query `status`; the
 /// time-master may declare the queryables and reply.
@@ -173,7 +166,7 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
     let dir = tempfile::tempdir().unwrap();
     let run = credentials(dir.path(), "run");
     let foreign = credentials(dir.path(), "foreign");
-    let endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
+    let endpoint = vec![format!("tcp/127.0.0.1:{}", free_port())];
     let _master = master(&endpoint, &[], &run);
     let client = |tls| {
         open(Peer {
@@ -231,14 +224,14 @@ fn only_injectors_with_certificates_of_the_run_inject_on_links_the_master_accept
 /// A client with `identity` that listens, and a master that connects to it (as gossip
 /// autoconnect would): the link is the master's.
 fn linked_by_the_master(run: &Path, identity: &str) -> (Session, Session) {
-    let endpoint = vec![format!("tcp/127.0.0.1:{}", port())];
+    let endpoint = vec![format!("tcp/127.0.0.1:{}", free_port())];
     let client = open(Peer {
         listen: &endpoint,
         connect: &[],
         tls: Tls::Identity(run.join(identity)),
         acl: false,
     });
-    let master = master(&[format!("tcp/127.0.0.1:{}", port())], &endpoint, run);
+    let master = master(&[format!("tcp/127.0.0.1:{}", free_port())], &endpoint, run);
     (client, master)
 }
 

@@ -11,7 +11,9 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
 use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
 use skidsim_model::events::Event;
-use skidsim_protocol::wire::{JoinReply, MasterMessage, Role, RunConfig, PROTOCOL_VERSION};
+use skidsim_protocol::wire::{
+    JoinReply, MasterMessage, ReadyReply, Role, RunConfig, PROTOCOL_VERSION,
+};
 
 const STEPS: u64 = 100_000;
 const WINDOW: u64 = 4096;
@@ -57,7 +59,7 @@ fn running_master() -> TimeMaster {
         m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 1, 0),
         JoinReply::Accepted(_)
     ));
-    m.ready("plant", 0, 0).unwrap();
+    assert!(matches!(m.ready("plant", 0, 0), ReadyReply::Ready(_)));
     assert_eq!(*m.phase(), Phase::Running);
     assert!(matches!(m.poll(), Some(MasterMessage::Grant { .. })));
     assert_eq!(m.granted(), WINDOW);
@@ -285,11 +287,20 @@ fn out_of_range_values_are_refused_naming_field_value_and_range() {
     // NaN and infinities cannot be written in JSON; the parser refuses them as malformed.
     for text in [
         r#"{"event": {"terrain": {"a1": NaN, "a2": 0.1}}}"#,
-        r#"{"event": {"terrain": {"a1": 1e999, "a2": 0.1}}}"#,
         r#"{"event": {"disturbance": {"force": [Infinity, 0, 0]}}}"#,
     ] {
         let (reply, _) = running_master().handle_inject(DT, text.as_bytes());
         assert_eq!(reply.kind.as_deref(), Some("malformed"), "{text}");
+    }
+    // A number beyond its type's range is a value refused, whichever field it is in.
+    for text in [
+        r#"{"event": {"terrain": {"a1": 1e999, "a2": 0.1}}}"#,
+        r#"{"event": {"terrain": {"a1": 0.5, "a2": 0.1}}, "at_step": -1}"#,
+        r#"{"event": {"terrain": {"a1": 0.5, "a2": 0.1}}, "at_step": 18446744073709551616}"#,
+        r#"{"event": {"terrain": {"a1": 0.5, "a2": 0.1}}, "at_step": 1e30}"#,
+    ] {
+        let (reply, _) = running_master().handle_inject(DT, text.as_bytes());
+        assert_eq!(reply.kind.as_deref(), Some("invalid"), "{text}: {reply:?}");
     }
     // Through the model's check, which the master applies, NaN and infinities are invalid.
     for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {

@@ -150,8 +150,17 @@ impl InjectReply {
 pub fn parse_inject(payload: &[u8], dt: f64) -> Result<(Option<u64>, Event), InjectReply> {
     let request: InjectRequest = serde_json::from_slice(payload).map_err(|e| {
         let text = e.to_string();
+        // A number where one belongs, but out of its type's range (a negative or huge step, a
+        // fraction for a count) is a value refused, not a request misunderstood.
+        let numeric = [
+            "invalid value: integer",
+            "invalid type: floating point",
+            "out of range",
+        ];
         let kind = if text.contains("unknown variant") {
             "unknown_target"
+        } else if numeric.iter().any(|n| text.contains(n)) {
+            "invalid"
         } else {
             "malformed"
         };

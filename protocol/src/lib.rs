@@ -7,5 +7,6 @@
 pub mod inject;
 pub mod keys;
 pub mod saved;
+pub mod seal;
 pub mod validate;
 pub mod wire;

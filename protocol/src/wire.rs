@@ -17,8 +17,10 @@ use skidsim_model::plant::Environment;
 use skidsim_model::state::State;
 use skidsim_model::trajectory::Reference;
 
+use crate::seal::KeyBytes;
+
 /// The protocol version this build speaks; a peer with another is refused.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Largest message a decoder accepts (and so the most it can allocate).
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
@@ -95,6 +97,11 @@ pub enum WireError {
     Trailing(usize),
     #[error("{0} in a non-canonical encoding (an integer in a wider varint form than needed)")]
     NonCanonical(&'static str),
+    /// Its tag is not its claimed sender's ([`crate::seal`]).
+    #[error("not sealed by its sender's key (forged, replayed from elsewhere, or from a replaced instance)")]
+    Unauthenticated,
+    #[error("from `{0}`, which holds no key of this run")]
+    UnknownSender(String),
 }
 
 /// A bincode writer that only counts the bytes written.
@@ -443,8 +450,39 @@ pub struct JoinRequest {
 /// The time-master's answer to a join.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum JoinReply {
-    Accepted(RunConfig),
+    Accepted(Box<Admission>),
     Refused(String),
+}
+
+/// What a participant gets when it joins: the run, and the keys it seals with and opens the
+/// time-master's messages with ([`crate::seal`]). A reply reaches only the one who asked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Admission {
+    pub config: RunConfig,
+    /// This instance's own key: everything it sends is sealed with it.
+    pub key: KeyBytes,
+    /// The key of the time-master's messages.
+    pub master_key: KeyBytes,
+}
+
+/// The time-master's answer to a readiness report (`ctl/ready`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ReadyReply {
+    /// Ready in this epoch: the instances in the run and their keys, the only senders whose
+    /// samples count until the next restore.
+    Ready(Vec<SenderKey>),
+    /// Not yet (a participant has not joined, or the report is of an epoch the run has left):
+    /// report again.
+    NotYet(String),
+    Refused(String),
+}
+
+/// A participant's instance in the run and its key.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SenderKey {
+    pub name: String,
+    pub instance: u64,
+    pub key: KeyBytes,
 }
 
 /// What every participant needs to know of the run: the scenario (one file configures a run)
@@ -559,6 +597,9 @@ pub struct Progress {
     pub rejected: u64,
     /// At the end, the digest of what it recorded (the recorder).
     pub digest: Option<String>,
+    /// Two different samples of one step reached it, both sealed with their producer's key: the
+    /// run cannot be trusted and fails (sent once, before the participant stops).
+    pub conflict: Option<String>,
 }
 
 /// A participant's final report, as the time-master saw it.

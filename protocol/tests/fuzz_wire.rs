@@ -20,8 +20,8 @@ use skidsim_model::trajectory::Reference;
 use skidsim_protocol::saved::SavedRun;
 use skidsim_protocol::wire::{
     decode, decode_data, decode_header, encode, Data, Header, JoinReply, JoinRequest,
-    MasterMessage, PlantRecord, Progress, Role, Snapshot, StateSample, Topic, WireError,
-    MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
+    MasterMessage, PlantRecord, Progress, ReadyReply, Role, Snapshot, StateSample, Topic,
+    WireError, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 
 // ---- a counting allocator: the largest single allocation and the bytes allocated, per thread
@@ -165,7 +165,7 @@ fn all_decoders(bytes: &[u8]) -> Result<usize, TestCaseError> {
         n += check_result("progress", bytes, p)? as usize;
         let r = decode::<()>(bytes, RUN);
         n += check_result("ready report", bytes, r)? as usize;
-        let a = decode::<Result<(), String>>(bytes, RUN);
+        let a = decode::<ReadyReply>(bytes, RUN);
         n += check_result("ready answer", bytes, a)? as usize;
         let c = decode::<Snapshot>(bytes, RUN);
         n += check_result("snapshot", bytes, c)? as usize;
@@ -316,7 +316,9 @@ fn every_golden_message_decodes_with_its_type_and_re_encodes_exactly() {
             "snapshot in epoch 3" => decode::<Snapshot>(&bytes, RUN).is_ok(),
             "progress" | "final progress" => decode::<Progress>(&bytes, RUN).is_ok(),
             "ready request" => decode::<()>(&bytes, RUN).is_ok(),
-            "ready accepted" | "ready refused" => decode::<Result<(), String>>(&bytes, RUN).is_ok(),
+            "ready accepted" | "ready not yet" | "ready refused" => {
+                decode::<ReadyReply>(&bytes, RUN).is_ok()
+            }
             other => panic!("golden message {other} has no decoder here"),
         };
         assert!(ok, "{name} does not decode as its type");

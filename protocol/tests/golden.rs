@@ -23,10 +23,11 @@ use skidsim_model::terrain::Friction;
 use skidsim_model::trajectory::Reference;
 use skidsim_model::{Vec5, Vec7};
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
+use skidsim_protocol::seal::{SealKey, KEY_BYTES, TAG_BYTES};
 use skidsim_protocol::wire::{
-    encode, Data, Header, JoinReply, JoinRequest, Lost, MasterMessage, PlantRecord, Progress,
-    Report, RestorePoint, Role, RunConfig, Snapshot, StateSample, Topic, BATCH, MAX_MESSAGE_BYTES,
-    PROTOCOL_VERSION,
+    encode, Admission, Data, Header, JoinReply, JoinRequest, Lost, MasterMessage, PlantRecord,
+    Progress, ReadyReply, Report, RestorePoint, Role, RunConfig, SenderKey, Snapshot, StateSample,
+    Topic, BATCH, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 
 /// A golden message: its name, the name of its Rust type (as the Python binding's codecs are
@@ -158,6 +159,7 @@ fn messages() -> Value {
         finished: false,
         rejected: 3,
         digest: None,
+        conflict: Some("two different samples of step 7 on state".into()),
     };
     let done = Progress {
         next_step: 100_000,
@@ -165,6 +167,7 @@ fn messages() -> Value {
         finished: true,
         rejected: 0,
         digest: Some("ab".repeat(32)),
+        conflict: None,
     };
     // Every target of every fault kind, every fault slot and every noise channel: what a grant
     // carries after such injections.
@@ -249,14 +252,18 @@ fn messages() -> Value {
             "join accepted",
             "JoinReply",
             0,
-            &JoinReply::Accepted(RunConfig {
-                scenario_toml: "name = \"x\"\n".into(),
-                events: events.clone(),
-                steps: 100_000,
-                window: 4096,
-                force_from: Some("pyfed".into()),
-                checkpoint_every: 10_000,
-            })
+            &JoinReply::Accepted(Box::new(Admission {
+                config: RunConfig {
+                    scenario_toml: "name = \"x\"\n".into(),
+                    events: events.clone(),
+                    steps: 100_000,
+                    window: 4096,
+                    force_from: Some("pyfed".into()),
+                    checkpoint_every: 10_000,
+                },
+                key: KEY,
+                master_key: [0xa5; KEY_BYTES],
+            }))
         ),
         entry(
             "join refused",
@@ -412,15 +419,25 @@ fn messages() -> Value {
         entry("ready request", "()", 0, &()),
         entry(
             "ready accepted",
-            "Result<(), String>",
+            "ReadyReply",
             0,
-            &Ok::<(), String>(())
+            &ReadyReply::Ready(vec![SenderKey {
+                name: "plant".into(),
+                instance: 251,
+                key: KEY,
+            }])
+        ),
+        entry(
+            "ready not yet",
+            "ReadyReply",
+            0,
+            &ReadyReply::NotYet("waiting for `pyfed` to join".into())
         ),
         entry(
             "ready refused",
-            "Result<(), String>",
+            "ReadyReply",
             0,
-            &Err::<(), String>("not a participant of this run".into())
+            &ReadyReply::Refused("not a participant of this run".into())
         ),
     ])
 }
@@ -436,9 +453,29 @@ fn variants<T: serde::de::DeserializeOwned + Serialize + std::fmt::Debug>() -> V
         .collect()
 }
 
+/// The key of the golden admission and of the sealed example.
+const KEY: [u8; KEY_BYTES] = {
+    let mut key = [0u8; KEY_BYTES];
+    let mut i = 0;
+    while i < KEY_BYTES {
+        key[i] = i as u8;
+        i += 1;
+    }
+    key
+};
+
 fn constants() -> Value {
     let keys = Keys::new("golden-run").unwrap();
+    let message = b"a message".to_vec();
+    let sealed = SealKey::new(&KEY).seal(message.clone());
     json!({
+        "KEY_BYTES": KEY_BYTES,
+        "TAG_BYTES": TAG_BYTES,
+        "sealed": {
+            "key": hex::encode(KEY),
+            "message": hex::encode(&message),
+            "frame": hex::encode(&sealed),
+        },
         "PROTOCOL_VERSION": PROTOCOL_VERSION,
         "MAX_MESSAGE_BYTES": MAX_MESSAGE_BYTES,
         "MASTER_NAME": MASTER_NAME,
@@ -553,8 +590,8 @@ fn the_golden_messages_hold_every_variant_of_the_wire_enums() {
         "Saturation",
         "DriveLoss",
         "JointLimit",
-        "Ok",
-        "Err",
+        "Ready",
+        "NotYet",
     ] {
         assert!(
             text.contains(&format!("\"{variant}\"")),

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::faults::{Fault, FaultKind};
+use crate::process_faults::{ProcessFault, ProcessFaultKind};
 use clap::{Args, Parser, Subcommand};
 
 #[derive(Parser)]
@@ -147,6 +147,13 @@ pub struct RunArgs {
     /// (`skidsim resume <out> --at T`).
     #[arg(long)]
     pub keep_checkpoints: bool,
+    /// Only supervise: this process does not join as the recorder, so no samples.csv, plots nor
+    /// summary.json (the event log and the services' logs are written), for clients that read
+    /// the run themselves.
+    #[arg(long, conflicts_with_all = ["in_process", "kill", "hang", "keep_checkpoints"])]
+    pub no_record: bool,
+    #[command(flatten)]
+    pub master: MasterArgs,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]
@@ -163,14 +170,40 @@ impl SecureArgs {
     }
 
     /// The run's credentials: none, the given ones, or temporary ones made now.
-    pub fn credentials(&self) -> anyhow::Result<Option<crate::network::RunCredentials>> {
-        use crate::network::RunCredentials;
+    pub fn credentials(&self) -> anyhow::Result<Option<crate::supervisor::RunCredentials>> {
+        use crate::supervisor::RunCredentials;
         Ok(match (&self.credentials, self.secure) {
             (Some(dir), _) => Some(RunCredentials::Given(dir.clone())),
             (None, true) => Some(RunCredentials::temporary()?),
             (None, false) => None,
         })
     }
+}
+
+/// Who else takes part in a local run, and the time-master's settings for it; unset, the
+/// time-master's defaults (`time-master --help`), which checks the values.
+#[derive(Args, Clone, Debug, Default)]
+pub struct MasterArgs {
+    /// A federate the run waits for at its barrier, besides the services (repeatable): a client
+    /// that joins under this name (the Python client's `Federate`), blocking or not.
+    #[arg(long = "federate", value_name = "NAME", conflicts_with_all = ["in_process", "secure"])]
+    pub federates: Vec<String>,
+    /// The federate (one of --federate) whose force samples the plant applies at every step.
+    #[arg(long, value_name = "NAME", requires = "federates")]
+    pub force_federate: Option<String>,
+    /// How many steps grants may run ahead of the slowest participant.
+    #[arg(long, value_name = "STEPS", conflicts_with = "in_process")]
+    pub window: Option<u64>,
+    /// A participant not heard from for this long (ms) is lost.
+    #[arg(long, value_name = "MS", conflicts_with = "in_process")]
+    pub heartbeat_timeout_ms: Option<u64>,
+    /// How long (ms) the time-master waits for the replacement of a lost participant [default:
+    /// 0 with --restarts 0, else the time-master's].
+    #[arg(long, value_name = "MS", conflicts_with = "in_process")]
+    pub recovery_timeout_ms: Option<u64>,
+    /// Seconds every participant has to join and to pass the readiness barrier.
+    #[arg(long, value_name = "SECONDS", conflicts_with = "in_process")]
+    pub join_timeout: Option<f64>,
 }
 
 /// Recovery from lost services, and faults inflicted on purpose to exercise it.
@@ -190,25 +223,25 @@ pub struct RecoveryArgs {
     /// The time is that of the samples recorded; the services may be up to the grant window
     /// (4 096 steps) ahead of them, so a fault that late may find a service done.
     #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_kill, conflicts_with = "in_process")]
-    pub kill: Vec<Fault>,
+    pub kill: Vec<ProcessFault>,
     /// Send SIGSTOP to a service (it hangs) once the run reaches a time (repeatable), as
     /// --kill.
     #[arg(long, value_name = "SERVICE@SECONDS", value_parser = parse_hang, conflicts_with = "in_process")]
-    pub hang: Vec<Fault>,
+    pub hang: Vec<ProcessFault>,
 }
 
 impl RecoveryArgs {
-    pub fn faults(&self) -> Vec<Fault> {
+    pub fn faults(&self) -> Vec<ProcessFault> {
         self.kill.iter().chain(&self.hang).cloned().collect()
     }
 }
 
-fn parse_kill(text: &str) -> Result<Fault, String> {
-    Fault::parse(FaultKind::Kill, text)
+fn parse_kill(text: &str) -> Result<ProcessFault, String> {
+    ProcessFault::parse(ProcessFaultKind::Kill, text)
 }
 
-fn parse_hang(text: &str) -> Result<Fault, String> {
-    Fault::parse(FaultKind::Hang, text)
+fn parse_hang(text: &str) -> Result<ProcessFault, String> {
+    ProcessFault::parse(ProcessFaultKind::Hang, text)
 }
 
 #[derive(Args)]

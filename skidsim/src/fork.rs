@@ -22,14 +22,14 @@ use skidsim_model::scenario::{same_events_before, Scenario};
 use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
-use crate::network::{new_run_id, run_network};
-use crate::record::Recorder;
+use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
     record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
 };
 use crate::summary::Summary;
+use crate::supervisor::{new_run_id, run_network};
 
 /// The folder of a run's kept checkpoints.
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
@@ -136,7 +136,7 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         .map_err(not_a_fork)?;
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
 
-    let mut recorder = Recorder::create(&case, out, 1)?;
+    let mut recorder = RunOutput::create(&case, out, 1)?;
     std::fs::write(out.join(SCENARIO_FILE), &case_toml)
         .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
     replay_rows(&base.join("samples.csv"), &case, k, &mut recorder)?;
@@ -174,7 +174,7 @@ fn fork_distributed(
     events: Vec<ScheduledEvent>,
     saved: SavedRun,
     base_run: &str,
-    mut recorder: Recorder,
+    mut recorder: RunOutput,
     out: &Path,
     started: Instant,
 ) -> anyhow::Result<Summary> {

@@ -9,17 +9,17 @@ mod cli;
 mod credentials;
 mod csv;
 mod diff;
-mod faults;
 mod fork;
-mod network;
 mod placement;
 mod plots;
+mod process_faults;
 mod record;
 mod resume;
 mod router;
 mod run;
 mod samples;
 mod summary;
+mod supervisor;
 
 use std::process::ExitCode;
 

@@ -83,7 +83,9 @@ pub struct NetworkReport {
     pub secured: bool,
 }
 
-pub struct Recorder {
+/// What a run writes to its output directory, sample by sample (not the lockstep's `Recorder`,
+/// the participant that receives the samples over the network).
+pub struct RunOutput {
     scenario: Scenario,
     dir: PathBuf,
     every: u64,
@@ -94,15 +96,15 @@ pub struct Recorder {
     plot: PlotBuffer,
 }
 
-impl Recorder {
+impl RunOutput {
     /// Creates `dir` and `dir/samples.csv` with its header row.
-    pub fn create(scenario: &Scenario, dir: &Path, every: u64) -> anyhow::Result<Recorder> {
+    pub fn create(scenario: &Scenario, dir: &Path, every: u64) -> anyhow::Result<RunOutput> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
         let path = dir.join("samples.csv");
         let csv =
             CsvWriter::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(Recorder {
+        Ok(RunOutput {
             scenario: scenario.clone(),
             dir: dir.to_path_buf(),
             every: every.max(1),

@@ -16,13 +16,13 @@ use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::saved::SavedRun;
 
-use crate::cli::ResumeArgs;
-use crate::network::{default_bin_dir, run_network, Launch};
-use crate::record::Recorder;
+use crate::cli::{MasterArgs, ResumeArgs};
+use crate::record::RunOutput;
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint,
 };
 use crate::summary::Summary;
+use crate::supervisor::{default_bin_dir, run_network, Launch};
 
 pub fn resume(args: &ResumeArgs) -> ExitCode {
     let started = Instant::now();
@@ -84,7 +84,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     let before = dir.join("samples.before-resume.csv");
     std::fs::rename(dir.join("samples.csv"), &before)
         .with_context(|| format!("cannot move {}", dir.join("samples.csv").display()))?;
-    let mut recorder = Recorder::create(&scenario, dir, 1)?;
+    let mut recorder = RunOutput::create(&scenario, dir, 1)?;
     replay_rows(&before, &scenario, from, &mut recorder)?;
 
     let launch = resume_launch(
@@ -124,7 +124,7 @@ pub(crate) fn replay_rows(
     path: &Path,
     scenario: &Scenario,
     until: u64,
-    recorder: &mut Recorder,
+    recorder: &mut RunOutput,
 ) -> anyhow::Result<()> {
     let cannot_read = || format!("cannot read {}", path.display());
     let file = std::fs::File::open(path).with_context(cannot_read)?;
@@ -184,5 +184,7 @@ pub(crate) fn resume_launch(
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
         credentials: credentials.map(Path::to_path_buf),
+        master: MasterArgs::default(),
+        record: true,
     }
 }

@@ -16,11 +16,12 @@ use skidsim_model::scenario::Scenario;
 
 use crate::cli::{RecordArgs, RunArgs, RunMode};
 use crate::fork::checkpoints_dir;
-use crate::network::{
-    default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, Source,
-};
-use crate::record::{NetworkReport, Recorder, RunEnd};
+use crate::record::{NetworkReport, RunEnd, RunOutput};
 use crate::summary::Summary;
+use crate::supervisor::{
+    default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, RunCredentials,
+    Source,
+};
 use skidsim_protocol::saved::InProcessCheckpoint;
 
 /// Steps between progress-bar updates: often enough to look live, rare enough to cost nothing.
@@ -60,6 +61,9 @@ pub fn run(args: &RunArgs) -> ExitCode {
     }
     let summary = match args.mode() {
         RunMode::InProcess => record_in_process(args, &scenario, events, &dir, started),
+        RunMode::Distributed if args.no_record => {
+            return supervise(args, &scenario, &dir, lowlatency)
+        }
         RunMode::Distributed => record_distributed(args, &scenario, &dir, lowlatency, started),
     };
     report(summary, &dir)
@@ -96,7 +100,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
         children: None,
         log_dir: None,
     };
-    let mut sink: Option<(Recorder, ProgressBar, PathBuf)> = None;
+    let mut sink: Option<(RunOutput, ProgressBar, PathBuf)> = None;
     let outcome = record_run(source, |event| match event {
         Recorded::Started(scenario) => {
             let dir = args
@@ -106,7 +110,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
                 .unwrap_or_else(|| default_out_dir(&scenario.name));
             let bar = progress_bar(scenario.steps, args.output.quiet);
             sink = Some((
-                Recorder::create(scenario, &dir, args.output.every)?,
+                RunOutput::create(scenario, &dir, args.output.every)?,
                 bar,
                 dir,
             ));
@@ -194,28 +198,9 @@ fn record_distributed(
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
-    let mut recorder = Recorder::create(scenario, dir, args.output.every)?;
+    let mut recorder = RunOutput::create(scenario, dir, args.output.every)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
-    let launch = Launch {
-        bin_dir: default_bin_dir(),
-        log_dir: dir.join("logs"),
-        events: args.events.clone(),
-        event_log: Some(dir.join("events.json")),
-        lowlatency,
-        cpu: args.placement.cpu(),
-        aux_cpu: args.placement.aux_cpu(),
-        run_id: args.run_id.clone(),
-        port: args.port,
-        credentials: credentials.as_ref().map(|c| c.root().to_path_buf()),
-        checkpoint_file: Some(dir.join("checkpoint.bin")),
-        resume: false,
-        keep_checkpoints: args
-            .keep_checkpoints
-            .then(|| dir.join(crate::fork::CHECKPOINTS_DIR)),
-        real_time: args.real_time,
-        restarts: args.recovery.restarts,
-        faults: args.recovery.faults(),
-    };
+    let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
     let interrupted = interrupt_flag();
     let outcome = run_network(
         &args.scenario,
@@ -229,9 +214,78 @@ fn record_distributed(
     finish_network(recorder, resume_hint(outcome, dir), started)
 }
 
+/// Starts the services on this machine and supervises them without recording (`--no-record`):
+/// the run ends as its time-master says.
+fn supervise(args: &RunArgs, scenario: &Scenario, dir: &Path, lowlatency: bool) -> ExitCode {
+    let outcome = args.security.credentials().and_then(|credentials| {
+        let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
+        run_network(
+            &args.scenario,
+            scenario,
+            0,
+            &launch,
+            &interrupt_flag(),
+            |_| Ok(()),
+        )
+    });
+    match outcome {
+        Ok(NetworkOutcome {
+            error: None,
+            run_id,
+            restarts,
+            ..
+        }) => {
+            println!(
+                "run {run_id} completed ({restarts} restart(s); not recorded); output in {}",
+                dir.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Ok(NetworkOutcome { error: Some(e), .. }) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The launch of a local distributed run, its files in `dir`.
+fn local_launch(
+    args: &RunArgs,
+    dir: &Path,
+    lowlatency: bool,
+    credentials: Option<&RunCredentials>,
+) -> Launch {
+    Launch {
+        bin_dir: default_bin_dir(),
+        log_dir: dir.join("logs"),
+        events: args.events.clone(),
+        event_log: Some(dir.join("events.json")),
+        lowlatency,
+        cpu: args.placement.cpu(),
+        aux_cpu: args.placement.aux_cpu(),
+        run_id: args.run_id.clone(),
+        port: args.port,
+        credentials: credentials.map(|c| c.root().to_path_buf()),
+        checkpoint_file: Some(dir.join("checkpoint.bin")),
+        resume: false,
+        keep_checkpoints: args
+            .keep_checkpoints
+            .then(|| dir.join(crate::fork::CHECKPOINTS_DIR)),
+        real_time: args.real_time,
+        restarts: args.recovery.restarts,
+        faults: args.recovery.faults(),
+        master: args.master.clone(),
+        record: !args.no_record,
+    }
+}
+
 /// What a local distributed run hands over, into the recorder, with the progress bar.
 pub(crate) fn into_recorder<'a>(
-    recorder: &'a mut Recorder,
+    recorder: &'a mut RunOutput,
     bar: &'a ProgressBar,
 ) -> impl FnMut(Recorded<'_>) -> anyhow::Result<()> + 'a {
     |event| match event {
@@ -258,7 +312,7 @@ pub(crate) fn resume_hint(mut outcome: NetworkOutcome, dir: &Path) -> NetworkOut
 }
 
 pub(crate) fn finish_network(
-    recorder: Recorder,
+    recorder: RunOutput,
     outcome: NetworkOutcome,
     started: Instant,
 ) -> anyhow::Result<Summary> {
@@ -306,7 +360,7 @@ fn record_in_process(
     dir: &Path,
     started: Instant,
 ) -> anyhow::Result<Summary> {
-    let recorder = Recorder::create(scenario, dir, args.output.every)?;
+    let recorder = RunOutput::create(scenario, dir, args.output.every)?;
     let run = match events {
         Some(events) => InProcessRun::with_events(scenario, events),
         None => InProcessRun::new(scenario),
@@ -333,7 +387,7 @@ pub(crate) struct KeptCheckpoints {
 /// scenario's `checkpoint_every`, as a distributed run's) is written there.
 pub(crate) fn record_in_process_run(
     mut run: InProcessRun,
-    mut recorder: Recorder,
+    mut recorder: RunOutput,
     keep: Option<KeptCheckpoints>,
     quiet: bool,
     started: Instant,

@@ -406,3 +406,31 @@ fn a_diverging_run_keeps_its_samples_and_reports_the_error() {
     assert_eq!(csv_rows(&out).1.len() as u64, steps);
     assert_png(&out.join("path.png"), 900, 900);
 }
+
+#[test]
+fn federates_are_checked_before_any_service_starts() {
+    let dir = TempDir::new().unwrap();
+    let scenario = write_scenario(dir.path(), &short_text());
+    let scenario = scenario.to_str().unwrap();
+    let out = dir.path().join("out");
+    let out = out.to_str().unwrap();
+    for (extra, says) in [
+        (&["--federate", "bad/name"][..], "--federate"),
+        (
+            &["--federate", "fed", "--force-federate", "wind"][..],
+            "--force-federate wind: not one of the --federate names",
+        ),
+        (&["--federate", "plant"][..], "plant"),
+    ] {
+        let mut args = vec!["run", scenario, "--out", out, "--quiet", "--no-pin"];
+        args.extend_from_slice(extra);
+        let output = skidsim(&args, &[]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{extra:?}: {stderr}");
+        assert!(stderr.contains(says), "{extra:?}: {stderr}");
+        assert!(
+            !Path::new(out).join("logs").exists(),
+            "{extra:?}: no service was started"
+        );
+    }
+}

@@ -8,6 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use skidsim_protocol::seal::unsealed;
 use skidsim_protocol::wire::{
     decode, encode, Data, Header, JoinReply, JoinRequest, Role, StateSample, Topic,
     PROTOCOL_VERSION,
@@ -108,7 +109,9 @@ fn hostile_and_malformed_samples_are_rejected_and_counted_and_change_nothing() {
         };
         let bytes = sample.payload().to_bytes().into_owned();
         // Its own junk comes back to it too: only the plant's samples are used.
-        let Ok((h, Data::Sample(state))) = decode::<Data<StateSample>>(&bytes, &run_id) else {
+        let Ok((h, Data::Sample(state))) =
+            unsealed(&bytes).and_then(|m| decode::<Data<StateSample>>(m, &run_id))
+        else {
             continue;
         };
         if h.source != "plant" || h.step < 3000 || h.step % 97 != 0 {

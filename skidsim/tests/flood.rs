@@ -22,6 +22,7 @@ use skidsim_model::terrain::Friction;
 use skidsim_model::trajectory::Reference;
 use skidsim_model::{Vec5, Vec7};
 use skidsim_protocol::keys::Keys;
+use skidsim_protocol::seal::unsealed;
 use skidsim_protocol::wire::{
     decode, encode, Data, Header, MasterMessage, PlantRecord, StateSample, Topic, PROTOCOL_VERSION,
 };
@@ -120,8 +121,9 @@ fn flood(port: u16, run_id: &str, stop: &AtomicBool) -> Flood {
         && !stop.load(Ordering::Relaxed)
     {
         while let Ok(Some(s)) = grants.try_recv() {
+            let frame = s.payload().to_bytes();
             if let Ok((_, MasterMessage::Grant { horizon, .. })) =
-                decode::<MasterMessage>(&s.payload().to_bytes(), run_id)
+                unsealed(&frame).and_then(|m| decode::<MasterMessage>(m, run_id))
             {
                 granted = granted.max(horizon);
             }

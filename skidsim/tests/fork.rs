@@ -158,12 +158,11 @@ fn terrain_log(dir: &Path, base: &Path) -> PathBuf {
     path
 }
 
-#[test]
-fn in_process_forks_equal_the_cases_run_from_zero() {
-    let dir = TempDir::new().unwrap();
-    let d = dir.path();
-    let base = base_scenario(d);
-    let base_out = d.join("base-run");
+/// The base scenario in `dir` and its in-process run, with its checkpoints kept, in
+/// `dir/base-run`.
+fn in_process_base_run(dir: &Path) -> (PathBuf, PathBuf) {
+    let base = base_scenario(dir);
+    let base_out = dir.join("base-run");
     let output = skidsim(&[
         &"run",
         &"--in-process",
@@ -173,6 +172,14 @@ fn in_process_forks_equal_the_cases_run_from_zero() {
         &"--keep-checkpoints",
     ]);
     assert_ok(&output, "the base run");
+    (base, base_out)
+}
+
+#[test]
+fn in_process_forks_equal_the_cases_run_from_zero() {
+    let dir = TempDir::new().unwrap();
+    let d = dir.path();
+    let (base, base_out) = in_process_base_run(d);
     let kept = std::fs::read_dir(base_out.join("checkpoints"))
         .unwrap()
         .count();
@@ -271,17 +278,7 @@ fn a_distributed_fork_equals_the_case_run_from_zero() {
 fn a_case_that_is_not_the_base_before_the_fork_is_refused() {
     let dir = TempDir::new().unwrap();
     let d = dir.path();
-    let base = base_scenario(d);
-    let base_out = d.join("base-run");
-    let output = skidsim(&[
-        &"run",
-        &"--in-process",
-        &base,
-        &"--out",
-        &base_out,
-        &"--keep-checkpoints",
-    ]);
-    assert_ok(&output, "the base run");
+    let (base, base_out) = in_process_base_run(d);
 
     let early = case_scenario(
         d,

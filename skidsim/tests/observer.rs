@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use skidsim_protocol::keys::Keys;
+use skidsim_protocol::seal::unsealed;
 use skidsim_protocol::wire::{decode, Data, StateSample, Topic};
 use tempfile::TempDir;
 use zenoh::Wait;
@@ -72,7 +73,9 @@ fn a_stalled_observer_is_waited_for_and_then_gets_every_sample() {
         .callback(move |sample| {
             let bytes = sample.payload().to_bytes();
             // The plant's samples only (not its hello at the barrier).
-            let Ok((header, Data::Sample(_))) = decode::<Data<StateSample>>(&bytes, &id) else {
+            let Ok((header, Data::Sample(_))) =
+                unsealed(&bytes).and_then(|m| decode::<Data<StateSample>>(m, &id))
+            else {
                 return;
             };
             if header.source != "plant" {

@@ -155,8 +155,9 @@ def test_a_non_blocking_injection_is_reproduced_by_replaying_the_event_log(
             step = run.inject_terrain(0.6, 0.4)  # wherever the run is
             moving.join(timeout=60)
             assert 0 <= step <= 2500
-            steps, values = states.collect(200, timeout=30)
+            steps, epochs, values = states.collect(200, timeout=30)
             assert values.shape == (200, 29) and np.all(np.diff(steps.astype(np.int64)) == 1)
+            assert epochs.shape == (200,) and not epochs.any()  # no restore: all in epoch 0
             header, control = controls.get(timeout=30)
             assert header.source == "controller" and len(control.terms.u) == 5
             assert control.as_array().shape == (68,)  # 52 terms, eta3r, ahat1, ahat2, measured, faults

@@ -3,6 +3,7 @@ federate's life against real services (aborted run, master gone, misuse, timeout
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -79,9 +80,7 @@ def test_a_dead_service_aborts_the_run_for_the_federate(
         fed = Federate("fed", lr.run_id, lr.endpoint)
         try:
             fed.start()
-            plant = dict(lr.children)["plant-service"]
-            plant.kill()
-            plant.wait(timeout=10)
+            lr.kill("plant-service")
             with pytest.raises(errors.RunAborted, match="plant"):
                 fed.advance_to(fed.steps, timeout=20)
             result = run.wait_finished(timeout=20)
@@ -129,9 +128,12 @@ def test_a_blocking_federate_that_never_asks_times_out_waiting(
     try:
         fed.join()
         with pytest.raises(errors.Timeout):
-            fed.barrier(timeout=1.0)  # `other` never reports ready
-        other.start()
-        fed.barrier(timeout=10)  # its ready report was counted: the run has started
+            fed.barrier(timeout=1.0)  # `other` has not joined: no ready report counts yet
+        starting = threading.Thread(target=other.start)
+        starting.start()
+        fed.barrier(timeout=10)  # reported again once `other` joined: the run has started
+        starting.join(timeout=20)
+        assert not starting.is_alive()
         with pytest.raises(errors.Timeout):
             fed.advance_to(100, timeout=0.5)  # held by `other`, which asks for nothing
         assert fed.horizon == 0

@@ -117,6 +117,10 @@ def test_each_kind_of_rejection_by_the_time_master(held: Tuple[LocalRun, Run, Fe
         ({"event": {"noise": {"channel": "eta1", "sigma": 11.0, "seed": 1}}}, InvalidValue,
          "invalid"),
         ({"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_time": -2.0}, InvalidValue, "invalid"),
+        ({"event": {"noise": {"channel": "eta1", "sigma": 0.1, "seed": -5}}}, InvalidValue,
+         "invalid"),
+        ({"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_step": 2**64}, InvalidValue,
+         "invalid"),
         ({"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_step": 5000}, AfterEnd, "after_end"),
         ({"event": {"terrain": {"a1": 0.6, "a2": 0.4}}, "at_time": 5.0}, AfterEnd, "after_end"),
     ]

@@ -43,6 +43,7 @@ CODECS = {
     "join request of a plant": wire.JOIN_REQUEST,
     "ready request": wire.READY_REQUEST,
     "ready accepted": wire.READY_REPLY,
+    "ready not yet": wire.READY_REPLY,
     "ready refused": wire.READY_REPLY,
 }
 
@@ -96,8 +97,10 @@ def test_the_native_decoder_gives_each_golden_value(message: Dict[str, Any]) -> 
 def test_constants_and_enum_orders_are_the_golden_ones() -> None:
     with open(GOLDEN_CONSTANTS) as f:
         c = json.load(f)
-    assert (wire.PROTOCOL_VERSION, wire.MAX_MESSAGE_BYTES, wire.MASTER_NAME, wire.BATCH) == (
-        c["PROTOCOL_VERSION"], c["MAX_MESSAGE_BYTES"], c["MASTER_NAME"], c["BATCH"])
+    assert (wire.PROTOCOL_VERSION, wire.MAX_MESSAGE_BYTES, wire.MASTER_NAME, wire.BATCH,
+            wire.KEY_BYTES, wire.TAG_BYTES) == (
+        c["PROTOCOL_VERSION"], c["MAX_MESSAGE_BYTES"], c["MASTER_NAME"], c["BATCH"],
+        c["KEY_BYTES"], c["TAG_BYTES"])
     assert [t.value for t in wire.Topic] == [name for _, name in c["topics"]]
     assert [[v, j] for v, _, j in _native.TOPICS] == c["topic_variants"]
     for key, native, cls in [("roles", _native.ROLES, wire.Role), ("links", _native.LINKS, wire.Link),
@@ -179,6 +182,7 @@ def test_typed_values_of_the_grant_and_join() -> None:
     _, r = wire.decode(bytes.fromhex(m["hex"]), wire.JOIN_REPLY)
     assert isinstance(r, wire.JoinAccepted) and r.config.force_from == "pyfed"
     assert r.config.checkpoint_every == 10000
+    assert r.key == bytes(range(32)) and r.master_key == b"\xa5" * 32
     m = next(m for m in golden() if m["name"] == "join request")
     _, j = wire.decode(bytes.fromhex(m["hex"]), wire.JOIN_REQUEST)
     assert j == wire.JoinRequest(wire.Role.FEDERATE, True, 0x0123_4567_89AB_CDEF)
@@ -225,7 +229,7 @@ def test_the_new_messages_round_trip(epoch: int) -> None:
     _round_trip(wire.MASTER_MESSAGE, wire.Restore(wire.RestorePoint(epoch, 0, [], [], [])), epoch)
     _round_trip(wire.JOIN_REQUEST, wire.JoinRequest(wire.Role.FEDERATE, False, 2**64 - 1), epoch)
     config = wire.RunConfig("dt = 0.001", events, 2000, 64, None, 500)
-    _round_trip(wire.JOIN_REPLY, wire.JoinAccepted(config), epoch)
+    _round_trip(wire.JOIN_REPLY, wire.JoinAccepted(config, b"\x00" * 32, b"\xff" * 32), epoch)
 
 
 def test_checkpoint_steps_of_the_run_config() -> None:
@@ -287,11 +291,23 @@ def test_force_fast_path_equals_the_codec() -> None:
 
 
 def test_ready_reply_and_unit_request() -> None:
+    m = next(m for m in golden() if m["name"] == "ready accepted")
+    _, ready = wire.decode(bytes.fromhex(m["hex"]), wire.READY_REPLY)
+    assert isinstance(ready, wire.ReadyAccepted) and ready.ok
+    assert ready.senders == [wire.SenderKey("plant", 251, bytes(range(32)))]
+    assert ready.keys() == {"plant": bytes(range(32))}
     h = wire.Header(wire.PROTOCOL_VERSION, "r", "time-master", 0, 0)
-    ok = wire.encode(h, wire.ReadyReply(None), wire.READY_REPLY)
-    assert ok.endswith(b"\x00") and wire.decode(ok, wire.READY_REPLY)[1].ok
-    err = wire.encode(h, wire.ReadyReply("no"), wire.READY_REPLY)
-    assert err.endswith(b"\x01\x02no") and wire.decode(err, wire.READY_REPLY)[1].error == "no"
+    empty = wire.encode(h, wire.ReadyAccepted([]), wire.READY_REPLY)
+    assert empty.endswith(b"\x00\x00") and wire.decode(empty, wire.READY_REPLY)[1].ok
+    later = wire.encode(h, wire.ReadyNotYet("no"), wire.READY_REPLY)
+    assert later.endswith(b"\x01\x02no")
+    assert wire.decode(later, wire.READY_REPLY)[1] == wire.ReadyNotYet("no")
+    refused = wire.encode(h, wire.ReadyRefused("no"), wire.READY_REPLY)
+    assert refused.endswith(b"\x02\x02no") and not wire.decode(refused, wire.READY_REPLY)[1].ok
+    with pytest.raises(TypeError, match="32 bytes"):
+        wire.READY_REPLY.encode_body(wire.ReadyAccepted([wire.SenderKey("plant", 1, b"short")]))
+    with pytest.raises(WireError, match="unknown variant 3"):
+        wire.decode(wire.HEADER.encode_body(h) + b"\x03", wire.READY_REPLY)
     unit = wire.encode(h, None, wire.READY_REQUEST)
     assert unit == wire.HEADER.encode_body(h)
 
@@ -309,7 +325,7 @@ HEADER = wire.HEADER.encode_body(wire.Header(wire.PROTOCOL_VERSION, "r", "s", 0,
         (b"\x04\x02", wire.JOIN_REQUEST, "not a bool"),
         (b"\x05\x01", wire.JOIN_REQUEST, "unknown variant 5"),
         (b"\x00\x02\x00\x00\x00", wire.PROGRESS, "option tag 2"),
-        (b"\xfb\x05\x00\x00\x00\x00\x00", wire.PROGRESS, "non-canonical"),
+        (b"\xfb\x05\x00\x00\x00\x00\x00\x00", wire.PROGRESS, "non-canonical"),
         (b"\xfe" + b"\x00" * 16, wire.PROGRESS, "not valid"),
         (b"\x03\xfd" + struct.pack("<Q", 1 << 40), wire.MASTER_MESSAGE, "cannot fit"),
         (b"\x03\x02\xff\xfe", wire.MASTER_MESSAGE, "UTF-8"),
@@ -325,7 +341,7 @@ def test_malformed_bodies_are_refused_with_a_clear_error(body: bytes, codec: wir
 
 
 def test_header_checks() -> None:
-    for other in (1, 3):
+    for other in (wire.PROTOCOL_VERSION - 1, wire.PROTOCOL_VERSION + 1):
         msg = wire.encode(wire.Header(other, "r", "s", 0, 0), wire.HELLO, wire.STATE)
         with pytest.raises(WireError, match=f"protocol version {other}"):
             wire.decode(msg, wire.STATE)

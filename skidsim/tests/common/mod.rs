@@ -1,56 +1,25 @@
 //! What the tests that start `skidsim run` share: paths, the in-process reference digest, a
 //! child that is killed when dropped, a run started and waited for with a timeout, a free port
 //! and a Zenoh session on loopback.
-#![allow(dead_code)] // each test file uses its part
+#![allow(dead_code, unused_imports)] // each test file uses its part
 
 pub mod netns;
 
+pub use skidsim_test_support::{free_port, repo, scenario, shortened, Guard};
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use skidsim_model::runner::InProcessRun;
-use skidsim_model::sample::RunDigest;
 use skidsim_protocol::keys::Keys;
 use tempfile::TempDir;
 use zenoh::Wait;
 
 pub const RUN_TIMEOUT: Duration = Duration::from_secs(180);
 
-pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-pub fn scenario(name: &str) -> PathBuf {
-    repo().join("scenarios").join(name)
-}
-
-/// A copy of a scenario with another duration, in `dir`.
-pub fn shortened(name: &str, seconds: f64, dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(scenario(name)).unwrap();
-    let text: Vec<String> = text
-        .lines()
-        .map(|l| {
-            if l.starts_with("duration = ") {
-                format!("duration = {seconds}")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect();
-    let path = dir.join(name);
-    std::fs::write(&path, text.join("\n")).unwrap();
-    path
-}
-
 pub fn in_process_digest(path: &Path) -> String {
-    let scenario = skidsim_scenario::load(path).unwrap();
-    let mut digest = RunDigest::new();
-    InProcessRun::new(&scenario)
-        .run_to_end(|s| digest.add(s))
-        .unwrap();
-    digest.hex()
+    skidsim_test_support::in_process_digest(&skidsim_scenario::load(path).unwrap())
 }
 
 pub fn service_binary(name: &str) -> PathBuf {
@@ -61,42 +30,6 @@ pub fn service_binary(name: &str) -> PathBuf {
         path.display()
     );
     path
-}
-
-/// A child process killed when dropped, so that no test leaves one behind, even when it fails.
-pub struct Guard(pub Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Guard {
-    pub fn wait_timeout(&mut self, timeout: Duration) -> ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.0.try_wait().unwrap() {
-                return status;
-            }
-            assert!(Instant::now() < deadline, "timed out after {timeout:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// What the run printed, once it has ended: (stdout, stderr).
-    pub fn take_output(&mut self) -> (String, String) {
-        use std::io::Read;
-        let (mut stdout, mut stderr) = (String::new(), String::new());
-        if let Some(mut o) = self.0.stdout.take() {
-            let _ = o.read_to_string(&mut stdout);
-        }
-        if let Some(mut e) = self.0.stderr.take() {
-            let _ = e.read_to_string(&mut stderr);
-        }
-        (stdout, stderr)
-    }
 }
 
 /// Waits (60 s at most) until a started run has recorded about 3 000 samples (1 MB of
@@ -204,10 +137,6 @@ pub fn rejections(summary: &Value) -> u64 {
         .values()
         .map(|v| v.as_u64().unwrap())
         .sum()
-}
-
-pub fn free_port() -> u16 {
-    skidsim_lockstep::network::free_loopback_port().unwrap()
 }
 
 pub fn client_session(port: u16) -> zenoh::Session {

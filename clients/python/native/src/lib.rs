@@ -8,9 +8,10 @@
 //! these into its dataclasses. The federate's hot paths (a state sample into 29 floats, a force
 //! sample's body, a header of a step) have functions of their own that build no such value.
 //!
-//! Besides the codec: the key expressions ([`Keys`]), the constants of the protocol, the wire
-//! order and JSON names of its enums (read from the codec itself: variant `i` is what index `i`
-//! decodes to), the fault flags and the value ranges of `skidsim_model::limits`.
+//! Besides the codec: the seal of messages ([`SealKey`], `skidsim_protocol::seal`), the key
+//! expressions ([`Keys`]), the constants of the protocol, the wire order and JSON names of its
+//! enums (read from the codec itself: variant `i` is what index `i` decodes to), the fault flags
+//! and the value ranges of `skidsim_model::limits`.
 
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -24,9 +25,10 @@ use skidsim_model::limits;
 use skidsim_model::noise::NoiseChannel;
 use skidsim_model::trajectory::Reference;
 use skidsim_protocol::keys::{self, Keys as RunKeys};
+use skidsim_protocol::seal::{self, KEY_BYTES, TAG_BYTES};
 use skidsim_protocol::wire::{
     self, Data, Header, HeaderRef, JoinReply, JoinRequest, MasterMessage, PlantRecord, Progress,
-    Role, Snapshot, StateSample, Topic, WireError,
+    ReadyReply, Role, Snapshot, StateSample, Topic, WireError,
 };
 
 static WIRE_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
@@ -75,9 +77,8 @@ fn header_of<'a>(
 
 /// The signed integer no message uses today (the Python client's codec of it is tested).
 type I64 = i64;
-/// The readiness report on `ctl/ready` and its answer.
+/// The body of a readiness report on `ctl/ready`.
 type ReadyRequest = ();
-type ReadyReply = Result<(), String>;
 
 /// Runs `$body` with `$t` the Rust type of a body kind.
 macro_rules! with_type {
@@ -173,7 +174,7 @@ impl Kind {
         (Kind::JoinRequest, "JoinRequest"),
         (Kind::JoinReply, "JoinReply"),
         (Kind::ReadyRequest, "()"),
-        (Kind::ReadyReply, "Result<(), String>"),
+        (Kind::ReadyReply, "ReadyReply"),
         (Kind::MasterMessage, "MasterMessage"),
         (Kind::Progress, "Progress"),
         (Kind::Snapshot, "Snapshot"),
@@ -313,14 +314,21 @@ fn decode_header<'a>(
 
 /// A `data/state` message of `run` from `source` as (step, epoch, the 29 numbers of the
 /// sample: true state, measured state, friction, disturbance), or (step, epoch, None) for a
-/// hello; as strict as the codec.
+/// hello; as strict as the codec. With `seal`, `data` is a frame sealed with that key (the
+/// source's), opened first: the federate's check and decode of a step in one call.
 #[pyfunction]
+#[pyo3(signature = (data, run, source, seal=None))]
 fn decode_state_fast<'py>(
     py: Python<'py>,
     data: &[u8],
     run: &str,
     source: &str,
+    seal: Option<&Bound<'py, SealKey>>,
 ) -> PyResult<(u64, u64, Option<Bound<'py, PyTuple>>)> {
+    let data = match seal {
+        Some(key) => key.get().0.open(data).map_err(|e| refused(py, e))?,
+        None => data,
+    };
     let (header, used) = header_of(py, data, Some(run))?;
     if header.source != source {
         return Err(wire_error(
@@ -363,9 +371,49 @@ fn encode_force_body<'py>(
     Ok(PyBytes::new(py, &out))
 }
 
+/// A participant's key (`skidsim_protocol::seal::SealKey`): `seal(message)` appends the tag,
+/// `open(frame)` checks it and gives the message back (WireError if it is not this key's).
+#[pyclass(frozen, module = "skidsim._native")]
+struct SealKey(seal::SealKey);
+
+#[pymethods]
+impl SealKey {
+    #[new]
+    fn new(key: &[u8]) -> PyResult<Self> {
+        let bytes: &seal::KeyBytes = key.try_into().map_err(|_| {
+            PyValueError::new_err(format!("a key has {KEY_BYTES} bytes, not {}", key.len()))
+        })?;
+        Ok(SealKey(seal::SealKey::new(bytes)))
+    }
+
+    /// The frame of `message`: the message, then its tag.
+    fn seal<'py>(&self, py: Python<'py>, message: &[u8]) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &self.0.seal(message.to_vec()))
+    }
+
+    /// The message of a frame sealed with this key.
+    fn open<'py>(&self, py: Python<'py>, frame: &[u8]) -> PyResult<Bound<'py, PyBytes>> {
+        let message = self.0.open(frame).map_err(|e| refused(py, e))?;
+        Ok(PyBytes::new(py, message))
+    }
+
+    fn __repr__(&self) -> &'static str {
+        // The key itself is a secret: never in a log.
+        "SealKey(..)"
+    }
+}
+
+/// The message of a sealed frame, unchecked: for an observer, which holds no key.
+#[pyfunction]
+fn unsealed<'py>(py: Python<'py>, frame: &[u8]) -> PyResult<Bound<'py, PyBytes>> {
+    let message = seal::unsealed(frame).map_err(|e| refused(py, e))?;
+    Ok(PyBytes::new(py, message))
+}
+
 /// A participant's header bytes but for the step, encoded once: `message(step, body)` equals
-/// the encoding of the header of `step` followed by `body`, the fast path of a participant
-/// that publishes at every step. Immutable: `in_epoch` gives the prefix of another epoch.
+/// the encoding of the header of `step` followed by `body`, sealed with `seal` if given: the
+/// fast path of a participant that publishes at every step. Immutable: `in_epoch` gives the
+/// prefix of another epoch (with the same seal).
 #[pyclass(frozen, module = "skidsim._native")]
 struct HeaderPrefix {
     #[pyo3(get)]
@@ -378,24 +426,21 @@ struct HeaderPrefix {
     head: Vec<u8>,
     /// The epoch's encoding, after the step.
     tail: Vec<u8>,
+    seal: Option<seal::SealKey>,
 }
 
 impl HeaderPrefix {
     fn write(&self, step: u64, body: &[u8]) -> Vec<u8> {
-        let mut out = Vec::with_capacity(self.head.len() + 9 + self.tail.len() + body.len());
+        let mut out =
+            Vec::with_capacity(self.head.len() + 9 + self.tail.len() + body.len() + TAG_BYTES);
         out.extend_from_slice(&self.head);
         wire::encode_body_into(&step, &mut out);
         out.extend_from_slice(&self.tail);
         out.extend_from_slice(body);
         out
     }
-}
 
-#[pymethods]
-impl HeaderPrefix {
-    #[new]
-    #[pyo3(signature = (run, source, epoch=0))]
-    fn new(run: String, source: String, epoch: u64) -> Self {
+    fn with(run: String, source: String, epoch: u64, seal: Option<seal::SealKey>) -> Self {
         let header = HeaderRef {
             protocol: wire::PROTOCOL_VERSION,
             run: &run,
@@ -413,27 +458,57 @@ impl HeaderPrefix {
             epoch,
             head,
             tail,
+            seal,
         }
     }
+}
 
-    /// The prefix of the same run and source in another epoch.
-    fn in_epoch(&self, epoch: u64) -> Self {
-        HeaderPrefix::new(self.run.clone(), self.source.clone(), epoch)
+#[pymethods]
+impl HeaderPrefix {
+    #[new]
+    #[pyo3(signature = (run, source, epoch=0, seal=None))]
+    fn new(run: String, source: String, epoch: u64, seal: Option<&Bound<'_, SealKey>>) -> Self {
+        HeaderPrefix::with(run, source, epoch, seal.map(|k| k.get().0.clone()))
     }
 
-    /// The encoded header of `step`.
+    /// The prefix of the same run, source and seal in another epoch.
+    fn in_epoch(&self, epoch: u64) -> Self {
+        HeaderPrefix::with(
+            self.run.clone(),
+            self.source.clone(),
+            epoch,
+            self.seal.clone(),
+        )
+    }
+
+    /// Whether its messages are sealed.
+    #[getter]
+    fn sealed(&self) -> bool {
+        self.seal.is_some()
+    }
+
+    /// The encoded header of `step` (never sealed: it is no message).
     fn header<'py>(&self, py: Python<'py>, step: u64) -> Bound<'py, PyBytes> {
         PyBytes::new(py, &self.write(step, &[]))
     }
 
-    /// A whole message: the header of `step`, then the encoded body.
+    /// A whole message: the header of `step`, then the encoded body, then the tag if sealed.
     fn message<'py>(&self, py: Python<'py>, step: u64, body: &[u8]) -> Bound<'py, PyBytes> {
-        PyBytes::new(py, &self.write(step, body))
+        let message = self.write(step, body);
+        match &self.seal {
+            Some(key) => PyBytes::new(py, &key.seal(message)),
+            None => PyBytes::new(py, &message),
+        }
     }
 
     fn __repr__(&self) -> String {
+        let seal = if self.seal.is_some() {
+            ", seal=SealKey(..)"
+        } else {
+            ""
+        };
         format!(
-            "HeaderPrefix({:?}, {:?}, {})",
+            "HeaderPrefix({:?}, {:?}, {}{seal})",
             self.run, self.source, self.epoch
         )
     }
@@ -565,6 +640,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_MESSAGE_BYTES", wire::MAX_MESSAGE_BYTES)?;
     m.add("MASTER_NAME", keys::MASTER_NAME)?;
     m.add("BATCH", wire::BATCH)?;
+    m.add("KEY_BYTES", KEY_BYTES)?;
+    m.add("TAG_BYTES", TAG_BYTES)?;
     m.add("TOPICS", table::<Topic>(py, |t| t.name().to_string())?)?;
     m.add("ROLES", table::<Role>(py, |r| r.name().to_string())?)?;
     m.add("LINKS", table::<Link>(py, |l| l.name().to_string())?)?;
@@ -613,10 +690,12 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LIMITS", ranges)?;
     m.add_class::<Codec>()?;
     m.add_class::<HeaderPrefix>()?;
+    m.add_class::<SealKey>()?;
     m.add_class::<Keys>()?;
     m.add_function(wrap_pyfunction!(decode_header, m)?)?;
     m.add_function(wrap_pyfunction!(decode_state_fast, m)?)?;
     m.add_function(wrap_pyfunction!(encode_force_body, m)?)?;
     m.add_function(wrap_pyfunction!(is_key_chunk, m)?)?;
+    m.add_function(wrap_pyfunction!(unsealed, m)?)?;
     Ok(())
 }

@@ -127,7 +127,7 @@ __all__ = [
 MODES = ("in-process", "distributed")
 #: What a fault level expects of its cases: the exit code is 0 only if every case met it.
 EXPECTS = ("completed", "failed", "any")
-#: The services ``skidsim run --kill/--hang`` accepts (skidsim/src/network.rs).
+#: The services ``skidsim run --kill/--hang`` accepts (skidsim/src/process_faults.rs).
 SERVICES = ("time-master", "plant-service", "controller-service", "trajectory-service")
 LINKS = tuple(link.value for link in Link)
 MEASUREMENTS = tuple(m.value for m in Measurement)

@@ -181,7 +181,9 @@ class SampleStream:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
-            header, body = wire.decode(sample.payload.to_bytes(), self._codec, self._run_id)
+            # An observer holds no key: it trusts the network it reads.
+            header, body = wire.decode(wire.unsealed(sample.payload.to_bytes()), self._codec,
+                                       self._run_id)
         except WireError:
             self.rejected += 1
             return
@@ -207,17 +209,21 @@ class SampleStream:
         while True:
             yield self.get(timeout=None)
 
-    def collect(self, n: int, timeout: float = 30.0) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
-        """The next ``n`` samples as numpy arrays: their steps (shape (n,)) and values (shape
-        (n, m), each sample's ``as_array()``, or the force's 3 numbers)."""
+    def collect(self, n: int, timeout: float = 30.0) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
+        """The next ``n`` samples as numpy arrays: their steps and epochs (shape (n,); a step
+        computed again after a restore comes again, in a later epoch) and values (shape (n, m),
+        each sample's ``as_array()``, or the force's 3 numbers)."""
         deadline = time.monotonic() + timeout
         steps: List[int] = []
+        epochs: List[int] = []
         rows: List[Any] = []
         while len(steps) < n:
             header, body = self.get(timeout=max(0.0, deadline - time.monotonic()))
             steps.append(header.step)
+            epochs.append(header.epoch)
             rows.append(body.as_array() if hasattr(body, "as_array") else np.asarray(body))
-        return np.asarray(steps, dtype=np.uint64), np.vstack(rows)
+        return (np.asarray(steps, dtype=np.uint64), np.asarray(epochs, dtype=np.uint64),
+                np.vstack(rows))
 
     def close(self) -> None:
         """Undeclares the subscription."""
@@ -603,7 +609,8 @@ class Run(_Injector):
 
     def _on_grant(self, sample: zenoh.Sample) -> None:
         try:
-            header, msg = wire.decode(sample.payload.to_bytes(), wire.MASTER_MESSAGE, self.keys.run)
+            header, msg = wire.decode(wire.unsealed(sample.payload.to_bytes()),
+                                      wire.MASTER_MESSAGE, self.keys.run)
         except WireError:
             return
         if header.source != wire.MASTER_NAME:
@@ -632,7 +639,8 @@ class Run(_Injector):
     def _on_progress(self, sample: zenoh.Sample) -> None:
         name = Keys.last_chunk(str(sample.key_expr))
         try:
-            header, p = wire.decode(sample.payload.to_bytes(), wire.PROGRESS, self.keys.run)
+            header, p = wire.decode(wire.unsealed(sample.payload.to_bytes()), wire.PROGRESS,
+                                    self.keys.run)
         except WireError:
             return
         if header.source != name:

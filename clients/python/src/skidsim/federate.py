@@ -50,6 +50,18 @@ the federate's call), and counts it in :attr:`Federate.restores`. What a user's 
 An injection is never made twice: the federate remembers what it injected from which step of
 its loop, and after a restore an identical request from the same step (its loop running again
 from K) is not sent again; the call returns the step of the first injection.
+
+Sealed messages (protocol version 3)
+------------------------------------
+
+The join reply gives the federate a key of its own and the time-master's
+(:class:`~skidsim.wire.JoinAccepted`): it seals everything it sends (hellos, samples, progress,
+snapshots, its readiness report) and opens the time-master's messages with them. The readiness
+reply lists the key of every instance in the run; from then on, until the next restore, a sample
+counts only if it is sealed with the key of the sender its header names (else it is rejected as
+"unauthenticated" or "unknown sender"; before that list, only hellos pass). Two different
+sealed samples of one step can only come from their producer: the federate fails with
+:class:`~skidsim.errors.RunAborted` (an identical one is a "duplicate").
 """
 
 from __future__ import annotations
@@ -103,6 +115,8 @@ from .wire import (
     HeaderPrefix,
     Lost,
     Progress,
+    ReadyAccepted,
+    ReadyRefused,
     Recovering,
     Report,
     Restore,
@@ -110,6 +124,7 @@ from .wire import (
     Role,
     RunConfig,
     ScheduledEvent,
+    SealKey,
     Snapshot,
     Topic,
 )
@@ -151,6 +166,24 @@ def _dt_of(scenario_toml: str) -> Optional[float]:
         return float(m.group(1).replace("_", "")) if m else None
     except Exception:  # noqa: BLE001 - the services validated it; this is informative only
         return None
+
+
+def _refusal(frame: bytes, key: Optional[SealKey]) -> str:
+    """The reason to count for a frame that did not open with ``key`` or did not decode."""
+    if key is not None and len(frame) >= wire.TAG_BYTES:
+        try:
+            key.open(frame)
+        except WireError:
+            return "unauthenticated"
+    return "undecodable"
+
+
+def _conflict(topic: Topic, k: int, epoch: int, source: str) -> RunAborted:
+    return RunAborted(
+        f"two different samples of step {k} on {topic.value} in epoch {epoch}, both sealed by "
+        f"`{source}`, the instance that joined under that name: its computation is not "
+        "deterministic, or its key is known to another process"
+    )
 
 
 def _all_finite(value: Any) -> bool:
@@ -225,8 +258,17 @@ class Federate(_Injector):
         self.session: zenoh.Session = session  # type: ignore[assignment]
         #: This process's instance of the name (random), in the join and the liveliness token.
         self.instance = secrets.randbits(64)
-        # The header of this federate's messages in its epoch (replaced, never mutated).
+        # The header of this federate's messages in its epoch, sealed once joined (replaced,
+        # never mutated).
         self._prefix = HeaderPrefix(run, self.name, 0)
+        # Its key and the time-master's, from the join.
+        self._seal: Optional[SealKey] = None
+        self._master_seal: Optional[SealKey] = None
+        # The keys of the instances in the run in this epoch, from the readiness reply (replaced,
+        # never mutated; empty until then).
+        self._senders: Dict[str, SealKey] = {}
+        # A readiness report is waiting for its reply: samples wait for the keys it brings.
+        self._reporting = False
         # A federate that keeps no state snapshots from its heartbeat thread.
         self._stateless = type(self).snapshot is Federate.snapshot
 
@@ -266,6 +308,8 @@ class Federate(_Injector):
         self._request: Optional[int] = None
         self._finished = False
         self._rejected = 0
+        #: Two different sealed samples of one step, once seen: the time-master fails the run.
+        self._conflict: Optional[str] = None
 
         self._publishers: Dict[Topic, zenoh.Publisher] = {}
         self._progress_pub: Optional[zenoh.Publisher] = None
@@ -361,7 +405,8 @@ class Federate(_Injector):
 
     @property
     def rejected(self) -> Dict[str, int]:
-        """Messages rejected so far, by reason ("other epoch": sent before a restore)."""
+        """Messages rejected so far, by reason ("other epoch": sent before a restore;
+        "unauthenticated": not sealed by the sender its header names)."""
         with self._cond:
             return dict(self._rejections)
 
@@ -373,11 +418,15 @@ class Federate(_Injector):
         self._rejected += 1
 
     def _on_grant(self, sample: zenoh.Sample) -> None:
+        seal = self._master_seal
+        if seal is None:
+            return  # no key before the join reply; the barrier message is repeated
+        frame = sample.payload.to_bytes()
         try:
-            header, msg = wire.decode(sample.payload.to_bytes(), wire.MASTER_MESSAGE, self.keys.run)
+            header, msg = wire.decode(seal.open(frame), wire.MASTER_MESSAGE, self.keys.run)
         except WireError:
             with self._cond:
-                self._reject("undecodable")
+                self._reject(_refusal(frame, seal))
             return
         with self._cond:
             self._last_news = time.monotonic()
@@ -445,6 +494,7 @@ class Federate(_Injector):
         k = point.step
         self._epoch = point.epoch
         self._prefix = self._prefix.in_epoch(point.epoch)
+        self._senders = {}  # the barrier of the new epoch tells them again
         self._horizon = k
         self._grants = 0
         self._barrier_heard = True  # the restore message stands for the barrier's
@@ -484,13 +534,33 @@ class Federate(_Injector):
         source = self.inputs[topic]
 
         def on_data(sample: zenoh.Sample) -> None:
+            frame = sample.payload.to_bytes()
             try:
-                header, body = wire.decode(sample.payload.to_bytes(), codec, self.keys.run)
+                header, body = wire.decode(wire.unsealed(frame), codec, self.keys.run)
             except WireError:
                 with self._cond:
                     self._reject("undecodable")
                 return
             with self._cond:
+                if body is not wire.HELLO:
+                    # As the Rust participant, which reads no sample during its ready report.
+                    while self._reporting and not self._senders:
+                        self._cond.wait()
+                senders = self._senders
+                if senders:
+                    key = senders.get(header.source)
+                    if key is None:
+                        self._reject("unknown sender")
+                        return
+                    try:
+                        key.open(frame)
+                    except WireError:
+                        self._reject("unauthenticated")
+                        return
+                elif body is not wire.HELLO:
+                    # Before the barrier told the keys only a hello (a route probe) is taken.
+                    self._reject("unknown sender")
+                    return
                 self._last_news = time.monotonic()
                 if header.epoch != self._epoch:
                     self._reject("other epoch")
@@ -514,6 +584,10 @@ class Federate(_Injector):
                     elif k >= consumed + 2 * max(window, 1) + _BATCH_SLACK:
                         self._reject("too far ahead")
                     elif k in buf:
+                        if buf[k] != item:
+                            self._error = self._error or self._report_conflict(
+                                _conflict(topic, k, header.epoch, header.source))
+                            break
                         self._reject("duplicate")
                     elif not _all_finite(item):
                         self._reject("invalid values")
@@ -534,13 +608,20 @@ class Federate(_Injector):
             ))
 
     def _query(self, key: str, body: Any, codec: wire.Codec[Any], reply_codec: wire.Codec[R],
-               timeout: float) -> R:
-        """Asks the time-master (with a header of this federate's epoch) until it answers."""
+               timeout: float, sealed: bool) -> R:
+        """Asks the time-master (with a header of this federate's epoch) until it answers; a
+        ``sealed`` query is sealed with this federate's key, its reply with the master's."""
         with self._cond:
             header = wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0, self._epoch)
+        payload = wire.encode(header, body, codec)
+        if sealed:
+            assert self._seal is not None and self._master_seal is not None
+            payload = self._seal.seal(payload)
         data = query_until_answered(self.session, key, run=self.keys.run, timeout=timeout,
-                                    payload=wire.encode(header, body, codec))
+                                    payload=payload)
         try:
+            if sealed:
+                data = self._master_seal.open(data)
             return wire.decode(data, reply_codec, self.keys.run)[1]
         except WireError as e:
             raise FederateError(f"reply on {key}: {e}") from None
@@ -573,15 +654,18 @@ class Federate(_Injector):
                 self.keys.alive(self.name, self.instance))
             reply = self._query(self.keys.join,
                                 wire.JoinRequest(Role.FEDERATE, self.blocking, self.instance),
-                                wire.JOIN_REQUEST, wire.JOIN_REPLY, self.join_timeout)
+                                wire.JOIN_REQUEST, wire.JOIN_REPLY, self.join_timeout, sealed=False)
             if isinstance(reply, wire.JoinRefusedReply):
                 raise JoinRefused(reply.reason)
             config: RunConfig = reply.config
+            self._seal = SealKey(reply.key)
             with self._cond:
+                self._prefix = HeaderPrefix(self.keys.run, self.name, 0, self._seal)
                 self._config = config
                 self._events = list(config.events)
                 self._next_event_index = len(config.events)
                 self._next_checkpoint = config.next_checkpoint(0)
+            self._master_seal = SealKey(reply.master_key)
             for topic in self.outputs:
                 self._publishers[topic] = self.session.declare_publisher(
                     self.keys.data(topic),
@@ -616,7 +700,15 @@ class Federate(_Injector):
 
     def _progress(self) -> Progress:
         return Progress(next_step=self._next_step, request=self._request,
-                        finished=self._finished, rejected=self._rejected, digest=None)
+                        finished=self._finished, rejected=self._rejected, digest=None,
+                        conflict=self._conflict)
+
+    def _report_conflict(self, error: RunAborted) -> RunAborted:
+        """Tells the time-master, which fails the run (lock held): a result from these inputs
+        cannot be trusted."""
+        self._conflict = str(error)
+        self._publish_progress()
+        return error
 
     def _publish_progress(self) -> None:
         if self._progress_pub is None:
@@ -697,14 +789,24 @@ class Federate(_Injector):
                     return
                 ready = self._barrier_heard and all(t in self._heard for t in self.inputs)
             if ready and reported != epoch:
-                ack = self._query(self.keys.ready, None, wire.READY_REQUEST, wire.READY_REPLY,
-                                  max(0.5, deadline - time.monotonic()))
-                if ack.ok:
+                with self._cond:
+                    self._reporting = True
+                ack = None
+                try:
+                    ack = self._query(self.keys.ready, None, wire.READY_REQUEST, wire.READY_REPLY,
+                                      max(0.5, deadline - time.monotonic()), sealed=True)
+                finally:
+                    with self._cond:
+                        if isinstance(ack, ReadyAccepted) and self._epoch == epoch:
+                            self._senders = {s.name: SealKey(s.key) for s in ack.senders}
+                        self._reporting = False
+                        self._cond.notify_all()
+                if isinstance(ack, ReadyAccepted):
                     reported = epoch
-                elif ack.error is not None and "epoch" in ack.error:
-                    pass  # ready in an epoch the master has left: its restore is on the way
-                else:
-                    raise JoinRefused(f"ready refused: {ack.error}")
+                elif isinstance(ack, ReadyRefused):
+                    raise JoinRefused(f"ready refused: {ack.reason}")
+                # Not yet (someone has yet to join, or the master has left this epoch and its
+                # restore is on the way): report again at the next tick.
             if time.monotonic() > deadline:
                 with self._cond:
                     missing = [t.value for t in self.inputs if t not in self._heard]
@@ -787,9 +889,10 @@ class Federate(_Injector):
             raise TypeError(f"`{self.name}`: snapshot() must return bytes, not "
                             f"{type(state).__name__}")
         message = prefix.message(step, wire.SNAPSHOT.encode_body(Snapshot(bytes(state))))
-        if len(message) > wire.MAX_MESSAGE_BYTES:
+        size = len(message) - wire.TAG_BYTES
+        if size > wire.MAX_MESSAGE_BYTES:
             raise FederateError(f"`{self.name}`: the snapshot of step {step} takes "
-                                f"{len(message)} bytes, more than {wire.MAX_MESSAGE_BYTES}")
+                                f"{size} bytes, more than {wire.MAX_MESSAGE_BYTES}")
         assert self._checkpoint_pub is not None
         self._checkpoint_pub.put(message)
 
@@ -1088,6 +1191,8 @@ class ForceFederate(Federate):
         self._forcing = False
         self._forces_done = False
         self._expect_state = 0
+        # The state the latest force was computed from (to tell a duplicate from a conflict).
+        self._last_values: Optional[Tuple[float, ...]] = None
         self._forces = 0
         self._force_pub: Optional[zenoh.Publisher] = None
         self._steps_total = 0
@@ -1186,12 +1291,23 @@ class ForceFederate(Federate):
     def _on_state(self, sample: zenoh.Sample) -> None:
         if self._forces_done or self._fn_error is not None:
             return
+        frame = sample.payload.to_bytes()
+        senders = self._senders
+        key = senders.get("plant")
         try:
-            step, epoch, values = wire.decode_state_fast(sample.payload.to_bytes(), self.keys.run,
-                                                         "plant")
+            if key is not None:
+                step, epoch, values = wire.decode_state_fast(frame, self.keys.run, "plant", key)
+            else:
+                step, epoch, values = wire.decode_state_fast(wire.unsealed(frame), self.keys.run,
+                                                             "plant")
         except WireError:
             with self._cond:
-                self._reject("undecodable")
+                self._reject(_refusal(frame, key))
+            return
+        if key is None and (senders or values is not None):
+            # Before the barrier told the keys only a hello passes; after, the plant has one.
+            with self._cond:
+                self._reject("unknown sender")
             return
         self._last_news = time.monotonic()
         if epoch != self._epoch:
@@ -1205,9 +1321,17 @@ class ForceFederate(Federate):
             return
         if step != self._expect_state or not self._forcing:
             with self._cond:
-                self._reject("out of order")
+                if step + 1 != self._expect_state or self._last_values is None:
+                    self._reject("out of order")
+                elif values == self._last_values:
+                    self._reject("duplicate")
+                else:
+                    self._fn_error = self._report_conflict(
+                        _conflict(Topic.STATE, step, epoch, "plant"))
+                    self._cond.notify_all()
             return
         self._expect_state = step + 1
+        self._last_values = values
         self._force_step(step + 1, values)
 
     def _start_forcing(self, k: int, values: Optional[Tuple[float, ...]]) -> None:
@@ -1217,6 +1341,7 @@ class ForceFederate(Federate):
             if self._restore_pending is not None:
                 return  # a restore came: forcing starts again from its step
             self._expect_state = k
+            self._last_values = None
             self._forces_done = False
             self._forcing = True
         self._force_step(k, values)

@@ -1,10 +1,10 @@
-"""Start a run's services on this machine, as ``skidsim run`` does (``skidsim/src/network.rs``):
-the time-master listening on a free loopback port, the plant, controller and trajectory
-services and, optionally, the recorder (``skidsim record``) connecting to it. For tests,
-examples and benchmarks; every child is killed when the :class:`LocalRun` closes, whatever
-happened.
+"""Start runs on this machine through ``skidsim run``, the one supervisor of a run's processes
+(``skidsim/src/supervisor.rs``): it starts the time-master on a free loopback port, the plant,
+controller and trajectory services beside it, waits for the federates named here, restarts a
+lost service and records the run. For tests, examples and benchmarks; the run is stopped when
+the :class:`LocalRun` closes, whatever happened.
 
-The service binaries are found in ``bin_dir``, else ``$SKIDSIM_BIN_DIR``, else the workspace's
+The binaries are found in ``bin_dir``, else ``$SKIDSIM_BIN_DIR``, else the workspace's
 ``target/release`` (found by walking up from the current directory and from this package),
 else on ``PATH``.
 """
@@ -15,8 +15,8 @@ import json
 import os
 import random
 import re
-import threading
 import shutil
+import signal
 import socket
 import subprocess
 import time
@@ -40,13 +40,6 @@ __all__ = [
 
 #: The service binaries, in start order.
 SERVICES = ("time-master", "plant-service", "controller-service", "trajectory-service")
-
-_ROLE_OF_SERVICE = {
-    "plant-service": "plant",
-    "controller-service": "controller",
-    "trajectory-service": "trajectory",
-}
-
 
 def _candidates() -> List[Path]:
     dirs: List[Path] = []
@@ -115,18 +108,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _listening(port: int) -> bool:
-    """Whether something listens on 127.0.0.1:port (from /proc/net/tcp, without connecting)."""
-    try:
-        lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
-    except OSError:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.settimeout(0.2)
-            return s.connect_ex(("127.0.0.1", port)) == 0
-    want = f"0100007F:{port:04X}"
-    return any(len(f) > 3 and f[1] == want and f[3] == "0A" for f in (l.split() for l in lines))
 
 
 def read_summary(out_dir: Union[str, Path]) -> Dict[str, Any]:
@@ -199,31 +180,66 @@ def run_in_process(scenario: Union[str, Path], out_dir: Union[str, Path], *,
     return read_summary(out_dir)
 
 
+#: What ``skidsim run`` prints once its time-master listens, and when it restarts a service.
+_LISTENING = re.compile(r"^run \S+: time-master on \w+/127\.0\.0\.1:(\d+)", re.M)
+_RESTARTING = re.compile(r"^(\S+) .*: restarting it \(restart (\d+) of at most \d+\)$", re.M)
+
+
+def _service_pids(parent: int) -> Dict[str, int]:
+    """The child processes of ``parent`` by binary name (from /proc)."""
+    pids: Dict[str, int] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            argv0 = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if int(fields[1]) == parent and fields[0] != "Z":
+            pids[Path(argv0).name] = int(entry.name)
+    return pids
+
+
+def _gone(pid: int) -> bool:
+    """Whether a process has exited (reaped, or a zombie its parent has not reaped yet)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat[stat.rindex(")") + 2:].startswith("Z")
+
+
 class LocalRun:
-    """The services of one run on loopback, started by :meth:`start` and killed by
+    """One run on loopback, started by :meth:`start` as ``skidsim run`` and stopped by
     :meth:`close` (also on ``with`` exit, whatever happened).
 
     Args:
         scenario: the scenario file (TOML).
-        work_dir: where the logs (``logs/<service>.log``), the recorder's output (``out/``) and
-            the event log (``events.json``) go.
-        federates: names of federates the time-master expects (``NAME=federate``).
+        work_dir: ``skidsim run --out`` is ``work_dir/out``: the recorder's output, the event
+            log (``events.json``) and the logs (``logs/<service>.log``, ``logs/skidsim.log``).
+        federates: names of blocking federates the run waits for (``--federate NAME``).
         force_federate: the federate whose force samples the plant applies at every step.
-        recorder: also start ``skidsim record`` (writes ``out/summary.json`` with the digest).
-        services: which of plant, controller and trajectory to start (default all three).
+        recorder: ``skidsim run`` records the run (``out/summary.json`` with the digest); else
+            it only supervises (``--no-record``) and the run has no recorder participant.
+        services: the services ``skidsim run`` starts: always the plant, controller and
+            trajectory.
         events: an event log to replay instead of the scenario's events.
         run_id: the run id (default: ``py-<pid>-<time>``).
         window: the time-master's ``--window``.
         heartbeat_timeout_ms: the time-master's ``--heartbeat-timeout-ms``.
-        recovery_timeout_ms: the time-master's ``--recovery-timeout-ms`` (how long it waits for
-            the replacement of a lost participant; 0: a lost participant fails the run).
-        restarts: how often each service (plant, controller, trajectory, recorder) is started
-            again after it died with a failure while the time-master runs, as ``skidsim run``
-            does (0: never); the time-master then restores the run's last checkpoint. See
-            :meth:`kill` and :attr:`restarted`.
-        cpu: pin every child to this CPU (with ``taskset -c``, else ``os.sched_setaffinity``).
-        lowlatency: Zenoh's low-latency transport for every child.
-        env: extra environment variables for the children (e.g. ``ZENOH_RUNTIME``).
+        recovery_timeout_ms: how long the time-master waits for the replacement of a lost
+            participant (0: a lost participant fails the run).
+        restarts: how often each service may be started again after the time-master lost it
+            (``skidsim run --restarts``, 3 as there; 0: a lost service fails the run); the run
+            then restores its last checkpoint. See :meth:`kill` and :attr:`restarted`.
+        join_timeout: seconds the participants have to join and pass the barrier.
+        real_time: pace the run at this multiple of real time (default: as fast as it goes).
+        cpu: pin every process to this CPU (``--cpu`` and ``--aux-cpu``; default: no pinning).
+        lowlatency: Zenoh's low-latency transport for every service.
+        env: extra environment variables for ``skidsim run`` and its services (e.g.
+            ``ZENOH_RUNTIME``).
         bin_dir: where the binaries are (see :func:`find_binary`).
         secure: secure the run (mutual TLS and access control) with credentials made at
             :meth:`start` by ``skidsim credentials`` in ``work_dir/credentials`` for this run's
@@ -236,10 +252,16 @@ class LocalRun:
                  recorder: bool = True, services: Sequence[str] = ("plant", "controller", "trajectory"),
                  events: Optional[Union[str, Path]] = None, run_id: Optional[str] = None,
                  window: Optional[int] = None, heartbeat_timeout_ms: Optional[int] = None,
-                 recovery_timeout_ms: Optional[int] = None, restarts: int = 0,
-                 join_timeout: float = 30.0, cpu: Optional[int] = None, lowlatency: bool = False,
+                 recovery_timeout_ms: Optional[int] = None, restarts: int = 3,
+                 join_timeout: float = 30.0, real_time: Optional[float] = None,
+                 cpu: Optional[int] = None, lowlatency: bool = False,
                  env: Optional[Mapping[str, str]] = None,
                  bin_dir: Optional[Union[str, Path]] = None, secure: bool = False) -> None:
+        if sorted(services) != ["controller", "plant", "trajectory"]:
+            raise ValueError(f"services = {list(services)!r}: `skidsim run` starts the plant, "
+                             "controller and trajectory services, all three")
+        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+            raise ValueError(f"restarts = {restarts!r} must be an integer >= 0")
         self.scenario = Path(scenario).resolve()
         self.work_dir = Path(work_dir)
         self.federates = list(federates)
@@ -251,29 +273,19 @@ class LocalRun:
         self.window = window
         self.heartbeat_timeout_ms = heartbeat_timeout_ms
         self.recovery_timeout_ms = recovery_timeout_ms
-        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
-            raise ValueError(f"restarts = {restarts!r} must be an integer >= 0")
         self.restarts = restarts
         self.join_timeout = join_timeout
+        self.real_time = real_time
         self.cpu = cpu
         self.lowlatency = lowlatency
         self.env = dict(env or {})
         self.bin_dir = bin_dir
         self.port = 0
-        #: The running (or last) process of each child, by start order.
+        #: ``skidsim run`` once started, as ``("skidsim", process)``.
         self.children: List[tuple[str, subprocess.Popen[bytes]]] = []
-        #: The processes that died and were started again (by :attr:`restarts`).
-        self.replaced: List[tuple[str, subprocess.Popen[bytes]]] = []
-        #: How often each child was started again.
-        self.restarted: Dict[str, int] = {}
-        self._commands: Dict[str, List[str]] = {}
-        self._lock = threading.Condition()  # notified when a watcher has decided
-        self._settled: Dict[str, bool] = {}  # a watcher's child exited and is not restarted
-        self._closing = False
-        self._watchers: List[threading.Thread] = []
         self.out_dir = self.work_dir / "out"
-        self.event_log_path = self.work_dir / "events.json"
-        self.log_dir = self.work_dir / "logs"
+        self.event_log_path = self.out_dir / "events.json"
+        self.log_dir = self.out_dir / "logs"
         self.secure = secure
         self.credentials_dir = self.work_dir / "credentials"
 
@@ -282,13 +294,14 @@ class LocalRun:
         """The time-master's endpoint, where clients connect."""
         return f"tcp/127.0.0.1:{self.port}"
 
+    @property
+    def restarted(self) -> Dict[str, int]:
+        """How often each service was started again so far (from ``skidsim run``'s log)."""
+        return {name: int(n) for name, n in _RESTARTING.findall(self.log_tail("skidsim", None))}
+
     def credentials_for(self, identity: str) -> Optional[Path]:
         """The credentials folder of an identity of a secured run (None when not secured)."""
         return self.credentials_dir / identity if self.secure else None
-
-    def _credentials_args(self, identity: str) -> List[str]:
-        folder = self.credentials_for(identity)
-        return [] if folder is None else ["--credentials", str(folder)]
 
     def _participants(self) -> str:
         parts = [f"{s}={s}" for s in self.services]
@@ -297,185 +310,123 @@ class LocalRun:
         parts += [f"{n}=federate" for n in self.federates]
         return ",".join(parts)
 
-    def _spawn(self, name: str, cmd: List[str], log_name: Optional[str] = None) -> subprocess.Popen[bytes]:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{log_name or name}.log", "wb")
-        env = dict(os.environ)
-        # Only the credentials given on the command line count.
-        env.pop("SKIDSIM_CREDENTIALS", None)
-        env.setdefault("RUST_LOG", "info,zenoh=warn,zenoh_link_tls::utils=error")
-        env.update(self.env)
-        if self.cpu is not None and shutil.which("taskset"):
-            cmd = ["taskset", "-c", str(self.cpu), *cmd]
-        try:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env)
-        finally:
-            log.close()
-        if self.cpu is not None and not shutil.which("taskset"):
-            try:
-                os.sched_setaffinity(proc.pid, {self.cpu})
-            except OSError:
-                pass
-        return proc
-
-    def _start_child(self, name: str, cmd: List[str]) -> None:
-        """Starts a child; with :attr:`restarts`, a watcher starts it again when it fails."""
-        proc = self._spawn(name, cmd)
-        self.children.append((name, proc))
-        if self.restarts > 0 and name != "time-master":
-            self._commands[name] = cmd
-            watcher = threading.Thread(target=self._watch, args=(name, proc),
-                                       name=f"skidsim-watch-{name}", daemon=True)
-            self._watchers.append(watcher)
-            watcher.start()
-
-    def _watch(self, name: str, proc: subprocess.Popen[bytes]) -> None:
-        """Waits for a supervised child to exit; starts it again after a failure while the
-        time-master runs, at most :attr:`restarts` times."""
-        while True:
-            code = proc.wait()
-            with self._lock:
-                master = dict(self.children).get("time-master")
-                n = self.restarted.get(name, 0)
-                if self._closing or code == 0 or n >= self.restarts or master is None \
-                        or master.poll() is not None:
-                    self._settled[name] = True
-                    self._lock.notify_all()
-                    return
-                self.restarted[name] = n + 1
-                new = self._spawn(name, self._commands[name], f"{name}.{n + 1}")
-                i = next(i for i, (c, p) in enumerate(self.children) if p is proc)
-                self.children[i] = (name, new)
-                self.replaced.append((name, proc))
-                self._lock.notify_all()
-            proc = new
-
-    def kill(self, service: str) -> None:
-        """Sends SIGKILL to a child (``plant-service``, ``recorder``, …) as a crash would; with
-        :attr:`restarts` it is started again.
-
-        Raises:
-            KeyError: no child of that name.
-        """
-        with self._lock:
-            proc = dict(self.children)[service]
-            proc.kill()
+    def _command(self, skidsim: Path) -> List[str]:
+        cmd = [str(skidsim), "run", str(self.scenario), "--out", str(self.out_dir), "--quiet",
+               "--run-id", self.run_id, "--restarts", str(self.restarts),
+               "--join-timeout", str(self.join_timeout)]
+        for name in self.federates:
+            cmd += ["--federate", name]
+        options = {"--force-federate": self.force_federate, "--events": self.events,
+                   "--window": self.window, "--heartbeat-timeout-ms": self.heartbeat_timeout_ms,
+                   "--recovery-timeout-ms": self.recovery_timeout_ms, "--real-time": self.real_time}
+        for flag, value in options.items():
+            if value is not None:
+                cmd += [flag, str(value)]
+        if not self.recorder:
+            cmd.append("--no-record")
+        if self.lowlatency:
+            cmd.append("--lowlatency")
+        cmd += ["--no-pin"] if self.cpu is None else ["--cpu", str(self.cpu), "--aux-cpu", str(self.cpu)]
+        if self.secure:
+            cmd += ["--credentials", str(self.credentials_dir)]
+        return cmd
 
     def start(self) -> "LocalRun":
-        """Starts the time-master, waits until it listens (another port if its own was taken),
-        then the other children; returns self. A :class:`skidsim.Run` or a federate then knows
-        when the run answers."""
-        self.work_dir.mkdir(parents=True, exist_ok=True)
+        """Starts ``skidsim run`` and waits until its time-master listens; returns self. A
+        :class:`skidsim.Run` or a federate then knows when the run answers."""
+        skidsim = find_binary("skidsim", self.bin_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
         if self.secure and not self.credentials_dir.exists():
-            subprocess.run([str(find_binary("skidsim", self.bin_dir)), "credentials",
-                            str(self.credentials_dir), "--participants", self._participants(),
-                            "--days", "1"], check=True, stdout=subprocess.DEVNULL)
-        common = ["--run-id", self.run_id, "--join-timeout", str(self.join_timeout)]
-        if self.lowlatency:
-            common.append("--lowlatency")
+            subprocess.run([str(skidsim), "credentials", str(self.credentials_dir),
+                            "--participants", self._participants(), "--days", "1"],
+                           check=True, stdout=subprocess.DEVNULL)
+        env = dict(os.environ)
+        # Only the credentials given on the command line count.
+        for name in ("SKIDSIM_CREDENTIALS", "SKIDSIM_RUN_CREDENTIALS"):
+            env.pop(name, None)
+        env["SKIDSIM_BIN_DIR"] = str(skidsim.parent)
+        env.setdefault("RUST_LOG", "info,zenoh=warn,zenoh_link_tls::utils=error")
+        env.update(self.env)
         try:
-            for attempt in range(5):
-                self.port = free_port()
-                master = [str(find_binary("time-master", self.bin_dir)), *common,
-                          "--listen", self.endpoint, "--scenario", str(self.scenario),
-                          "--participants", self._participants(),
-                          "--event-log", str(self.event_log_path),
-                          *self._credentials_args("time-master")]
-                if self.force_federate:
-                    master += ["--force-federate", self.force_federate]
-                if self.events is not None:
-                    master += ["--events", str(self.events)]
-                if self.window is not None:
-                    master += ["--window", str(self.window)]
-                if self.heartbeat_timeout_ms is not None:
-                    master += ["--heartbeat-timeout-ms", str(self.heartbeat_timeout_ms)]
-                if self.recovery_timeout_ms is not None:
-                    master += ["--recovery-timeout-ms", str(self.recovery_timeout_ms)]
-                self._start_child("time-master", master)
-                # The others connect only once it listens (so no other peer can take its port).
-                proc = self.children[-1][1]
-                deadline = time.monotonic() + 20.0
-                while not _listening(self.port) and proc.poll() is None:
-                    if time.monotonic() > deadline:
-                        raise Timeout(f"the time-master does not listen on {self.endpoint}: "
-                                      f"{self.log_tail('time-master')}")
-                    time.sleep(0.005)
-                if proc.poll() is None:
+            with open(self.log_dir / "skidsim.log", "wb") as log:
+                # A session of its own: :meth:`close` stops the services with it.
+                proc = subprocess.Popen(self._command(skidsim), stdin=subprocess.DEVNULL,
+                                        stdout=log, stderr=subprocess.STDOUT, env=env,
+                                        start_new_session=True)
+            self.children.append(("skidsim", proc))
+            deadline = time.monotonic() + 60.0
+            while True:
+                listening = _LISTENING.search(self.log_tail("skidsim", None))
+                if listening:
+                    self.port = int(listening.group(1))
                     break
-                self.children.pop()
-                if "in use" not in self.log_tail("time-master") or attempt == 4:
-                    raise SkidsimError(f"the time-master exited with {proc.returncode}: "
-                                       f"{self.log_tail('time-master')}")
-            connect = ["--connect", self.endpoint]
-            for service in SERVICES[1:]:
-                if _ROLE_OF_SERVICE[service] in self.services:
-                    self._start_child(service, [str(find_binary(service, self.bin_dir)), *common,
-                                                *connect,
-                                                *self._credentials_args(_ROLE_OF_SERVICE[service])])
-            if self.recorder:
-                self._start_child("recorder", [str(find_binary("skidsim", self.bin_dir)), "record",
-                                         *common, *connect, "--out", str(self.out_dir),
-                                         "--quiet", *self._credentials_args("recorder")])
+                if proc.poll() is not None:
+                    raise SkidsimError(f"skidsim run exited with {proc.returncode}: "
+                                       f"{self.log_tail('skidsim')}")
+                if time.monotonic() > deadline:
+                    raise Timeout(f"the time-master of skidsim run does not listen: "
+                                  f"{self.log_tail('skidsim')}")
+                time.sleep(0.005)
         except BaseException:
             self.close()
             raise
         return self
 
-    def check_alive(self) -> None:
-        """Raises SkidsimError naming the first child that exited with a failure."""
-        for name, proc in self.children:
-            code = proc.poll()
-            if code is not None and code != 0:
-                raise SkidsimError(f"{name} exited with {code}; see {self.log_dir / (name + '.log')}: "
-                                   f"{self.log_tail(name)}")
-
-    def log_tail(self, name: str, n: int = 1500) -> str:
-        """The end of a child's log."""
-        try:
-            return (self.log_dir / f"{name}.log").read_text(errors="replace")[-n:]
-        except OSError:
-            return ""
-
-    def wait(self, timeout: float = 120.0) -> Dict[str, int]:
-        """Waits for every child to exit; returns their exit codes by name.
+    def kill(self, service: str) -> None:
+        """Sends SIGKILL to a service (``plant-service``, …) as a crash would, and waits until
+        it is gone; with :attr:`restarts` ``skidsim run`` starts it again.
 
         Raises:
-            Timeout: some child is still running after ``timeout`` s (it is left running;
-                :meth:`close` kills it).
+            KeyError: no service of that name runs (within 10 s).
         """
-        deadline = time.monotonic() + timeout
-        codes: Dict[str, int] = {}
-        for name, _ in list(self.children):
-            # The latest process of the name (a watcher may replace it meanwhile).
-            while True:
-                with self._lock:
-                    proc = dict(self.children)[name]
-                try:
-                    code = proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    raise Timeout(f"{name} still running after {timeout} s: "
-                                  f"{self.log_tail(name)}") from None
-                with self._lock:
-                    # A supervised child: its watcher decides whether it is started again.
-                    while name in self._commands and not self._settled.get(name) \
-                            and dict(self.children)[name] is proc:
-                        left = deadline - time.monotonic()
-                        if left <= 0:
-                            raise Timeout(f"{name} exited with {code}, and was neither started "
-                                          f"again nor given up within {timeout} s")
-                        self._lock.wait(left)
-                    if dict(self.children)[name] is proc:
-                        codes[name] = code
-                        break
-        return codes
+        deadline = time.monotonic() + 10.0
+        # Just after :meth:`start` the services may not be spawned yet.
+        while (pid := _service_pids(self._process().pid).get(service)) is None:
+            if time.monotonic() > deadline or self._process().poll() is not None:
+                raise KeyError(service)
+            time.sleep(0.005)
+        os.kill(pid, signal.SIGKILL)
+        while not _gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def _process(self) -> subprocess.Popen[bytes]:
+        if not self.children:
+            raise SkidsimError("the run is not started")
+        return self.children[0][1]
+
+    def check_alive(self) -> None:
+        """Raises SkidsimError if ``skidsim run`` exited with a failure."""
+        code = self._process().poll()
+        if code is not None and code != 0:
+            raise SkidsimError(f"skidsim run exited with {code}; see {self.log_dir / 'skidsim.log'}: "
+                               f"{self.log_tail('skidsim')}")
+
+    def log_tail(self, name: str, n: Optional[int] = 1500) -> str:
+        """The end of a log: ``skidsim`` (``skidsim run``'s own) or a service's (whole if
+        ``n`` is None)."""
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return text if n is None else text[-n:]
+
+    def wait(self, timeout: float = 120.0) -> Dict[str, int]:
+        """Waits for ``skidsim run`` to end; returns its exit code as ``{"skidsim": code}``.
+
+        Raises:
+            Timeout: it still runs after ``timeout`` s (:meth:`close` stops it).
+        """
+        try:
+            return {"skidsim": self._process().wait(timeout=timeout)}
+        except subprocess.TimeoutExpired:
+            raise Timeout(f"skidsim run still running after {timeout} s: "
+                          f"{self.log_tail('skidsim')}") from None
 
     def wait_success(self, timeout: float = 120.0) -> None:
-        """:meth:`wait`, then raises SkidsimError if a child failed (with its log's end)."""
-        codes = self.wait(timeout)
-        bad = {n: c for n, c in codes.items() if c != 0}
-        if bad:
-            name = next(iter(bad))
-            raise SkidsimError(f"children failed: {bad}; {name}: {self.log_tail(name)}")
+        """:meth:`wait`, then raises SkidsimError if the run failed (with its log's end)."""
+        code = self.wait(timeout)["skidsim"]
+        if code != 0:
+            raise SkidsimError(f"skidsim run failed ({code}): {self.log_tail('skidsim')}")
 
     def summary(self) -> Dict[str, Any]:
         """The recorder's summary (after the run)."""
@@ -486,22 +437,20 @@ class LocalRun:
         return read_event_log(self.event_log_path)
 
     def close(self) -> None:
-        """Kills every child still running (none is started again) and reaps them all."""
-        with self._lock:
-            self._closing = True
-        for _, proc in self.children + self.replaced:
+        """Stops the run: ``skidsim run`` is interrupted (it stops its services), and whatever
+        is left of its session after 10 s is killed."""
+        for _, proc in self.children:
             if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
                 try:
-                    proc.kill()
-                except OSError:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
                     pass
-        for _, proc in self.children + self.replaced:
             try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except OSError:
                 pass
-        for w in self._watchers:
-            w.join(timeout=10)
+            proc.wait()
 
     def __enter__(self) -> "LocalRun":
         return self.start() if not self.children else self

@@ -21,6 +21,15 @@ event logs describe events.
 
 Data topics carry ``Data<T>``: ``Hello`` (a probe of the readiness barrier), ``Sample(T)`` or
 ``Batch(Vec<T>)``; here a decoded ``Hello`` is :data:`HELLO`, a batch a :class:`Batch`.
+
+Sealed messages (``protocol/src/seal.rs``): what a participant or the time-master publishes, and
+the readiness report and its reply, travel as a frame, the message followed by its
+HMAC-SHA256 tag (:data:`TAG_BYTES`) under the sender's key, because Zenoh cannot tell a
+subscriber who sent a sample. The join reply gives an instance its own key and the
+time-master's (:class:`JoinAccepted`), the readiness reply the keys of every instance in the
+run (:class:`ReadyAccepted`). :class:`SealKey` seals and opens frames; an observer holding no
+key reads the message with :func:`unsealed` (it trusts the network it reads). The join request
+and reply, and the JSON of injections and status, are not sealed.
 """
 
 from __future__ import annotations
@@ -51,6 +60,8 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "MASTER_NAME",
     "BATCH",
+    "KEY_BYTES",
+    "TAG_BYTES",
     "LIMITS",
     "WireError",
     "Codec",
@@ -92,6 +103,10 @@ __all__ = [
     "JoinAccepted",
     "JoinRefusedReply",
     "JoinReply",
+    "SenderKey",
+    "ReadyAccepted",
+    "ReadyNotYet",
+    "ReadyRefused",
     "ReadyReply",
     "Barrier",
     "Grant",
@@ -132,6 +147,8 @@ __all__ = [
     "decode",
     "decode_header",
     "HeaderPrefix",
+    "SealKey",
+    "unsealed",
     "I64",
     "encode_force_body",
     "decode_state_fast",
@@ -150,6 +167,10 @@ MAX_MESSAGE_BYTES: int = _native.MAX_MESSAGE_BYTES
 MASTER_NAME: str = _native.MASTER_NAME
 #: Samples per batch on the batched topics (``skidsim_protocol::wire::BATCH``).
 BATCH: int = _native.BATCH
+#: Bytes of a key (``skidsim_protocol::seal::KEY_BYTES``).
+KEY_BYTES: int = _native.KEY_BYTES
+#: Bytes of the tag that ends a sealed frame (``skidsim_protocol::seal::TAG_BYTES``).
+TAG_BYTES: int = _native.TAG_BYTES
 #: The value ranges of scenarios, events and faults (``skidsim_model::limits``): ``MAX_FRICTION``,
 #: ``MAX_SIGMA``, ``MAX_FORCE`` [N], ``MAX_TORQUE`` [N m], ``MAX_BIAS``, ``MAX_DELAY_STEPS``,
 #: ``MAX_DURATION`` [s], ``MAX_DT`` [s], ``MAX_SUBSTEPS``, ``MAX_GAIN``, ``MAX_POSITION`` [m],
@@ -299,6 +320,23 @@ class _Bytes(Codec[bytes]):
                 isinstance(b, int) and not isinstance(b, bool) and 0 <= b < 256 for b in value)):
             raise TypeError(f"{self.name} must be a list of integers 0..=255")
         return bytes(value)
+
+
+class _Key(Codec[bytes]):
+    """A key, ``[u8; KEY_BYTES]``: Python bytes of that length; JSON: a list of integers."""
+
+    name = "key"
+
+    def dump(self, value: bytes, json: bool) -> Any:
+        if not isinstance(value, (bytes, bytearray)) or len(value) != KEY_BYTES:
+            raise TypeError(f"a key must be {KEY_BYTES} bytes")
+        return list(value)
+
+    def load(self, value: Any, check: bool) -> bytes:
+        key = _Bytes(self.name).load(value, check)
+        if check and len(key) != KEY_BYTES:
+            raise ValueError(f"a key has {KEY_BYTES} bytes, not {len(key)}")
+        return key
 
 
 class _Tuple(Codec[Tuple[Any, ...]]):
@@ -509,9 +547,6 @@ class _Wire(Codec[T]):
         """Decodes a value that must use every byte."""
         return self.conversion.load(self.native.decode_body(_bytes(data)), False)
 
-
-# ---------------------------------------------------------------------------------------------
-# The message types
 
 # ---------------------------------------------------------------------------------------------
 # The message types
@@ -829,9 +864,6 @@ class ClearFault:
 #: The bits of the ``faults`` sample column and of the records' ``faults``: which faults were
 #: active at the step, and whether a link lost its message at the step
 #: (``skidsim_model::faults::flags``).
-#: The bits of the ``faults`` sample column and of the records' ``faults``: which faults were
-#: active at the step, and whether a link lost its message at the step
-#: (``skidsim_model::faults::flags``).
 FAULT_FLAGS: Dict[str, int] = dict(_native.FAULT_FLAGS)
 
 
@@ -895,9 +927,13 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class JoinAccepted:
-    """``JoinReply::Accepted``."""
+    """``JoinReply::Accepted``, its ``Admission``: the run, and the keys of this instance."""
 
     config: RunConfig
+    #: This instance's own key: everything it sends is sealed with it.
+    key: bytes
+    #: The key of the time-master's messages (the grant key's, the readiness reply).
+    master_key: bytes
 
 
 @dataclass(frozen=True)
@@ -911,14 +947,49 @@ JoinReply = Union[JoinAccepted, JoinRefusedReply]
 
 
 @dataclass(frozen=True)
-class ReadyReply:
-    """The answer to a readiness report: ``Result<(), String>``; ``error`` is None for Ok."""
+class SenderKey:
+    """An instance in the run and its key."""
 
-    error: Optional[str] = None
+    name: str
+    instance: int
+    key: bytes
 
-    @property
-    def ok(self) -> bool:
-        return self.error is None
+
+@dataclass(frozen=True)
+class ReadyAccepted:
+    """``ReadyReply::Ready``: ready in this epoch; until the next restore only samples sealed
+    with their sender's key in ``senders`` count."""
+
+    senders: List[SenderKey]
+
+    ok = True
+
+    def keys(self) -> Dict[str, bytes]:
+        """The key of each sender, by name."""
+        return {s.name: s.key for s in self.senders}
+
+
+@dataclass(frozen=True)
+class ReadyNotYet:
+    """``ReadyReply::NotYet``: a participant has not joined yet, or the report is of an epoch
+    the run has left: report again."""
+
+    reason: str
+
+    ok = False
+
+
+@dataclass(frozen=True)
+class ReadyRefused:
+    """``ReadyReply::Refused``."""
+
+    reason: str
+
+    ok = False
+
+
+#: The answer to a readiness report; ``.ok`` only for :class:`ReadyAccepted`.
+ReadyReply = Union[ReadyAccepted, ReadyNotYet, ReadyRefused]
 
 
 @dataclass(frozen=True)
@@ -949,6 +1020,9 @@ class Progress:
     rejected: int
     #: At the end, the digest of what it recorded (the recorder).
     digest: Optional[str]
+    #: Two different samples of one step reached it, both sealed with their producer's key: the
+    #: run fails (sent once, before the participant stops).
+    conflict: Optional[str] = None
 
 
 @dataclass(frozen=True)
@@ -1107,21 +1181,6 @@ def samples_of(header: Header, body: Any) -> List[Tuple[int, Any]]:
     return [(header.step, body)]
 
 
-class _ReadyConversion(Codec[ReadyReply]):
-    name = "Result<(), String>"
-    _s = _Str("ready error")
-
-    def dump(self, value: ReadyReply, json: bool) -> Any:
-        return {"Ok": None} if value.error is None else {"Err": self._s.dump(value.error, json)}
-
-    def load(self, value: Any, check: bool) -> ReadyReply:
-        if value == {"Ok": None}:
-            return ReadyReply(None)
-        if isinstance(value, dict) and set(value) == {"Err"}:
-            return ReadyReply(self._s.load(value["Err"], check))
-        raise ValueError(f"{self.name}: {value!r}")
-
-
 class _FaultSlotConversion(Codec[FaultSlot]):
     """``FaultSlot``: an enum whose variants carry their target (newtype) or nothing."""
 
@@ -1253,19 +1312,30 @@ RUN_CONFIG: Codec[RunConfig] = _Struct(RunConfig, [
     ("force_from", _Option(_Str("force_from"), "force_from")),
     ("checkpoint_every", _UInt(64, "checkpoint_every")),
 ])
+_ADMISSION: Codec[JoinAccepted] = _Struct(JoinAccepted, [
+    ("config", RUN_CONFIG), ("key", _Key()), ("master_key", _Key()),
+])
 JOIN_REPLY: _Wire[JoinReply] = _Wire("JoinReply", _Union("JoinReply", [
-    _Variant("Accepted", JoinAccepted, "newtype", RUN_CONFIG),
+    _Variant("Accepted", JoinAccepted, "struct", _ADMISSION),
     _Variant("Refused", JoinRefusedReply, "newtype", _Str("refusal")),
 ]))
 #: The body of a readiness report (``()``).
 READY_REQUEST: _Wire[None] = _Wire("()", _Unit())
-READY_REPLY: _Wire[ReadyReply] = _Wire("Result<(), String>", _ReadyConversion())
+SENDER_KEY: Codec[SenderKey] = _Struct(SenderKey, [
+    ("name", _Str("sender name")), ("instance", _u64), ("key", _Key()),
+])
+READY_REPLY: _Wire[ReadyReply] = _Wire("ReadyReply", _Union("ReadyReply", [
+    _Variant("Ready", ReadyAccepted, "newtype", _Seq(SENDER_KEY, "senders")),
+    _Variant("NotYet", ReadyNotYet, "newtype", _Str("not yet")),
+    _Variant("Refused", ReadyRefused, "newtype", _Str("refusal")),
+]))
 _PROGRESS: Codec[Progress] = _Struct(Progress, [
     ("next_step", _UInt(64, "next_step")),
     ("request", _Option(_UInt(64, "request"), "request")),
     ("finished", _Bool("finished")),
     ("rejected", _UInt(64, "rejected")),
     ("digest", _Option(_Str("digest"), "digest")),
+    ("conflict", _Option(_Str("conflict"), "conflict")),
 ])
 PROGRESS: _Wire[Progress] = _Wire("Progress", _PROGRESS)
 REPORT: Codec[Report] = _Struct(Report, [("name", _Str("name")), ("role", ROLE),
@@ -1360,21 +1430,31 @@ def decode(data: bytes, codec: _Wire[T], run: Optional[str] = None) -> Tuple[Hea
     return Header(*header), codec.conversion.load(body, False)
 
 
+#: A key (``skidsim_protocol::seal::SealKey``): ``SealKey(key_bytes)``; ``key.seal(message)`` is
+#: the frame (the message, then its tag), ``key.open(frame)`` the message of a frame sealed with
+#: this key (:class:`WireError` otherwise: forged, altered, or another sender's).
+SealKey = _native.SealKey
+
+#: ``unsealed(frame)``: the message of a sealed frame, its tag not checked (for an observer).
+unsealed = _native.unsealed
+
 #: The constant part of a participant's headers, encoded once: the fast path of a participant
-#: that publishes a message at every step. ``HeaderPrefix(run, source, epoch=0)``;
+#: that publishes a message at every step. ``HeaderPrefix(run, source, epoch=0, seal=None)``;
 #: ``prefix.message(step, body_bytes)`` equals ``encode(Header(PROTOCOL_VERSION, run, source,
-#: step, epoch), body, codec)`` when ``body_bytes`` is the body's encoding, ``prefix.header(step)``
-#: is the header alone. A prefix is immutable: a participant that changes epoch makes a new one
-#: (``prefix.in_epoch(epoch)``).
+#: step, epoch), body, codec)`` when ``body_bytes`` is the body's encoding, sealed with ``seal``
+#: (a :class:`SealKey`) if given; ``prefix.header(step)`` is the header alone. A prefix is
+#: immutable: a participant that changes epoch makes a new one (``prefix.in_epoch(epoch)``,
+#: sealed alike).
 HeaderPrefix = _native.HeaderPrefix
 
 #: ``encode_force_body((fx, fy, fz))``: the body of a force sample, ``Data::Sample([fx, fy, fz])``.
 encode_force_body = _native.encode_force_body
 
-#: ``decode_state_fast(data, run, source)``: a ``data/state`` message from ``source`` as (step,
-#: epoch, the 29 numbers of :attr:`StateSample.COLUMNS`), or (step, epoch, None) for a hello; as
-#: strict as :func:`decode` (``data`` must be :class:`bytes`). The caller compares the epoch with
-#: its own.
+#: ``decode_state_fast(data, run, source, seal=None)``: a ``data/state`` message from ``source``
+#: as (step, epoch, the 29 numbers of :attr:`StateSample.COLUMNS`), or (step, epoch, None) for a
+#: hello; as strict as :func:`decode` (``data`` must be :class:`bytes`). With ``seal`` (the
+#: source's :class:`SealKey`) ``data`` is a frame, opened first. The caller compares the epoch
+#: with its own.
 decode_state_fast = _native.decode_state_fast
 
 

@@ -11,25 +11,27 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::mpsc::{channel, sync_channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
 use skidsim_lockstep::access::{
-    parse_participants, write_credentials, Credentials, DEFAULT_PARTICIPANTS,
+    parse_participants, write_credentials, Credentials, DEFAULT_PARTICIPANTS, OBSERVER,
 };
 use skidsim_lockstep::drive::drive;
 use skidsim_lockstep::liveliness::TOKEN_GRACE;
 use skidsim_lockstep::network::{free_loopback_port, NetworkOptions};
-use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::recorder::{Recorder, RECORDER_INPUTS};
+use skidsim_lockstep::recorder::{recorder_spec, Recorder, RECORDER_NAME};
+use skidsim_lockstep::watch::MasterWatch;
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::keys::Keys;
-use skidsim_protocol::wire::{Lost, Report, Role};
+use skidsim_protocol::wire::{Lost, MasterMessage, Report};
 
-use crate::faults::{Fault, FaultKind};
+use crate::cli::MasterArgs;
+use crate::process_faults::{ProcessFault, ProcessFaultKind};
 
 /// The service binaries, in start order: the time-master first, as everyone connects to it.
 pub const SERVICES: [&str; 4] = [
@@ -76,7 +78,11 @@ pub struct Launch {
     /// run).
     pub restarts: u32,
     /// Faults to inject into the run's processes.
-    pub faults: Vec<Fault>,
+    pub faults: Vec<ProcessFault>,
+    /// The federates the run waits for, and the time-master's settings.
+    pub master: MasterArgs,
+    /// Whether this process joins as the recorder, or only supervises.
+    pub record: bool,
 }
 
 /// The credentials of a secured local run: given, or made for this one run in a private
@@ -153,6 +159,8 @@ pub struct Children {
     run: String,
     endpoint: String,
     scenario: PathBuf,
+    /// The time-master's `--participants`.
+    participants: String,
     /// Restarts so far, by service.
     restarted: std::collections::BTreeMap<&'static str, u32>,
 }
@@ -168,14 +176,14 @@ impl Children {
             })
     }
 
+    /// How `service` exited, once it has.
+    fn exited(&mut self, service: &str) -> Option<ExitStatus> {
+        let (_, child) = self.children.iter_mut().find(|(n, _)| *n == service)?;
+        child.try_wait().ok().flatten()
+    }
+
     fn start(&mut self, service: &'static str) -> anyhow::Result<()> {
-        let child = spawn(
-            service,
-            &self.launch,
-            &self.run,
-            &self.endpoint,
-            &self.scenario,
-        )?;
+        let child = spawn(service, self)?;
         self.children.retain(|(name, _)| *name != service);
         self.children.push((service, child));
         Ok(())
@@ -227,16 +235,16 @@ impl Children {
     }
 
     /// Applies a fault to a service: SIGKILL or SIGSTOP.
-    fn inflict(&mut self, fault: &Fault) {
+    fn inflict(&mut self, fault: &ProcessFault) {
         let Some((_, child)) = self.children.iter_mut().find(|(n, _)| *n == fault.service) else {
             return;
         };
         eprintln!("fault: {fault}");
         match fault.kind {
-            FaultKind::Kill => {
+            ProcessFaultKind::Kill => {
                 let _ = child.kill();
             }
-            FaultKind::Hang => {
+            ProcessFaultKind::Hang => {
                 let _ = Command::new("kill")
                     .arg("-STOP")
                     .arg(child.id().to_string())
@@ -347,30 +355,11 @@ enum FromRecorder {
     Recovering(Vec<Lost>),
 }
 
-/// The recorder participant's specification.
-/// The recorder's participant name.
-const RECORDER_NAME: &str = "recorder";
-
-fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
-    ParticipantSpec {
-        name: RECORDER_NAME.into(),
-        role: Role::Recorder,
-        blocking: false,
-        inputs: RECORDER_INPUTS
-            .iter()
-            .map(|(t, s)| (*t, s.to_string()))
-            .collect(),
-        outputs: vec![],
-        join_timeout,
-        stall_timeout: Duration::from_secs(30),
-    }
-}
-
 /// Where a recorded run comes from and what may stop it.
 pub struct Source<'a> {
     pub network: NetworkOptions,
     /// Faults to inject into the children when the recorder reaches their time.
-    pub faults: Vec<Fault>,
+    pub faults: Vec<ProcessFault>,
     /// The first step to record: 0, or a resumed run's checkpoint.
     pub from_step: u64,
     pub run_id: String,
@@ -439,7 +428,7 @@ pub fn record_run(
     let mut last_step = None;
     let faults = std::mem::take(&mut source.faults);
     // The faults not yet inflicted, with the step each waits for (known once the scenario is).
-    let mut pending: Vec<(u64, Fault)> = Vec::new();
+    let mut pending: Vec<(u64, ProcessFault)> = Vec::new();
     // The losses already acted on, by participant and instance (the notice repeats).
     let mut handled: std::collections::BTreeSet<(String, u64)> = Default::default();
     loop {
@@ -635,19 +624,21 @@ pub fn run_network(
     interrupted: &AtomicBool,
     on_event: impl FnMut(Recorded<'_>) -> anyhow::Result<()>,
 ) -> anyhow::Result<NetworkOutcome> {
-    std::fs::create_dir_all(&launch.log_dir)
-        .with_context(|| format!("creating {}", launch.log_dir.display()))?;
     let run = launch
         .run_id
         .clone()
         .unwrap_or_else(|| new_run_id(scenario));
     Keys::new(&run)?;
+    let participants = participants(launch)?;
+    std::fs::create_dir_all(&launch.log_dir)
+        .with_context(|| format!("creating {}", launch.log_dir.display()))?;
     let mut children = Children {
         children: Vec::new(),
         launch: launch.clone(),
         run: run.clone(),
         endpoint: String::new(),
         scenario: scenario_path.to_path_buf(),
+        participants,
         restarted: Default::default(),
     };
     children.start_time_master(launch.port)?;
@@ -663,20 +654,28 @@ pub fn run_network(
     for service in &SERVICES[1..] {
         children.start(service)?;
     }
+    let identity = if launch.record {
+        RECORDER_NAME
+    } else {
+        OBSERVER
+    };
     let network = NetworkOptions {
         listen: vec!["tcp/127.0.0.1:0".into()],
         connect: vec![endpoint],
         lowlatency: launch.lowlatency,
         config_file: None,
-        credentials: launch.credentials.as_ref().map(|d| d.join(RECORDER_NAME)),
+        credentials: launch.credentials.as_ref().map(|d| d.join(identity)),
         ..NetworkOptions::default()
     };
+    if !launch.record {
+        return watch_run(&mut children, &network, &run, interrupted);
+    }
     let source = Source {
         network,
         faults: launch.faults.clone(),
         from_step,
         run_id: run,
-        join_timeout: Duration::from_secs(30),
+        join_timeout: join_timeout(&launch.master),
         cpu: launch.aux_cpu,
         interrupted,
         children: Some(&mut children),
@@ -685,13 +684,118 @@ pub fn run_network(
     record_run(source, on_event)
 }
 
+/// The participants the time-master waits for: the services, this process's recorder (unless it
+/// only supervises) and the federates, as `--participants` takes them.
+fn participants(launch: &Launch) -> anyhow::Result<String> {
+    let recorder = format!("{RECORDER_NAME}={RECORDER_NAME}");
+    let mut items: Vec<String> = DEFAULT_PARTICIPANTS
+        .split(',')
+        .filter(|p| launch.record || *p != recorder)
+        .map(String::from)
+        .collect();
+    items.extend(
+        launch
+            .master
+            .federates
+            .iter()
+            .map(|n| format!("{n}=federate")),
+    );
+    parse_participants(&items).map_err(|e| anyhow!("--federate: {e}"))?;
+    if let Some(name) = &launch.master.force_federate {
+        if !launch.master.federates.contains(name) {
+            anyhow::bail!("--force-federate {name}: not one of the --federate names");
+        }
+    }
+    Ok(items.join(","))
+}
+
+/// How long the participants have to join: as given, else the services' default.
+fn join_timeout(master: &MasterArgs) -> Duration {
+    Duration::from_secs_f64(master.join_timeout.unwrap_or(30.0).clamp(0.1, 3600.0))
+}
+
+/// Supervises a run that this process does not record: restarts the services the time-master
+/// reports lost, as [`record_run`] does, until the time-master exits.
+fn watch_run(
+    children: &mut Children,
+    network: &NetworkOptions,
+    run: &str,
+    interrupted: &AtomicBool,
+) -> anyhow::Result<NetworkOutcome> {
+    let (tx, rx) = channel();
+    let _watch = MasterWatch::open(network, &Keys::new(run)?, tx).map_err(|e| anyhow!(e))?;
+    let started = Instant::now();
+    let mut handled = std::collections::BTreeSet::new();
+    let mut reports = Vec::new();
+    let mut aborted = None;
+    let error = 'watch: loop {
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(MasterMessage::Recovering(lost)) => {
+                for l in lost {
+                    let Some(service) = service_of(&l.name) else {
+                        continue;
+                    };
+                    if handled.insert((l.name, l.instance)) {
+                        if let Err(e) = children.restart(service, &l.why) {
+                            break 'watch Some(format!("{e:#}"));
+                        }
+                    }
+                }
+            }
+            Ok(MasterMessage::Finished(end)) => reports = end,
+            Ok(MasterMessage::Abort(why)) => aborted = Some(why),
+            Ok(_) | Err(_) => {}
+        }
+        if interrupted.load(Ordering::Relaxed) {
+            break Some("interrupted".to_string());
+        }
+        if let Some(status) = children.exited(SERVICES[0]) {
+            break match (status.success(), aborted.take()) {
+                (true, _) => None,
+                (false, Some(why)) => Some(why),
+                (false, None) => Some(format!(
+                    "the time-master exited with {status}; see {}",
+                    children.launch.log_dir.join("time-master.log").display()
+                )),
+            };
+        }
+    };
+    let late_exits = match error {
+        None => children
+            .wait_all(Duration::from_secs(5))
+            .into_iter()
+            .map(late_exit)
+            .collect(),
+        Some(_) => {
+            children.kill_all();
+            vec![]
+        }
+    };
+    Ok(NetworkOutcome {
+        error,
+        loop_seconds: started.elapsed().as_secs_f64(),
+        run_id: run.to_string(),
+        reports,
+        restarts: children.restarts(),
+        late_exits,
+        secured: network.credentials.is_some(),
+    })
+}
+
 /// Waits until the time-master accepts connections on `port` (or exits, or 30 s pass).
 fn wait_until_listening(port: u16, children: &mut Children) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(30);
     let address = std::net::SocketAddr::from(([127, 0, 0, 1], port));
     while std::net::TcpStream::connect_timeout(&address, Duration::from_millis(100)).is_err() {
         if let Some((name, status)) = children.exited_early() {
-            anyhow::bail!("{name} exited with {status} before listening on port {port}");
+            anyhow::bail!(
+                "{name} exited with {status} before listening on port {port}; see {}",
+                children
+                    .launch
+                    .log_dir
+                    .join(format!("{name}.log"))
+                    .display()
+            );
         }
         if Instant::now() > deadline {
             anyhow::bail!("the time-master did not listen on port {port} within 30 s");
@@ -705,13 +809,8 @@ fn describe(step: Option<u64>) -> String {
     step.map_or_else(|| "none".to_string(), |s| s.to_string())
 }
 
-fn spawn(
-    service: &'static str,
-    launch: &Launch,
-    run: &str,
-    endpoint: &str,
-    scenario: &Path,
-) -> anyhow::Result<Child> {
+fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
+    let (launch, run, endpoint) = (&children.launch, &children.run, &children.endpoint);
     let bin = launch.bin_dir.join(service);
     // Appended to: a restarted service's log follows its predecessor's.
     let log = File::options()
@@ -721,6 +820,8 @@ fn spawn(
     let mut cmd = Command::new(&bin);
     cmd.arg("--run-id")
         .arg(run)
+        .arg("--join-timeout")
+        .arg(join_timeout(&launch.master).as_secs_f64().to_string())
         // Only the credentials given here count, not some left in this environment.
         .env_remove("SKIDSIM_CREDENTIALS")
         .stdin(Stdio::null())
@@ -733,16 +834,31 @@ fn spawn(
         cmd.arg("--listen").arg(endpoint);
         match (&launch.checkpoint_file, launch.resume) {
             (Some(file), true) => cmd.arg("--resume").arg(file),
-            _ => cmd.arg("--scenario").arg(scenario),
+            _ => cmd.arg("--scenario").arg(&children.scenario),
         };
+        cmd.arg("--participants").arg(&children.participants);
+        let master = &launch.master;
+        if let Some(name) = &master.force_federate {
+            cmd.arg("--force-federate").arg(name);
+        }
+        if let Some(window) = master.window {
+            cmd.arg("--window").arg(window.to_string());
+        }
+        if let Some(ms) = master.heartbeat_timeout_ms {
+            cmd.arg("--heartbeat-timeout-ms").arg(ms.to_string());
+        }
         if let Some(file) = &launch.checkpoint_file {
             cmd.arg("--checkpoint-file").arg(file);
         }
         if let Some(dir) = &launch.keep_checkpoints {
             cmd.arg("--keep-checkpoints").arg(dir);
         }
-        if launch.restarts == 0 {
-            cmd.arg("--recovery-timeout-ms").arg("0");
+        // With no restarts nobody replaces a lost service: the run fails at once.
+        let recovery = master
+            .recovery_timeout_ms
+            .or((launch.restarts == 0).then_some(0));
+        if let Some(ms) = recovery {
+            cmd.arg("--recovery-timeout-ms").arg(ms.to_string());
         }
         if let Some(factor) = launch.real_time {
             cmd.arg("--real-time").arg(factor.to_string());

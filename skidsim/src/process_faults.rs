@@ -6,26 +6,26 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::network::SERVICES;
+use crate::supervisor::SERVICES;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FaultKind {
+pub enum ProcessFaultKind {
     Kill,
     Hang,
 }
 
 /// A fault on one service at a simulated time.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Fault {
-    pub kind: FaultKind,
+pub struct ProcessFault {
+    pub kind: ProcessFaultKind,
     pub service: &'static str,
     /// Seconds of simulated time.
     pub at: f64,
 }
 
-impl Fault {
+impl ProcessFault {
     /// Parses `SERVICE@SECONDS` for `kind`.
-    pub fn parse(kind: FaultKind, text: &str) -> Result<Fault, String> {
+    pub fn parse(kind: ProcessFaultKind, text: &str) -> Result<ProcessFault, String> {
         let (service, at) = text
             .split_once('@')
             .ok_or_else(|| format!("`{text}` is not SERVICE@SECONDS (e.g. plant-service@30)"))?;
@@ -38,15 +38,15 @@ impl Fault {
             .ok()
             .filter(|t| t.is_finite() && *t >= 0.0)
             .ok_or_else(|| format!("`{at}` is not a time in seconds (a number ≥ 0)"))?;
-        Ok(Fault { kind, service, at })
+        Ok(ProcessFault { kind, service, at })
     }
 }
 
-impl fmt::Display for Fault {
+impl fmt::Display for ProcessFault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let signal = match self.kind {
-            FaultKind::Kill => "SIGKILL",
-            FaultKind::Hang => "SIGSTOP",
+            ProcessFaultKind::Kill => "SIGKILL",
+            ProcessFaultKind::Hang => "SIGSTOP",
         };
         write!(f, "{signal} to {} at t = {} s", self.service, self.at)
     }
@@ -59,9 +59,9 @@ mod tests {
     #[test]
     fn parses_service_and_time_and_names_what_is_wrong() {
         assert_eq!(
-            Fault::parse(FaultKind::Kill, "plant-service@30.5"),
-            Ok(Fault {
-                kind: FaultKind::Kill,
+            ProcessFault::parse(ProcessFaultKind::Kill, "plant-service@30.5"),
+            Ok(ProcessFault {
+                kind: ProcessFaultKind::Kill,
                 service: "plant-service",
                 at: 30.5
             })
@@ -72,7 +72,7 @@ mod tests {
             ("time-master@-1", "not a time"),
             ("time-master@nan", "not a time"),
         ] {
-            let why = Fault::parse(FaultKind::Hang, bad).unwrap_err();
+            let why = ProcessFault::parse(ProcessFaultKind::Hang, bad).unwrap_err();
             assert!(why.contains(says), "{bad}: {why}");
         }
     }
