@@ -311,6 +311,10 @@ pub struct RecordArgs {
     pub service: skidsim_lockstep::service::ServiceArgs,
     #[command(flatten)]
     pub output: OutputArgs,
+    /// The output directory as the user's machine sees it, for the line that says where the
+    /// output is (a recorder in a container writes to a mounted folder) [default: --out].
+    #[arg(long, value_name = "PATH", env = "SKIDSIM_HOST_OUT")]
+    pub host_out: Option<PathBuf>,
 }
 
 #[derive(Args)]

@@ -137,7 +137,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
     bar.finish_and_clear();
     report(
         outcome.and_then(|o| finish_network(recorder, o, started)),
-        &dir,
+        args.host_out.as_deref().unwrap_or(&dir),
     )
 }
 

@@ -7,6 +7,7 @@
 //! fails the run with its name; Ctrl-C stops them all, and dropping [`Children`] kills whatever
 //! is left. Faults can be injected on purpose (`--kill`, `--hang`) for fault experiments.
 
+use std::collections::BTreeSet;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -430,7 +431,7 @@ pub fn record_run(
     // The faults not yet inflicted, with the step each waits for (known once the scenario is).
     let mut pending: Vec<(u64, ProcessFault)> = Vec::new();
     // The losses already acted on, by participant and instance (the notice repeats).
-    let mut handled: std::collections::BTreeSet<(String, u64)> = Default::default();
+    let mut handled: BTreeSet<(String, u64)> = Default::default();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(FromRecorder::Started(scenario)) => {
@@ -452,13 +453,16 @@ pub fn record_run(
                 }
             }
             Ok(FromRecorder::Recovering(lost)) => {
+                // Counted whoever restarts them (this process, or docker for a recorder under
+                // compose): each loss recovered from is a restart of the run.
+                let lost: Vec<Lost> = lost
+                    .into_iter()
+                    .filter(|l| handled.insert((l.name.clone(), l.instance)))
+                    .collect();
                 let Some(children) = source.children.as_mut() else {
                     continue;
                 };
                 for l in lost {
-                    if !handled.insert((l.name.clone(), l.instance)) {
-                        continue;
-                    }
                     let Some(service) = service_of(&l.name) else {
                         continue;
                     };
@@ -537,7 +541,7 @@ pub fn record_run(
             loop_seconds,
             run_id,
             reports: vec![],
-            restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
+            restarts: restarts(source.children.as_deref(), &handled),
             late_exits,
             secured: source.network.credentials.is_some(),
         });
@@ -583,10 +587,16 @@ pub fn record_run(
         loop_seconds,
         run_id,
         reports,
-        restarts: source.children.as_ref().map_or(0, |c| c.restarts()),
+        restarts: restarts(source.children.as_deref(), &handled),
         late_exits,
         secured: source.network.credentials.is_some(),
     })
+}
+
+/// The run's restarts: this process's, or, where others restart the services, the losses the
+/// time-master announced.
+fn restarts(children: Option<&Children>, losses: &BTreeSet<(String, u64)>) -> u32 {
+    children.map_or(losses.len() as u32, Children::restarts)
 }
 
 /// A service's exit, or a failed restart, that the time-master has not explained yet.

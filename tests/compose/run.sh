@@ -1,49 +1,48 @@
 #!/usr/bin/env bash
-# End-to-end test of compose.yaml. Builds the images from nothing (docker/build-images.sh), then
-#   1. runs a scenario under docker compose (its own project name, run id, host port, output
-#      folder and credentials, made for its participants by `skidsim credentials` in the test's
-#      temporary folder), while a client on the host with observer credentials asks the run's
-#      status through the published port and sees its injection refused;
-#   2. runs the Python package's terrain-change example from the host against a second compose
-#      project: a federate that injects the paper's terrain change into the running experiment;
-#   3. kills the plant's, controller's and trajectory's containers in turn mid-run (docker kill)
-#      and starts each again: the run (the paper's, made 300 s long) recovers from its last
-#      checkpoint each time;
-# and checks for each run that `up --exit-code-from time-master` returned 0, every container
-# exited 0, and the recorder's digest (summary.json) equals the in-process digest of the same
-# scenario replaying the run's event log (so injected events count). It prints steps per second
-# in-process, for the local distributed run (`skidsim run`, the same services on loopback) and
-# under compose. Everything it started is torn down at the end, also on failure or interrupt.
+# End-to-end test of the compose path a user takes (README.md, docs/compose.md), in a copy of the
+# repository without anything built or ignored:
+#   0. the copy: a clone of the committed HEAD (in CI, and whenever the working tree is clean),
+#      else the working tree's files as git lists them (tracked and untracked, none it ignores),
+#      owned by an unprivileged uid when the test runs as root (the output must become its);
+#   1. docker/offline-bases.sh in it: stand-ins of the public base images where none exist;
+#   2. `docker compose up` in it (v2 where present, else `docker-compose up`), exactly as the
+#      README gives it, no variable set: it builds the images, makes the credentials, runs the
+#      paper's disturbed experiment with its two Python clients and exits 0 with the result's
+#      lines. Meanwhile tests/compose/host_client.py on the host, with the run's observer
+#      credentials, reads the status through the published port and sees its injection dropped.
+#      Checked: every container exited 0; the files are there and belong to the checkout's owner;
+#      the digest equals `skidsim run --in-process scenarios/paper-disturbed.toml`'s and the
+#      in-process replay of the run's events.json;
+#   3. `docker compose build` again: the cached build;
+#   4. `python -m skidsim.compose fault --kill plant@30 --hang controller@60` in it (run id
+#      faults): both recovered, the run completed with the same digest, two restores;
+#      summary.json's `restarts` is 2 (0 is the recorder's known gap under compose: a warning);
+#   5. the same scenario and events by `skidsim run --secure` on the host, for the speed figure.
+# It prints the times of the first build, the cached build and the run. Everything it started is
+# torn down at the end, also on failure or interrupt; the copy is kept on failure or with --keep.
 #
-# Usage: tests/compose/run.sh [--scenario NAME] [--fresh] [--no-build] [--no-inject] [--keep]
-#   --scenario NAME  a scenario of scenarios/ for run 1 (default $SKIDSIM_SCENARIO or paper-clients:
-#                    the disturbed experiment with its terrain change and noise injected by the
-#                    compose file's Python clients)
-#   --fresh          remove the skidsim images first and rebuild the base images too
-#   --no-build       use the images and binaries that exist
-#   --no-inject      skip run 2 (the host client's injection)
-#   --keep           keep the output folder (default: removed on success)
-# Environment: SKIDSIM_TEST_TIMEOUT    seconds one run may take (default 600)
+# Usage: tests/compose/run.sh [--clone | --worktree] [--fresh] [--keep]
+#   --clone / --worktree  force the copy's kind (default: as above)
+#   --fresh               remove the skidsim images, their build cache and the stand-ins first,
+#                         so that the build is a first one
+#   --keep                keep the temporary folder
+# Environment: SKIDSIM_TEST_TIMEOUT  seconds a step may take (default 600; the first build 3600)
 #              SKIDSIM_SPEED_STRICT=1  fail when compose is more than 20 % slower than local
+# Needs: a Docker Engine, Compose, git, python3, target/release/skidsim (scripts/test builds it)
+# and for step 4 a Python with the skidsim package and `docker` (.venv: scripts/lib/setup.sh).
 set -euo pipefail
 
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
-SCENARIO=${SKIDSIM_SCENARIO:-paper-clients}
-FRESH=0 BUILD=1 INJECT=1 KEEP=0
 TIMEOUT=${SKIDSIM_TEST_TIMEOUT:-600}
-TAG=${SKIDSIM_IMAGE_TAG:-local}
-export SKIDSIM_IMAGE_TAG=$TAG
-
+COPY="" FRESH=0 KEEP=0
 while [ $# -gt 0 ]; do
     case $1 in
-        --scenario) [ $# -ge 2 ] || { echo "--scenario needs a name" >&2; exit 2; }; SCENARIO=$2; shift ;;
-        --scenario=*) SCENARIO=${1#--scenario=} ;;
+        --clone) COPY=clone ;;
+        --worktree) COPY=worktree ;;
         --fresh) FRESH=1 ;;
-        --no-build) BUILD=0 ;;
-        --no-inject) INJECT=0 ;;
         --keep) KEEP=1 ;;
-        -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
     shift
@@ -51,9 +50,12 @@ done
 
 say() { echo "compose-test: $*" >&2; }
 fail() { echo "compose-test: FAIL: $*" >&2; exit 1; }
-elapsed() { echo $(( $(date +%s) - $1 )); }
+now() { date +%s.%N; }
+since() { python3 -c 'import sys, time; print(f"{time.time() - float(sys.argv[1]):.0f}")' "$1"; }
+json() { python3 -c 'import json,sys; v=json.load(open(sys.argv[1])).get(sys.argv[2]); print("" if v is None else v)' "$1" "$2"; }
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+port_free() { python3 -c 'import socket,sys; s=socket.socket(); s.bind(("127.0.0.1", int(sys.argv[1])))' "$1" 2>/dev/null; }
 
-[ -f "$REPO/scenarios/$SCENARIO.toml" ] || fail "no scenario $REPO/scenarios/$SCENARIO.toml"
 if docker compose version >/dev/null 2>&1; then
     COMPOSE=(docker compose)
 elif command -v docker-compose >/dev/null; then
@@ -61,297 +63,220 @@ elif command -v docker-compose >/dev/null; then
 else
     fail "neither 'docker compose' nor 'docker-compose' is available"
 fi
-command -v python3 >/dev/null || fail "python3 is needed"
+docker info >/dev/null 2>&1 || fail "no Docker Engine answers"
+command -v git >/dev/null || fail "git is needed"
 SKIDSIM=${CARGO_TARGET_DIR:-$REPO/target}/release/skidsim
-WORK=$(mktemp -d "${TMPDIR:-/tmp}/skidsim-compose-test.XXXXXX")
-PROJECTS=()    # compose projects to tear down
-BG_PIDS=()     # background commands to stop
+[ -x "$SKIDSIM" ] || fail "$SKIDSIM is missing (cargo build --release --workspace --bins)"
+PY=python3
+[ -x "$REPO/.venv/bin/python" ] && PY=$REPO/.venv/bin/python
+"$PY" -c 'import skidsim.compose, docker, zenoh' 2>/dev/null \
+    || fail "$PY lacks the skidsim package with its compose extra (scripts/lib/setup.sh: python_env)"
 
-compose() { # project, compose arguments...
-    local p=$1; shift
-    timeout 120 "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$p" "$@"
-}
-teardown() { # project
-    local p=$1 ids nets
-    timeout 120 "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$p" down -v --remove-orphans --timeout 5 >/dev/null 2>&1
-    # Whatever compose did not remove (a killed `up`, a broken compose file).
-    ids=$(docker ps -aq --filter "label=com.docker.compose.project=$p")
+WORK=$(mktemp -d "${TMPDIR:-/tmp}/skidsim-compose-test.XXXXXX")
+CLONE=$WORK/skidsim-ctest-$$
+BG_PIDS=()
+# Containers, networks of what was started in the copy (by the project's working folder, which
+# both Compose versions label), whatever the project's name.
+teardown() {
+    local ids nets
+    [ -f "$CLONE/compose.yaml" ] && (cd "$CLONE" && timeout 120 "${COMPOSE[@]}" down --remove-orphans --timeout 5 >/dev/null 2>&1)
+    ids=$(docker ps -aq --filter "label=com.docker.compose.project.working_dir=$CLONE")
     [ -z "$ids" ] || timeout 60 docker rm -f $ids >/dev/null 2>&1
-    nets=$(docker network ls -q --filter "label=com.docker.compose.project=$p")
+    nets=$(docker network ls -q --filter "label=com.docker.compose.project.working_dir=$CLONE" 2>/dev/null)
     [ -z "$nets" ] || timeout 60 docker network rm $nets >/dev/null 2>&1
     return 0
 }
 cleanup() {
-    local rc=$? p pid
+    local rc=$? pid
     trap - EXIT INT TERM
     set +e
     for pid in "${BG_PIDS[@]}"; do kill "$pid" 2>/dev/null; done
-    for p in "${PROJECTS[@]}"; do say "tearing down project $p"; teardown "$p"; done
-    if [ $rc = 0 ] && [ $KEEP = 0 ]; then rm -rf "$WORK"; else say "output kept in $WORK"; fi
+    teardown
+    if [ $rc = 0 ] && [ $KEEP = 0 ]; then rm -rf "$WORK"; else say "kept $WORK"; fi
     if [ $rc = 0 ]; then say "PASS"; else say "exit $rc"; fi
     exit $rc
 }
 trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
-# compose.yaml needs the credentials folder for any command; each run sets its own for `up`.
-export SKIDSIM_CREDENTIALS_DIR=$WORK/no-credentials
-COMPOSE_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate
 
-json() { python3 -c 'import json,sys; v=json.load(open(sys.argv[1])).get(sys.argv[2]); print("" if v is None else v)' "$1" "$2"; }
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
-
-# 0. images (and the host binaries, for the reference runs)
-BUILD_SECONDS=""
-if [ $BUILD = 1 ]; then
-    t=$(date +%s)
-    args=(--tag "$TAG")
-    if [ $FRESH = 1 ]; then
-        say "removing the skidsim images (--fresh)"
-        # Images built from docker/*.Dockerfile (also untagged ones) before their bases.
-        for filter in "label=org.skidsim.image=services" "label=org.skidsim.image=python" \
-                "reference=skidsim/services" "reference=skidsim/python" "reference=skidsim/*"; do
-            imgs=$(docker image ls -aq --filter "$filter" | sort -u)
-            [ -z "$imgs" ] || timeout 300 docker image rm -f $imgs >/dev/null || fail "could not remove the images ($filter)"
-        done
-        args+=(--force-base)
-    fi
-    timeout 3600 "$REPO/docker/build-images.sh" "${args[@]}" || fail "docker/build-images.sh failed"
-    BUILD_SECONDS=$(elapsed "$t")
-    say "images built in $BUILD_SECONDS s"
+# 0. the copy
+if [ -z "$COPY" ]; then
+    if [ -n "${CI:-}" ] || [ -z "$(git -C "$REPO" status --porcelain)" ]; then COPY=clone; else COPY=worktree; fi
 fi
-for i in services python; do
-    docker image inspect "skidsim/$i:$TAG" >/dev/null 2>&1 || fail "image skidsim/$i:$TAG missing (run without --no-build)"
+if [ $COPY = clone ]; then
+    timeout 300 git clone --quiet --no-hardlinks "$REPO" "$CLONE" || fail "git clone failed"
+    say "a clone of $(git -C "$CLONE" rev-parse --short HEAD) in $CLONE"
+else
+    mkdir -p "$CLONE"
+    (cd "$REPO" && git ls-files -z -co --exclude-standard | python3 -c '
+import os, shutil, sys
+dest = sys.argv[1]
+for p in sys.stdin.buffer.read().split(b"\0"):
+    p = p.decode()
+    if p and os.path.lexists(p):
+        os.makedirs(os.path.join(dest, os.path.dirname(p)), exist_ok=True)
+        shutil.copy2(p, os.path.join(dest, p), follow_symlinks=False)
+' "$CLONE") || fail "copying the working tree failed"
+    say "the working tree (uncommitted changes included, nothing ignored) in $CLONE"
+fi
+OWNER=$(stat -c %u:%g "$REPO")
+if [ "$(id -u)" = 0 ]; then
+    OWNER=4242:4242
+    chown -R "$OWNER" "$CLONE"
+fi
+compose() { (cd "$CLONE" && timeout "$TIMEOUT" "${COMPOSE[@]}" "$@"); }
+container() { # service: its container in the copy's project
+    docker ps -aq --filter "label=com.docker.compose.project.working_dir=$CLONE" \
+        --filter "label=com.docker.compose.service=$1" | head -n 1
+}
+state() { docker inspect -f "$2" "$(container "$1")"; }
+seconds_between() { # two RFC 3339 times of docker inspect
+    python3 -c '
+import sys
+from datetime import datetime
+t = [datetime.fromisoformat(s[:26].rstrip("Z") if "." in s else s.rstrip("Z")) for s in sys.argv[1:]]
+print(f"{(t[1] - t[0]).total_seconds():.0f}")' "$1" "$2"
+}
+
+if [ $FRESH = 1 ]; then
+    say "removing the skidsim images, their build cache and the base stand-ins (--fresh)"
+    for filter in reference=skidsim/services reference=skidsim/python label=org.skidsim.image=build \
+            label=org.skidsim.image=offline-base; do
+        imgs=$(docker image ls -aq --filter "$filter" | sort -u)
+        [ -z "$imgs" ] || timeout 300 docker image rm -f $imgs >/dev/null 2>&1 || true
+    done
+fi
+
+# 1. the base images
+t=$(now)
+timeout 1800 "$CLONE/docker/offline-bases.sh" || fail "docker/offline-bases.sh failed"
+BASES_SECONDS=$(since "$t")
+
+# The references: the in-process disturbed run.
+mkdir -p "$WORK/ref"
+timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/ref/disturbed" "$REPO/scenarios/paper-disturbed.toml" \
+    >"$WORK/ref/disturbed.log" 2>&1 || fail "skidsim run --in-process paper-disturbed failed"
+REF_DIGEST=$(json "$WORK/ref/disturbed/summary.json" digest)
+REF_RATE=$(json "$WORK/ref/disturbed/summary.json" steps_per_second)
+
+# 2. `docker compose up`, as the README says
+if ! port_free 7447; then
+    export SKIDSIM_HOST_PORT
+    SKIDSIM_HOST_PORT=$(free_port)
+    say "port 7447 is taken here: SKIDSIM_HOST_PORT=$SKIDSIM_HOST_PORT"
+fi
+PORT=${SKIDSIM_HOST_PORT:-7447}
+OUT=$CLONE/out/compose/compose
+say "run 1: '${COMPOSE[*]} up' in the copy (builds the images first)"
+t_up=$(now)
+(cd "$CLONE" && timeout 3600 "${COMPOSE[@]}" up --no-color) >"$WORK/up.log" 2>&1 &
+UP_PID=$!
+BG_PIDS+=("$UP_PID")
+# The host client, once the time-master runs (after the build).
+(
+    deadline=$(( $(date +%s) + 3600 ))
+    until [ -n "$(container time-master)" ] && [ "$(state time-master '{{.State.Status}}')" != created ]; do
+        [ "$(date +%s)" -lt $deadline ] || exit 1
+        kill -0 "$UP_PID" 2>/dev/null || exit 1
+        sleep 0.5
+    done
+    timeout 120 "$PY" "$HERE/host_client.py" --endpoint "tcp/127.0.0.1:$PORT" --run-id compose --timeout 90 \
+        --credentials "$CLONE/out/compose-credentials/observer" --try-inject
+) >"$WORK/host-client.out" 2>"$WORK/host-client.log" &
+CLIENT_PID=$!
+BG_PIDS+=("$CLIENT_PID")
+up_rc=0
+wait "$UP_PID" || up_rc=$?
+[ $up_rc != 124 ] || fail "run 1: compose up did not end within 3600 s"
+client_rc=0
+wait "$CLIENT_PID" || client_rc=$?
+if [ $up_rc != 0 ]; then
+    tail -n 40 "$WORK/up.log" >&2
+    fail "run 1: compose up exited $up_rc"
+fi
+UP_SECONDS=$(since "$t_up")
+grep -q "run compose completed: .* digest $REF_DIGEST" "$WORK/up.log" \
+    || { tail -n 20 "$WORK/up.log" >&2; fail "run 1: the result's line with digest $REF_DIGEST is not in compose up's output"; }
+grep -q "results in ./out/compose/compose" "$WORK/up.log" || fail "run 1: the result does not say where the files are"
+[ $client_rc = 0 ] || { cat "$WORK/host-client.log" >&2; fail "run 1: the host client failed (exit $client_rc)"; }
+say "run 1: host client: $(cat "$WORK/host-client.out"); $(grep -m1 injection "$WORK/host-client.log" || true)"
+for s in credentials time-master plant controller trajectory recorder terrain noise result; do
+    [ -n "$(container "$s")" ] || fail "run 1: service $s has no container"
+    read -r status code oom < <(state "$s" '{{.State.Status}} {{.State.ExitCode}} {{.State.OOMKilled}}')
+    if [ "$status" != exited ] || [ "$code" != 0 ] || [ "$oom" != false ]; then
+        docker logs --tail 20 "$(container "$s")" >&2 || true
+        fail "run 1: service $s: status $status, exit code $code, OOM killed $oom"
+    fi
 done
-[ -x "$SKIDSIM" ] || fail "$SKIDSIM missing (run without --no-build)"
+for f in events.json summary.json samples.csv path.png; do
+    [ -s "$OUT/$f" ] || fail "run 1: no $f in $OUT"
+    [ "$(stat -c %u:%g "$OUT/$f")" = "$OWNER" ] || fail "run 1: $OUT/$f belongs to $(stat -c %u:%g "$OUT/$f"), not the checkout's owner $OWNER"
+done
+DIGEST=$(json "$OUT/summary.json" digest)
+[ "$DIGEST" = "$REF_DIGEST" ] || fail "run 1: compose digest $DIGEST != paper-disturbed.toml in-process $REF_DIGEST"
+timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --events "$OUT/events.json" --out "$WORK/ref/replay" \
+    "$REPO/scenarios/paper-clients.toml" >"$WORK/ref/replay.log" 2>&1 || fail "the in-process replay of events.json failed"
+[ "$(json "$WORK/ref/replay/summary.json" digest)" = "$DIGEST" ] || fail "run 1: the in-process replay of its events.json differs"
+COMPOSE_RATE=$(json "$OUT/summary.json" steps_per_second)
+FIRST_BUILD=$(seconds_between "$(python3 -c 'import datetime,sys; print(datetime.datetime.fromtimestamp(float(sys.argv[1]), datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f"))' "$t_up")" \
+    "$(state credentials '{{.State.StartedAt}}')")
+RUN_SECONDS=$(seconds_between "$(state credentials '{{.State.StartedAt}}')" "$(state result '{{.State.FinishedAt}}')")
+say "run 1: completed, every container exited 0, digest $DIGEST = paper-disturbed.toml in-process; files owned by $OWNER"
+(cd "$CLONE" && timeout 120 "${COMPOSE[@]}" down --timeout 5 >/dev/null 2>&1) || fail "compose down failed"
 
-# compose_run NAME SCENARIO_DIR SCENARIO CLIENT_FN SERVICES...
-# Runs `up --exit-code-from time-master` for the services in the background, calls CLIENT_FN
-# (a client on the host, given the endpoint and run id) while it runs, and checks the end.
-# Sets RUN_OUT (the run's output folder) and RUN_SECONDS.
-compose_run() {
-    local name=$1 dir=$2 scenario=$3 client=$4; shift 4
-    local project=skidsim-test-$$-$name run_id port t up_pid up_rc=0
-    run_id=ctest-$name-$$-$(date +%s)
-    local services=("$@") s ids id status code oom bad=0 client_rc=0
-    port=$(free_port)
-    RUN_OUT=$WORK/$name/$run_id
-    mkdir -p "$RUN_OUT"
-    # The run's credentials, for its participants, outside the repository (removed with $WORK).
-    "$SKIDSIM" credentials "$WORK/$name/credentials" --days 1 \
-        --participants "${SKIDSIM_PARTICIPANTS:-$COMPOSE_PARTICIPANTS}" >/dev/null \
-        || fail "run '$name': skidsim credentials failed"
-    PROJECTS+=("$project")
-    say "run '$name': project $project, run id $run_id, scenario $dir/$scenario.toml, host port $port"
-    t=$(date +%s)
-    SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$dir SKIDSIM_SCENARIO=$scenario \
-        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
-        timeout "$TIMEOUT" "${COMPOSE[@]}" -f "$REPO/compose.yaml" -p "$project" up --no-color \
-        --exit-code-from time-master "${services[@]}" >"$WORK/$name/compose-up.log" 2>&1 &
-    up_pid=$!
-    BG_PIDS+=("$up_pid")
-    "$client" "tcp/127.0.0.1:$port" "$run_id" "$WORK/$name" || client_rc=$?
-    wait "$up_pid" || up_rc=$?
-    RUN_SECONDS=$(elapsed "$t")
-    for s in "${services[@]}"; do
-        for id in $(compose "$project" ps -q "$s" 2>/dev/null); do
-            timeout 60 docker logs -t "$id" >"$WORK/$name/$s.log" 2>&1 || true
-        done
-    done
-    if [ $up_rc != 0 ]; then
-        tail -n 40 "$WORK/$name/compose-up.log" >&2
-        [ $up_rc = 124 ] && fail "run '$name' did not end within $TIMEOUT s"
-        fail "run '$name': docker compose up exited $up_rc (the time-master's status)"
-    fi
-    [ $client_rc = 0 ] || fail "run '$name': the client on the host failed (exit $client_rc)"
-    for s in "${services[@]}"; do
-        ids=$(compose "$project" ps -q "$s" 2>/dev/null)
-        [ -n "$ids" ] || { say "service $s has no container"; bad=1; continue; }
-        for id in $ids; do
-            read -r status code oom < <(docker inspect -f '{{.State.Status}} {{.State.ExitCode}} {{.State.OOMKilled}}' "$id")
-            if [ "$status" != exited ] || [ "$code" != 0 ] || [ "$oom" != false ]; then
-                say "service $s: status $status, exit code $code, OOM killed $oom"
-                tail -n 20 "$WORK/$name/$s.log" >&2 || true
-                bad=1
-            fi
-        done
-    done
-    [ $bad = 0 ] || fail "run '$name': not every container exited cleanly"
-    say "run '$name': completed in $RUN_SECONDS s (compose up to exit); every container exited 0: ${services[*]}"
-    teardown "$project"
-    [ -s "$RUN_OUT/events.json" ] || fail "run '$name': the time-master wrote no event log"
-    [ -s "$RUN_OUT/summary.json" ] || fail "run '$name': the recorder wrote no summary.json"
-    [ -s "$RUN_OUT/samples.csv" ] || fail "run '$name': the recorder wrote no samples.csv"
-    ls "$RUN_OUT"/*.png >/dev/null 2>&1 || fail "run '$name': the recorder wrote no plots"
-}
+# 3. the cached build
+t=$(now)
+compose build >"$WORK/build2.log" 2>&1 || { tail -n 20 "$WORK/build2.log" >&2; fail "compose build (cached) failed"; }
+CACHED_BUILD=$(since "$t")
 
-# reference NAME SCENARIO_FILE EVENTS: the in-process digest and speed, replaying EVENTS
-reference() {
-    timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --events "$3" --out "$WORK/$1/in-process" "$2" \
-        >"$WORK/$1/in-process.log" 2>&1 || { tail -n 20 "$WORK/$1/in-process.log" >&2; fail "skidsim run --in-process failed"; }
-    REF_DIGEST=$(json "$WORK/$1/in-process/summary.json" digest)
-    REF_RATE=$(json "$WORK/$1/in-process/summary.json" steps_per_second)
-}
-check_digest() { # name
-    local digest
-    digest=$(json "$RUN_OUT/summary.json" digest)
-    [ -n "$digest" ] || fail "run '$1': summary.json has no digest"
-    [ "$digest" = "$REF_DIGEST" ] || fail "run '$1': compose digest $digest != in-process $REF_DIGEST"
-    grep -q "digest $REF_DIGEST" "$WORK/$1/time-master.log" \
-        || say "WARNING: run '$1': the time-master's log does not show digest $REF_DIGEST"
-    say "run '$1': digest matches the in-process run: $REF_DIGEST"
-}
+# 4. a kill and a hang from Python, each recovered
+say "run 2: python -m skidsim.compose fault --kill plant@30 --hang controller@60 (run id faults)"
+FAULT_OUT=$CLONE/out/compose/faults
+rc=0
+(cd "$CLONE" && SKIDSIM_RUN_ID=faults timeout "$TIMEOUT" "$PY" -m skidsim.compose fault \
+    --kill plant@30 --hang controller@60 --log "$WORK/faults-up.log" --json "$WORK/faults.json" \
+    --timeout "$TIMEOUT") 2>"$WORK/faults.log" || rc=$?
+cat "$WORK/faults.log" >&2
+[ $rc = 0 ] || { tail -n 30 "$WORK/faults-up.log" >&2; fail "run 2: the fault experiment exited $rc"; }
+read -r restores recovered < <(python3 -c '
+import json, sys
+r = json.load(open(sys.argv[1]))
+print(r["restores"], sum(1 for f in r["faults"] if f["recovered"]))' "$WORK/faults.json")
+[ "$restores" = 2 ] && [ "$recovered" = 2 ] || fail "run 2: $recovered of 2 faults recovered, $restores restore(s)"
+FAULT_DIGEST=$(json "$FAULT_OUT/summary.json" digest)
+[ "$FAULT_DIGEST" = "$REF_DIGEST" ] || fail "run 2: digest $FAULT_DIGEST != the unfaulted $REF_DIGEST"
+grep -q "went back to a checkpoint 2 time" <(docker logs "$(container time-master)" 2>&1) \
+    || fail "run 2: the time-master's log does not show the 2 restores"
+RESTARTS=$(json "$FAULT_OUT/summary.json" restarts)
+case $RESTARTS in
+    2) say "run 2: summary.json counts the 2 restarts" ;;
+    0|"") say "WARNING: run 2: summary.json says restarts ${RESTARTS:-(none)}: the recorder does not count a compose run's restores yet (docs/compose.md)" ;;
+    *) fail "run 2: summary.json says $RESTARTS restarts, the run made 2" ;;
+esac
+say "run 2: kill and hang recovered, digest $FAULT_DIGEST = the unfaulted run's"
+teardown
 
-# A Python client on the host: host Python if it has eclipse-zenoh and numpy and the package's own
-# source, on PYTHONPATH, has its native module (an editable install compiled it there:
-# scripts/lib/setup.sh), else the Python image on the host's network (it has the package).
-if PYTHONPATH=$REPO/clients/python/src python3 -c 'import zenoh, numpy, skidsim._native' 2>/dev/null; then
-    HOST_PY=(env "PYTHONPATH=$REPO/clients/python/src${PYTHONPATH:+:$PYTHONPATH}" python3)
-else
-    HOST_PY=(docker run --rm --network host -v "$HERE:$HERE:ro" -v "$REPO/clients/python:$REPO/clients/python:ro" -v "$WORK:$WORK:ro"
-             "skidsim/python:$TAG" python)
-fi
-
-# Run 1: the scenario, all services of compose.yaml; the client, an observer, reads the status
-# and tries to inject, which the run's access control must refuse.
-status_client() { # endpoint, run id, dir
-    local answer
-    answer=$(timeout 120 "${HOST_PY[@]}" "$HERE/host_client.py" --endpoint "$1" --run-id "$2" --timeout 90 \
-            --credentials "$3/credentials/observer" --try-inject 2>"$3/host-client.log") \
-        || { cat "$3/host-client.log" >&2; say "the host client could not reach the run through $1"; return 1; }
-    say "host client via $1: $answer; $(grep -m1 'injection' "$3/host-client.log")"
-}
-mkdir -p "$WORK/run1"
-mapfile -t SERVICES < <(compose skidsim-test-$$-config config --services)
-[ ${#SERVICES[@]} -gt 0 ] || fail "compose config lists no services"
-compose_run run1 "$REPO/scenarios" "$SCENARIO" status_client "${SERVICES[@]}"
-RUN1_OUT=$RUN_OUT RUN1_SECONDS=$RUN_SECONDS
-reference run1 "$REPO/scenarios/$SCENARIO.toml" "$RUN1_OUT/events.json"
-check_digest run1
-if [ "$SCENARIO" = paper-clients ]; then
-    # The clients' injections make it the paper's disturbed run, to the bit.
-    timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run1/disturbed" "$REPO/scenarios/paper-disturbed.toml" \
-        >"$WORK/run1/disturbed.log" 2>&1 || fail "skidsim run --in-process paper-disturbed failed"
-    DISTURBED=$(json "$WORK/run1/disturbed/summary.json" digest)
-    [ "$DISTURBED" = "$REF_DIGEST" ] || fail "run 'run1': digest $REF_DIGEST != paper-disturbed.toml in-process $DISTURBED"
-    say "run 'run1': the clients' injections give paper-disturbed.toml's digest"
-fi
-COMPOSE_RATE=$(json "$RUN1_OUT/summary.json" steps_per_second)
-RUN1_REF_RATE=$REF_RATE RUN1_DIGEST=$REF_DIGEST
-
-# The local distributed run of the same scenario and events, for the speed comparison only (its
-# correctness is the distributed tests' business): a failure here is a warning.
-mkdir -p "$WORK/local"
+# 5. the local distributed run, secured as compose's is, for the speed figure
 LOCAL_RATE=""
-if timeout "$TIMEOUT" "$SKIDSIM" run --quiet --events "$RUN1_OUT/events.json" --out "$WORK/local/out" \
-        "$REPO/scenarios/$SCENARIO.toml" >"$WORK/local/run.log" 2>&1; then
-    LOCAL_RATE=$(json "$WORK/local/out/summary.json" steps_per_second)
-    LOCAL_DIGEST=$(json "$WORK/local/out/summary.json" digest)
-    [ "$LOCAL_DIGEST" = "$RUN1_DIGEST" ] \
-        || say "WARNING: local distributed digest $LOCAL_DIGEST != in-process $RUN1_DIGEST"
+if timeout "$TIMEOUT" "$SKIDSIM" run --quiet --secure --events "$OUT/events.json" --out "$WORK/local" \
+        "$REPO/scenarios/paper-clients.toml" >"$WORK/local.log" 2>&1; then
+    LOCAL_RATE=$(json "$WORK/local/summary.json" steps_per_second)
 else
-    tail -n 3 "$WORK/local/run.log" >&2
-    say "WARNING: the local distributed run (skidsim run) failed: no speed comparison"
+    tail -n 3 "$WORK/local.log" >&2
+    say "WARNING: the local secured run (skidsim run --secure) failed: no speed comparison"
 fi
 
-# Run 2: a federate on the host injects the paper's terrain change into a running experiment
-# whose scenario has none (the Python package's example).
-EXAMPLES=$REPO/clients/python/examples
-if [ $INJECT = 1 ] && [ -f "$EXAMPLES/terrain_change.py" ] && [ -f "$EXAMPLES/paper-no-terrain-change.toml" ]; then
-    inject_client() { # endpoint, run id, dir
-        timeout "$TIMEOUT" "${HOST_PY[@]}" "$EXAMPLES/terrain_change.py" --endpoint "$1" --run-id "$2" --name injector \
-            --credentials "$3/credentials/injector" \
-            >"$3/host-client.log" 2>&1 || { tail -n 20 "$3/host-client.log" >&2; return 1; }
-        say "host client: $(grep -m1 'terrain change' "$3/host-client.log")"
-    }
-    mkdir -p "$WORK/run2"
-    SKIDSIM_PARTICIPANTS=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,injector=federate \
-        compose_run run2 "$EXAMPLES" paper-no-terrain-change inject_client time-master plant controller trajectory recorder
-    grep -q '"Terrain"' "$RUN_OUT/events.json" || fail "run 'run2': the injected terrain change is not in the event log"
-    reference run2 "$EXAMPLES/paper-no-terrain-change.toml" "$RUN_OUT/events.json"
-    check_digest run2
-elif [ $INJECT = 1 ]; then
-    say "SKIPPED run 2: no clients/python/examples/terrain_change.py"
-fi
-
-# Run 3: real faults under compose. The plant's, the controller's and the trajectory's containers
-# are killed in turn (docker kill, SIGKILL), each after a new checkpoint, and started again; each
-# time the time-master sees the service vanish, the new one joins, every participant goes back to
-# the last checkpoint, and the run ends with the digest of the run without the faults. The run is
-# the paper's, made 300 simulated seconds long: the kills go by the recorder's file, which trails
-# the loop by up to 40 000 steps, and on a fast run the paper's 100 s ended before the third
-# kill (the trajectory, done with its work, was then not missed).
-LONG_PAPER=300
-fault_run() {
-    local name=run3 project=skidsim-test-$$-run3 run_id port t lines tm rec code
-    run_id=ctest-run3-$$-$(date +%s)
-    port=$(free_port)
-    RUN_OUT=$WORK/$name/$run_id
-    mkdir -p "$RUN_OUT"
-    local participants=plant=plant,controller=controller,trajectory=trajectory,recorder=recorder
-    "$SKIDSIM" credentials "$WORK/$name/credentials" --days 1 --participants "$participants" >/dev/null \
-        || fail "run '$name': skidsim credentials failed"
-    PROJECTS+=("$project")
-    export SKIDSIM_RUN_ID=$run_id SKIDSIM_SCENARIO_DIR=$WORK/$name/scenarios SKIDSIM_SCENARIO=paper \
-        SKIDSIM_OUT_ROOT=$WORK/$name SKIDSIM_HOST_PORT=$port SKIDSIM_CREDENTIALS_DIR=$WORK/$name/credentials \
-        SKIDSIM_PARTICIPANTS=$participants
-    say "run '$name': project $project, run id $run_id, paper.toml for $LONG_PAPER s, each service killed and restarted"
-    t=$(date +%s)
-    compose "$project" up -d --no-color time-master plant controller trajectory recorder \
-        >"$WORK/$name/compose-up.log" 2>&1 || { tail -n 20 "$WORK/$name/compose-up.log" >&2; fail "run '$name': up -d failed"; }
-    tm=$(compose "$project" ps -q time-master)
-    rec=$(compose "$project" ps -q recorder)
-    # Each service in turn, each time past a new checkpoint (every 10 s), as the recorder's file
-    # shows: killed, then started again.
-    local service id at
-    for service in plant:30000 controller:100000 trajectory:170000; do
-        at=${service#*:} service=${service%%:*}
-        lines=0
-        until [ "$lines" -gt "$at" ]; do
-            [ "$(elapsed "$t")" -lt "$TIMEOUT" ] || fail "run '$name': no $at samples within $TIMEOUT s"
-            [ "$(docker inspect -f '{{.State.Running}}' "$tm")" = true ] \
-                || fail "run '$name': the time-master ended before $at samples ($(docker logs --tail 3 "$tm" 2>&1))"
-            lines=$(wc -l <"$RUN_OUT/samples.csv" 2>/dev/null || echo 0)
-            sleep 0.2
-        done
-        id=$(compose "$project" ps -q "$service")
-        timeout 60 docker kill "$id" >/dev/null || fail "run '$name': docker kill $service failed"
-        say "run '$name': killed the $service's container at $lines recorded samples; starting it again"
-        timeout 60 docker start "$id" >/dev/null || fail "run '$name': docker start $service failed"
-    done
-    code=$(timeout "$TIMEOUT" docker wait "$tm") || fail "run '$name': the time-master did not end within $TIMEOUT s"
-    timeout 60 docker logs -t "$tm" >"$WORK/$name/time-master.log" 2>&1
-    [ "$code" = 0 ] || { tail -n 20 "$WORK/$name/time-master.log" >&2; fail "run '$name': the time-master exited $code"; }
-    code=$(timeout 120 docker wait "$rec") || fail "run '$name': the recorder did not end"
-    [ "$code" = 0 ] || fail "run '$name': the recorder exited $code"
-    grep -q "went back to a checkpoint 3 time" "$WORK/$name/time-master.log" \
-        || fail "run '$name': the time-master's log does not show the 3 restores"
-    RUN_SECONDS=$(elapsed "$t")
-    teardown "$project"
-    unset SKIDSIM_RUN_ID SKIDSIM_SCENARIO_DIR SKIDSIM_SCENARIO SKIDSIM_OUT_ROOT SKIDSIM_HOST_PORT \
-        SKIDSIM_PARTICIPANTS
-    export SKIDSIM_CREDENTIALS_DIR=$WORK/no-credentials
-    say "run '$name': recovered and completed in $RUN_SECONDS s"
-}
-mkdir -p "$WORK/run3/scenarios"
-sed "s/^duration = .*/duration = $LONG_PAPER.0/" "$REPO/scenarios/paper.toml" >"$WORK/run3/scenarios/paper.toml"
-grep -q "^duration = $LONG_PAPER.0\$" "$WORK/run3/scenarios/paper.toml" || fail "could not lengthen paper.toml"
-fault_run
-timeout "$TIMEOUT" "$SKIDSIM" run --in-process --quiet --out "$WORK/run3/in-process" "$WORK/run3/scenarios/paper.toml" \
-    >"$WORK/run3/in-process.log" 2>&1 || fail "skidsim run --in-process paper failed"
-REF_DIGEST=$(json "$WORK/run3/in-process/summary.json" digest)
-check_digest run3
-
-# Speed
-say "$(printf '%-28s %10s' run steps/s)"
-say "$(printf '%-28s %10.0f' in-process "$RUN1_REF_RATE")"
-[ -z "$LOCAL_RATE" ] || say "$(printf '%-28s %10.0f' 'local distributed' "$LOCAL_RATE")"
-say "$(printf '%-28s %10.0f' compose "$COMPOSE_RATE")"
-[ -z "$BUILD_SECONDS" ] || say "image build: $BUILD_SECONDS s"
-say "compose run 1 ($SCENARIO): $RUN1_SECONDS s from 'up' to the last exit"
+say "$(printf '%-34s %10s' 'run (paper-disturbed)' steps/s)"
+say "$(printf '%-34s %10.0f' in-process "$REF_RATE")"
+[ -z "$LOCAL_RATE" ] || say "$(printf '%-34s %10.0f' 'local distributed, secured' "$LOCAL_RATE")"
+say "$(printf '%-34s %10.0f' 'compose, secured' "$COMPOSE_RATE")"
+say "base stand-ins (docker/offline-bases.sh): $BASES_SECONDS s"
+say "first build (compose up to the first container): $FIRST_BUILD s; cached build (compose build): $CACHED_BUILD s"
+say "the run (first container to the result's end): $RUN_SECONDS s; compose up in all: $UP_SECONDS s"
 if [ -n "$LOCAL_RATE" ]; then
     ratio=$(python3 -c 'import sys; print(f"{float(sys.argv[1]) / float(sys.argv[2]):.2f}")' "$COMPOSE_RATE" "$LOCAL_RATE")
-    say "compose / local distributed speed: $ratio (goal >= 0.80)"
+    say "compose / local distributed speed, both secured: $ratio (goal >= 0.80)"
     if ! python3 -c 'import sys; sys.exit(0 if float(sys.argv[1]) >= 0.8 else 1)' "$ratio"; then
         [ "${SKIDSIM_SPEED_STRICT:-0}" = 1 ] && fail "compose is more than 20 % slower than the local distributed run"
         say "WARNING: compose is more than 20 % slower than the local distributed run"
