@@ -79,6 +79,12 @@ pub(crate) const SCENARIO_FILE: &str = "scenario.toml";
 fn save_scenario(scenario: &Path, dir: &Path) -> anyhow::Result<()> {
     let text =
         std::fs::read(scenario).with_context(|| format!("cannot read {}", scenario.display()))?;
+    write_scenario(&text, dir)
+}
+
+/// Writes a scenario's text as the output directory's `scenario.toml` (a recorder gets the text
+/// from the time-master).
+fn write_scenario(text: &[u8], dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
     let path = dir.join(SCENARIO_FILE);
@@ -102,12 +108,13 @@ pub fn record(args: &RecordArgs) -> ExitCode {
     };
     let mut sink: Option<(RunOutput, ProgressBar, PathBuf)> = None;
     let outcome = record_run(source, |event| match event {
-        Recorded::Started(scenario) => {
+        Recorded::Started(scenario, text) => {
             let dir = args
                 .output
                 .out
                 .clone()
                 .unwrap_or_else(|| default_out_dir(&scenario.name));
+            write_scenario(text.as_bytes(), &dir)?;
             let bar = progress_bar(scenario.steps, args.output.quiet);
             sink = Some((
                 RunOutput::create(scenario, &dir, args.output.every)?,
@@ -289,7 +296,7 @@ pub(crate) fn into_recorder<'a>(
     bar: &'a ProgressBar,
 ) -> impl FnMut(Recorded<'_>) -> anyhow::Result<()> + 'a {
     |event| match event {
-        Recorded::Started(_) => Ok(()),
+        Recorded::Started(..) => Ok(()),
         Recorded::Sample(sample) => {
             tick(bar, sample.step);
             Ok(recorder.record(sample)?)

@@ -345,13 +345,14 @@ pub struct NetworkOutcome {
 
 /// What the recorder thread hands to the main thread.
 pub enum Recorded<'a> {
-    /// The run's scenario, as the time-master sent it, before the first sample.
-    Started(&'a Scenario),
+    /// The run's scenario, as the time-master sent it (parsed, and its text), before the first
+    /// sample.
+    Started(&'a Scenario, &'a str),
     Sample(&'a Sample),
 }
 
 enum FromRecorder {
-    Started(Box<Scenario>),
+    Started(Box<Scenario>, String),
     Sample(Box<Sample>),
     Recovering(Vec<Lost>),
 }
@@ -407,7 +408,8 @@ pub fn record_run(
             p.on_recovering(Box::new(move |lost| {
                 let _ = notices.try_send(FromRecorder::Recovering(lost.to_vec()));
             }));
-            let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone())));
+            let text = p.config().scenario_toml.clone();
+            let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone()), text));
             let recorder = Recorder::resuming(&scenario, from_step, move |s| {
                 let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
             });
@@ -434,12 +436,12 @@ pub fn record_run(
     let mut handled: BTreeSet<(String, u64)> = Default::default();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(FromRecorder::Started(scenario)) => {
+            Ok(FromRecorder::Started(scenario, text)) => {
                 pending = faults
                     .iter()
                     .map(|f| (scenario.step_of(f.at), f.clone()))
                     .collect();
-                on_event(Recorded::Started(&scenario))?
+                on_event(Recorded::Started(&scenario, &text))?
             }
             Ok(FromRecorder::Sample(sample)) => {
                 first_sample.get_or_insert_with(Instant::now);

@@ -471,6 +471,9 @@ impl Deployment {
                 .wait_timeout(Duration::from_secs(30));
             assert!(status.success(), "{name}: {status}\n{}", self.logs());
         }
+        // The recorder keeps the scenario the time-master sent, as `skidsim run` keeps its own.
+        let scenario = std::fs::read_to_string(self.out().join("scenario.toml")).unwrap();
+        assert!(skidsim_scenario::parse(&scenario).is_ok(), "{scenario}");
         let text = std::fs::read_to_string(self.out().join("summary.json")).unwrap();
         serde_json::from_str(&text).unwrap()
     }

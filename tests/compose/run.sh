@@ -249,11 +249,8 @@ FAULT_DIGEST=$(json "$FAULT_OUT/summary.json" digest)
 grep -q "went back to a checkpoint 2 time" <(docker logs "$(container time-master)" 2>&1) \
     || fail "run 2: the time-master's log does not show the 2 restores"
 RESTARTS=$(json "$FAULT_OUT/summary.json" restarts)
-case $RESTARTS in
-    2) say "run 2: summary.json counts the 2 restarts" ;;
-    0|"") say "WARNING: run 2: summary.json says restarts ${RESTARTS:-(none)}: the recorder does not count a compose run's restores yet (docs/compose.md)" ;;
-    *) fail "run 2: summary.json says $RESTARTS restarts, the run made 2" ;;
-esac
+[ "$RESTARTS" = 2 ] || fail "run 2: summary.json says restarts ${RESTARTS:-(none)}, the run made 2"
+say "run 2: summary.json counts the 2 restarts"
 say "run 2: kill and hang recovered, digest $FAULT_DIGEST = the unfaulted run's"
 teardown
 
