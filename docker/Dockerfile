@@ -35,7 +35,7 @@ WORKDIR /src
 
 # The dependencies: the workspace's manifests, the patched crate in vendor/, and an empty crate
 # for each member (the only target a manifest names is the model's bench).
-ARG CRATES="model scenario protocol lockstep skidsim time-master plant-service controller-service trajectory-service clients/python/native"
+ARG CRATES="model scenario protocol lockstep skidsim time-master plant-service controller-service trajectory-service clients/python/native test-support"
 COPY Cargo.toml Cargo.lock ./
 COPY vendor/ vendor/
 COPY model/Cargo.toml model/
@@ -48,6 +48,7 @@ COPY plant-service/Cargo.toml plant-service/
 COPY controller-service/Cargo.toml controller-service/
 COPY trajectory-service/Cargo.toml trajectory-service/
 COPY clients/python/native/Cargo.toml clients/python/native/
+COPY test-support/Cargo.toml test-support/
 ARG BINS="-p time-master -p plant-service -p controller-service -p trajectory-service -p skidsim"
 RUN for c in $CRATES; do mkdir -p "$c/src" && : >"$c/src/lib.rs"; done \
     && mkdir -p model/benches && echo 'fn main() {}' >model/benches/steps.rs \
@@ -70,6 +71,7 @@ COPY plant-service/ plant-service/
 COPY controller-service/ controller-service/
 COPY trajectory-service/ trajectory-service/
 COPY clients/python/native/ clients/python/native/
+COPY test-support/ test-support/
 RUN find $CRATES -name '*.rs' -exec touch {} + \
     && cargo build --release --locked --offline $BINS \
     && mkdir -p /dist/bin \

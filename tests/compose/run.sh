@@ -148,6 +148,13 @@ if [ $FRESH = 1 ]; then
     done
 fi
 
+# Images left by an earlier build would be used as they are: `up` builds only missing images,
+# and a fresh clone on a fresh machine has none. Untagged (their layers stay in the build cache),
+# so that `up` builds them from this clone, fast where nothing changed.
+for image in skidsim/services skidsim/python; do
+    docker image rm --no-prune "$image:${SKIDSIM_IMAGE_TAG:-local}" >/dev/null 2>&1 || true
+done
+
 # 1. the base images
 t=$(now)
 timeout 1800 "$CLONE/docker/offline-bases.sh" || fail "docker/offline-bases.sh failed"
