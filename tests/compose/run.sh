@@ -255,7 +255,7 @@ FAULT_DIGEST=$(json "$FAULT_OUT/summary.json" digest)
 [ "$FAULT_DIGEST" = "$REF_DIGEST" ] || fail "run 2: digest $FAULT_DIGEST != the unfaulted $REF_DIGEST"
 grep -q "went back to a checkpoint 2 time" <(docker logs "$(container time-master)" 2>&1) \
     || fail "run 2: the time-master's log does not show the 2 restores"
-RESTARTS=$(json "$FAULT_OUT/summary.json" restarts)
+RESTARTS=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["network"].get("restarts", ""))' "$FAULT_OUT/summary.json")
 [ "$RESTARTS" = 2 ] || fail "run 2: summary.json says restarts ${RESTARTS:-(none)}, the run made 2"
 say "run 2: summary.json counts the 2 restarts"
 say "run 2: kill and hang recovered, digest $FAULT_DIGEST = the unfaulted run's"
