@@ -29,7 +29,7 @@ use zenoh::{Session, Wait};
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::network::NetworkOptions;
 use crate::poller::{until_polled_again, Driving, Poller};
-use crate::rejections::Rejections;
+use crate::rejections::{reason_of, Rejections};
 use crate::step_buffer::StepBuffer;
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
 use skidsim_protocol::seal::{open_from, unsealed, SealKey};
@@ -614,11 +614,7 @@ impl Participant {
         let (header, samples) = match decoded {
             Ok(v) => v,
             Err(e) => {
-                let reason = match e {
-                    WireError::Unauthenticated => "unauthenticated",
-                    WireError::UnknownSender(_) => "unknown sender",
-                    _ => "undecodable",
-                };
+                let reason = reason_of(&e);
                 let sender = unsealed(frame)
                     .and_then(|m| decode_data(topic, m, self.keys.run()))
                     .map_or_else(|_| "?".to_string(), |(h, _)| h.source.to_string());
@@ -750,12 +746,10 @@ impl Participant {
                 return Ok(None);
             }
             Err(e) => {
-                let reason = if e == WireError::Unauthenticated {
-                    "unauthenticated"
-                } else {
-                    "undecodable"
-                };
-                self.reject(reason, MASTER_NAME, || format!("on the grant key: {e}"));
+                // An unknown sender cannot happen here: the master's key is the only one tried.
+                self.reject(reason_of(&e), MASTER_NAME, || {
+                    format!("on the grant key: {e}")
+                });
                 return Ok(None);
             }
         };

@@ -5,10 +5,21 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+use skidsim_protocol::wire::WireError;
+
 /// Rejections of one reason logged in full before they are only counted.
 const IN_FULL: u64 = 5;
 /// How often the count of the rejections not logged in full is logged.
 const SUMMARY_EVERY: Duration = Duration::from_secs(1);
+
+/// The reason counted for a message that did not open or decode.
+pub fn reason_of(e: &WireError) -> &'static str {
+    match e {
+        WireError::Unauthenticated => "unauthenticated",
+        WireError::UnknownSender(_) => "unknown sender",
+        _ => "undecodable",
+    }
+}
 
 pub struct Rejections {
     /// Whose rejections these are, for the log.

@@ -23,7 +23,7 @@ use zenoh::Wait;
 use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::master::{MasterConfig, Phase, TimeMaster};
 use crate::network::NetworkOptions;
-use crate::rejections::Rejections;
+use crate::rejections::{reason_of, Rejections};
 
 /// Where a run's files go.
 #[derive(Clone, Debug, Default)]
@@ -108,15 +108,6 @@ fn claimed_sender(frame: &[u8]) -> String {
     unsealed(frame)
         .and_then(decode_header_of_any_run)
         .map_or_else(|_| "?".into(), |(h, _)| h.source.to_string())
-}
-
-/// The reason a message was rejected, for the count by reason.
-fn reason(e: &WireError) -> &'static str {
-    match e {
-        WireError::Unauthenticated => "unauthenticated",
-        WireError::UnknownSender(_) => "unknown sender",
-        _ => "undecodable",
-    }
 }
 
 /// Runs the master until the run ends; true if it completed.
@@ -292,7 +283,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                     Some(Ok((h, ()))) => master.ready(&h.source, h.epoch, now_ms()),
                     Some(Err(e)) => {
                         let sender = claimed_sender(payload.as_deref().unwrap_or_default());
-                        rejections.add(reason(&e), &sender, || format!("a ready report: {e}"));
+                        rejections.add(reason_of(&e), &sender, || format!("a ready report: {e}"));
                         ReadyReply::Refused(format!("ready report not accepted: {e}"))
                     }
                     None => ReadyReply::Refused("ready report without payload".into()),
@@ -307,7 +298,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                     Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
                         format!("progress of `{name}` sent by `{}`", h.source)
                     }),
-                    Err(e) => rejections.add(reason(&e), &claimed_sender(&bytes), || {
+                    Err(e) => rejections.add(reason_of(&e), &claimed_sender(&bytes), || {
                         format!("progress of `{name}`: {e}")
                     }),
                 }
@@ -333,7 +324,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                     Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
                         format!("snapshot of `{name}` sent by `{}`", h.source)
                     }),
-                    Err(e) => rejections.add(reason(&e), &claimed_sender(&bytes), || {
+                    Err(e) => rejections.add(reason_of(&e), &claimed_sender(&bytes), || {
                         format!("snapshot of `{name}`: {e}")
                     }),
                 }
