@@ -15,6 +15,5 @@ pub mod recorder;
 pub mod rejections;
 pub mod router;
 pub mod service;
-mod step_buffer;
 pub mod time_master;
 pub mod watch;

@@ -426,7 +426,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
         }
     };
 
-    rejections.summarise(true);
+    rejections.summarise();
     if let Some(path) = &files.event_log {
         write_event_log(path, master.event_log())?;
     }

@@ -1,12 +1,16 @@
 //! skidsim's protocol, apart from any transport (docs/protocol.md): the wire types in a versioned
 //! envelope with their one encoder and decoder, the key expressions of a run, the checks on
-//! values received, the `inject` and `status` JSON, who publishes what, and the files a run
-//! leaves (saved runs, kept checkpoints, event logs). The Zenoh runtime is `skidsim-lockstep`;
+//! values received, a participant's protocol state machine without I/O, the `inject` and
+//! `status` JSON, who publishes what, and the files a run leaves (saved runs, kept checkpoints,
+//! event logs). The Zenoh runtime is `skidsim-lockstep`;
 //! the Python client uses this crate through its binding.
 
 pub mod inject;
 pub mod keys;
+pub mod participant;
+pub mod rejections;
 pub mod saved;
 pub mod seal;
+pub mod step_buffer;
 pub mod validate;
 pub mod wire;

@@ -13,6 +13,8 @@
 //! enums (read from the codec itself: variant `i` is what index `i` decodes to), the fault flags
 //! and the value ranges of `skidsim_model::limits`.
 
+mod participant;
+
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
@@ -50,7 +52,10 @@ fn not_a_value(what: &str, e: pythonize::PythonizeError) -> PyErr {
     PyTypeError::new_err(format!("not a {what}: {e}"))
 }
 
-fn to_python<'py, T: Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
+fn to_python<'py, T: Serialize + ?Sized>(
+    py: Python<'py>,
+    value: &T,
+) -> PyResult<Bound<'py, PyAny>> {
     pythonize::pythonize(py, value)
         .map_err(|e| PyValueError::new_err(format!("cannot convert to Python: {e}")))
 }
@@ -692,6 +697,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HeaderPrefix>()?;
     m.add_class::<SealKey>()?;
     m.add_class::<Keys>()?;
+    m.add_class::<participant::Core>()?;
     m.add_function(wrap_pyfunction!(decode_header, m)?)?;
     m.add_function(wrap_pyfunction!(decode_state_fast, m)?)?;
     m.add_function(wrap_pyfunction!(encode_force_body, m)?)?;

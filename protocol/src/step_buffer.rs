@@ -10,7 +10,7 @@ use std::collections::hash_map::RandomState;
 use std::collections::VecDeque;
 use std::hash::BuildHasher;
 
-use skidsim_protocol::wire::{encode_body_into, AnySample};
+use crate::wire::{encode_body_into, AnySample};
 
 /// Samples by step, from [`StepBuffer::next`] on.
 #[derive(Debug)]
