@@ -24,7 +24,7 @@ pub mod sensor;
 pub mod state;
 pub mod terrain;
 pub mod trajectory;
-mod trig;
+pub mod trig;
 
 /// Column vectors and square matrices of the two coordinate sets.
 pub type Vec5 = nalgebra::Vector5<f64>;

@@ -7,7 +7,7 @@
 //! (half away from zero).
 
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use skidsim_model::controller::{FrictionEstimate, Gains};
@@ -75,6 +75,83 @@ struct ScenarioFile {
     /// Seconds between coordinated checkpoints of a distributed run (0: none).
     #[serde(default = "default_checkpoint_every")]
     checkpoint_every: f64,
+    #[serde(default)]
+    components: ComponentsFile,
+}
+
+/// `[components]`: Python classes that take the place of a role's service (docs/components.md).
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct ComponentsFile {
+    controller: Option<String>,
+}
+
+impl ComponentsFile {
+    fn validate(&self) -> Result<Components, ScenarioError> {
+        let controller = self
+            .controller
+            .as_deref()
+            .map(|spec| ComponentSpec::parse(spec).map_err(|e| err("components.controller", e)))
+            .transpose()?;
+        Ok(Components { controller })
+    }
+}
+
+/// A Python component, `FILE.py:CLASS`: the class `CLASS` of the Python file `FILE.py`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ComponentSpec {
+    pub file: PathBuf,
+    pub class: String,
+}
+
+impl ComponentSpec {
+    /// `FILE.py:CLASS`, the class a Python identifier (the file is not looked at here).
+    pub fn parse(text: &str) -> Result<ComponentSpec, String> {
+        let shape = || format!("`{text}` is not FILE.py:CLASS");
+        let (file, class) = text.rsplit_once(':').ok_or_else(shape)?;
+        let identifier = class
+            .chars()
+            .next()
+            .is_some_and(|c| c.is_alphabetic() || c == '_')
+            && class.chars().all(|c| c.is_alphanumeric() || c == '_');
+        if !file.ends_with(".py") || !identifier {
+            return Err(shape());
+        }
+        Ok(ComponentSpec {
+            file: PathBuf::from(file),
+            class: class.to_string(),
+        })
+    }
+}
+
+impl fmt::Display for ComponentSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}", self.file.display(), self.class)
+    }
+}
+
+/// The components a scenario names, by role.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Components {
+    pub controller: Option<ComponentSpec>,
+}
+
+/// The components a scenario file names, their files relative to the scenario file's folder;
+/// errors name the file.
+pub fn components(path: &Path) -> Result<Components, ScenarioError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| err("", format!("cannot read {}: {e}", path.display())))?;
+    let file: ScenarioFile =
+        toml::from_str(&text).map_err(|e| err("", e.to_string().trim_end().to_string()))?;
+    let mut components = file.components.validate().map_err(|e| ScenarioError {
+        message: format!("{}: {}", path.display(), e.message),
+        ..e
+    })?;
+    let dir = path.parent().unwrap_or(Path::new(""));
+    if let Some(c) = components.controller.as_mut() {
+        c.file = dir.join(&c.file);
+    }
+    Ok(components)
 }
 
 /// A checkpoint every 10 simulated seconds: ten cuts in the paper's run, each a pause of about
@@ -198,6 +275,7 @@ impl ScenarioFile {
         if self.name.trim().is_empty() {
             return Err(err("name", "must not be empty"));
         }
+        self.components.validate()?;
         // dt > 0 strictly: checked on its own so that the message shows (0, MAX_DT], not the
         // smallest positive float.
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= MAX_DT) {

@@ -50,6 +50,18 @@ fn cases() -> Vec<Case> {
             &["unknown field `speed`", "expected one of"],
         ),
         case(
+            "a component that is not FILE.py:CLASS",
+            with("[components]\ncontroller = \"pd.py\"\n"),
+            "components.controller",
+            &["`pd.py` is not FILE.py:CLASS"],
+        ),
+        case(
+            "a component of an unknown role",
+            with("[components]\nobserver = \"pd.py:Pd\"\n"),
+            "",
+            &["unknown field `observer`"],
+        ),
+        case(
             "unknown nested key",
             edited("k1 = 10.0", "k1 = 10.0\nk3 = 1.0"),
             "",
@@ -707,4 +719,24 @@ fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
     ] {
         assert_eq!(event.validate().unwrap_err(), says);
     }
+}
+
+#[test]
+fn a_component_is_named_relative_to_the_scenario_file() {
+    let dir = std::env::temp_dir().join(format!("skidsim-components-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("pd.toml");
+    std::fs::write(
+        &path,
+        with("[components]\ncontroller = \"laws/pd.py:Pd\"\n"),
+    )
+    .unwrap();
+    assert!(skidsim_scenario::load(&path).is_ok());
+    let controller = skidsim_scenario::components(&path)
+        .unwrap()
+        .controller
+        .unwrap();
+    assert_eq!(controller.file, dir.join("laws/pd.py"));
+    assert_eq!(controller.class, "Pd");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -155,6 +155,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub master: MasterArgs,
     #[command(flatten)]
+    pub components: ComponentArgs,
+    #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]
     pub output: OutputArgs,
@@ -162,6 +164,19 @@ pub struct RunArgs {
     pub placement: PlacementArgs,
     #[command(flatten)]
     pub security: SecureArgs,
+}
+
+/// Python components in the place of services (docs/components.md).
+#[derive(Args, Clone, Debug, Default)]
+pub struct ComponentArgs {
+    /// A Python class in the place of the controller service: FILE.py:CLASS, a subclass of
+    /// skidsim.Controller [default: the scenario's `[components] controller`, else the service].
+    #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
+    pub controller: Option<skidsim_scenario::ComponentSpec>,
+    /// The Python that runs components, with the skidsim package [default: $SKIDSIM_PYTHON,
+    /// else the checkout's .venv, else python3].
+    #[arg(long, value_name = "PATH", env = "SKIDSIM_PYTHON")]
+    pub python: Option<PathBuf>,
 }
 
 impl SecureArgs {

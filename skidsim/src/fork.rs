@@ -22,6 +22,7 @@ use skidsim_model::scenario::{same_events_before, Scenario};
 use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
+use crate::components::PythonComponent;
 use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
@@ -29,7 +30,7 @@ use crate::run::{
     record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
 };
 use crate::summary::Summary;
-use crate::supervisor::{new_run_id, run_network};
+use crate::supervisor::{new_run_id, run_network, Launch};
 
 /// The folder of a run's kept checkpoints.
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
@@ -195,15 +196,21 @@ fn fork_distributed(
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
-    let launch = resume_launch(
-        args,
-        out,
-        run_id,
-        &checkpoint,
-        lowlatency,
-        credentials.as_ref().map(|c| c.root()),
-        args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
-    );
+    // The base's snapshots are its controller's: the fork runs the same one.
+    let controller = PythonComponent::saved(&args.out)?;
+    PythonComponent::save(controller.as_ref(), out)?;
+    let launch = Launch {
+        controller,
+        ..resume_launch(
+            args,
+            out,
+            run_id,
+            &checkpoint,
+            lowlatency,
+            credentials.as_ref().map(|c| c.root()),
+            args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
+        )
+    };
     let bar = progress_bar(case.steps, args.quiet);
     let outcome = run_network(
         &checkpoint,

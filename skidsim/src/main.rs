@@ -6,6 +6,7 @@
 
 mod bench;
 mod cli;
+mod components;
 mod credentials;
 mod csv;
 mod diff;

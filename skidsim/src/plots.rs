@@ -117,7 +117,8 @@ impl Traces {
     /// Column `c` against t: each bucket's extremes, in time order.
     fn envelope(&self, c: usize) -> Vec<(f64, f64)> {
         let mut points = Vec::with_capacity(2 * self.buckets.len());
-        for b in &self.buckets {
+        // A column a Python component leaves absent (NaN, docs/components.md) draws no line.
+        for b in self.buckets.iter().filter(|b| !b.min[c].is_nan()) {
             let (lo, hi) = ((b.t_min[c], b.min[c]), (b.t_max[c], b.max[c]));
             match lo.0.partial_cmp(&hi.0) {
                 Some(std::cmp::Ordering::Less) => points.extend([lo, hi]),

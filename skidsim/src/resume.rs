@@ -17,6 +17,7 @@ use skidsim_model::scenario::Scenario;
 use skidsim_protocol::saved::SavedRun;
 
 use crate::cli::{MasterArgs, ResumeArgs};
+use crate::components::PythonComponent;
 use crate::record::RunOutput;
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint,
@@ -87,15 +88,19 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     let mut recorder = RunOutput::create(&scenario, dir, 1)?;
     replay_rows(&before, &scenario, from, &mut recorder)?;
 
-    let launch = resume_launch(
-        args,
-        dir,
-        run_id.to_string(),
-        &checkpoint,
-        lowlatency,
-        credentials.as_ref().map(|c| c.root()),
-        None,
-    );
+    let launch = Launch {
+        // The checkpoint's snapshots are its controller's: the run goes on with the same one.
+        controller: PythonComponent::saved(dir)?,
+        ..resume_launch(
+            args,
+            dir,
+            run_id.to_string(),
+            &checkpoint,
+            lowlatency,
+            credentials.as_ref().map(|c| c.root()),
+            None,
+        )
+    };
     println!(
         "resuming run {run_id} from its checkpoint of step {from} (t = {} s)",
         scenario.time_of(from)
@@ -186,5 +191,6 @@ pub(crate) fn resume_launch(
         credentials: credentials.map(Path::to_path_buf),
         master: MasterArgs::default(),
         record: true,
+        controller: None,
     }
 }

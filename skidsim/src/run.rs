@@ -15,6 +15,7 @@ use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::{RecordArgs, RunArgs, RunMode};
+use crate::components::PythonComponent;
 use crate::fork::checkpoints_dir;
 use crate::record::{NetworkReport, RunEnd, RunOutput};
 use crate::summary::Summary;
@@ -36,6 +37,30 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let controller = match PythonComponent::controller(
+        args.components.controller.as_ref(),
+        &args.scenario,
+        args.components.python.as_deref(),
+    ) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(c) = &controller {
+        let checked = match args.in_process {
+            true => Err(anyhow::anyhow!(
+                "the component {} runs in a distributed run only, not --in-process",
+                c.spec
+            )),
+            false => c.check(&args.scenario),
+        };
+        if let Err(e) = checked {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    }
     let events = match args.events.as_deref().map(read_event_log).transpose() {
         Ok(events) => events,
         Err(e) => {
@@ -55,16 +80,20 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
-    if let Err(e) = save_scenario(&args.scenario, &dir) {
+    if let Err(e) = save_scenario(&args.scenario, &dir)
+        .and_then(|()| PythonComponent::save(controller.as_ref(), &dir))
+    {
         eprintln!("error: {e:#}");
         return ExitCode::from(1);
     }
     let summary = match args.mode() {
         RunMode::InProcess => record_in_process(args, &scenario, events, &dir, started),
         RunMode::Distributed if args.no_record => {
-            return supervise(args, &scenario, &dir, lowlatency)
+            return supervise(args, &scenario, &dir, lowlatency, controller)
         }
-        RunMode::Distributed => record_distributed(args, &scenario, &dir, lowlatency, started),
+        RunMode::Distributed => {
+            record_distributed(args, &scenario, &dir, lowlatency, controller, started)
+        }
     };
     report(summary, &dir)
 }
@@ -202,12 +231,13 @@ fn record_distributed(
     scenario: &Scenario,
     dir: &Path,
     lowlatency: bool,
+    controller: Option<PythonComponent>,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
     let mut recorder = RunOutput::create(scenario, dir, args.output.every)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
-    let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
+    let launch = local_launch(args, dir, lowlatency, credentials.as_ref(), controller);
     let interrupted = interrupt_flag();
     let outcome = run_network(
         &args.scenario,
@@ -223,9 +253,15 @@ fn record_distributed(
 
 /// Starts the services on this machine and supervises them without recording (`--no-record`):
 /// the run ends as its time-master says.
-fn supervise(args: &RunArgs, scenario: &Scenario, dir: &Path, lowlatency: bool) -> ExitCode {
+fn supervise(
+    args: &RunArgs,
+    scenario: &Scenario,
+    dir: &Path,
+    lowlatency: bool,
+    controller: Option<PythonComponent>,
+) -> ExitCode {
     let outcome = args.security.credentials().and_then(|credentials| {
-        let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
+        let launch = local_launch(args, dir, lowlatency, credentials.as_ref(), controller);
         run_network(
             &args.scenario,
             scenario,
@@ -265,6 +301,7 @@ fn local_launch(
     dir: &Path,
     lowlatency: bool,
     credentials: Option<&RunCredentials>,
+    controller: Option<PythonComponent>,
 ) -> Launch {
     Launch {
         bin_dir: default_bin_dir(),
@@ -287,6 +324,7 @@ fn local_launch(
         faults: args.recovery.faults(),
         master: args.master.clone(),
         record: !args.no_record,
+        controller,
     }
 }
 

@@ -102,7 +102,9 @@ impl Stats {
                     sum_sq: [0.0; 5],
                 })
                 .collect(),
-            peak_abs: [0.0; 5],
+            // NaN until a finite value arrives: a column a Python component leaves absent
+            // (NaN, docs/components.md) has no peak, rather than a peak of 0.
+            peak_abs: [f64::NAN; 5],
             faults: Vec::new(),
             open: Vec::new(),
             robustness: RobustnessReport::of(scenario),
@@ -118,7 +120,10 @@ impl Stats {
             *sum += values[c] * values[c];
         }
         for (peak, &c) in self.peak_abs.iter_mut().zip(&INPUT_COLUMNS) {
-            *peak = peak.max(values[c].abs());
+            *peak = match values[c].abs() {
+                v if peak.is_nan() => v,
+                v => peak.max(v),
+            };
         }
         self.add_faults(step, values);
     }
@@ -409,7 +414,10 @@ impl fmt::Display for Summary {
         write!(f, "\npeak |.| over the run:")?;
         let peak = &self.stats.peak_abs;
         for ((name, v), unit) in peak.names.iter().zip(peak.values).zip(INPUT_UNITS) {
-            write!(f, "  {name} {} {unit}", number(v))?;
+            match v.is_nan() {
+                true => write!(f, "  {name} absent")?,
+                false => write!(f, "  {name} {} {unit}", number(v))?,
+            }
         }
         writeln!(f)?;
 

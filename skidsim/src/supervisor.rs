@@ -32,6 +32,7 @@ use skidsim_protocol::keys::Keys;
 use skidsim_protocol::wire::{Lost, MasterMessage, Report};
 
 use crate::cli::MasterArgs;
+use crate::components::{self, PythonComponent};
 use crate::process_faults::{ProcessFault, ProcessFaultKind};
 
 /// The service binaries, in start order: the time-master first, as everyone connects to it.
@@ -84,6 +85,8 @@ pub struct Launch {
     pub master: MasterArgs,
     /// Whether this process joins as the recorder, or only supervises.
     pub record: bool,
+    /// A Python controller in the place of the controller service.
+    pub controller: Option<PythonComponent>,
 }
 
 /// The credentials of a secured local run: given, or made for this one run in a private
@@ -183,6 +186,28 @@ impl Children {
         child.try_wait().ok().flatten()
     }
 
+    /// The Python component started in the place of `service`, if any.
+    fn component(&self, service: &str) -> Option<&PythonComponent> {
+        self.launch
+            .controller
+            .as_ref()
+            .filter(|_| service == "controller-service")
+    }
+
+    /// Where the component in the place of `service` reports a failure of its code.
+    fn error_file(&self, service: &str) -> PathBuf {
+        self.launch
+            .log_dir
+            .join(format!("{}.error", identity(service)))
+    }
+
+    /// The failure of its code the component in the place of `service` reported, if any: it
+    /// ends the run, as the same code would fail the same way again after a restart.
+    fn component_failure(&self, service: &str) -> Option<String> {
+        self.component(service)
+            .and_then(|_| components::failure(&self.error_file(service)))
+    }
+
     fn start(&mut self, service: &'static str) -> anyhow::Result<()> {
         let child = spawn(service, self)?;
         self.children.retain(|(name, _)| *name != service);
@@ -215,6 +240,9 @@ impl Children {
     /// Kills `service` if it is still there (a hung one) and starts it again; an error once it
     /// was restarted as often as allowed.
     fn restart(&mut self, service: &'static str, why: &str) -> anyhow::Result<()> {
+        if let Some(failure) = self.component_failure(service) {
+            anyhow::bail!("{failure}");
+        }
         let count = self.restarted.entry(service).or_default();
         if *count >= self.launch.restarts {
             anyhow::bail!(
@@ -496,6 +524,18 @@ pub fn record_run(
                     if let Some((name, status)) =
                         source.children.as_mut().and_then(|c| c.exited_early())
                     {
+                        if let Some(why) = source
+                            .children
+                            .as_ref()
+                            .and_then(|c| c.component_failure(name))
+                        {
+                            child_failure = Some(ChildFailure {
+                                service: None,
+                                why,
+                                since: Instant::now(),
+                            });
+                            break;
+                        }
                         let log = source
                             .log_dir
                             .map(|d| format!("; see {}", d.join(format!("{name}.log")).display()))
@@ -653,6 +693,14 @@ pub fn run_network(
         participants,
         restarted: Default::default(),
     };
+    for service in &SERVICES[1..] {
+        // A failure reported by an earlier run in this folder is not this run's.
+        let stale = children.error_file(service);
+        if stale.exists() {
+            std::fs::remove_file(&stale)
+                .with_context(|| format!("removing {}", stale.display()))?;
+        }
+    }
     children.start_time_master(launch.port)?;
     let endpoint = children.endpoint.clone();
     match &launch.credentials {
@@ -829,7 +877,10 @@ fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
         .create(true)
         .append(true)
         .open(launch.log_dir.join(format!("{service}.log")))?;
-    let mut cmd = Command::new(&bin);
+    let mut cmd = match children.component(service) {
+        Some(component) => component.command(identity(service), &children.error_file(service)),
+        None => Command::new(&bin),
+    };
     cmd.arg("--run-id")
         .arg(run)
         .arg("--join-timeout")
@@ -895,10 +946,16 @@ fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
     } else if let Some(cpu) = launch.aux_cpu {
         crate::placement::pin_command(&mut cmd, cpu);
     }
-    cmd.spawn().with_context(|| {
-        format!(
-            "starting {} (build the workspace, or set SKIDSIM_BIN_DIR)",
-            bin.display()
-        )
-    })
+    cmd.spawn()
+        .with_context(|| match children.component(service) {
+            Some(c) => format!(
+                "starting {} for the component {}",
+                c.python.display(),
+                c.spec
+            ),
+            None => format!(
+                "starting {} (build the workspace, or set SKIDSIM_BIN_DIR)",
+                bin.display()
+            ),
+        })
 }

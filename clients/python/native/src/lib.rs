@@ -13,6 +13,9 @@
 //! enums (read from the codec itself: variant `i` is what index `i` decodes to), the fault flags
 //! and the value ranges of `skidsim_model::limits`.
 
+mod control;
+mod model;
+
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
@@ -697,5 +700,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_force_body, m)?)?;
     m.add_function(wrap_pyfunction!(is_key_chunk, m)?)?;
     m.add_function(wrap_pyfunction!(unsealed, m)?)?;
+    control::register(m)?;
+    model::register(m)?;
     Ok(())
 }

@@ -6,6 +6,9 @@
   injects events at exact steps, reads every sample, publishes its own, sends its snapshots at
   the run's checkpoints and goes back to one when the run recovers from a lost participant;
   :class:`ForceFederate` publishes a disturbance force at every step.
+* :class:`Controller` is a control law of your own in the place of the controller service
+  (``skidsim run SCENARIO --controller FILE.py:CLASS``; :mod:`skidsim.component` runs it,
+  docs/components.md); it gets the run's :class:`Scenario`.
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
@@ -14,8 +17,10 @@
 
 from . import errors, wire
 from .client import Run, RunResult, SampleStream, Status
+from .controller import Controller
 from .errors import (
     AfterEnd,
+    ComponentError,
     FederateError,
     InjectionForbidden,
     InjectionRejected,
@@ -36,6 +41,7 @@ from .errors import (
 )
 from .federate import Federate, ForceFederate
 from .launch import LocalRun
+from .scenario import Scenario
 from .timing import step_of, time_of
 from .wire import NoiseChannel, Topic
 
@@ -59,6 +65,9 @@ __all__ = [
     "Status",
     "Federate",
     "ForceFederate",
+    "Controller",
+    "ComponentError",
+    "Scenario",
     "LocalRun",
     "NoiseChannel",
     "Topic",

@@ -14,6 +14,7 @@ Everything the package raises on purpose derives from :class:`SkidsimError`::
     │   ├── NotRunning                        kind "not_running": the run finished or failed
     │   └── InjectionForbidden                kind "forbidden": a secured run's access control
     │                                         dropped it (no right to inject)
+    ├── ComponentError                        a Python component's code failed: what, at which step
     └── FederateError                         a federate's life in the lockstep
         ├── JoinRefused                       the time-master refused the join or the ready
         ├── RunAborted                        the time-master aborted the run
@@ -32,6 +33,7 @@ from typing import Optional
 
 __all__ = [
     "SkidsimError",
+    "ComponentError",
     "WireError",
     "RunNotFound",
     "InjectionRejected",
@@ -145,6 +147,12 @@ def rejection_for_kind(kind: str, message: str) -> InjectionRejected:
     if cls is None:
         return InjectionRejected(message, kind=kind)
     return cls(message)
+
+
+class ComponentError(SkidsimError):
+    """A Python component (docs/components.md) raised, returned a wrong value, or cannot keep
+    its state: the message names the component, the step and what was wrong. It ends the run
+    (exit 1); nothing is retried, as the same code would fail the same way again."""
 
 
 class FederateError(SkidsimError):

@@ -216,6 +216,8 @@ class Federate(_Injector):
         credentials: for a secured run, the folder of this federate's identity
             (``DIR/<name>`` of ``skidsim credentials DIR``); a federate may inject.
         session: an open Zenoh session to use (not closed here).
+        role: the role it joins in (the time-master expects ``NAME=ROLE``): ``Role.FEDERATE``,
+            or a service's for a component that takes its place (:mod:`skidsim.component`).
 
     Use ``with Federate(...) as fed:`` (joins and passes the barrier; leaves with
     :meth:`finish` on a normal exit, or just closes on an exception, which fails the run) or call
@@ -232,8 +234,10 @@ class Federate(_Injector):
                  listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
                  session: Optional[zenoh.Session] = None,
                  credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
-                 config_file: Optional[str] = None) -> None:
+                 config_file: Optional[str] = None, role: Role = Role.FEDERATE) -> None:
         self.name = check_name(name, "federate name")
+        #: The role it joins in: a Python component takes a service's (skidsim.component).
+        self.role = Role(role)
         self.keys = Keys(run)
         self.blocking = bool(blocking)
         if isinstance(inputs, Mapping):
@@ -653,7 +657,7 @@ class Federate(_Injector):
             self._token = self.session.liveliness().declare_token(
                 self.keys.alive(self.name, self.instance))
             reply = self._query(self.keys.join,
-                                wire.JoinRequest(Role.FEDERATE, self.blocking, self.instance),
+                                wire.JoinRequest(self.role, self.blocking, self.instance),
                                 wire.JOIN_REQUEST, wire.JOIN_REPLY, self.join_timeout, sealed=False)
             if isinstance(reply, wire.JoinRefusedReply):
                 raise JoinRefused(reply.reason)
@@ -1070,10 +1074,16 @@ class Federate(_Injector):
     def publish(self, topic: Union[Topic, str], step: int, sample: Any) -> None:
         """Publishes the sample of ``step`` on one of this federate's outputs (in its epoch)."""
         t = Topic(topic)
+        self.publish_body(t, step, wire.DATA_CODECS[t].encode_body(sample))
+
+    def publish_body(self, topic: Union[Topic, str], step: int, body: bytes) -> None:
+        """:meth:`publish` of a body already encoded (``wire.DATA_CODECS[topic]``'s bytes), for
+        a caller that encodes faster itself (:mod:`skidsim.component`)."""
+        t = Topic(topic)
         pub = self._publishers.get(t)
         if pub is None:
             raise ValueError(f"{t.value} is not an output of `{self.name}`")
-        pub.put(self._prefix.message(step, wire.DATA_CODECS[t].encode_body(sample)))
+        pub.put(self._prefix.message(step, body))
 
     def _report_finished(self) -> None:
         with self._cond:

@@ -1,0 +1,151 @@
+"""A controller of your own in the place of the controller service (docs/components.md).
+
+Subclass :class:`Controller` and give ``skidsim run SCENARIO --controller FILE.py:CLASS``: at
+every step k the class gets the measured state and the reference of k and returns the plant's
+input of k, (u1, u2, τ1, τ2) in N m. :func:`control_values` checks what it returned and gives
+the values of the sample the plant and the recorder take from the controller.
+
+What the recorder records of a component: the measured state it was given; the tracking errors
+e_x, e_y, e_θ, e_q1, e_q2 of that state against the reference, computed here as the paper's
+controller computes them (docs/model.md §8.1, §8.2), whatever the law; u1, u2, τ1, τ2 as
+returned; u_v, η3r, â1, â2 only if the law returns them, else NaN, which means "absent" (the
+summary reports no peak for such a column and the plots draw no line).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import pickle
+from typing import Any, Mapping, Sequence, Tuple, Union
+
+from . import wire
+from .errors import ComponentError
+from .scenario import Scenario
+from .trig import sin_cos
+
+__all__ = ["Controller", "control_values", "tracking_errors", "MAX_INPUT"]
+
+#: The largest |u1|, |u2|, |τ1|, |τ2| a component may return [N m] (``limits::MAX_TORQUE``).
+MAX_INPUT: float = wire.LIMITS["MAX_TORQUE"]
+
+_NAN = float("nan")
+_TAU = 2.0 * math.pi
+
+#: What ``step`` may return: (u1, u2, τ1, τ2), or a mapping with ``"u"`` and any of ``"u_v"``,
+#: ``"eta3r"``, ``"ahat"`` (a pair) to record besides.
+StepResult = Union[Sequence[float], Mapping[str, Any]]
+
+
+class Controller:
+    """The controller role's contract. Override :meth:`step`; the rest has defaults.
+
+    A controller must be deterministic: its outputs a function of the scenario, its inputs and
+    its own state, so that a run repeats its digest and a restore from a checkpoint computes the
+    same steps again (the plant refuses a second, different output of a step it has)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        #: The run's validated scenario.
+        self.scenario = scenario
+
+    def step(self, k: int, measured: wire.State, reference: wire.Reference) -> StepResult:
+        """The plant's input of step k from the measured state (``q`` = (x, y, θ, φ1, φ2, q1,
+        q2), ``zeta`` = (η1, η2, η3, q̇1, q̇2)) and the reference of k (``wire.Reference``:
+        x_d, y_d, θ_d, v_d, ω_d and their derivatives, q_rd, q̇_rd, q̈_rd)."""
+        raise NotImplementedError(f"{type(self).__name__} does not define step()")
+
+    def snapshot(self) -> bytes:
+        """The controller's state at a checkpoint, taken before the step of the checkpoint is
+        computed. The default pickles the instance's ``__dict__``; override it (with
+        :meth:`restore`) for state that does not pickle, or to keep less."""
+        return pickle.dumps(self.__dict__, protocol=4)
+
+    def restore(self, state: bytes) -> None:
+        """Sets the state back to a :meth:`snapshot` (after a restart, in a new process)."""
+        self.__dict__.clear()
+        self.__dict__.update(pickle.loads(state))
+
+    def event(self, k: int, event: Any) -> None:
+        """An event of the run's log that applies from step k on (``wire.ScheduledEvent.event``),
+        called before :meth:`step` of k. The default refuses a delay or a loss of the state link,
+        whose effect the controller's process carries (what it receives), and ignores the others:
+        they act on the plant, and noise on η3r acts on the paper law's own integrator, which
+        another law does not have."""
+        if isinstance(event, wire.FaultEvent):
+            fault = event.fault
+            if isinstance(fault, (wire.LinkDelay, wire.LinkLoss)) and fault.link == wire.Link.STATE:
+                raise ComponentError(
+                    f"a {type(fault).__name__} fault of the state link applies from step {k}: "
+                    "it acts in the controller's process, and this component does not take it "
+                    "(override event())")
+
+
+def tracking_errors(measured: wire.State,
+                    reference: wire.Reference) -> Tuple[float, float, float, float, float]:
+    """(e_x, e_y, e_θ, e_q1, e_q2) of the measured state against the reference: the platform's
+    position error in its own frame, its heading error wrapped into (−π, π] and the arm's joint
+    errors (docs/model.md §8.1, §8.2), bit for bit as the Rust controller computes them."""
+    q = measured.q
+    theta = q[2]
+    dx, dy = q[0] - reference.x_d, q[1] - reference.y_d
+    st, ct = sin_cos(theta)
+    r = math.fmod(math.pi - (theta - reference.theta_d), _TAU)
+    if r < 0.0:
+        r += _TAU
+    return (ct * dx + st * dy, -st * dx + ct * dy, math.pi - r,
+            q[5] - reference.q_rd[0], q[6] - reference.q_rd[1])
+
+
+def _number(value: Any, what: str) -> float:
+    if type(value) is float and math.isfinite(value):
+        return value
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ComponentError(f"{what} is {value!r}, not a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ComponentError(f"{what} is {v}")
+    return v
+
+
+def _numbers(values: Any, names: Sequence[str], what: str) -> Tuple[float, ...]:
+    n = len(names)
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__"):
+        raise ComponentError(f"{what} is {values!r}, not a sequence of {n} numbers")
+    if len(values) != n:
+        raise ComponentError(f"{what} has {len(values)} values, not {n}")
+    return tuple(_number(v, name) for v, name in zip(values, names))
+
+
+_INPUTS = ("u1", "u2", "tau1", "tau2")
+_EXTRAS = {"u", "u_v", "eta3r", "ahat"}
+
+
+def control_values(result: StepResult, measured: wire.State,
+                   reference: wire.Reference) -> Tuple[float, ...]:
+    """The controller's sample of a step from what ``step`` returned, as the 25 values
+    ``skidsim._native.control.encode_control_body`` takes (u, the tracking errors, η3r, â, the
+    measured state); :class:`ComponentError` for anything but four finite numbers within
+    ±:data:`MAX_INPUT` (and finite extras)."""
+    if type(result) is tuple and len(result) == 4 and all(
+            type(v) is float and abs(v) <= MAX_INPUT for v in result):
+        # The common case at once (a NaN or an infinity fails the test and is named below).
+        return (result[0], result[1], _NAN, result[2], result[3]) \
+            + tracking_errors(measured, reference) + (_NAN, _NAN, _NAN) \
+            + tuple(measured.q) + tuple(measured.zeta)
+    extras: Mapping[str, Any] = {}
+    if isinstance(result, Mapping):
+        unknown = set(result) - _EXTRAS
+        if unknown or "u" not in result:
+            raise ComponentError(
+                f"step() returned a mapping with keys {sorted(result)}: it takes \"u\" and any "
+                "of \"u_v\", \"eta3r\", \"ahat\"")
+        extras, result = result, result["u"]
+    u1, u2, tau1, tau2 = _numbers(result, _INPUTS, "(u1, u2, tau1, tau2)")
+    for name, v in zip(_INPUTS, (u1, u2, tau1, tau2)):
+        if abs(v) > MAX_INPUT:
+            raise ComponentError(f"{name} = {v} N m is out of range: allowed ±{MAX_INPUT:g} N m")
+    u_v = _number(extras["u_v"], "u_v") if "u_v" in extras else _NAN
+    eta3r = _number(extras["eta3r"], "eta3r") if "eta3r" in extras else _NAN
+    ahat = _numbers(extras["ahat"], ("ahat1", "ahat2"), "ahat") if "ahat" in extras else (_NAN, _NAN)
+    return ((u1, u2, u_v, tau1, tau2) + tracking_errors(measured, reference) + (eta3r,) + ahat
+            + tuple(measured.q) + tuple(measured.zeta))
