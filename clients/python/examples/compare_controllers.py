@@ -53,7 +53,7 @@ def table(names: List[str], summaries: List[Dict]) -> str:
     lines.append("| | " + " | ".join(names) + " |")
     lines.append("|" + "---|" * (1 + len(names)))
     for key in ("u1", "u2", "tau1", "tau2"):
-        lines.append(f"| peak |{key}| [N m] | "
+        lines.append(f"| peak abs {key} [N m] | "
                      + " | ".join(f"{s['peak_abs'][key]:.1f}" for s in summaries) + " |")
     lines.append("| digest | " + " | ".join(f"`{s['digest'][:16]}…`" for s in summaries) + " |")
     return "\n".join(lines) + "\n"

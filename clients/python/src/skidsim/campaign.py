@@ -593,7 +593,8 @@ def case_scenario(case: Case, campaign: Campaign) -> Dict[str, Any]:
     """The case's scenario: the base scenario with the fault level's tables appended to its
     ``[[faults]]``, every noise seed and fault seed derived from the case's seed
     (:func:`derive_seed`), its ``[[terrain]]`` replaced by the terrain level's, and the campaign's
-    ``duration`` / ``checkpoint_every``."""
+    ``duration`` / ``checkpoint_every``; a Python component it names (``[components]``, so that
+    scenarios of the campaign can differ in their controller) by its absolute path."""
     scenario = tomllib.loads(case.scenario.path.read_text())
     faults = [dict(t) for t in scenario.get("faults", [])]
     if case.fault is not None:
@@ -612,6 +613,12 @@ def case_scenario(case: Case, campaign: Campaign) -> Dict[str, Any]:
         scenario["duration"] = campaign.duration
     if campaign.checkpoint_every is not None:
         scenario["checkpoint_every"] = campaign.checkpoint_every
+    components = scenario.get("components", {})
+    for role, spec in components.items():
+        # Relative to the base scenario's folder, which the case's scenario.toml is not in.
+        file, sep, cls = str(spec).rpartition(":")
+        if sep:
+            components[role] = f"{(case.scenario.path.parent / file).resolve()}:{cls}"
     duration = scenario.get("duration")
     for pf in case.process_faults:
         if _is_number(duration) and pf.at >= duration:
