@@ -184,3 +184,37 @@ def test_the_scenario_can_name_the_controller(skidsim_run, paper, bin_dir, tmp_p
     assert python.code == 0, python.stderr
     assert (python.out / "controller.component").exists()
     assert python.summary()["digest"] == rust.summary()["digest"]
+
+
+def test_a_python_controller_takes_the_controllers_place_in_a_secured_run(skidsim_run, paper):
+    rust = skidsim_run(paper, name="rust")
+    secured = skidsim_run(paper, "--secure", "--controller", str(PAPER_CONTROLLER), name="secure")
+    assert secured.code == 0, secured.stderr
+    assert secured.summary()["network"]["secured"]
+    assert secured.summary()["digest"] == rust.summary()["digest"]
+
+
+def test_a_campaign_varies_the_controller_through_its_scenarios(tmp_path, paper, bin_dir):
+    laws = tmp_path / "laws"
+    laws.mkdir()
+    pd = REPO / "clients/python/examples/pd_controller.py"
+    (laws / pd.name).write_text(pd.read_text())
+    (tmp_path / "paper.toml").write_text(paper.read_text())
+    (tmp_path / "pd.toml").write_text(
+        paper.read_text() + '\n[components]\ncontroller = "laws/pd_controller.py:PlatformPd"\n')
+    (tmp_path / "campaign.toml").write_text(
+        'name = "laws"\nmode = "distributed"\ntimeout = 300.0\nduration = 1.0\n'
+        '[[scenarios]]\nname = "paper"\npath = "paper.toml"\n'
+        '[[scenarios]]\nname = "pd"\npath = "pd.toml"\n'
+        '[[faults]]\nname = "none"\n')
+    env = dict(os.environ, SKIDSIM_BIN_DIR=str(bin_dir), SKIDSIM_PYTHON=sys.executable)
+    done = subprocess.run([sys.executable, "-m", "skidsim.campaign", str(tmp_path / "campaign.toml"),
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                          env=env, timeout=TIMEOUT)
+    assert done.returncode == 0, done.stderr + done.stdout
+    runs = {c: tmp_path / "out/cases" / c / "run" for c in ("paper_none", "pd_none")}
+    assert (runs["pd_none"] / "controller.component").read_text().strip() == \
+        f"{(laws / pd.name).resolve()}:PlatformPd"
+    assert not (runs["paper_none"] / "controller.component").exists()
+    digests = {c: json.loads((r / "summary.json").read_text())["digest"] for c, r in runs.items()}
+    assert digests["paper_none"] != digests["pd_none"]
