@@ -484,6 +484,23 @@ mod tests {
     }
 
     #[test]
+    fn a_column_a_component_leaves_absent_has_no_peak() {
+        let mut stats = Stats::new(&paper());
+        let (u1, u_v) = (column("u1"), column("u_v"));
+        for (k, u) in [2.0, -5.0].into_iter().enumerate() {
+            let mut values = [0.0; N];
+            values[u1] = u;
+            values[u_v] = f64::NAN;
+            stats.add(k as u64, 1, &values);
+        }
+        let summary = stats.finish();
+        assert_eq!(summary.peak_abs.values[0], 5.0);
+        assert!(summary.peak_abs.values[2].is_nan());
+        let json = serde_json::to_value(summary.peak_abs).unwrap();
+        assert_eq!(json["u_v"], serde_json::Value::Null);
+    }
+
+    #[test]
     fn fault_intervals_come_from_the_flags_with_their_errors_and_losses() {
         let mut stats = Stats::new(&paper());
         let e_y = column("e_y");

@@ -135,7 +135,8 @@ class ControllerParticipant(Federate):
     def restore(self, state: bytes) -> None:
         self._record = []
         assert self.component is not None
-        self._call(self.restored_step, "restore()", self.component.restore, state)
+        self._computing = self.restored_step or 0
+        self._call(self._computing, "restore()", self.component.restore, state)
 
     def _events_of(self, k: int) -> List[Any]:
         events = self.events
@@ -171,6 +172,7 @@ class ControllerParticipant(Federate):
             self._record.append(out)
             if len(self._record) >= batch or k + 1 >= self.horizon:
                 self._flush()
+            self._computing = k + 1
         self._flush()
         self.finish()
 
