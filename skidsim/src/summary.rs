@@ -102,7 +102,9 @@ impl Stats {
                     sum_sq: [0.0; 5],
                 })
                 .collect(),
-            peak_abs: [0.0; 5],
+            // NaN until a finite value arrives: a column a Python component leaves absent
+            // (NaN, docs/components.md) has no peak, rather than a peak of 0.
+            peak_abs: [f64::NAN; 5],
             faults: Vec::new(),
             open: Vec::new(),
             robustness: RobustnessReport::of(scenario),
@@ -118,7 +120,10 @@ impl Stats {
             *sum += values[c] * values[c];
         }
         for (peak, &c) in self.peak_abs.iter_mut().zip(&INPUT_COLUMNS) {
-            *peak = peak.max(values[c].abs());
+            *peak = match values[c].abs() {
+                v if peak.is_nan() => v,
+                v => peak.max(v),
+            };
         }
         self.add_faults(step, values);
     }
@@ -409,7 +414,10 @@ impl fmt::Display for Summary {
         write!(f, "\npeak |.| over the run:")?;
         let peak = &self.stats.peak_abs;
         for ((name, v), unit) in peak.names.iter().zip(peak.values).zip(INPUT_UNITS) {
-            write!(f, "  {name} {} {unit}", number(v))?;
+            match v.is_nan() {
+                true => write!(f, "  {name} absent")?,
+                false => write!(f, "  {name} {} {unit}", number(v))?,
+            }
         }
         writeln!(f)?;
 
@@ -473,6 +481,23 @@ mod tests {
         assert_eq!(s[1].rms.unwrap().values[0], 1.0);
         assert!(s[2].max_abs.is_none(), "segment 3 was not reached");
         assert_eq!(summary.peak_abs.values[4], 7.0);
+    }
+
+    #[test]
+    fn a_column_a_component_leaves_absent_has_no_peak() {
+        let mut stats = Stats::new(&paper());
+        let (u1, u_v) = (column("u1"), column("u_v"));
+        for (k, u) in [2.0, -5.0].into_iter().enumerate() {
+            let mut values = [0.0; N];
+            values[u1] = u;
+            values[u_v] = f64::NAN;
+            stats.add(k as u64, 1, &values);
+        }
+        let summary = stats.finish();
+        assert_eq!(summary.peak_abs.values[0], 5.0);
+        assert!(summary.peak_abs.values[2].is_nan());
+        let json = serde_json::to_value(summary.peak_abs).unwrap();
+        assert_eq!(json["u_v"], serde_json::Value::Null);
     }
 
     #[test]

@@ -4,6 +4,7 @@ of the paper's scenario that it fits."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -70,21 +71,8 @@ def client_examples() -> list[str]:
     return runnable
 
 
-#: A known bug, not yet understood: in about one run in three here, a non-blocking federate with
-#: an input (the README's ``Counter``) stops receiving its samples mid-run (none rejected, its
-#: buffer empty, the plant a window ahead) and times out. Run, so that a fix shows as XPASS.
-INPUT_LOSS = pytest.mark.xfail(strict=False, reason="a non-blocking federate's input stream can "
-                               "stop mid-run (docs/python.md, Known problems)")
-
-
-def client_example_params() -> list[Any]:
-    return [pytest.param(b, marks=INPUT_LOSS) if "class Counter(" in b else b
-            for b in client_examples()]
-
-
-@pytest.mark.parametrize("block", client_example_params(), ids=lambda b: b.split("\n")[0])
-def test_the_client_readme_examples_run_as_written(block: str, bin_dir: Path,
-                                                   tmp_path: Path) -> None:
+def run_client_example(block: str, bin_dir: Path, tmp_path: Path) -> str:
+    """Runs one example of the client README against the run it fits; returns its digest."""
     settings = next(v for k, v in CLIENT_EXAMPLES.items() if block.startswith(k))
     with LocalRun(SCENARIOS / "paper.toml", tmp_path, run_id="my-run", bin_dir=bin_dir,
                   **settings) as local:
@@ -92,4 +80,22 @@ def test_the_client_readme_examples_run_as_written(block: str, bin_dir: Path,
                               cwd=tmp_path, capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr
         local.wait_success(timeout=120)
-    assert len(local.summary()["digest"]) == 64
+    return local.summary()["digest"]
+
+
+@pytest.mark.parametrize("block", client_examples(), ids=lambda b: b.split("\n")[0])
+def test_the_client_readme_examples_run_as_written(block: str, bin_dir: Path,
+                                                   tmp_path: Path) -> None:
+    assert len(run_client_example(block, bin_dir, tmp_path)) == 64
+
+
+#: How many times in a row the non-blocking ``Counter`` runs (its input stream once stopped
+#: mid-run in about one run in three: docs/python.md); 20 with SKIDSIM_COUNTER_RUNS=20.
+COUNTER_RUNS = int(os.environ.get("SKIDSIM_COUNTER_RUNS", "3"))
+
+
+def test_the_non_blocking_counter_completes_run_after_run(bin_dir: Path, tmp_path: Path) -> None:
+    counter = next(b for b in client_examples() if "class Counter(" in b)
+    digests = {run_client_example(counter, bin_dir, tmp_path / f"run-{i}")
+               for i in range(COUNTER_RUNS)}
+    assert len(digests) == 1, "a federate that only reads does not change the run"

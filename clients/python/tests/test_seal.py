@@ -123,7 +123,7 @@ def test_a_federate_takes_only_samples_and_grants_sealed_by_their_sender(
         src.publish(Topic.REFERENCE, 1, ref)
         src.publish(Topic.REFERENCE, 1, dataclasses.replace(ref, x_d=ref.x_d + 1.0))
         with pytest.raises(RunAborted, match="two different samples of step 1 on reference in "
-                                             "epoch 0, both sealed by `src`"):
+                                             "epoch 0, both sealed with the key of `src`"):
             rec.receive(Topic.REFERENCE, 2, timeout=20)
         assert rec.rejected["duplicate"] == 1
     finally:

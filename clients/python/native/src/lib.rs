@@ -13,6 +13,8 @@
 //! enums (read from the codec itself: variant `i` is what index `i` decodes to), the fault flags
 //! and the value ranges of `skidsim_model::limits`.
 
+mod control;
+mod model;
 mod participant;
 
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -703,5 +705,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_force_body, m)?)?;
     m.add_function(wrap_pyfunction!(is_key_chunk, m)?)?;
     m.add_function(wrap_pyfunction!(unsealed, m)?)?;
+    control::register(m)?;
+    model::register(m)?;
     Ok(())
 }

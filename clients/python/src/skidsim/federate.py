@@ -83,7 +83,6 @@ from typing import (
     Mapping,
     Optional,
     Sequence,
-    Set,
     Tuple,
     TypeVar,
     Union,
@@ -91,7 +90,7 @@ from typing import (
 
 import zenoh
 
-from . import wire
+from . import _native, wire
 from .client import MAX_FORCE, _Injector
 from .errors import (
     FederateError,
@@ -107,27 +106,7 @@ from .errors import (
 )
 from .keys import Keys, check_name
 from .net import Endpoints, open_session, query_until_answered, undeclare_all
-from .wire import (
-    Abort,
-    Barrier,
-    Finished,
-    Grant,
-    HeaderPrefix,
-    Lost,
-    Progress,
-    ReadyAccepted,
-    ReadyRefused,
-    Recovering,
-    Report,
-    Restore,
-    RestorePoint,
-    Role,
-    RunConfig,
-    ScheduledEvent,
-    SealKey,
-    Snapshot,
-    Topic,
-)
+from .wire import Abort, Finished, Lost, Report, Role, RunConfig, ScheduledEvent, Topic
 
 __all__ = ["Federate", "ForceFederate", "DEFAULT_SOURCES", "HEARTBEAT_SECONDS"]
 
@@ -144,16 +123,22 @@ log = logging.getLogger(__name__)
 
 #: How often progress (the heartbeat) is published.
 HEARTBEAT_SECONDS = 0.05
-#: Extra room beyond two windows for the last samples of a batch.
-_BATCH_SLACK = 1024
 #: How often hellos are sent at the barrier.
 _TICK = 0.02
+#: Messages the queue of an input (or of the grants) holds, far more than a grant window's worth
+#: in flight: Zenoh's receiving tasks then never wait for this process's Python threads (a sender
+#: whose blocking push waits longer than 5 s closes the link and loses what it queued:
+#: docs/python.md).
+_INPUT_QUEUE = 1 << 16
 #: How long the time-master's liveliness token may stay away before it counts as gone: Zenoh
 #: withdraws a token for a moment when it replaces a link (two peers opening links to each other
 #: at once) and declares it again on the new one (lockstep/src/liveliness.rs).
 TOKEN_GRACE_SECONDS = 1.0
 
 R = TypeVar("R")
+
+#: A verdict of the participant core: (kind, value), see ``skidsim._native.ParticipantCore``.
+Verdict = Optional[Tuple[str, Any]]
 
 
 def _dt_of(scenario_toml: str) -> Optional[float]:
@@ -168,36 +153,32 @@ def _dt_of(scenario_toml: str) -> Optional[float]:
         return None
 
 
-def _refusal(frame: bytes, key: Optional[SealKey]) -> str:
-    """The reason to count for a frame that did not open with ``key`` or did not decode."""
-    if key is not None and len(frame) >= wire.TAG_BYTES:
+def _drain(sub: Any, on_data: Callable[[zenoh.Sample], None]) -> None:
+    """Hands every sample of ``sub`` to ``on_data`` until it is undeclared: one at a time while
+    waiting, then all those queued meanwhile in one go, without giving the GIL up between them
+    (a callback per sample waits for the GIL each time, up to Python's switch interval while
+    another thread runs Python code)."""
+    while True:
         try:
-            key.open(frame)
-        except WireError:
-            return "unauthenticated"
-    return "undecodable"
+            sample = sub.recv()
+        except Exception:  # noqa: BLE001 - undeclared: the federate closes
+            return
+        _hand(on_data, sample)
+        while (sample := sub.try_recv()) is not None:
+            _hand(on_data, sample)
 
 
-def _conflict(topic: Topic, k: int, epoch: int, source: str) -> RunAborted:
-    return RunAborted(
-        f"two different samples of step {k} on {topic.value} in epoch {epoch}, both sealed by "
-        f"`{source}`, the instance that joined under that name: its computation is not "
-        "deterministic, or its key is known to another process"
-    )
-
-
-def _all_finite(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    if isinstance(value, tuple):
-        return all(_all_finite(v) for v in value)
-    if hasattr(value, "__dataclass_fields__"):
-        return all(_all_finite(getattr(value, f)) for f in value.__dataclass_fields__)
-    return True
+def _hand(on_data: Callable[[zenoh.Sample], None], sample: zenoh.Sample) -> None:
+    try:
+        on_data(sample)
+    except Exception:  # noqa: BLE001 - a bug here must not stop the input stream silently
+        log.exception("a received sample could not be handled")
 
 
 class Federate(_Injector):
-    """A Python member of a run's lockstep.
+    """A Python member of a run's lockstep: an eclipse-zenoh shell around the participant core
+    the Rust services run (``skidsim._native.ParticipantCore``), which checks, buffers and
+    seals every message and keeps the grants, epochs and restores.
 
     Args:
         name: the participant name the time-master expects (``NAME=federate``).
@@ -216,6 +197,8 @@ class Federate(_Injector):
         credentials: for a secured run, the folder of this federate's identity
             (``DIR/<name>`` of ``skidsim credentials DIR``); a federate may inject.
         session: an open Zenoh session to use (not closed here).
+        role: the role it joins in (the time-master expects ``NAME=ROLE``): ``Role.FEDERATE``,
+            or a service's for a component that takes its place (:mod:`skidsim.component`).
 
     Use ``with Federate(...) as fed:`` (joins and passes the barrier; leaves with
     :meth:`finish` on a normal exit, or just closes on an exception, which fails the run) or call
@@ -232,8 +215,10 @@ class Federate(_Injector):
                  listen: Endpoints = ("tcp/127.0.0.1:0",), lowlatency: bool = False,
                  session: Optional[zenoh.Session] = None,
                  credentials: Optional[Union[str, "os.PathLike[str]"]] = None,
-                 config_file: Optional[str] = None) -> None:
+                 config_file: Optional[str] = None, role: Role = Role.FEDERATE) -> None:
         self.name = check_name(name, "federate name")
+        #: The role it joins in: a Python component takes a service's (skidsim.component).
+        self.role = Role(role)
         self.keys = Keys(run)
         self.blocking = bool(blocking)
         if isinstance(inputs, Mapping):
@@ -258,58 +243,34 @@ class Federate(_Injector):
         self.session: zenoh.Session = session  # type: ignore[assignment]
         #: This process's instance of the name (random), in the join and the liveliness token.
         self.instance = secrets.randbits(64)
-        # The header of this federate's messages in its epoch, sealed once joined (replaced,
-        # never mutated).
-        self._prefix = HeaderPrefix(run, self.name, 0)
-        # Its key and the time-master's, from the join.
-        self._seal: Optional[SealKey] = None
-        self._master_seal: Optional[SealKey] = None
-        # The keys of the instances in the run in this epoch, from the readiness reply (replaced,
-        # never mutated; empty until then).
-        self._senders: Dict[str, SealKey] = {}
-        # A readiness report is waiting for its reply: samples wait for the keys it brings.
-        self._reporting = False
         # A federate that keeps no state snapshots from its heartbeat thread.
         self._stateless = type(self).snapshot is Federate.snapshot
 
+        # The protocol's state (from the join on); every call into it is made holding _cond,
+        # so that a wait on _cond sees each of its changes.
+        self._core: Any = None
         self._cond = threading.Condition()
         self._config: Optional[RunConfig] = None
-        self._epoch = 0
-        self._horizon = 0
-        self._grants = 0  # grants heard in this epoch
-        self._barrier_heard = False
-        self._events: List[ScheduledEvent] = []
-        self._next_event_index = 0
         self._end: Optional[Union[Finished, Abort]] = None
         self._error: Optional[FederateError] = None
         #: When the time-master's token vanished, while it is away.
         self._master_away_since: Optional[float] = None
-        self._heard: Set[Topic] = set()
-        self._buffers: Dict[Topic, Dict[int, Any]] = {t: {} for t in self.inputs}
-        self._consumed: Dict[Topic, int] = {t: 0 for t in self.inputs}
         self._last_news = time.monotonic()
-        self._rejections: Dict[str, int] = {}
-        self._lost: List[Lost] = []
+        self._finished = False
+        # The grant this federate asked for (reset by a restore, as the core's).
+        self._request: Optional[int] = None
 
         # Checkpoints and restores.
         self._next_checkpoint: Optional[int] = None
         self._at_step: Optional[int] = None  # the step a steps_iter loop without inputs is at
         self._loop_epoch = 0  # the epoch the receiving loop's position belongs to
-        self._restore_pending: Optional[Tuple[RestorePoint, bytes]] = None
+        self._restore_pending: Optional[Tuple[int, bytes]] = None  # (step, snapshot)
         self._restores = 0
         self._restored_step: Optional[int] = None
         # Injections by (loop position, request): their steps; and how many of each were
         # requested again in this epoch.
         self._injected_steps: Dict[Tuple[int, bytes], List[int]] = {}
         self._requests_in_epoch: Dict[Tuple[int, bytes], int] = {}
-
-        # What the heartbeat reports (plain attributes: each read is atomic under the GIL).
-        self._next_step = 0
-        self._request: Optional[int] = None
-        self._finished = False
-        self._rejected = 0
-        #: Two different sealed samples of one step, once seen: the time-master fails the run.
-        self._conflict: Optional[str] = None
 
         self._publishers: Dict[Topic, zenoh.Publisher] = {}
         self._progress_pub: Optional[zenoh.Publisher] = None
@@ -370,13 +331,13 @@ class Federate(_Injector):
         """The latest grant: steps below it may be computed by the run's participants (after a
         restore, from the checkpoint's step again)."""
         with self._cond:
-            return self._horizon
+            return self._core.horizon if self._core is not None else 0
 
     @property
     def epoch(self) -> int:
         """The epoch this federate is in: 0 from the start, one more after each restore."""
         with self._cond:
-            return self._epoch
+            return self._core.epoch if self._core is not None else 0
 
     @property
     def restores(self) -> int:
@@ -394,124 +355,79 @@ class Federate(_Injector):
     def lost(self) -> List[Lost]:
         """The participants the time-master last said it waits to replace."""
         with self._cond:
-            return list(self._lost)
+            lost = self._core.lost() if self._core is not None else []
+        return [wire.LOST.load(v, False) for v in lost]
 
     @property
     def events(self) -> List[ScheduledEvent]:
         """Every event of the run's log known so far (the scenario's, then those the grants
         delivered; after a restore, the restore's whole log), in log order."""
         with self._cond:
-            return list(self._events)
+            events = self._core.event_log() if self._core is not None else []
+        return [wire.SCHEDULED_EVENT.load(v, False) for v in events]
 
     @property
     def rejected(self) -> Dict[str, int]:
         """Messages rejected so far, by reason ("other epoch": sent before a restore;
         "unauthenticated": not sealed by the sender its header names)."""
         with self._cond:
-            return dict(self._rejections)
+            return dict(self._core.rejections()) if self._core is not None else {}
 
     # ------------------------------------------------------------------------------------
     # Zenoh callbacks (they run on Zenoh's threads: short, and never raise)
 
-    def _reject(self, reason: str) -> None:
-        self._rejections[reason] = self._rejections.get(reason, 0) + 1
-        self._rejected += 1
-
     def _on_grant(self, sample: zenoh.Sample) -> None:
-        seal = self._master_seal
-        if seal is None:
-            return  # no key before the join reply; the barrier message is repeated
         frame = sample.payload.to_bytes()
-        try:
-            header, msg = wire.decode(seal.open(frame), wire.MASTER_MESSAGE, self.keys.run)
-        except WireError:
-            with self._cond:
-                self._reject(_refusal(frame, seal))
-            return
         with self._cond:
-            self._last_news = time.monotonic()
-            if header.source != wire.MASTER_NAME:
-                self._reject("unexpected source")
-                return
-            if isinstance(msg, Barrier):
-                self._barrier_heard = True
-            elif isinstance(msg, Grant):
-                self._apply_grant(header.epoch, msg)
-            elif isinstance(msg, Restore):
-                if msg.point.epoch > self._epoch:
-                    self._apply_restore(msg.point)
-                elif msg.point.epoch == self._epoch:
-                    # Repeated until everyone is ready again: it stands for the barrier message.
-                    self._barrier_heard = True
-            elif isinstance(msg, Recovering):
-                self._lost = list(msg.lost)
-            elif isinstance(msg, (Finished, Abort)):
-                if self._end is None:
-                    self._end = msg
+            if self._core is None:
+                return  # no key before the join reply; the barrier message is repeated
+            verdict = self._core.on_master(frame)
+            if verdict is not None:
+                self._last_news = time.monotonic()
+                self._apply(verdict)
             self._cond.notify_all()
 
-    def _apply_grant(self, epoch: int, msg: Grant) -> None:
-        """A grant (lock held)."""
-        if epoch < self._epoch:
-            return  # sent before the restore this federate already made
-        if epoch > self._epoch:
-            self._error = self._error or RunAborted(
-                f"a grant of epoch {epoch} reached `{self.name}` in epoch {self._epoch}: "
-                "a restore was missed"
-            )
-            return
-        if msg.first_event != self._next_event_index:
-            self._error = self._error or RunAborted(
-                f"event log out of order: expected event {self._next_event_index}, "
-                f"the grant starts at {msg.first_event}"
-            )
-            return
-        self._next_event_index += len(msg.events)
-        self._events.extend(msg.events)
-        self._horizon = max(self._horizon, msg.horizon)
-        self._grants += 1
-        if not self.inputs:
+    def _apply(self, verdict: Tuple[str, Any]) -> None:
+        """What the core made of a message (lock held)."""
+        kind, value = verdict
+        if kind == "grant" and not self.inputs:
             # Nothing to compute per step: every granted step is done.
-            self._next_step = max(self._next_step, self._horizon)
-
-    def _apply_restore(self, point: RestorePoint) -> None:
-        """Resets the runtime to a checkpoint in the restore's epoch (lock held): nothing
-        buffered is kept (it is sent again), inputs are consumed up to the checkpoint; the
-        federate's own thread then passes the barrier again and calls the hooks."""
-        if point.instance_of(self.name) != self.instance:
+            self._core.set_next_step(value)
+        elif kind == "restoring":
+            self._begin_restore()
+        elif kind == "finished":
+            if self._end is None:
+                self._end = Finished([wire.REPORT.load(r, False) for r in value])
+        elif kind == "aborted":
+            if self._end is None:
+                self._end = Abort(value)
+        elif kind == "replaced":
             self._error = self._error or Replaced(
-                f"the run continues with another instance of `{self.name}` "
-                f"({point.instance_of(self.name)!r}, this one is {self.instance}): this "
-                "federate was taken for lost and replaced"
+                f"the run continues with another instance of `{self.name}` (this one is "
+                f"{self.instance}): this federate was taken for lost and replaced"
             )
-            return
-        state = point.snapshot_of(self.name)
-        if state is None:
-            self._error = self._error or RunAborted(
-                f"the checkpoint of step {point.step} has no snapshot of `{self.name}`"
-            )
-            return
-        k = point.step
-        self._epoch = point.epoch
-        self._prefix = self._prefix.in_epoch(point.epoch)
-        self._senders = {}  # the barrier of the new epoch tells them again
-        self._horizon = k
-        self._grants = 0
-        self._barrier_heard = True  # the restore message stands for the barrier's
-        self._heard.clear()
-        for t in self._buffers:
-            self._buffers[t].clear()
-            self._consumed[t] = k
-        self._next_step = k
+        elif kind == "conflict":
+            self._error = self._error or RunAborted(value)
+            self._publish_progress()  # the core put the conflict in it: the run fails
+        elif kind == "refused":
+            self._error = self._error or JoinRefused(value)
+
+    def _begin_restore(self) -> None:
+        """The core went back to a checkpoint in a new epoch (lock held); the federate's own
+        thread then passes the barrier again and calls the hooks."""
+        restored = self._core.take_restored()
+        assert restored is not None, "a restore hands over its snapshot"
+        k, state = restored
         if self._at_step is not None:
             self._at_step = k
-        self._events = list(point.events)
-        self._next_event_index = len(point.events)
+        self._request = None
         # The checkpoint of K is in the time-master's store: the next one is due.
         self._next_checkpoint = self.config.next_checkpoint(k + 1)
-        self._lost = []
-        self._restore_pending = (point, state)
+        self._restore_pending = (k, bytes(state))
         self._restore_started()
+        if self._finished:
+            # Finished early, it stays so in the new epoch (it still sends its snapshots).
+            self._core.finish(self.steps)
 
     def _restore_started(self) -> None:
         """A hook for subclasses, called (lock held, on Zenoh's thread) when a restore begins."""
@@ -530,101 +446,50 @@ class Federate(_Injector):
             self._cond.notify_all()
 
     def _data_callback(self, topic: Topic) -> Callable[[zenoh.Sample], None]:
-        codec = wire.DATA_CODECS[topic]
-        source = self.inputs[topic]
+        name = topic.value
 
         def on_data(sample: zenoh.Sample) -> None:
             frame = sample.payload.to_bytes()
-            try:
-                header, body = wire.decode(wire.unsealed(frame), codec, self.keys.run)
-            except WireError:
-                with self._cond:
-                    self._reject("undecodable")
-                return
             with self._cond:
-                if body is not wire.HELLO:
-                    # As the Rust participant, which reads no sample during its ready report.
-                    while self._reporting and not self._senders:
-                        self._cond.wait()
-                senders = self._senders
-                if senders:
-                    key = senders.get(header.source)
-                    if key is None:
-                        self._reject("unknown sender")
-                        return
-                    try:
-                        key.open(frame)
-                    except WireError:
-                        self._reject("unauthenticated")
-                        return
-                elif body is not wire.HELLO:
-                    # Before the barrier told the keys only a hello (a route probe) is taken.
-                    self._reject("unknown sender")
-                    return
+                if self._core is None:
+                    return  # before the join: a hello, repeated
+                verdict = self._core.on_data(name, frame)
                 self._last_news = time.monotonic()
-                if header.epoch != self._epoch:
-                    self._reject("other epoch")
-                    return
-                if header.source != source:
-                    self._reject("unexpected source")
-                    return
-                if body is wire.HELLO:
-                    self._heard.add(topic)
-                    self._cond.notify_all()
-                    return
-                consumed = self._consumed[topic]
-                window = self._config.window if self._config else 1
-                steps = self._config.steps if self._config else 0
-                buf = self._buffers[topic]
-                for k, item in wire.samples_of(header, body):
-                    if k < consumed:
-                        self._reject("from the past")
-                    elif k >= steps:
-                        self._reject("out of range")
-                    elif k >= consumed + 2 * max(window, 1) + _BATCH_SLACK:
-                        self._reject("too far ahead")
-                    elif k in buf:
-                        if buf[k] != item:
-                            self._error = self._error or self._report_conflict(
-                                _conflict(topic, k, header.epoch, header.source))
-                            break
-                        self._reject("duplicate")
-                    elif not _all_finite(item):
-                        self._reject("invalid values")
-                    else:
-                        buf[k] = item
+                if verdict is not None:
+                    self._apply(verdict)
+                self._on_input(topic)
                 self._cond.notify_all()
 
         return on_data
 
+    def _on_input(self, topic: Topic) -> None:
+        """A hook for subclasses, called (lock held) after each frame of an input."""
+
     # ------------------------------------------------------------------------------------
     # Joining and the barrier
 
+    def _direct_callbacks(self) -> bool:
+        """Whether its inputs are handled on Zenoh's network thread (a callback) rather than
+        drained from a queue by a thread of the federate."""
+        return False
+
     def _declare_inputs(self) -> None:
         for topic in self.inputs:
-            self._subs.append(self.session.declare_subscriber(
-                self.keys.data(topic),
-                zenoh.handlers.Callback(self._data_callback(topic), indirect=True),
-            ))
+            on_data = self._data_callback(topic)
+            key = self.keys.data(topic)
+            if self._direct_callbacks():
+                handler = zenoh.handlers.Callback(on_data, indirect=False)
+                self._subs.append(self.session.declare_subscriber(key, handler))
+                continue
+            self._subscribe_drained(key, on_data, topic.value)
 
-    def _query(self, key: str, body: Any, codec: wire.Codec[Any], reply_codec: wire.Codec[R],
-               timeout: float, sealed: bool) -> R:
-        """Asks the time-master (with a header of this federate's epoch) until it answers; a
-        ``sealed`` query is sealed with this federate's key, its reply with the master's."""
-        with self._cond:
-            header = wire.Header(wire.PROTOCOL_VERSION, self.keys.run, self.name, 0, self._epoch)
-        payload = wire.encode(header, body, codec)
-        if sealed:
-            assert self._seal is not None and self._master_seal is not None
-            payload = self._seal.seal(payload)
-        data = query_until_answered(self.session, key, run=self.keys.run, timeout=timeout,
-                                    payload=payload)
-        try:
-            if sealed:
-                data = self._master_seal.open(data)
-            return wire.decode(data, reply_codec, self.keys.run)[1]
-        except WireError as e:
-            raise FederateError(f"reply on {key}: {e}") from None
+    def _subscribe_drained(self, key: str, on_sample: Callable[[zenoh.Sample], None],
+                           what: str) -> None:
+        """Subscribes to ``key`` through a deep queue drained by a thread of its own."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(_INPUT_QUEUE))
+        self._subs.append(sub)
+        threading.Thread(target=_drain, args=(sub, on_sample), daemon=True,
+                         name=f"skidsim-{self.name}-{what}").start()
 
     def join(self) -> RunConfig:
         """Opens the session, subscribes, declares the liveliness token and joins; returns the
@@ -647,25 +512,27 @@ class Federate(_Injector):
                 zenoh.handlers.Callback(self._on_master_alive, indirect=True),
             ))
             self._declare_inputs()
-            self._subs.append(self.session.declare_subscriber(
-                self.keys.grant, zenoh.handlers.Callback(self._on_grant, indirect=True)
-            ))
+            # Grants come as often as the horizon moves: drained as the inputs are.
+            self._subscribe_drained(self.keys.grant, self._on_grant, "grant")
             self._token = self.session.liveliness().declare_token(
                 self.keys.alive(self.name, self.instance))
-            reply = self._query(self.keys.join,
-                                wire.JoinRequest(Role.FEDERATE, self.blocking, self.instance),
-                                wire.JOIN_REQUEST, wire.JOIN_REPLY, self.join_timeout, sealed=False)
-            if isinstance(reply, wire.JoinRefusedReply):
-                raise JoinRefused(reply.reason)
-            config: RunConfig = reply.config
-            self._seal = SealKey(reply.key)
+            request = _native.ParticipantCore.join_request(
+                self.keys.run, self.name, self.role.value, self.blocking, self.instance)
+            reply = query_until_answered(self.session, self.keys.join, run=self.keys.run,
+                                         timeout=self.join_timeout, payload=request)
+            inputs = [(t.value, s) for t, s in self.inputs.items()]
+            try:
+                core, refusal = _native.ParticipantCore.accept(
+                    self.keys.run, self.name, self.instance, inputs, reply)
+            except WireError as e:
+                raise FederateError(f"reply on {self.keys.join}: {e}") from None
+            if core is None:
+                raise JoinRefused(refusal)
+            config = wire.RUN_CONFIG.load(core.config(), False)
             with self._cond:
-                self._prefix = HeaderPrefix(self.keys.run, self.name, 0, self._seal)
                 self._config = config
-                self._events = list(config.events)
-                self._next_event_index = len(config.events)
                 self._next_checkpoint = config.next_checkpoint(0)
-            self._master_seal = SealKey(reply.master_key)
+                self._core = core
             for topic in self.outputs:
                 self._publishers[topic] = self.session.declare_publisher(
                     self.keys.data(topic),
@@ -698,23 +565,11 @@ class Federate(_Injector):
     def _after_join(self) -> None:
         """A hook for subclasses, called once the configuration is known."""
 
-    def _progress(self) -> Progress:
-        return Progress(next_step=self._next_step, request=self._request,
-                        finished=self._finished, rejected=self._rejected, digest=None,
-                        conflict=self._conflict)
-
-    def _report_conflict(self, error: RunAborted) -> RunAborted:
-        """Tells the time-master, which fails the run (lock held): a result from these inputs
-        cannot be trusted."""
-        self._conflict = str(error)
-        self._publish_progress()
-        return error
-
     def _publish_progress(self) -> None:
-        if self._progress_pub is None:
+        pub, core = self._progress_pub, self._core
+        if pub is None or core is None:
             return
-        p = self._progress()
-        self._progress_pub.put(self._prefix.message(p.next_step, wire.PROGRESS.encode_body(p)))
+        pub.put(core.progress_frame())
 
     def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():
@@ -768,49 +623,45 @@ class Federate(_Injector):
     def _pass_barrier(self, timeout: float) -> None:
         """The readiness barrier in the federate's epoch, again in a newer one if a restore
         arrives meanwhile; returns at the first grant of the epoch."""
+        core = self._core
         deadline = time.monotonic() + timeout
-        reported: Optional[int] = None  # the epoch whose ready report the master took
         while True:
             with self._cond:
-                epoch, prefix = self._epoch, self._prefix
-            for t, pub in self._publishers.items():
-                pub.put(prefix.message(0, wire.DATA_CODECS[t].encode_body(wire.HELLO)))
+                epoch, hello = core.epoch, core.hello()
+            for pub in self._publishers.values():
+                pub.put(hello)
             with self._cond:
                 end = time.monotonic() + _TICK
-                while self._grants == 0 and self._epoch == epoch and time.monotonic() < end:
+                while not core.barrier_passed() and core.epoch == epoch \
+                        and time.monotonic() < end:
                     self._raise_if_over()
                     self._cond.wait(max(0.0, end - time.monotonic()))
                 self._raise_if_over()
-                if self._epoch != epoch:
+                if core.epoch != epoch:
                     # A restore: everything heard so far was of the old epoch.
                     deadline = time.monotonic() + timeout
                     continue
-                if self._grants > 0:
+                if core.barrier_passed():
                     return
-                ready = self._barrier_heard and all(t in self._heard for t in self.inputs)
-            if ready and reported != epoch:
+                report = core.ready_report() if core.ready_to_report() else None
+            if report is not None:
+                # Not accepted (someone has yet to join, or the master has left this epoch and
+                # its restore is on the way): reported again at the next tick.
+                reply = query_until_answered(self.session, self.keys.ready, run=self.keys.run,
+                                             timeout=max(0.5, deadline - time.monotonic()),
+                                             payload=report)
                 with self._cond:
-                    self._reporting = True
-                ack = None
-                try:
-                    ack = self._query(self.keys.ready, None, wire.READY_REQUEST, wire.READY_REPLY,
-                                      max(0.5, deadline - time.monotonic()), sealed=True)
-                finally:
-                    with self._cond:
-                        if isinstance(ack, ReadyAccepted) and self._epoch == epoch:
-                            self._senders = {s.name: SealKey(s.key) for s in ack.senders}
-                        self._reporting = False
-                        self._cond.notify_all()
-                if isinstance(ack, ReadyAccepted):
-                    reported = epoch
-                elif isinstance(ack, ReadyRefused):
-                    raise JoinRefused(f"ready refused: {ack.reason}")
-                # Not yet (someone has yet to join, or the master has left this epoch and its
-                # restore is on the way): report again at the next tick.
+                    try:
+                        _, stop = core.on_ready_reply(reply)
+                    except WireError as e:
+                        raise FederateError(f"reply on {self.keys.ready}: {e}") from None
+                    if stop is not None:
+                        self._apply(stop)
+                    self._cond.notify_all()
+                    self._raise_if_over()
             if time.monotonic() > deadline:
                 with self._cond:
-                    missing = [t.value for t in self.inputs if t not in self._heard]
-                    heard_master = self._barrier_heard
+                    missing, heard_master = core.inputs_not_heard(), core.heard_master()
                 raise Timeout(
                     f"`{self.name}` did not pass the readiness barrier of epoch {epoch} within "
                     f"{timeout} s (inputs not heard: {missing}, master heard: {heard_master})"
@@ -825,32 +676,32 @@ class Federate(_Injector):
         epoch (again if yet another restore comes), then calls the hooks."""
         while True:
             with self._cond:
-                pending, epoch = self._restore_pending, self._epoch
+                pending, epoch = self._restore_pending, self._core.epoch
             if pending is None:
                 return
             self._publish_progress()  # the master resets progress at a restore
             self._pass_barrier(self.join_timeout)
             with self._cond:
-                if self._epoch != epoch or self._restore_pending is not pending:
+                if self._core.epoch != epoch or self._restore_pending is not pending:
                     continue  # a newer restore came meanwhile
                 self._restore_pending = None
                 self._restores += 1
-                self._restored_step = pending[0].step
+                self._restored_step = pending[0]
                 self._requests_in_epoch.clear()
-            point, state = pending
+            step, state = pending
             self._restore_state(state)
-            self._after_restore(point)
-            self.on_restore(point.step)
+            self._after_restore(step)
+            self.on_restore(step)
 
     def _restore_state(self, state: bytes) -> None:
         """Hands the snapshot to :meth:`restore` (a subclass may keep a part of it)."""
         self.restore(state)
 
-    def _after_restore(self, point: RestorePoint) -> None:
+    def _after_restore(self, step: int) -> None:
         """A hook for subclasses, called on the federate's thread after :meth:`restore`."""
         if self._finished and self.outputs:
             raise FederateError(
-                f"the run went back to step {point.step} after `{self.name}` finished: its "
+                f"the run went back to step {step} after `{self.name}` finished: its "
                 f"outputs ({', '.join(t.value for t in self.outputs)}) would have to be "
                 "published again from there; finish only at the end of the run"
             )
@@ -868,27 +719,31 @@ class Federate(_Injector):
         """The next step of the federate's loop (lock held): with inputs, the first not
         consumed; in a steps_iter loop without inputs, its step; else the grant."""
         if self.inputs:
-            return min(self._consumed.values())
-        return self._at_step if self._at_step is not None else self._horizon
+            return min(self._core.next_of(t.value) for t in self.inputs)
+        return self._at_step if self._at_step is not None else self._core.horizon
 
     def _snapshot_position(self) -> int:
         """The step the federate's state is at, for its snapshots (lock held)."""
         return self.config.steps if self._finished else self._position()
 
-    def _take_due_checkpoint(self) -> Optional[Tuple[int, HeaderPrefix]]:
-        """The checkpoint to snapshot now, if one is due, marked as sent (lock held)."""
+    def _take_due_checkpoint(self) -> Optional[Tuple[int, int]]:
+        """The checkpoint to snapshot now and the epoch it is of, if one is due, marked as sent
+        (lock held)."""
         c = self._next_checkpoint
-        if c is None or self._restore_pending is not None or self._horizon < c \
+        if c is None or self._restore_pending is not None or self._core.horizon < c \
                 or self._snapshot_position() < c:
             return None
         self._next_checkpoint = self.config.next_checkpoint(c + 1)
-        return c, self._prefix
+        return c, self._core.epoch
 
-    def _put_snapshot(self, step: int, prefix: HeaderPrefix, state: bytes) -> None:
+    def _put_snapshot(self, step: int, epoch: int, state: bytes) -> None:
         if not isinstance(state, (bytes, bytearray)):
             raise TypeError(f"`{self.name}`: snapshot() must return bytes, not "
                             f"{type(state).__name__}")
-        message = prefix.message(step, wire.SNAPSHOT.encode_body(Snapshot(bytes(state))))
+        with self._cond:
+            if self._core.epoch != epoch:
+                return  # a restore came meanwhile: that checkpoint is the time-master's
+            message = self._core.snapshot_frame(step, bytes(state))
         size = len(message) - wire.TAG_BYTES
         if size > wire.MAX_MESSAGE_BYTES:
             raise FederateError(f"`{self.name}`: the snapshot of step {step} takes "
@@ -947,20 +802,21 @@ class Federate(_Injector):
             raise ValueError(f"step {step!r} must be an integer >= 0")
         step = min(step, self.steps)
         self._ask(step)
-        return self._wait(lambda: self._horizon >= step, timeout, f"grant up to step {step}",
-                          then=lambda: self._horizon)
+        return self._wait(lambda: self._core.horizon >= step, timeout,
+                          f"grant up to step {step}", then=lambda: self._core.horizon)
 
     def _ask(self, step: int) -> None:
         with self._cond:
             if self._request is None or step > self._request:
                 self._request = step
+                self._core.request(step)
         self._publish_progress()
 
     def wait_grant(self, step: int, timeout: Optional[float] = None) -> int:
         """Waits until step ``step`` is granted (horizon > step), without requesting anything;
         returns the horizon."""
-        return self._wait(lambda: self._horizon > step, timeout, f"a grant for step {step}",
-                          then=lambda: self._horizon)
+        return self._wait(lambda: self._core.horizon > step, timeout, f"a grant for step {step}",
+                          then=lambda: self._core.horizon)
 
     def _check_at(self, at_step: Optional[int]) -> None:
         if at_step is not None:
@@ -995,9 +851,9 @@ class Federate(_Injector):
     def _restored_error(self) -> RunRestored:
         """The loop's position is of an older epoch: it goes on from the restore's step (lock
         held)."""
-        self._loop_epoch = self._epoch
+        self._loop_epoch = self._core.epoch
         assert self._restored_step is not None
-        return RunRestored(self._restored_step, self._epoch)
+        return RunRestored(self._restored_step, self._loop_epoch)
 
     def receive(self, topic: Union[Topic, str], step: int, timeout: Optional[float] = None) -> Any:
         """Blocks until the sample of ``topic`` for ``step`` has arrived, and takes it (samples
@@ -1012,20 +868,18 @@ class Federate(_Injector):
         t = Topic(topic)
         if t not in self.inputs:
             raise ValueError(f"{t.value} is not an input of `{self.name}`")
-        buf = self._buffers[t]
+        item = wire.DATA_CODECS[t].conversion.item
+        core = self._core
 
         def take() -> Any:
-            if self._loop_epoch != self._epoch:
+            if self._loop_epoch != core.epoch:
                 raise self._restored_error()
-            value = buf.pop(step)
-            for k in [k for k in buf if k < step]:
-                del buf[k]
-            self._consumed[t] = step + 1
-            self._next_step = min(self._consumed.values())
-            return value
+            value = core.take(t.value, step)
+            core.set_next_step(min(core.next_of(i.value) for i in self.inputs))
+            return item.load(value, False)
 
-        return self._wait(lambda: self._loop_epoch != self._epoch or step in buf, timeout,
-                          f"{t.value} of step {step}", then=take)
+        return self._wait(lambda: self._loop_epoch != core.epoch or core.has(t.value, step),
+                          timeout, f"{t.value} of step {step}", then=take)
 
     def _enter_step(self, k: int, timeout: Optional[float]) -> None:
         """The loop of :meth:`steps_iter` is about to compute step k: ask for grants ahead (a
@@ -1038,11 +892,11 @@ class Federate(_Injector):
             self._ask(min(self.steps, k + max(1, self.config.window // 2)))
 
         def check() -> None:
-            if self._loop_epoch != self._epoch:
+            if self._loop_epoch != self._core.epoch:
                 raise self._restored_error()
 
-        self._wait(lambda: self._loop_epoch != self._epoch or bool(self.inputs)
-                   or self._horizon > k, timeout, f"a grant for step {k}", then=check)
+        self._wait(lambda: self._loop_epoch != self._core.epoch or bool(self.inputs)
+                   or self._core.horizon > k, timeout, f"a grant for step {k}", then=check)
 
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:
@@ -1070,14 +924,23 @@ class Federate(_Injector):
     def publish(self, topic: Union[Topic, str], step: int, sample: Any) -> None:
         """Publishes the sample of ``step`` on one of this federate's outputs (in its epoch)."""
         t = Topic(topic)
+        self.publish_body(t, step, wire.DATA_CODECS[t].encode_body(sample))
+
+    def publish_body(self, topic: Union[Topic, str], step: int, body: bytes) -> None:
+        """:meth:`publish` of a body already encoded (``wire.DATA_CODECS[topic]``'s bytes), for
+        a caller that encodes faster itself (:mod:`skidsim.component`)."""
+        t = Topic(topic)
         pub = self._publishers.get(t)
         if pub is None:
             raise ValueError(f"{t.value} is not an output of `{self.name}`")
-        pub.put(self._prefix.message(step, wire.DATA_CODECS[t].encode_body(sample)))
+        with self._cond:
+            message = self._core.message(step, body)
+        pub.put(message)
 
     def _report_finished(self) -> None:
         with self._cond:
             self._finished = True
+            self._core.finish(self._core.next_step)
         self._publish_progress()
 
     def _end_reports(self) -> List[Report]:
@@ -1156,8 +1019,8 @@ class ForceFederate(Federate):
 
     The time-master must name it with ``--force-federate NAME`` (and in ``--participants`` as
     ``NAME=federate``); the plant then waits for its force at every step, so it never needs to
-    hold the grants (it joins non-blocking). The force is published from Zenoh's thread as soon
-    as the state arrives: the fastest path of the Python binding.
+    hold the grants (it joins non-blocking). The force is published from the state's callback
+    as soon as the state arrives: the fastest path of the Python binding.
 
     At a checkpoint step K its snapshot holds the state of step K − 1 (and what the
     :meth:`snapshot` hook returns, default nothing); after a restore to K it publishes the
@@ -1173,7 +1036,7 @@ class ForceFederate(Federate):
             ``"array"`` (numpy, the 29 numbers of :attr:`StateSample.COLUMNS`), ``"values"``
             (a tuple of those 29 floats: the fastest).
         direct: run ``force`` on Zenoh's network thread (``indirect=False`` callbacks) instead
-            of the binding's callback thread: one thread hop less per step, but the network
+            of the federate's thread that drains the state's queue: one thread hop less per step, but the network
             thread then waits for Python's GIL (measure with ``bench/federate_bench.py``).
         Other arguments as :class:`Federate` (without ``blocking``, ``inputs`` or ``outputs``).
     """
@@ -1190,13 +1053,14 @@ class ForceFederate(Federate):
         self._fn_error: Optional[BaseException] = None
         self._forcing = False
         self._forces_done = False
+        # The step of the next state its forces are computed from.
         self._expect_state = 0
-        # The state the latest force was computed from (to tell a duplicate from a conflict).
-        self._last_values: Optional[Tuple[float, ...]] = None
         self._forces = 0
         self._force_pub: Optional[zenoh.Publisher] = None
         self._steps_total = 0
         self._resume_values: Optional[Tuple[float, ...]] = None
+        # The states taken from the core, to compute forces from once the lock is released.
+        self._due_states: List[Tuple[int, Tuple[float, ...]]] = []
 
     @property
     def forces_published(self) -> int:
@@ -1204,11 +1068,32 @@ class ForceFederate(Federate):
         restore included)."""
         return self._forces
 
-    def _declare_inputs(self) -> None:
-        self._subs.append(self.session.declare_subscriber(
-            self.keys.data(Topic.STATE),
-            zenoh.handlers.Callback(self._on_state, indirect=not self._direct),
-        ))
+    def _direct_callbacks(self) -> bool:
+        return self._direct
+
+    def _data_callback(self, topic: Topic) -> Callable[[zenoh.Sample], None]:
+        on_data = super()._data_callback(topic)
+
+        def on_state(sample: zenoh.Sample) -> None:
+            on_data(sample)
+            with self._cond:
+                due, self._due_states = self._due_states, []
+            for k, values in due:
+                self._force_step(k + 1, values)
+
+        return on_state
+
+    def _on_input(self, topic: Topic) -> None:
+        """Takes the states that arrived in order (lock held): their forces are computed once
+        the lock is released."""
+        if not self._forcing or self._fn_error is not None or self._forces_done:
+            return
+        while True:
+            values = self._core.take_state_values(self._expect_state)
+            if values is None:
+                return
+            self._due_states.append((self._expect_state, values))
+            self._expect_state += 1
 
     def _after_join(self) -> None:
         if self.config.force_from != self.name:
@@ -1258,18 +1143,22 @@ class ForceFederate(Federate):
             if not (math.isfinite(v) and -MAX_FORCE <= v <= MAX_FORCE):
                 raise InvalidValue(f"force[{i}] = {v} of step {k} is out of range: "
                                    f"allowed [-{MAX_FORCE}, {MAX_FORCE}] N", client_side=True)
+        body = wire.encode_force_body((fx, fy, fz))
+        with self._cond:
+            message = self._core.message(k, body)
+            self._core.set_next_step(k + 1)
         assert self._force_pub is not None
-        self._force_pub.put(self._prefix.message(k, wire.encode_force_body((fx, fy, fz))))
+        self._force_pub.put(message)
         self._forces += 1
-        self._next_step = k + 1
 
     def _force_step(self, k: int, values: Optional[Tuple[float, ...]]) -> None:
         """Computes and publishes the force of step k from the state of k − 1 (its snapshot
-        first at a checkpoint); on Zenoh's thread, or the federate's for the first one."""
+        first at a checkpoint); on the state's callback, or the federate's thread for the first
+        one."""
         try:
             if k >= self._steps_total:
                 with self._cond:
-                    self._next_step = self._steps_total
+                    self._core.set_next_step(self._steps_total)
                     self._forces_done = True
                     self._cond.notify_all()
                 return
@@ -1278,61 +1167,15 @@ class ForceFederate(Federate):
                     due = self._next_checkpoint == k and self._restore_pending is None
                     if due:
                         self._next_checkpoint = self.config.next_checkpoint(k + 1)
-                    prefix = self._prefix
+                    epoch = self._core.epoch
                 if due:
-                    self._put_snapshot(k, prefix, self._force_snapshot(values))
+                    self._put_snapshot(k, epoch, self._force_snapshot(values))
             self._publish_force(k, self._arg(values))
         except BaseException as e:  # noqa: BLE001 - handed to run()
             with self._cond:
                 self._fn_error = e
                 self._forcing = False
                 self._cond.notify_all()
-
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        if self._forces_done or self._fn_error is not None:
-            return
-        frame = sample.payload.to_bytes()
-        senders = self._senders
-        key = senders.get("plant")
-        try:
-            if key is not None:
-                step, epoch, values = wire.decode_state_fast(frame, self.keys.run, "plant", key)
-            else:
-                step, epoch, values = wire.decode_state_fast(wire.unsealed(frame), self.keys.run,
-                                                             "plant")
-        except WireError:
-            with self._cond:
-                self._reject(_refusal(frame, key))
-            return
-        if key is None and (senders or values is not None):
-            # Before the barrier told the keys only a hello passes; after, the plant has one.
-            with self._cond:
-                self._reject("unknown sender")
-            return
-        self._last_news = time.monotonic()
-        if epoch != self._epoch:
-            with self._cond:
-                self._reject("other epoch")
-            return
-        if values is None:
-            with self._cond:
-                self._heard.add(Topic.STATE)
-                self._cond.notify_all()
-            return
-        if step != self._expect_state or not self._forcing:
-            with self._cond:
-                if step + 1 != self._expect_state or self._last_values is None:
-                    self._reject("out of order")
-                elif values == self._last_values:
-                    self._reject("duplicate")
-                else:
-                    self._fn_error = self._report_conflict(
-                        _conflict(Topic.STATE, step, epoch, "plant"))
-                    self._cond.notify_all()
-            return
-        self._expect_state = step + 1
-        self._last_values = values
-        self._force_step(step + 1, values)
 
     def _start_forcing(self, k: int, values: Optional[Tuple[float, ...]]) -> None:
         """Publishes the force of step k from the state of k − 1, and from then on one for
@@ -1341,10 +1184,14 @@ class ForceFederate(Federate):
             if self._restore_pending is not None:
                 return  # a restore came: forcing starts again from its step
             self._expect_state = k
-            self._last_values = None
             self._forces_done = False
             self._forcing = True
+            self._due_states = []
+            self._on_input(Topic.STATE)  # states that arrived before
+            due, self._due_states = self._due_states, []
         self._force_step(k, values)
+        for step, state in due:
+            self._force_step(step + 1, state)
 
     def _on_started(self) -> None:
         self._start_forcing(0, None)
@@ -1352,11 +1199,11 @@ class ForceFederate(Federate):
     def _restore_started(self) -> None:
         # Nothing more of the old epoch: the forces from the checkpoint on are computed again.
         self._forcing = False
+        self._finished = False
+        self._due_states = []
 
-    def _after_restore(self, point: RestorePoint) -> None:
-        with self._cond:
-            self._finished = False
-        self._start_forcing(point.step, self._resume_values)
+    def _after_restore(self, step: int) -> None:
+        self._start_forcing(step, self._resume_values)
 
     def run(self, timeout: Optional[float] = None) -> List[Report]:
         """Joins (if not yet), passes the barrier, publishes a force at every step until the
@@ -1382,7 +1229,7 @@ class ForceFederate(Federate):
                 if self._fn_error is not None:
                     raise self._fn_error
                 self._report_finished()
-                # The end, unless a restore sends it back to forcing (_after_restore).
+                # The end, unless a restore sends it back to forcing (_restore_started).
                 self._wait(lambda: self._end is not None or not self._finished,
                            600.0 if deadline is None else left(), "end of the run",
                            end_expected=True, stall=False)
