@@ -65,6 +65,9 @@ pub struct MasterConfig {
     pub expected: Vec<(String, Role)>,
     /// A participant not heard from for this long has hung.
     pub heartbeat_timeout_ms: u64,
+    /// A run in which no participant's step advances for this long, everyone alive, has
+    /// stalled (a sample lost in flight): it goes back to the last checkpoint (0: never).
+    pub stall_timeout_ms: u64,
     /// How long to wait for the replacement of a lost participant before failing the run.
     pub recovery_timeout_ms: u64,
     /// Paced runs grant at most this many steps per millisecond of wall time (a multiple of real
@@ -106,6 +109,12 @@ pub struct TimeMaster {
     recovering_since_ms: u64,
     /// How many restores the run went through.
     restores: u64,
+    /// When (caller's ms) a participant's step last advanced, or the run last (re)started.
+    advanced_ms: u64,
+    /// How many times the run stalled and went back to a checkpoint, and the slowest step of
+    /// the last stall: a second stall there fails the run.
+    stalls: u64,
+    stalled_at: Option<u64>,
     /// A paced run's clock: when (caller's ms) it began running at which step, and the step the
     /// wall clock allows now.
     pace_origin: Option<(u64, u64)>,
@@ -160,6 +169,9 @@ impl TimeMaster {
             restoring: None,
             recovering_since_ms: 0,
             restores: 0,
+            advanced_ms: 0,
+            stalls: 0,
+            stalled_at: None,
             pace_origin: None,
             pace_limit: None,
             master_key: random_key(),
@@ -201,6 +213,11 @@ impl TimeMaster {
     /// How many times the run went back to a checkpoint.
     pub fn restores(&self) -> u64 {
         self.restores
+    }
+
+    /// How many times the run stalled (and went back to a checkpoint).
+    pub fn stalls(&self) -> u64 {
+        self.stalls
     }
 
     /// The run's event log so far.
@@ -340,6 +357,7 @@ impl TimeMaster {
                 self.restoring = None;
                 self.grant_pending = true;
                 self.pace_origin = Some((now_ms, self.granted));
+                self.advanced_ms = now_ms;
             }
         }
         ReadyReply::Ready(keys)
@@ -361,6 +379,9 @@ impl TimeMaster {
             .get_mut(name)
             .filter(|m| m.joined && m.lost.is_none())
         {
+            if progress.next_step > member.progress.next_step || progress.finished {
+                self.advanced_ms = now_ms;
+            }
             member.progress = progress;
             member.last_heard_ms = now_ms;
         }
@@ -515,6 +536,10 @@ impl TimeMaster {
                     );
                     let name = name.clone();
                     self.lose(&name, why, now_ms);
+                } else if self.config.stall_timeout_ms > 0
+                    && now_ms.saturating_sub(self.advanced_ms) > self.config.stall_timeout_ms
+                {
+                    self.stalled(now_ms);
                 }
             }
             Phase::Recovering | Phase::Restoring => {
@@ -537,6 +562,65 @@ impl TimeMaster {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// No step advanced for the stall timeout, everyone alive (a sample lost in flight): the
+    /// run goes back to the last complete checkpoint in a new epoch, as after a lost
+    /// participant but with nobody to replace, and computes the lost sample again. A second
+    /// stall at the same slowest step is no lost sample: the run fails, naming who waits there
+    /// for what.
+    fn stalled(&mut self, now_ms: u64) {
+        let waiting: Vec<(&String, &Member)> = self
+            .members
+            .iter()
+            .filter(|(_, m)| !m.progress.finished)
+            .collect();
+        let Some(slowest) = waiting.iter().map(|(_, m)| m.progress.next_step).min() else {
+            return;
+        };
+        let stalled_for = now_ms.saturating_sub(self.advanced_ms);
+        let who: Vec<String> = waiting
+            .iter()
+            .filter(|(_, m)| m.progress.next_step == slowest)
+            .map(|(name, m)| match m.progress.request {
+                Some(request) if request > self.granted => {
+                    format!("`{name}` waits for a grant of step {request}")
+                }
+                _ if slowest >= self.granted => {
+                    format!("`{name}` waits for a grant of step {slowest}")
+                }
+                _ => format!("`{name}` waits for its inputs of step {slowest}"),
+            })
+            .collect();
+        let others: Vec<String> = waiting
+            .iter()
+            .filter(|(_, m)| m.progress.next_step != slowest)
+            .map(|(name, m)| format!("`{name}` at step {}", m.progress.next_step))
+            .collect();
+        let stall = format!(
+            "no step advanced for {stalled_for} ms at step {slowest} (granted up to {}): {}{}",
+            self.granted,
+            who.join(", "),
+            match others.is_empty() {
+                true => String::new(),
+                false => format!("; the others: {}", others.join(", ")),
+            }
+        );
+        match &self.last {
+            Some(checkpoint) if self.stalled_at != Some(slowest) => {
+                tracing::warn!(
+                    "time-master: the run stalled: {stall}; going back to the checkpoint of step {}",
+                    checkpoint.step
+                );
+                self.stalls += 1;
+                self.stalled_at = Some(slowest);
+                self.start_restore(now_ms);
+            }
+            Some(_) => self.fail(format!("the run stalled twice at step {slowest}: {stall}")),
+            None => self.fail(format!(
+                "the run stalled before its first checkpoint: {stall}"
+            )),
         }
     }
 
@@ -715,6 +799,7 @@ mod tests {
                 ("fed".into(), Role::Federate),
             ],
             heartbeat_timeout_ms: 1000,
+            stall_timeout_ms: 0,
             recovery_timeout_ms: 5000,
             steps_per_ms: None,
         })
@@ -1124,5 +1209,103 @@ mod tests {
         let epoch = m.epoch();
         assert_ready(m, "plant", epoch, 0);
         assert_ready(m, "fed", epoch, 0);
+    }
+
+    /// A master with checkpoints every 10 steps and a stall timeout of 500 ms, running.
+    fn stalling() -> TimeMaster {
+        let mut m = master(5);
+        m.config.run.checkpoint_every = 10;
+        m.config.stall_timeout_ms = 500;
+        m.cut = Some(0);
+        start(&mut m, false);
+        m
+    }
+
+    /// Both participants snapshot step `step` at `now_ms`.
+    fn checkpoint_at(m: &mut TimeMaster, step: u64, now_ms: u64) {
+        for name in ["plant", "fed"] {
+            m.progress(name, m.epoch(), progress(step, None, false), now_ms);
+            m.checkpoint(name, m.epoch(), step, vec![1]).unwrap();
+        }
+    }
+
+    /// Everyone ready again after a restore, at `now_ms`.
+    fn ready_again(m: &mut TimeMaster, now_ms: u64) {
+        assert_eq!(*m.phase(), Phase::Restoring);
+        let epoch = m.epoch();
+        assert_ready(m, "plant", epoch, now_ms);
+        assert_ready(m, "fed", epoch, now_ms);
+        assert_eq!(*m.phase(), Phase::Running);
+    }
+
+    #[test]
+    fn a_run_without_progress_goes_back_to_its_checkpoint_and_fails_if_it_stalls_there_again() {
+        let mut m = stalling();
+        checkpoint_at(&mut m, 0, 0);
+        checkpoint_at(&mut m, 10, 100);
+        // The plant is at 13, the federate waits at 12 (its sample of 12 was lost): heartbeats
+        // go on, no step advances.
+        m.progress("plant", 0, progress(13, None, false), 200);
+        m.progress("fed", 0, progress(12, None, false), 200);
+        for now in (250..=700).step_by(50) {
+            m.progress("plant", 0, progress(13, None, false), now);
+            m.progress("fed", 0, progress(12, None, false), now);
+            m.check_timeouts(now);
+            assert_eq!(*m.phase(), Phase::Running, "at {now} ms");
+        }
+        m.check_timeouts(701);
+        assert_eq!(m.stalls(), 1);
+        assert_eq!(m.epoch(), 1, "a new epoch");
+        assert_eq!(m.granted(), 10, "back to the checkpoint of step 10");
+        ready_again(&mut m, 710);
+
+        // Stalled again at step 12: no lost sample, but a step that cannot be computed.
+        m.progress("plant", 1, progress(13, None, false), 720);
+        m.progress("fed", 1, progress(12, None, false), 720);
+        assert!(matches!(
+            m.poll(),
+            Some(MasterMessage::Grant { horizon: 17, .. })
+        ));
+        m.check_timeouts(1300);
+        let Phase::Failed(why) = m.phase() else {
+            panic!("{:?}", m.phase())
+        };
+        assert!(
+            why.contains("stalled twice at step 12")
+                && why.contains("`fed` waits for its inputs of step 12")
+                && why.contains("`plant` at step 13"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn steps_that_advance_are_no_stall_and_a_stall_at_another_step_is_recovered_again() {
+        let mut m = stalling();
+        checkpoint_at(&mut m, 0, 0);
+        for (i, now) in (100..3000).step_by(100).enumerate() {
+            let step = 1 + (i as u64) % 9;
+            m.progress("plant", 0, progress(step, None, false), now);
+            m.progress("fed", 0, progress(step, None, false), now);
+            m.check_timeouts(now);
+        }
+        assert_eq!((m.stalls(), m.epoch()), (0, 0), "{:?}", m.phase());
+        m.check_timeouts(3600);
+        assert_eq!((m.stalls(), m.epoch()), (1, 1));
+        ready_again(&mut m, 3600);
+        m.progress("plant", 1, progress(5, None, false), 3700);
+        m.progress("fed", 1, progress(4, None, false), 3700);
+        m.check_timeouts(4300);
+        assert_eq!((m.stalls(), m.epoch()), (2, 2), "{:?}", m.phase());
+    }
+
+    #[test]
+    fn a_stall_before_the_first_checkpoint_fails_the_run() {
+        let mut m = stalling();
+        m.progress("plant", 0, progress(0, None, false), 100);
+        m.check_timeouts(601);
+        let Phase::Failed(why) = m.phase() else {
+            panic!("{:?}", m.phase())
+        };
+        assert!(why.contains("before its first checkpoint"), "{why}");
     }
 }

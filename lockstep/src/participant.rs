@@ -27,6 +27,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::liveliness::{Vanished, TOKEN_GRACE};
+use crate::lost_sample::LostSample;
 use crate::network::NetworkOptions;
 use crate::poller::{until_polled_again, Driving, Poller};
 use crate::rejections::{reason_of, Rejections};
@@ -235,6 +236,8 @@ pub struct Participant {
     poller: Arc<Poller>,
     /// Whether the steps are polled where messages arrive, rather than waiting in this thread.
     on_arrival: bool,
+    /// A test fault: a sample not sent ([`crate::lost_sample`]).
+    lost_sample: Option<LostSample>,
 }
 
 impl Participant {
@@ -245,6 +248,7 @@ impl Participant {
         spec: ParticipantSpec,
     ) -> Result<Participant, Stop> {
         let keys = Keys::new(run).map_err(|e| Stop::Refused(e.to_string()))?;
+        let lost_sample = LostSample::from_env().map_err(Stop::Refused)?;
         let config = network
             .zenoh_config()
             .map_err(|e| Stop::Refused(e.to_string()))?;
@@ -380,6 +384,7 @@ impl Participant {
             _master_watch: master_watch,
             poller,
             on_arrival: false,
+            lost_sample,
         })
     }
 
@@ -909,6 +914,18 @@ impl Participant {
 
     /// Publishes the sample of step k on one of this participant's output topics.
     pub fn publish<T: Serialize>(&self, topic: Topic, k: u64, sample: &T) -> Result<(), Stop> {
+        if self
+            .lost_sample
+            .as_ref()
+            .is_some_and(|l| l.loses(topic, k, self.epoch))
+        {
+            tracing::warn!(
+                "{}: test fault: the {} sample of step {k} is not sent",
+                self.spec.name,
+                topic.name()
+            );
+            return Ok(());
+        }
         let publisher = self
             .publishers
             .get(&topic)

@@ -41,6 +41,10 @@ pub fn recorder_spec(join_timeout: Duration) -> ParticipantSpec {
     }
 }
 
+/// What a recorder's sink does before a checkpoint: makes what it was handed durable enough that
+/// a resume from that checkpoint finds it, or says why it cannot.
+pub type OnFlush = Box<dyn FnMut() -> Result<(), String> + Send>;
+
 /// Records every step of the run in order, handing each sample to `on_sample` once.
 pub struct Recorder<F: FnMut(&Sample)> {
     scenario: Scenario,
@@ -53,6 +57,7 @@ pub struct Recorder<F: FnMut(&Sample)> {
     /// The step of the last checkpoint this recorder passed.
     last_checkpoint: u64,
     on_sample: F,
+    on_flush: Option<OnFlush>,
 }
 
 impl<F: FnMut(&Sample)> Recorder<F> {
@@ -64,7 +69,15 @@ impl<F: FnMut(&Sample)> Recorder<F> {
             kept: Default::default(),
             last_checkpoint: 0,
             on_sample,
+            on_flush: None,
         }
+    }
+
+    /// Calls `on_flush` before every checkpoint (and at the end): the checkpoint waits for it,
+    /// and its error aborts the run.
+    pub fn on_flush(mut self, on_flush: OnFlush) -> Self {
+        self.on_flush = Some(on_flush);
+        self
     }
 
     /// A recorder that joins a resumed run: the steps below `from` were recorded by an earlier
@@ -142,7 +155,10 @@ impl<F: FnMut(&Sample) + Send> Stepper for Recorder<F> {
     }
 
     fn flush(&mut self, _: &mut Participant) -> Result<(), Stop> {
-        Ok(())
+        match self.on_flush.as_mut().map(|f| f()) {
+            Some(Err(why)) => Err(Stop::Aborted(format!("the recorder's output: {why}"))),
+            _ => Ok(()),
+        }
     }
 
     fn snapshot(&mut self) -> Vec<u8> {

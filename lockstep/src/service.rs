@@ -195,6 +195,7 @@ pub fn serve_participant<S: Stepper + Send + 'static>(
         .name
         .clone()
         .unwrap_or_else(|| kind.role.name().to_string());
+    crate::termination::install(crate::termination::OnSignal::Exit(name.clone()));
     let spec = spec(&cli.service, &name, kind.role, kind.inputs);
     exit_with(
         &name,

@@ -35,6 +35,9 @@ pub struct RunFiles {
     pub keep_checkpoints: Option<PathBuf>,
     /// The run's event log, written at the end.
     pub event_log: Option<PathBuf>,
+    /// What the time-master did, written at the end (JSON: `restores`, `stalls`), for the
+    /// summary of a supervisor.
+    pub report: Option<PathBuf>,
 }
 
 /// A run for the time-master to serve.
@@ -51,11 +54,13 @@ pub struct MasterRun {
     pub files: RunFiles,
 }
 
-/// Writes what a new time-master would need to resume the run, once a checkpoint exists.
-fn save(master: &TimeMaster, path: &std::path::Path, run: &str) -> Result<(), String> {
-    match master.saved_run() {
-        Some(saved) => saved.write(path, run),
-        None => Ok(()),
+/// Writes what a new time-master would need to resume the run, once a checkpoint exists. A
+/// file that cannot be written (a full disk, an unwritable folder) fails the run, naming it:
+/// the previous file stays whole, so the run can be resumed from it once the disk is fixed.
+fn save(master: &mut TimeMaster, path: &std::path::Path, run: &str) {
+    if let Some(Err(why)) = master.saved_run().map(|saved| saved.write(path, run)) {
+        tracing::error!("time-master: {why}");
+        master.fail(format!("cannot save the run: {why}"));
     }
 }
 
@@ -311,10 +316,10 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                                 let step = checkpoint.step;
                                 tracing::debug!("time-master: checkpoint of step {step}");
                                 if let Some(path) = &files.checkpoint_file {
-                                    save(&master, path, &run)?;
+                                    save(&mut master, path, &run);
                                 }
                                 if let Some(dir) = &files.keep_checkpoints {
-                                    save(&master, &kept_file(dir, step), &run)?;
+                                    save(&mut master, &kept_file(dir, step), &run);
                                 }
                             }
                             Ok(None) => {}
@@ -339,7 +344,7 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
                     Some(e) => {
                         tracing::info!("time-master: injected {:?} at step {}", e.event, e.step);
                         if let Some(path) = &files.checkpoint_file {
-                            save(&master, path, &run)?;
+                            save(&mut master, path, &run);
                         }
                     }
                     None => tracing::warn!(
@@ -389,6 +394,9 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
             }
             Err(RecvTimeoutError::Disconnected) => break false,
         }
+        if crate::termination::requested() {
+            master.fail("the time-master was stopped by a signal".into());
+        }
         // What the run waits for goes out at every tick, and at once when it changes.
         let waiting = master.waiting_message();
         if let Some(message) = waiting.as_ref().filter(|_| waiting != waiting_sent) {
@@ -429,6 +437,11 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
     rejections.summarise(true);
     if let Some(path) = &files.event_log {
         write_event_log(path, master.event_log())?;
+    }
+    if let Some(path) = &files.report {
+        let json = serde_json::json!({ "restores": master.restores(), "stalls": master.stalls() });
+        skidsim_protocol::durable::write_atomically(path, format!("{json}\n").as_bytes())
+            .map_err(|e| format!("{}: {e}", path.display()))?;
     }
     if master.restores() > 0 {
         tracing::info!(

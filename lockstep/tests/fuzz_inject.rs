@@ -52,6 +52,7 @@ fn running_master() -> TimeMaster {
         },
         expected: vec![("plant".into(), Role::Plant)],
         heartbeat_timeout_ms: 1000,
+        stall_timeout_ms: 0,
         recovery_timeout_ms: 0,
         steps_per_ms: None,
     });

@@ -77,6 +77,7 @@ fn a_run_of_threads_in_one_process_has_the_in_process_digest() {
             },
             expected: parse_participants(&items).unwrap(),
             heartbeat_timeout_ms: 5000,
+            stall_timeout_ms: 0,
             recovery_timeout_ms: 0,
             steps_per_ms: None,
         },

@@ -4,6 +4,7 @@
 //! leaves (saved runs, kept checkpoints, event logs). The Zenoh runtime is `skidsim-lockstep`;
 //! the Python client uses this crate through its binding.
 
+pub mod durable;
 pub mod inject;
 pub mod keys;
 pub mod saved;

@@ -4,7 +4,9 @@
 //!
 //! The binary files use the envelope of the wire messages ([`crate::wire::encode`]): a versioned
 //! header naming the run, then the bincode body, so a file of another protocol version or of
-//! another run is refused with the same errors as a message.
+//! another run is refused with the same errors as a message. They end with a checksum and are
+//! written atomically ([`crate::durable`]), as is the event log, so a damaged, truncated or
+//! torn file is refused rather than taken as state.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -13,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use skidsim_model::events::{validate_events, ScheduledEvent};
 use skidsim_model::runner::RunSnapshot;
 
+use crate::durable::{read_checked, write_atomically, write_checked};
 use crate::keys::MASTER_NAME;
 use crate::wire::{decode, encode, Header, RunConfig, PROTOCOL_VERSION};
 
@@ -62,8 +65,7 @@ pub fn kept_steps(dir: &Path) -> Vec<u64> {
 impl SavedRun {
     /// Reads the saved run of run `run` from `path`, its events checked.
     pub fn read(path: &Path, run: &str) -> Result<SavedRun, String> {
-        let bytes =
-            std::fs::read(path).map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
+        let bytes = read_checkpoint(path)?;
         let (_, saved): (Header, SavedRun) =
             decode(&bytes, run).map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
         validate_events(&saved.events)
@@ -81,7 +83,7 @@ impl SavedRun {
             step: self.checkpoint.step,
             epoch: 0,
         };
-        write_atomically(path, &encode(&header, self))
+        write_checkpoint(path, &encode(&header, self))
     }
 }
 
@@ -98,8 +100,7 @@ pub struct InProcessCheckpoint {
 
 impl InProcessCheckpoint {
     pub fn read(path: &Path) -> Result<InProcessCheckpoint, String> {
-        let bytes =
-            std::fs::read(path).map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
+        let bytes = read_checkpoint(path)?;
         let (_, checkpoint): (Header, InProcessCheckpoint) = decode(&bytes, IN_PROCESS_RUN)
             .map_err(|e| format!("checkpoint file {}: {e}", path.display()))?;
         validate_events(&checkpoint.events)
@@ -116,18 +117,19 @@ impl InProcessCheckpoint {
             step: self.snapshot.next_step,
             epoch: 0,
         };
-        write_atomically(
+        write_checkpoint(
             &kept_file(dir, self.snapshot.next_step),
             &encode(&header, self),
         )
     }
 }
 
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), String> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|e| format!("checkpoint file {}: {e}", path.display()))
+fn write_checkpoint(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    write_checked(path, bytes).map_err(|e| format!("checkpoint file {}: {e}", path.display()))
+}
+
+fn read_checkpoint(path: &Path) -> Result<Vec<u8>, String> {
+    read_checked(path).map_err(|e| format!("checkpoint file {}: {e}", path.display()))
 }
 
 /// Reads an event log (a JSON list of scheduled events, as a run writes it to events.json),
@@ -145,8 +147,10 @@ pub fn read_event_log(path: &Path) -> Result<Vec<ScheduledEvent>, String> {
     Ok(events)
 }
 
-/// Writes an event log that [`read_event_log`] reads back.
+/// Writes an event log that [`read_event_log`] reads back (atomically: a crash leaves the
+/// previous one whole).
 pub fn write_event_log(path: &Path, events: &[ScheduledEvent]) -> Result<(), String> {
     let json = serde_json::to_string_pretty(events).expect("events serialise");
-    std::fs::write(path, json).map_err(|e| format!("event log {}: {e}", path.display()))
+    write_atomically(path, json.as_bytes())
+        .map_err(|e| format!("event log {}: {e}", path.display()))
 }

@@ -26,7 +26,7 @@ use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
-    record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
+    record_in_process_run, resume_hint, BadFile, KeptCheckpoints, SCENARIO_FILE,
 };
 use crate::summary::Summary;
 use crate::supervisor::{new_run_id, run_network};
@@ -100,12 +100,12 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
             "--run-id: {} is an in-process run, so its fork is one too and has no run id",
             base.display()
         ),
-        None => BaseCheckpoint::InProcess(Box::new(
-            InProcessCheckpoint::read(&file).map_err(|e| anyhow!(e))?,
-        )),
+        None => {
+            BaseCheckpoint::InProcess(Box::new(InProcessCheckpoint::read(&file).map_err(BadFile)?))
+        }
         Some(run_id) => BaseCheckpoint::Distributed {
             run_id: run_id.to_string(),
-            saved: SavedRun::read(&file, run_id).map_err(|e| anyhow!(e))?,
+            saved: SavedRun::read(&file, run_id).map_err(BadFile)?,
         },
     };
     let base_scenario = skidsim_scenario::parse(checkpoint.scenario_toml())
@@ -194,6 +194,7 @@ fn fork_distributed(
     };
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
+    recorder.write_unfinished_summary(&run_id, secured)?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
     let launch = resume_launch(
         args,

@@ -2,14 +2,14 @@
 //! here one by one, and the recorder streams them to `samples.csv`, the digest, the summary
 //! statistics and the decimated plot buffer, so no run length is limited by memory.
 
-use std::fs::File;
-use std::io::{self, BufWriter, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
+use skidsim_protocol::durable::write_atomically;
 
 use crate::csv::CsvWriter;
 use crate::plots::{self, PlotBuffer};
@@ -81,6 +81,8 @@ pub struct NetworkReport {
     /// Whether the run was secured (mutual TLS and access control): `skidsim resume` secures
     /// it again.
     pub secured: bool,
+    /// Times the run stalled (no step advanced, everyone alive) and went back to a checkpoint.
+    pub stalls: u64,
 }
 
 /// What a run writes to its output directory, sample by sample (not the lockstep's `Recorder`,
@@ -116,6 +118,24 @@ impl RunOutput {
         })
     }
 
+    /// Writes the summary of a distributed run that has not ended yet, which the summary at its
+    /// end replaces: should that one never be written (this process killed, the disk full),
+    /// `skidsim resume` still finds the run's id and settings.
+    pub fn write_unfinished_summary(&self, run_id: &str, secured: bool) -> anyhow::Result<()> {
+        let summary = serde_json::json!({
+            "scenario": self.scenario.name,
+            "completed": false,
+            "error": "the run has not ended: it is running, or the process recording it was \
+                      stopped before it could write its summary",
+            "mode": "distributed",
+            "every": self.every,
+            "network": { "run_id": run_id, "secured": secured },
+        });
+        let path = self.dir.join("summary.json");
+        write_atomically(&path, format!("{summary:#}\n").as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
+
     /// Records step k; samples must come in step order.
     pub fn record(&mut self, sample: &Sample) -> io::Result<()> {
         self.record_values(sample.step, sample.reference.segment, &sample.values())
@@ -133,24 +153,51 @@ impl RunOutput {
         self.stats.add(step, segment, values);
         self.plot.add(values);
         if step % self.every == 0 {
-            self.csv.push(step, values)?;
+            self.csv
+                .push(step, values)
+                .map_err(|e| self.cannot_write(e))?;
             self.rows += 1;
         }
         Ok(())
     }
 
+    /// Writes every row recorded so far to samples.csv: a checkpoint waits for it, so that
+    /// whatever stops this process after the checkpoint, `skidsim resume` finds its rows.
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.csv.flush().map_err(|e| self.cannot_write(e))
+    }
+
+    /// A failed write of samples.csv, naming the file.
+    fn cannot_write(&self, e: io::Error) -> io::Error {
+        let path = self.dir.join("samples.csv");
+        io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display()))
+    }
+
     /// Completes samples.csv, draws the plots and writes `summary.json`.
+    /// A samples.csv that could not be written whole is the run's error (unless it had one):
+    /// the summary still says what was recorded.
     pub fn finish(mut self, end: RunEnd) -> anyhow::Result<Summary> {
-        self.csv
+        let csv_error = self
+            .csv
             .close()
-            .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
+            .err()
+            .map(|e| self.cannot_write(e).to_string());
+        let error = end.error.or(csv_error);
+        // A file that cannot be written after the run failed (the disk is full) does not hide
+        // why it failed.
+        let cause = error.clone();
+        let after_the_cause = |e: anyhow::Error| match &cause {
+            Some(why) => anyhow::anyhow!("{why}; then {e:#}"),
+            None => e,
+        };
         let stats = self.stats.finish();
         let plot_warning =
-            plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)?;
+            plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)
+                .map_err(after_the_cause)?;
         let summary = Summary {
             scenario: self.scenario.name.clone(),
-            completed: end.error.is_none(),
-            error: end.error,
+            completed: error.is_none(),
+            error,
             steps: self.digest.samples(),
             digest: self.digest.hex(),
             steps_per_second: self.digest.samples() as f64 / end.simulation_seconds,
@@ -169,13 +216,12 @@ impl RunOutput {
             stats,
         };
         let path = self.dir.join("summary.json");
-        let file =
-            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-        let mut out = BufWriter::new(file);
-        serde_json::to_writer_pretty(&mut out, &summary)?;
-        writeln!(out)?;
-        out.flush()
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut json = serde_json::to_vec_pretty(&summary)?;
+        json.push(b'\n');
+        // Atomically: a failed write leaves the summary written when the run started.
+        write_atomically(&path, &json)
+            .with_context(|| format!("cannot write {}", path.display()))
+            .map_err(after_the_cause)?;
         Ok(summary)
     }
 }

@@ -19,7 +19,7 @@ use skidsim_protocol::saved::SavedRun;
 use crate::cli::{MasterArgs, ResumeArgs};
 use crate::record::RunOutput;
 use crate::run::{
-    finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint,
+    finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint, BadFile,
 };
 use crate::summary::Summary;
 use crate::supervisor::{default_bin_dir, run_network, Launch};
@@ -76,7 +76,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
             checkpoint.display()
         );
     }
-    let saved = SavedRun::read(&checkpoint, run_id).map_err(|e| anyhow::anyhow!(e))?;
+    let saved = SavedRun::read(&checkpoint, run_id).map_err(BadFile)?;
     let scenario = skidsim_scenario::parse(&saved.run.scenario_toml)
         .with_context(|| format!("the scenario saved in {}", checkpoint.display()))?;
     let from = saved.checkpoint.step;

@@ -19,8 +19,8 @@ use crate::fork::checkpoints_dir;
 use crate::record::{NetworkReport, RunEnd, RunOutput};
 use crate::summary::Summary;
 use crate::supervisor::{
-    default_bin_dir, record_run, run_network, Launch, NetworkOutcome, Recorded, RunCredentials,
-    Source,
+    default_bin_dir, new_run_id, record_run, run_network, Launch, NetworkOutcome, Recorded,
+    RunCredentials, Source,
 };
 use skidsim_protocol::saved::InProcessCheckpoint;
 
@@ -130,6 +130,10 @@ pub fn record(args: &RecordArgs) -> ExitCode {
             tick(bar, sample.step);
             Ok(recorder.record(sample)?)
         }
+        Recorded::Flush => match sink.as_mut() {
+            Some((recorder, _, _)) => Ok(recorder.flush()?),
+            None => Ok(()),
+        },
     });
     let Some((recorder, bar, dir)) = sink else {
         let why = match outcome {
@@ -166,10 +170,23 @@ pub(crate) fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(1)
+            ExitCode::from(if e.is::<BadFile>() { 2 } else { 1 })
         }
     }
 }
+
+/// A file given to a command that it refuses as it is (a checkpoint that is damaged, truncated
+/// or of another run): a bad input (exit 2), not a failed run.
+#[derive(Debug)]
+pub(crate) struct BadFile(pub String);
+
+impl std::fmt::Display for BadFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadFile {}
 
 /// An event log as the time-master writes it (events.json).
 pub fn read_event_log(path: &Path) -> anyhow::Result<Vec<ScheduledEvent>> {
@@ -207,7 +224,9 @@ fn record_distributed(
     let credentials = args.security.credentials()?;
     let mut recorder = RunOutput::create(scenario, dir, args.output.every)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
-    let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
+    let mut launch = local_launch(args, dir, lowlatency, credentials.as_ref());
+    let run_id = launch.run_id.get_or_insert_with(|| new_run_id(scenario));
+    recorder.write_unfinished_summary(run_id, credentials.is_some())?;
     let interrupted = interrupt_flag();
     let outcome = run_network(
         &args.scenario,
@@ -301,6 +320,7 @@ pub(crate) fn into_recorder<'a>(
             tick(bar, sample.step);
             Ok(recorder.record(sample)?)
         }
+        Recorded::Flush => Ok(recorder.flush()?),
     }
 }
 
@@ -339,6 +359,7 @@ pub(crate) fn finish_network(
             restarts: outcome.restarts,
             late_exits: outcome.late_exits,
             secured: outcome.secured,
+            stalls: outcome.stalls,
         }),
     })
 }

@@ -12,7 +12,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{channel, sync_channel, RecvTimeoutError};
+use std::sync::mpsc::{channel, sync_channel, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
@@ -341,6 +341,8 @@ pub struct NetworkOutcome {
     pub late_exits: Vec<String>,
     /// Whether the run was secured (mutual TLS and access control).
     pub secured: bool,
+    /// Times the run stalled and went back to a checkpoint (the last time-master's count).
+    pub stalls: u64,
 }
 
 /// What the recorder thread hands to the main thread.
@@ -349,12 +351,18 @@ pub enum Recorded<'a> {
     /// sample.
     Started(&'a Scenario, &'a str),
     Sample(&'a Sample),
+    /// A checkpoint is about to be taken: what was handed over so far must reach the files,
+    /// which the checkpoint waits for.
+    Flush,
 }
 
 enum FromRecorder {
     Started(Box<Scenario>, String),
     Sample(Box<Sample>),
     Recovering(Vec<Lost>),
+    /// The recorder waits for the samples it handed over to be written: the answer says how
+    /// that went.
+    Flush(SyncSender<Result<(), String>>),
 }
 
 /// Where a recorded run comes from and what may stop it.
@@ -410,14 +418,25 @@ pub fn record_run(
             }));
             let text = p.config().scenario_toml.clone();
             let _ = tx.send(FromRecorder::Started(Box::new(scenario.clone()), text));
+            let flushes = tx.clone();
             let recorder = Recorder::resuming(&scenario, from_step, move |s| {
                 let _ = tx.send(FromRecorder::Sample(Box::new(*s)));
-            });
+            })
+            .on_flush(Box::new(move || {
+                let (answer, answered) = sync_channel(1);
+                let stopped = || "the recording stopped".to_string();
+                flushes
+                    .send(FromRecorder::Flush(answer))
+                    .map_err(|_| stopped())?;
+                answered.recv().map_err(|_| stopped())?
+            }));
             drive(p, recorder, scenario.steps, Driving::OnThread)
         },
     )?;
 
     let mut interrupted = false;
+    // Why the samples could not be recorded, if they could not.
+    let mut not_recorded: Option<String> = None;
     let mut recorder_ended = false;
     // A service that exits early: its exit is reported unless the time-master says, within a
     // second, what happened (it names the participant that died or hung, not its peers that
@@ -446,12 +465,24 @@ pub fn record_run(
             Ok(FromRecorder::Sample(sample)) => {
                 first_sample.get_or_insert_with(Instant::now);
                 last_sample = Some(Instant::now());
+                if let Err(e) = on_event(Recorded::Sample(&sample)) {
+                    not_recorded = Some(format!("{e:#}"));
+                    break;
+                }
                 last_step = Some(sample.step);
-                on_event(Recorded::Sample(&sample))?;
                 if let Some(children) = source.children.as_mut() {
                     while let Some(i) = pending.iter().position(|(s, _)| *s <= sample.step) {
                         children.inflict(&pending.remove(i).1);
                     }
+                }
+            }
+            Ok(FromRecorder::Flush(answer)) => {
+                let flushed = on_event(Recorded::Flush).map_err(|e| format!("{e:#}"));
+                let failed = flushed.as_ref().err().cloned();
+                let _ = answer.send(flushed);
+                if let Some(why) = failed {
+                    not_recorded = Some(why);
+                    break;
                 }
             }
             Ok(FromRecorder::Recovering(lost)) => {
@@ -488,10 +519,6 @@ pub fn record_run(
                 break;
             }
             Err(RecvTimeoutError::Timeout) => {
-                if source.interrupted.load(Ordering::Relaxed) {
-                    interrupted = true;
-                    break;
-                }
                 if child_failure.is_none() {
                     if let Some((name, status)) =
                         source.children.as_mut().and_then(|c| c.exited_early())
@@ -523,6 +550,12 @@ pub fn record_run(
                 }
             }
         }
+        // Checked at every message, not only when none comes: a run that streams samples
+        // without a pause stops at once too.
+        if source.interrupted.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
     }
     let loop_seconds = first_sample.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let run_id = source.run_id.clone();
@@ -533,10 +566,10 @@ pub fn record_run(
             children.kill_all();
         }
         drop(recorder);
-        let why = if interrupted {
-            "interrupted".to_string()
-        } else {
-            child_failure.map(|f| f.why).unwrap_or_default()
+        let why = match (not_recorded, interrupted) {
+            (Some(why), _) => why,
+            (None, true) => "interrupted".to_string(),
+            (None, false) => child_failure.map(|f| f.why).unwrap_or_default(),
         };
         return Ok(NetworkOutcome {
             error: Some(format!("{why} (last recorded step: {recorded})")),
@@ -546,6 +579,7 @@ pub fn record_run(
             restarts: restarts(source.children.as_deref(), &handled),
             late_exits,
             secured: source.network.credentials.is_some(),
+            stalls: 0,
         });
     }
     let result = recorder
@@ -592,6 +626,7 @@ pub fn record_run(
         restarts: restarts(source.children.as_deref(), &handled),
         late_exits,
         secured: source.network.credentials.is_some(),
+        stalls: 0,
     })
 }
 
@@ -653,6 +688,8 @@ pub fn run_network(
         participants,
         restarted: Default::default(),
     };
+    // A report left by an earlier time-master of the run is not this one's.
+    let _ = std::fs::remove_file(master_report(launch));
     children.start_time_master(launch.port)?;
     let endpoint = children.endpoint.clone();
     match &launch.credentials {
@@ -680,7 +717,8 @@ pub fn run_network(
         ..NetworkOptions::default()
     };
     if !launch.record {
-        return watch_run(&mut children, &network, &run, interrupted);
+        return watch_run(&mut children, &network, &run, interrupted)
+            .map(|o| with_stalls(o, launch));
     }
     let source = Source {
         network,
@@ -693,7 +731,21 @@ pub fn run_network(
         children: Some(&mut children),
         log_dir: Some(&launch.log_dir),
     };
-    record_run(source, on_event)
+    record_run(source, on_event).map(|o| with_stalls(o, launch))
+}
+
+/// Where the time-master writes what it did.
+fn master_report(launch: &Launch) -> PathBuf {
+    launch.log_dir.join("time-master.json")
+}
+
+/// The outcome with the stalls the time-master counted, if it said (it may have been killed).
+fn with_stalls(mut outcome: NetworkOutcome, launch: &Launch) -> NetworkOutcome {
+    let report: Option<serde_json::Value> = std::fs::read_to_string(master_report(launch))
+        .ok()
+        .and_then(|text| serde_json::from_str(&text).ok());
+    outcome.stalls = report.and_then(|r| r["stalls"].as_u64()).unwrap_or(0);
+    outcome
 }
 
 /// The participants the time-master waits for: the services, this process's recorder (unless it
@@ -791,6 +843,7 @@ fn watch_run(
         restarts: children.restarts(),
         late_exits,
         secured: network.credentials.is_some(),
+        stalls: 0,
     })
 }
 
@@ -819,6 +872,29 @@ fn wait_until_listening(port: u16, children: &mut Children) -> anyhow::Result<()
 
 fn describe(step: Option<u64>) -> String {
     step.map_or_else(|| "none".to_string(), |s| s.to_string())
+}
+
+/// Makes the child receive SIGTERM when this process is gone, even killed with SIGKILL (no
+/// handler of ours can run then): the services stop within a second instead of waiting out
+/// their time-master's liveliness (docs/faults.md, "Termination"). Linux sends it when the
+/// thread that started the child ends: every child is started from the main thread, which lives
+/// as long as the process.
+fn stop_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: the closure only calls prctl and getppid, both async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent may have died before the prctl: then nothing would signal the child.
+            if libc::getppid() != parent {
+                return Err(std::io::Error::other("the supervisor is gone"));
+            }
+            Ok(())
+        });
+    }
 }
 
 fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
@@ -881,12 +957,14 @@ fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
         if let Some(log) = &launch.event_log {
             cmd.arg("--event-log").arg(log);
         }
+        cmd.arg("--report").arg(master_report(launch));
     } else {
         cmd.arg("--connect").arg(endpoint);
     }
     if launch.lowlatency {
         cmd.arg("--lowlatency");
     }
+    stop_with_parent(&mut cmd);
     crate::placement::small_zenoh_runtime(&mut cmd, launch.lowlatency);
     if matches!(service, "plant-service" | "controller-service") {
         if let Some(cpu) = launch.cpu {

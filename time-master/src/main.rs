@@ -12,6 +12,7 @@ use clap::Parser;
 use skidsim_lockstep::access::{parse_participants, Credentials, DEFAULT_PARTICIPANTS};
 use skidsim_lockstep::master::MasterConfig;
 use skidsim_lockstep::service::{init_logging, parse_real_time, ServiceArgs, EXIT_CODES};
+use skidsim_lockstep::termination::{self, OnSignal};
 use skidsim_lockstep::time_master::{serve, MasterRun, RunFiles};
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
 use skidsim_protocol::saved::{read_event_log, SavedRun};
@@ -48,6 +49,9 @@ struct Cli {
     /// Write the run's event log (JSON) here at the end.
     #[arg(long, env = "SKIDSIM_EVENT_LOG")]
     event_log: Option<PathBuf>,
+    /// Write what the time-master did (JSON: `restores`, `stalls`) here at the end.
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
     /// How many steps grants may run ahead of the slowest participant.
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     window: u64,
@@ -58,6 +62,11 @@ struct Cli {
     /// A participant not heard from for this long (ms) has hung and fails the run.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(100..=600_000))]
     heartbeat_timeout_ms: u64,
+    /// A run in which no participant's step advances for this long (ms), every participant
+    /// alive, has stalled (a sample lost in flight): it goes back to its last checkpoint, and
+    /// fails if it stalls again at the same step (0: never).
+    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(0..=3_600_000))]
+    stall_timeout_ms: u64,
     /// A federate (named in --participants) whose force samples the plant applies as ε at
     /// every step.
     #[arg(long, env = "SKIDSIM_FORCE_FEDERATE", value_name = "NAME")]
@@ -116,6 +125,7 @@ fn configure(cli: &Cli) -> Result<MasterRun, String> {
         run,
         expected,
         heartbeat_timeout_ms: cli.heartbeat_timeout_ms,
+        stall_timeout_ms: cli.stall_timeout_ms,
         recovery_timeout_ms: cli.recovery_timeout_ms,
         steps_per_ms: cli.real_time.map(|factor| factor / (scenario.dt * 1000.0)),
     };
@@ -130,6 +140,7 @@ fn configure(cli: &Cli) -> Result<MasterRun, String> {
             checkpoint_file: cli.checkpoint_file.clone(),
             keep_checkpoints: cli.keep_checkpoints.clone(),
             event_log: cli.event_log.clone(),
+            report: cli.report.clone(),
         },
     })
 }
@@ -137,6 +148,7 @@ fn configure(cli: &Cli) -> Result<MasterRun, String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
+    termination::install(OnSignal::Flag);
     let run = match configure(&cli) {
         Ok(c) => c,
         Err(e) => {
