@@ -137,7 +137,7 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
 
     let mut recorder = RunOutput::create(&case, out, 1)?;
-    std::fs::write(out.join(SCENARIO_FILE), &case_toml)
+    skidsim_protocol::durable::write_atomically(&out.join(SCENARIO_FILE), case_toml.as_bytes())
         .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
     replay_rows(&base.join("samples.csv"), &case, k, &mut recorder)?;
     println!(

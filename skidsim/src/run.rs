@@ -88,7 +88,8 @@ fn write_scenario(text: &[u8], dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
     let path = dir.join(SCENARIO_FILE);
-    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    skidsim_protocol::durable::write_atomically(&path, text)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// `skidsim record`: joins a run started elsewhere as its recorder.
