@@ -30,6 +30,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::liveliness::{Vanished, TOKEN_GRACE};
+use crate::lost_sample::LostSample;
 use crate::network::NetworkOptions;
 use crate::poller::{until_polled_again, Driving, Poller};
 use crate::rejections::RejectionLog;
@@ -180,6 +181,8 @@ pub struct Participant {
     poller: Arc<Poller>,
     /// Whether the steps are polled where messages arrive, rather than waiting in this thread.
     on_arrival: bool,
+    /// A test fault: a sample not sent ([`crate::lost_sample`]).
+    lost_sample: Option<LostSample>,
 }
 
 impl Participant {
@@ -190,6 +193,7 @@ impl Participant {
         spec: ParticipantSpec,
     ) -> Result<Participant, Stop> {
         let keys = Keys::new(run).map_err(|e| Stop::Refused(e.to_string()))?;
+        let lost_sample = LostSample::from_env().map_err(Stop::Refused)?;
         let config = network
             .zenoh_config()
             .map_err(|e| Stop::Refused(e.to_string()))?;
@@ -278,6 +282,7 @@ impl Participant {
             _master_watch: master_watch,
             poller,
             on_arrival: false,
+            lost_sample,
         })
     }
 
@@ -575,6 +580,18 @@ impl Participant {
 
     /// Publishes the sample of step k on one of this participant's output topics.
     pub fn publish<T: Serialize>(&self, topic: Topic, k: u64, sample: &T) -> Result<(), Stop> {
+        if self
+            .lost_sample
+            .as_ref()
+            .is_some_and(|l| l.loses(topic, k, self.core.epoch()))
+        {
+            tracing::warn!(
+                "{}: test fault: the {} sample of step {k} is not sent",
+                self.spec.name,
+                topic.name()
+            );
+            return Ok(());
+        }
         self.publisher(topic)
             .put(self.core.sample_frame(k, sample))
             .wait()

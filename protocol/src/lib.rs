@@ -5,6 +5,7 @@
 //! event logs). The Zenoh runtime is `skidsim-lockstep`;
 //! the Python client uses this crate through its binding.
 
+pub mod durable;
 pub mod inject;
 pub mod keys;
 pub mod participant;

@@ -27,7 +27,7 @@ use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
-    record_in_process_run, resume_hint, KeptCheckpoints, SCENARIO_FILE,
+    record_in_process_run, resume_hint, BadFile, KeptCheckpoints, SCENARIO_FILE,
 };
 use crate::summary::Summary;
 use crate::supervisor::{new_run_id, run_network, Launch};
@@ -101,12 +101,12 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
             "--run-id: {} is an in-process run, so its fork is one too and has no run id",
             base.display()
         ),
-        None => BaseCheckpoint::InProcess(Box::new(
-            InProcessCheckpoint::read(&file).map_err(|e| anyhow!(e))?,
-        )),
+        None => {
+            BaseCheckpoint::InProcess(Box::new(InProcessCheckpoint::read(&file).map_err(BadFile)?))
+        }
         Some(run_id) => BaseCheckpoint::Distributed {
             run_id: run_id.to_string(),
-            saved: SavedRun::read(&file, run_id).map_err(|e| anyhow!(e))?,
+            saved: SavedRun::read(&file, run_id).map_err(BadFile)?,
         },
     };
     let base_scenario = skidsim_scenario::parse(checkpoint.scenario_toml())
@@ -138,7 +138,7 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
 
     let mut recorder = RunOutput::create(&case, out, 1)?;
-    std::fs::write(out.join(SCENARIO_FILE), &case_toml)
+    skidsim_protocol::durable::write_atomically(&out.join(SCENARIO_FILE), case_toml.as_bytes())
         .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
     replay_rows(&base.join("samples.csv"), &case, k, &mut recorder)?;
     println!(
@@ -195,6 +195,7 @@ fn fork_distributed(
     };
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
+    recorder.write_unfinished_summary(&run_id, secured)?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
     // The base's snapshots are its controller's: the fork runs the same one.
     let controller = PythonComponent::saved(&args.out)?;
