@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::formats::{Format, DEFAULT_FORMATS};
 use crate::process_faults::{ProcessFault, ProcessFaultKind};
 use clap::{Args, Parser, Subcommand};
 
@@ -49,14 +50,33 @@ pub struct OutputArgs {
     /// Output directory [default: out/<scenario name>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Write every N-th step to samples.csv (the digest and summary still cover every step).
+    /// Write every N-th step to the sample files (the digest and summary still cover every
+    /// step).
     #[arg(long, value_name = "N", default_value_t = 1,
           value_parser = clap::value_parser!(u64).range(1..))]
     pub every: u64,
+    #[command(flatten)]
+    pub recording: RecordingArgs,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
 }
+
+/// The sample files a recorder writes, and its live view.
+#[derive(Args, Clone)]
+pub struct RecordingArgs {
+    /// The sample files to write: csv (samples.csv), parquet (samples.parquet), mcap (run.mcap,
+    /// for Foxglove); what each is for and costs: docs/formats.md.
+    #[arg(long, value_name = "FORMAT,...", value_delimiter = ',', default_value = DEFAULT_FORMATS)]
+    pub formats: Vec<Format>,
+    /// Serve the run live to Foxglove (its WebSocket protocol) on ADDR while it goes on: the
+    /// channels of run.mcap (docs/formats.md). Pace the run with --real-time to watch it.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_LIVE)]
+    pub live: Option<std::net::SocketAddr>,
+}
+
+/// `--live` without an address: Foxglove's default port, on loopback.
+const DEFAULT_LIVE: &str = "127.0.0.1:8765";
 
 /// How the local network of services is laid out.
 #[derive(Args, Clone)]
@@ -275,6 +295,8 @@ pub struct ResumeArgs {
     /// (the clock starts at the checkpoint) [default: as fast as it goes].
     #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time)]
     pub real_time: Option<f64>,
+    #[command(flatten)]
+    pub recording: RecordingArgs,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]

@@ -1,21 +1,14 @@
-//! samples.csv, formatted and written on a thread of its own: printing a row's floats costs more
-//! than computing its step (docs/speed.md), so on two cores the writing overlaps the run instead
-//! of adding to it. Rows travel in batches through a bounded channel, so memory stays bounded.
+//! samples.csv: one line per row, the shortest text of each value that parses back to its bits
+//! (read back by [`crate::samples`]).
 
 use std::fmt::Write as _;
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
-use std::sync::mpsc::{sync_channel, SyncSender};
-use std::thread::JoinHandle;
 
 use skidsim_model::sample::Sample;
 
-type Row = (u64, [f64; Sample::COLUMNS.len()]);
-
-/// Rows per message; batches in flight at most.
-const BATCH: usize = 1024;
-const IN_FLIGHT: usize = 8;
+use crate::rows::{Row, RowFile};
 
 /// The header row of samples.csv: [`Sample::COLUMNS`], then `step` (read back by
 /// [`crate::samples`]).
@@ -23,69 +16,38 @@ pub fn header() -> String {
     format!("{},step", Sample::COLUMNS.join(","))
 }
 
-pub struct CsvWriter {
-    batch: Vec<Row>,
-    tx: Option<SyncSender<Vec<Row>>>,
-    thread: Option<JoinHandle<io::Result<()>>>,
+pub struct CsvFile {
+    out: BufWriter<File>,
+    line: String,
 }
 
-impl CsvWriter {
+impl CsvFile {
     /// Creates the file with its header row: [`Sample::COLUMNS`], then `step`.
-    pub fn create(path: &Path) -> io::Result<CsvWriter> {
+    pub fn create(path: &Path) -> io::Result<CsvFile> {
         let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
         writeln!(out, "{}", header())?;
-        let (tx, rx) = sync_channel::<Vec<Row>>(IN_FLIGHT);
-        let thread = std::thread::Builder::new()
-            .name("samples.csv".into())
-            .spawn(move || {
-                let mut line = String::with_capacity(1024);
-                for batch in rx {
-                    for (step, values) in batch {
-                        line.clear();
-                        // `{}` of f64 is the shortest text that parses back to the same bits.
-                        for v in values {
-                            let _ = write!(line, "{v},");
-                        }
-                        let _ = writeln!(line, "{step}");
-                        out.write_all(line.as_bytes())?;
-                    }
-                }
-                out.flush()
-            })?;
-        Ok(CsvWriter {
-            batch: Vec::with_capacity(BATCH),
-            tx: Some(tx),
-            thread: Some(thread),
+        Ok(CsvFile {
+            out,
+            line: String::with_capacity(1024),
         })
     }
+}
 
-    pub fn push(&mut self, step: u64, values: &[f64; Sample::COLUMNS.len()]) -> io::Result<()> {
-        self.batch.push((step, *values));
-        if self.batch.len() < BATCH {
-            return Ok(());
+impl RowFile for CsvFile {
+    fn write(&mut self, rows: &[Row]) -> io::Result<()> {
+        for (step, values) in rows {
+            self.line.clear();
+            // `{}` of f64 is the shortest text that parses back to the same bits.
+            for v in values {
+                let _ = write!(self.line, "{v},");
+            }
+            let _ = writeln!(self.line, "{step}");
+            self.out.write_all(self.line.as_bytes())?;
         }
-        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
-        match self.tx.as_ref().map(|tx| tx.send(batch)) {
-            Some(Ok(())) => Ok(()),
-            // The writer stopped: its error says why.
-            _ => Err(self
-                .close()
-                .err()
-                .unwrap_or_else(|| io::Error::other("the samples.csv writer stopped"))),
-        }
+        Ok(())
     }
 
-    /// Sends the last rows and waits for the writer; its result is the file's.
-    pub fn close(&mut self) -> io::Result<()> {
-        if let Some(tx) = self.tx.take() {
-            // A failed send means the writer has stopped; joining it gives the reason.
-            let _ = tx.send(std::mem::take(&mut self.batch));
-        }
-        match self.thread.take() {
-            Some(thread) => thread
-                .join()
-                .unwrap_or_else(|_| Err(io::Error::other("the samples.csv writer panicked"))),
-            None => Ok(()),
-        }
+    fn finish(mut self: Box<Self>) -> io::Result<()> {
+        self.out.flush()
     }
 }

@@ -1,5 +1,6 @@
-//! `skidsim diff A B`: where two runs part. Streams both samples.csv files a line at a time in
-//! one pass, compares the raw lines and parses only those that differ, and reports the first
+//! `skidsim diff A B`: where two runs part. Streams both runs' samples (samples.parquet where a
+//! folder has it, else samples.csv) a row at a time in one pass — two samples.csv are compared
+//! as raw lines and only those that differ are parsed — and reports the first
 //! step that differs (its columns, both values and the difference), the last checkpoint at or
 //! before it (to resume there and look), how many rows differ and the largest difference of
 //! each column over the run.
@@ -24,7 +25,8 @@ use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::DiffArgs;
-use crate::samples::SamplesReader;
+use crate::formats::{samples_file, Format};
+use crate::read_back::SampleRows;
 
 const N: usize = Sample::COLUMNS.len();
 const T: usize = crate::record::column("t");
@@ -79,6 +81,7 @@ struct Run {
     /// The folder or file as given.
     given: PathBuf,
     samples: PathBuf,
+    format: Format,
     summary: Option<RunSummary>,
     scenario: Option<Scenario>,
 }
@@ -102,27 +105,33 @@ impl Run {
             _ => anyhow::anyhow!("{label}: cannot read {}: {e}", path.display()),
         })?;
         if !meta.is_dir() {
+            let format = match path.extension().and_then(|e| e.to_str()) {
+                Some("parquet") => Format::Parquet,
+                _ => Format::Csv,
+            };
             notes.push(format!(
-                "{label} is a bare samples.csv ({}): no scenario.toml to check, the samples only \
-                 are compared",
+                "{label} is a bare {} ({}): no scenario.toml to check, the samples only are \
+                 compared",
+                format.file_name(),
                 path.display()
             ));
             let run = Run {
                 label,
                 given: path.to_path_buf(),
                 samples: path.to_path_buf(),
+                format,
                 summary: None,
                 scenario: None,
             };
             return Ok((run, notes));
         }
-        let samples = path.join("samples.csv");
-        if !samples.is_file() {
+        let Some((format, samples)) = samples_file(path) else {
             bail!(
-                "{label}: {} holds no samples.csv: not the output folder of a run",
+                "{label}: {} holds neither a complete samples.parquet nor samples.csv: not the \
+                 output folder of a run",
                 path.display()
             );
-        }
+        };
         let summary_path = path.join("summary.json");
         let summary = if summary_path.exists() {
             Some(RunSummary::read(&summary_path)?)
@@ -154,6 +163,7 @@ impl Run {
             label,
             given: path.to_path_buf(),
             samples,
+            format,
             summary,
             scenario,
         };
@@ -418,13 +428,13 @@ impl<'a> Tally<'a> {
         }
     }
 
-    /// The one pass: raw lines compared, the differing ones parsed. Returns how one file
-    /// ended before the other, if it did.
+    /// The one pass: rows compared (raw lines between two samples.csv), the differing ones
+    /// parsed. Returns how one file ended before the other, if it did.
     fn stream(&mut self, run_a: &Run, run_b: &Run) -> anyhow::Result<Option<Ended>> {
-        let mut ra = SamplesReader::open(&run_a.samples)?;
-        let mut rb = SamplesReader::open(&run_b.samples)?;
+        let mut ra = SampleRows::open(run_a.format, &run_a.samples)?;
+        let mut rb = SampleRows::open(run_b.format, &run_b.samples)?;
         loop {
-            let (more_a, more_b) = (ra.next_line()?, rb.next_line()?);
+            let (more_a, more_b) = (ra.advance()?, rb.advance()?);
             if !(more_a && more_b) {
                 if !(more_a || more_b) {
                     run_a.check_rows(self.rows)?;
@@ -436,14 +446,14 @@ impl<'a> Tally<'a> {
                 return one_ends(runs, more_b, self.rows, self.last_step, missing_step).map(Some);
             }
             let step = self.next_step(&ra)?;
-            if ra.line() != rb.line() {
+            if !same_row(&ra, &rb) {
                 self.differing_line(&ra, &rb, step, [run_a, run_b])?;
             }
         }
     }
 
     /// The step of A's new row, checked against the order of the rows.
-    fn next_step(&mut self, ra: &SamplesReader) -> anyhow::Result<u64> {
+    fn next_step(&mut self, ra: &SampleRows) -> anyhow::Result<u64> {
         let step = ra.step()?;
         let expected = match (self.rows, self.every) {
             (0, _) => 0,
@@ -464,11 +474,11 @@ impl<'a> Tally<'a> {
         Ok(step)
     }
 
-    /// Parses two rows of `step` whose text differs and tallies their values that differ.
+    /// Parses two rows of `step` that differ and tallies their values that differ.
     fn differing_line(
         &mut self,
-        ra: &SamplesReader,
-        rb: &SamplesReader,
+        ra: &SampleRows,
+        rb: &SampleRows,
         step: u64,
         [run_a, run_b]: [&Run; 2],
     ) -> anyhow::Result<()> {
@@ -487,21 +497,17 @@ impl<'a> Tally<'a> {
             }
             bail!(out_of_order(rb, step_b, step));
         }
-        let (fa, fb) = (ra.fields()?, rb.fields()?);
+        let differing = differing_values(ra, rb)?;
         let t = match self.scenario {
             Some(s) => s.time_of(step),
-            None => ra.value(T, fa[T])?,
+            None => {
+                let mut values = [0.0; N];
+                ra.values(&mut values)?;
+                values[T]
+            }
         };
         let mut at = Vec::new();
-        // Only the fields whose text differs are parsed.
-        for (i, (xa, xb)) in fa.iter().zip(&fb).take(N).enumerate() {
-            if xa == xb {
-                continue;
-            }
-            let (x, y) = (ra.value(i, xa)?, rb.value(i, xb)?);
-            if x.to_bits() == y.to_bits() {
-                continue;
-            }
+        for (i, x, y) in differing {
             let (abs, rel) = differences(x, y);
             let column = Sample::COLUMNS[i];
             at.push(ColumnAt {
@@ -545,19 +551,54 @@ impl<'a> Tally<'a> {
     }
 }
 
-fn out_of_order(reader: &SamplesReader, step: u64, expected: u64) -> String {
+fn out_of_order(reader: &SampleRows, step: u64, expected: u64) -> String {
     format!(
-        "{} line {}: the row of step {step} where step {expected} was expected (rows out of \
-         step order, or missing)",
-        reader.path().display(),
-        reader.line_no()
+        "{}: the row of step {step} where step {expected} was expected (rows out of step order, \
+         or missing)",
+        reader.position()
     )
+}
+
+/// Whether the rows last read hold the same values: the same text of two samples.csv, else the
+/// same bits.
+fn same_row(ra: &SampleRows, rb: &SampleRows) -> bool {
+    match (ra, rb) {
+        (SampleRows::Csv(a), SampleRows::Csv(b)) => a.line() == b.line(),
+        _ => differing_values(ra, rb).is_ok_and(|d| d.is_empty()),
+    }
+}
+
+/// The columns whose values differ in the rows last read, with both values. Between two
+/// samples.csv only the fields whose text differs are parsed.
+fn differing_values(ra: &SampleRows, rb: &SampleRows) -> anyhow::Result<Vec<(usize, f64, f64)>> {
+    let mut out = Vec::new();
+    if let (SampleRows::Csv(a), SampleRows::Csv(b)) = (ra, rb) {
+        let (fa, fb) = (a.fields()?, b.fields()?);
+        for (i, (xa, xb)) in fa.iter().zip(&fb).take(N).enumerate() {
+            if xa != xb {
+                let (x, y) = (a.value(i, xa)?, b.value(i, xb)?);
+                if x.to_bits() != y.to_bits() {
+                    out.push((i, x, y));
+                }
+            }
+        }
+        return Ok(out);
+    }
+    let (mut va, mut vb) = ([0.0; N], [0.0; N]);
+    ra.values(&mut va)?;
+    rb.values(&mut vb)?;
+    for (i, (x, y)) in va.into_iter().zip(vb).enumerate() {
+        if x.to_bits() != y.to_bits() {
+            out.push((i, x, y));
+        }
+    }
+    Ok(out)
 }
 
 /// One file ended, the other goes on (`b_goes_on`: B does): a run that stopped early (its
 /// summary says so and counts its rows) is a difference; anything else a truncated file.
 fn one_ends(
-    runs: [(&Run, &mut SamplesReader); 2],
+    runs: [(&Run, &mut SampleRows); 2],
     b_goes_on: bool,
     rows: u64,
     last_step: Option<u64>,
@@ -571,7 +612,7 @@ fn one_ends(
     };
     let line = long_reader.line_no();
     let mut extra = 1;
-    while long_reader.next_line()? {
+    while long_reader.advance()? {
         extra += 1;
     }
     short.check_rows(rows)?;

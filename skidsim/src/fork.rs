@@ -4,8 +4,8 @@
 //! Cases of a fault campaign are often the same run up to the time their faults begin. The
 //! prefix is then computed once: the base run keeps its checkpoints (`skidsim run
 //! --keep-checkpoints`), and each case starts from the base's checkpoint at T. The steps below
-//! T are the base's (read back from its samples.csv, so the fork's samples.csv, summary and
-//! digest cover the whole run); a fork's digest is that of the case run from step 0, because a
+//! T are the base's (read back from its samples.parquet or samples.csv, so the fork's sample
+//! files, summary and digest cover the whole run); a fork's digest is that of the case run from step 0, because a
 //! checkpoint holds the whole state of the run and the case is checked to be the same run as
 //! the base before T ([`Scenario::same_run_before`]).
 //!
@@ -22,6 +22,7 @@ use skidsim_model::scenario::{same_events_before, Scenario};
 use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
+use crate::read_back::SampleRows;
 use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
@@ -69,7 +70,7 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
     if summary["every"] != 1 {
         bail!(
             "{} keeps every {}th step only: a fork needs every row before its checkpoint",
-            base.join("samples.csv").display(),
+            base.display(),
             summary["every"]
         );
     }
@@ -136,10 +137,11 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         .map_err(not_a_fork)?;
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
 
-    let mut recorder = RunOutput::create(&case, out, 1)?;
+    let prefix = SampleRows::open_dir(base)?;
+    let mut recorder = RunOutput::create(&case, out, 1, &args.recording)?;
     std::fs::write(out.join(SCENARIO_FILE), &case_toml)
         .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
-    replay_rows(&base.join("samples.csv"), &case, k, &mut recorder)?;
+    replay_rows(prefix, &case, k, &mut recorder)?;
     println!(
         "forking {} at its checkpoint of step {k} (t = {at} s) into {}",
         base.display(),

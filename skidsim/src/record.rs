@@ -1,6 +1,7 @@
 //! The sink of a run: whatever produces the samples (in-process or over the network) hands them
-//! here one by one, and the recorder streams them to `samples.csv`, the digest, the summary
-//! statistics and the decimated plot buffer, so no run length is limited by memory.
+//! here one by one, and the recorder streams them to the sample files of its `--formats`
+//! (samples.csv, samples.parquet, run.mcap), the digest, the summary statistics and the
+//! decimated plot buffer, so no run length is limited by memory.
 
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
@@ -11,8 +12,13 @@ use anyhow::Context;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
 
-use crate::csv::CsvWriter;
+use crate::cli::RecordingArgs;
+use crate::csv::CsvFile;
+use crate::formats::Format;
+use crate::foxglove_view::FoxgloveView;
+use crate::parquet_samples::ParquetFile;
 use crate::plots::{self, PlotBuffer};
+use crate::rows::{RowFile, RowFiles};
 use crate::summary::{Stats, Summary};
 
 /// The index of a column of [`Sample::values`], resolved at compile time so that a renamed
@@ -89,7 +95,8 @@ pub struct RunOutput {
     scenario: Scenario,
     dir: PathBuf,
     every: u64,
-    csv: CsvWriter,
+    formats: Vec<Format>,
+    files: RowFiles,
     rows: u64,
     digest: RunDigest,
     stats: Stats,
@@ -97,18 +104,63 @@ pub struct RunOutput {
 }
 
 impl RunOutput {
-    /// Creates `dir` and `dir/samples.csv` with its header row.
-    pub fn create(scenario: &Scenario, dir: &Path, every: u64) -> anyhow::Result<RunOutput> {
+    /// Creates `dir` and in it the sample file of each of the formats, and starts the live view
+    /// if there is one.
+    pub fn create(
+        scenario: &Scenario,
+        dir: &Path,
+        every: u64,
+        recording: &RecordingArgs,
+    ) -> anyhow::Result<RunOutput> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
-        let path = dir.join("samples.csv");
-        let csv =
-            CsvWriter::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
+        let mut formats: Vec<Format> = Vec::new();
+        for format in &recording.formats {
+            if !formats.contains(format) {
+                formats.push(*format);
+            }
+        }
+        let mut files = Vec::new();
+        for &format in &formats {
+            let path = dir.join(format.file_name());
+            let file: std::io::Result<Box<dyn RowFile>> = match format {
+                Format::Csv => CsvFile::create(&path).map(|f| Box::new(f) as _),
+                Format::Parquet => ParquetFile::create(&path).map(|f| Box::new(f) as _),
+                // With the live view, below.
+                Format::Mcap => continue,
+            };
+            let file = file.with_context(|| format!("cannot write {}", path.display()))?;
+            files.push((format.file_name().to_string(), file));
+        }
+        let mcap = formats
+            .contains(&Format::Mcap)
+            .then(|| dir.join(Format::Mcap.file_name()));
+        if mcap.is_some() || recording.live.is_some() {
+            let view =
+                FoxgloveView::new(mcap.as_deref(), recording.live).with_context(
+                    || match &mcap {
+                        Some(path) => format!("cannot write {}", path.display()),
+                        None => "cannot start the live view".to_string(),
+                    },
+                )?;
+            if let Some(addr) = view.live_address() {
+                println!(
+                    "live view on ws://{addr} (Foxglove: open a connection, Foxglove WebSocket)"
+                );
+            }
+            let name = match &mcap {
+                Some(_) => Format::Mcap.file_name().to_string(),
+                None => "the live view".to_string(),
+            };
+            files.push((name, Box::new(view)));
+        }
         Ok(RunOutput {
             scenario: scenario.clone(),
             dir: dir.to_path_buf(),
             every: every.max(1),
-            csv,
+            formats,
+            files: RowFiles::start(files)
+                .context("cannot start the writers of the sample files")?,
             rows: 0,
             digest: RunDigest::new(),
             stats: Stats::new(scenario),
@@ -121,7 +173,7 @@ impl RunOutput {
         self.record_values(sample.step, sample.reference.segment, &sample.values())
     }
 
-    /// Records step k given as its values (a row read back from samples.csv) and the trajectory
+    /// Records step k given as its values (a row read back from a sample file) and the trajectory
     /// segment it is in.
     pub fn record_values(
         &mut self,
@@ -132,18 +184,18 @@ impl RunOutput {
         self.digest.add_values(step, values);
         self.stats.add(step, segment, values);
         self.plot.add(values);
-        if step % self.every == 0 {
-            self.csv.push(step, values)?;
+        if step.is_multiple_of(self.every) {
+            self.files.push(step, values)?;
             self.rows += 1;
         }
         Ok(())
     }
 
-    /// Completes samples.csv, draws the plots and writes `summary.json`.
+    /// Completes the sample files, draws the plots and writes `summary.json`.
     pub fn finish(mut self, end: RunEnd) -> anyhow::Result<Summary> {
-        self.csv
+        self.files
             .close()
-            .with_context(|| format!("cannot write {}", self.dir.join("samples.csv").display()))?;
+            .with_context(|| format!("cannot write the sample files in {}", self.dir.display()))?;
         let stats = self.stats.finish();
         let plot_warning =
             plots::render(&self.dir, &self.scenario, self.plot.finish(), &stats.faults)?;
@@ -159,6 +211,7 @@ impl RunOutput {
             wall_seconds: end.started.elapsed().as_secs_f64(),
             rows: self.rows,
             every: self.every,
+            files: self.formats.iter().map(|f| f.file_name()).collect(),
             warnings: plot_warning.into_iter().collect(),
             mode: if end.network.is_some() {
                 "distributed"

@@ -1,11 +1,11 @@
 //! `skidsim resume DIR`: continues a distributed run that stopped before its end (its
 //! time-master died, or a lost service found no replacement) from the last checkpoint the
 //! time-master saved in `DIR/checkpoint.bin`, in the same output directory, under the same run
-//! id. The samples before the checkpoint are read back from `DIR/samples.csv` (written losslessly
-//! by the first process) into the new recorder, so samples.csv, the plots, the summary and the
-//! digest cover the whole run and equal those of a run that never stopped.
+//! id. The samples before the checkpoint are read back from `DIR/samples.parquet` or
+//! `DIR/samples.csv` (both lossless: [`crate::read_back`]) into the new recorder, so the sample
+//! files, the plots, the summary and the digest cover the whole run and equal those of a run
+//! that never stopped.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -17,6 +17,8 @@ use skidsim_model::scenario::Scenario;
 use skidsim_protocol::saved::SavedRun;
 
 use crate::cli::{MasterArgs, ResumeArgs};
+use crate::formats::samples_file;
+use crate::read_back::SampleRows;
 use crate::record::RunOutput;
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint,
@@ -55,7 +57,7 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     if summary["every"] != 1 {
         bail!(
             "{} keeps every {}th step only: the samples before the checkpoint cannot be read back",
-            dir.join("samples.csv").display(),
+            dir.display(),
             summary["every"]
         );
     }
@@ -81,11 +83,21 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
         .with_context(|| format!("the scenario saved in {}", checkpoint.display()))?;
     let from = saved.checkpoint.step;
 
-    let before = dir.join("samples.before-resume.csv");
-    std::fs::rename(dir.join("samples.csv"), &before)
-        .with_context(|| format!("cannot move {}", dir.join("samples.csv").display()))?;
-    let mut recorder = RunOutput::create(&scenario, dir, 1)?;
-    replay_rows(&before, &scenario, from, &mut recorder)?;
+    let Some((format, samples)) = samples_file(dir) else {
+        bail!(
+            "{} holds neither a complete samples.parquet nor samples.csv: the samples before the \
+             checkpoint cannot be read back",
+            dir.display()
+        );
+    };
+    let before = SampleRows::move_aside(&samples)?;
+    let mut recorder = RunOutput::create(&scenario, dir, 1, &args.recording)?;
+    replay_rows(
+        SampleRows::open(format, &before)?,
+        &scenario,
+        from,
+        &mut recorder,
+    )?;
 
     let launch = resume_launch(
         args,
@@ -117,41 +129,31 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     finish_network(recorder, resume_hint(outcome, dir), started)
 }
 
-/// Hands the rows of steps below `until` of an earlier samples.csv to the recorder, checking
-/// that none is missing. Reads the file a line at a time: a long run's file need not fit in
-/// memory.
+/// Hands the rows of steps below `until` of an earlier run's samples to the recorder, checking
+/// that none is missing. Reads a row at a time: a long run's file need not fit in memory.
 pub(crate) fn replay_rows(
-    path: &Path,
+    mut rows: SampleRows,
     scenario: &Scenario,
     until: u64,
     recorder: &mut RunOutput,
 ) -> anyhow::Result<()> {
-    let cannot_read = || format!("cannot read {}", path.display());
-    let file = std::fs::File::open(path).with_context(cannot_read)?;
     let mut trajectory = scenario.trajectory();
-    let mut next = 0;
-    for (line, row) in BufReader::new(file).lines().enumerate().skip(1) {
-        if next == until {
-            break;
-        }
-        let row = row.with_context(cannot_read)?;
-        let mut values = [0.0; Sample::COLUMNS.len()];
-        if crate::samples::parse_row(&row, &mut values).ok() != Some(next) {
-            bail!(
-                "{} line {}: expected the row of step {next}",
-                path.display(),
-                line + 1
-            );
+    let mut values = [0.0; Sample::COLUMNS.len()];
+    for next in 0..until {
+        match rows.next_row(&mut values)? {
+            Some(step) if step == next => {}
+            Some(step) => bail!(
+                "{}: the row of step {step} where step {next} was expected",
+                rows.position()
+            ),
+            None => bail!(
+                "{} ends at step {next}, before the checkpoint of step {until}: the run cannot \
+                 be resumed from it",
+                rows.path().display()
+            ),
         }
         let segment = trajectory.step(next, &()).segment;
         recorder.record_values(next, segment, &values)?;
-        next += 1;
-    }
-    if next < until {
-        bail!(
-            "{} ends at step {next}, before the checkpoint of step {until}: the run cannot be resumed from it",
-            path.display()
-        );
     }
     Ok(())
 }

@@ -117,7 +117,7 @@ pub fn record(args: &RecordArgs) -> ExitCode {
             write_scenario(text.as_bytes(), &dir)?;
             let bar = progress_bar(scenario.steps, args.output.quiet);
             sink = Some((
-                RunOutput::create(scenario, &dir, args.output.every)?,
+                RunOutput::create(scenario, &dir, args.output.every, &args.output.recording)?,
                 bar,
                 dir,
             ));
@@ -191,7 +191,7 @@ pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
 }
 
 pub(crate) fn tick(bar: &ProgressBar, step: u64) {
-    if step % PROGRESS_EVERY == 0 {
+    if step.is_multiple_of(PROGRESS_EVERY) {
         bar.set_position(step);
     }
 }
@@ -205,7 +205,7 @@ fn record_distributed(
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
-    let mut recorder = RunOutput::create(scenario, dir, args.output.every)?;
+    let mut recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
     let launch = local_launch(args, dir, lowlatency, credentials.as_ref());
     let interrupted = interrupt_flag();
@@ -367,7 +367,7 @@ fn record_in_process(
     dir: &Path,
     started: Instant,
 ) -> anyhow::Result<Summary> {
-    let recorder = RunOutput::create(scenario, dir, args.output.every)?;
+    let recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
     let run = match events {
         Some(events) => InProcessRun::with_events(scenario, events),
         None => InProcessRun::new(scenario),
@@ -408,7 +408,7 @@ pub(crate) fn record_in_process_run(
         let k = run.next_step();
         if let Some(keep) = keep
             .as_ref()
-            .filter(|_| every > 0 && k > 0 && k % every == 0 && k < steps)
+            .filter(|_| every > 0 && k > 0 && k.is_multiple_of(every) && k < steps)
         {
             InProcessCheckpoint {
                 scenario_toml: keep.scenario_toml.clone(),

@@ -77,15 +77,6 @@ pub fn parse_step(field: &str) -> Result<u64, RowError> {
     field.parse().map_err(|_| not_a_number("step", field))
 }
 
-/// Parses a data row (without its line end) into `values`; returns its step.
-pub fn parse_row(line: &str, values: &mut Values) -> Result<u64, RowError> {
-    let fields = split_fields(line)?;
-    for ((value, field), column) in values.iter_mut().zip(&fields).zip(Sample::COLUMNS) {
-        *value = parse_value(column, field)?;
-    }
-    parse_step(fields[FIELDS - 1])
-}
-
 /// A samples.csv streamed a line at a time, its header checked, each line kept as raw bytes
 /// until it is parsed: comparing raw lines costs far less than parsing 55 floats.
 pub struct SamplesReader {

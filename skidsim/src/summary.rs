@@ -322,13 +322,15 @@ pub struct Summary {
     /// Steps over the time spent producing them (recording and plots excluded).
     pub steps_per_second: f64,
     pub simulation_seconds: f64,
-    /// Producing and recording (samples.csv, digest, statistics).
+    /// Producing and recording (the sample files, digest, statistics).
     pub loop_seconds: f64,
     /// From the start of the command to the end of the plots.
     pub wall_seconds: f64,
-    /// Rows written to samples.csv (every `every`-th step).
+    /// Rows written to each sample file (every `every`-th step).
     pub rows: u64,
     pub every: u64,
+    /// The sample files written (`--formats`).
+    pub files: Vec<&'static str>,
     pub warnings: Vec<String>,
     /// "in-process" or "distributed".
     pub mode: &'static str,
@@ -364,7 +366,13 @@ impl fmt::Display for Summary {
              wall {:.3} s with plots)",
             self.steps_per_second, self.simulation_seconds, self.loop_seconds, self.wall_seconds
         )?;
-        writeln!(f, "samples.csv  {} rows (every {})", self.rows, self.every)?;
+        writeln!(
+            f,
+            "samples      {} rows (every {}) in {}",
+            self.rows,
+            self.every,
+            self.files.join(", ")
+        )?;
 
         writeln!(
             f,

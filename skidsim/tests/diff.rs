@@ -240,7 +240,10 @@ fn a_missing_file_or_folder_is_refused() {
         d.stdout
     );
     let d = diff(base(), dir.path(), &[]);
-    assert_refused(&d, &["holds no samples.csv"]);
+    assert_refused(
+        &d,
+        &["holds neither a complete samples.parquet nor samples.csv"],
+    );
 }
 
 #[test]

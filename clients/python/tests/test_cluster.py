@@ -317,7 +317,7 @@ def test_the_cluster_gives_the_local_outcomes(tmp_path: Path, bin_dir: Path, clu
     # the case's files came back from the worker: the same samples, summary digest and scenario
     for case in rows:
         here, there = tmp_path / "local" / "cases" / case, tmp_path / "cluster" / "cases" / case
-        assert (there / "run" / "samples.csv").read_bytes() == (here / "run" / "samples.csv").read_bytes()
+        assert (there / "run" / "samples.parquet").read_bytes() == (here / "run" / "samples.parquet").read_bytes()
         assert (there / "scenario.toml").read_text() == (here / "scenario.toml").read_text()
         assert json.loads((there / "run" / "summary.json").read_text())["digest"] == rows[case]["digest"]
         first_line = [(d / "skidsim.log").read_text().splitlines()[0] for d in (here, there)]

@@ -86,8 +86,8 @@ def test_in_process_forks_give_the_outcomes_of_the_runs_from_step_0(tmp_path: Pa
     assert len({r["digest"] for r in rows(whole).values()}) == 12
     # the fork's samples cover the whole run, as the run from step 0's
     for case in ("disturbed_loss_s1", "disturbed_drive_s2"):
-        assert (tmp_path / "forks" / "cases" / case / "run" / "samples.csv").read_bytes() == \
-            (tmp_path / "whole" / "cases" / case / "run" / "samples.csv").read_bytes()
+        assert (tmp_path / "forks" / "cases" / case / "run" / "samples.parquet").read_bytes() == \
+            (tmp_path / "whole" / "cases" / case / "run" / "samples.parquet").read_bytes()
 
     report = forked.fork_report()
     assert report[0] == "forks: 8 of 12 cases forked from a shared prefix"

@@ -10,6 +10,7 @@
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
   terrains, many ``skidsim run`` at once, a table of outcomes).
+* :func:`load` reads a run's output folder as a pandas (or polars) data frame.
 """
 
 from . import errors, wire
@@ -35,6 +36,7 @@ from .errors import (
     WireError,
 )
 from .federate import Federate, ForceFederate
+from .frames import load, load_summary
 from .launch import LocalRun
 from .timing import step_of, time_of
 from .wire import NoiseChannel, Topic
@@ -60,6 +62,8 @@ __all__ = [
     "Federate",
     "ForceFederate",
     "LocalRun",
+    "load",
+    "load_summary",
     "NoiseChannel",
     "Topic",
     "step_of",

@@ -10,6 +10,7 @@ A campaign is a :class:`Campaign` built in Python or loaded from a TOML file
     mode = "in-process"        # or "distributed" (needed for kill/hang process faults)
     timeout = 120.0            # s of wall time per case, then the case is killed
     jobs = 2                   # optional: cases at once (default: the number of CPUs)
+    formats = ["parquet"]      # optional: the sample files of each case (skidsim run --formats)
 
     [[scenarios]]
     name = "paper"
@@ -26,8 +27,8 @@ A campaign is a :class:`Campaign` built in Python or loaded from a TOML file
 
 ``python -m skidsim.campaign CAMPAIGN.toml --out DIR`` runs it (``--help`` lists the options).
 Each case ``DIR/cases/<case>/`` holds ``scenario.toml`` (the base scenario with the case's axes
-applied, written out in full), ``skidsim.log`` and ``run/`` (``samples.csv``, ``summary.json``,
-plots).
+applied, written out in full), ``skidsim.log`` and ``run/`` (``samples.parquet`` — the
+``formats`` of the campaign, ``--formats`` of ``skidsim run`` —, ``summary.json``, plots).
 
 Why a subprocess per case rather than the library: ``skidsim run`` is the product a user runs, so
 a campaign measures exactly that, and a crashed or hung case cannot take the campaign with it
@@ -125,6 +126,8 @@ __all__ = [
 ]
 
 MODES = ("in-process", "distributed")
+#: The sample files ``skidsim run --formats`` writes (skidsim/src/formats.rs).
+FORMATS = ("csv", "parquet", "mcap")
 #: What a fault level expects of its cases: the exit code is 0 only if every case met it.
 EXPECTS = ("completed", "failed", "any")
 #: The services ``skidsim run --kill/--hang`` accepts (skidsim/src/process_faults.rs).
@@ -394,6 +397,9 @@ class Campaign:
         duration: every case's ``duration`` [s] instead of the scenario's.
         checkpoint_every: every case's ``checkpoint_every`` [s] instead of the scenario's.
         restarts: ``skidsim run --restarts`` (distributed only; ``None``: skidsim's own default).
+        formats: the sample files of each case (``skidsim run --formats``): Parquet alone by
+            default, since writing samples.csv costs a case about what computing it does
+            (docs/formats.md).
     """
 
     name: str
@@ -408,6 +414,7 @@ class Campaign:
     duration: Optional[float] = None
     checkpoint_every: Optional[float] = None
     restarts: Optional[int] = None
+    formats: Tuple[str, ...] = ("parquet",)
 
     def __post_init__(self) -> None:
         _check_name("name", self.name)
@@ -434,6 +441,11 @@ class Campaign:
             _check_number("duration", self.duration, "float", 1e-9, 1e9)
         if self.checkpoint_every is not None:
             _check_number("checkpoint_every", self.checkpoint_every, "float", 0.0, 1e9)
+        object.__setattr__(self, "formats", tuple(self.formats))
+        unknown = [f for f in self.formats if f not in FORMATS]
+        if unknown or not self.formats or len(set(self.formats)) != len(self.formats):
+            raise CampaignError(f"`formats` = {list(self.formats)!r}: distinct names of "
+                                f"{', '.join(FORMATS)}, at least one")
         if self.restarts is not None:
             _check_number("restarts", self.restarts, "int", 0, 1000)
             if self.mode != "distributed":
@@ -515,7 +527,7 @@ def campaign_from_dict(data: Mapping[str, Any], base_dir: Union[str, Path]) -> C
     """Builds a campaign from a parsed campaign file; relative scenario paths are taken from
     ``base_dir`` (the campaign file's folder)."""
     top = _Table(data, "", ("name", "description", "mode", "timeout", "jobs", "duration",
-                            "checkpoint_every", "restarts", "sample", "scenarios", "faults",
+                            "checkpoint_every", "restarts", "formats", "sample", "scenarios", "faults",
                             "seeds", "terrains"))
     num = (int, float)
     top.get("description", (str,), "a string", False)
@@ -560,6 +572,8 @@ def campaign_from_dict(data: Mapping[str, Any], base_dir: Union[str, Path]) -> C
         duration=top.get("duration", num, "seconds (a number > 0)", False),
         checkpoint_every=top.get("checkpoint_every", num, "seconds (a number ≥ 0)", False),
         restarts=top.get("restarts", (int,), "an integer ≥ 0", False),
+        formats=tuple(top.get("formats", (list,), f"a list of {', '.join(FORMATS)}", False)
+                      or Campaign.formats),
     )
 
 
@@ -992,7 +1006,7 @@ def _case_job(case: Case, campaign: Campaign, token: str, scenario: str, *, name
               keep_checkpoints: bool = False, fork: Optional[_ForkPoint] = None,
               not_forked: str = "") -> _CaseJob:
     """The job of ``case``; ``name`` (``bases/<group>``) makes it a base of its own."""
-    args: List[str] = []
+    args: List[str] = ["--formats", ",".join(campaign.formats)]
     if campaign.mode == "distributed":
         # --no-pin: skidsim pins every run's plant and controller to CPU 0, which would
         # serialise the cases of a campaign that runs several at once.
@@ -1137,8 +1151,8 @@ def _unpack(data: bytes, folder: Path, what: str, only: Optional[Callable[[str],
 
 def _base_files(step: int) -> Callable[[str], bool]:
     """The files of a base's folder that ``skidsim resume BASE/run --at`` its ``step`` reads."""
-    wanted = {f"run/{n}" for n in ("summary.json", "samples.csv", "scenario.toml",
-                                    f"checkpoints/step-{step}.bin")}
+    wanted = {f"run/{n}" for n in ("summary.json", "samples.parquet", "samples.csv",
+                                    "scenario.toml", f"checkpoints/step-{step}.bin")}
     return wanted.__contains__
 
 
@@ -1275,18 +1289,26 @@ def case_end(row: Mapping[str, str]) -> str:
     return "diverged" if "diverged" in row["error"] else "failed"
 
 
-def _position_error(samples_csv: Path) -> Optional[Tuple[Any, Any]]:
-    """(t, |(e_x, e_y)|) of a case's samples.csv; None without one."""
+def _position_error(run_dir: Path) -> Optional[Tuple[Any, Any]]:
+    """(t, |(e_x, e_y)|) of a case's samples (samples.parquet, else samples.csv); None without
+    them."""
     import numpy as np
 
-    if not samples_csv.is_file():
+    parquet, samples_csv = run_dir / "samples.parquet", run_dir / "samples.csv"
+    if parquet.is_file():
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(parquet, columns=["t", "e_x", "e_y"])
+        data = np.column_stack([table.column(c).to_numpy() for c in ("t", "e_x", "e_y")])
+    elif samples_csv.is_file():
+        with open(samples_csv, newline="") as f:
+            header = next(csv.reader(f), [])
+        if not all(c in header for c in ("t", "e_x", "e_y")):
+            return None
+        data = np.loadtxt(samples_csv, delimiter=",", skiprows=1, ndmin=2,
+                          usecols=[header.index(c) for c in ("t", "e_x", "e_y")])
+    else:
         return None
-    with open(samples_csv, newline="") as f:
-        header = next(csv.reader(f), [])
-    if not all(c in header for c in ("t", "e_x", "e_y")):
-        return None
-    data = np.loadtxt(samples_csv, delimiter=",", skiprows=1, ndmin=2,
-                      usecols=[header.index(c) for c in ("t", "e_x", "e_y")])
     if not len(data):
         return None
     with np.errstate(over="ignore", invalid="ignore"):
@@ -1330,7 +1352,7 @@ def plot_campaign(outcomes_csv: Union[str, Path], dest: Union[str, Path], title:
     process faults), the change of the whole run's RMS error from each case's undisturbed
     counterpart (same scenario, seed, terrain), and where each case ended: completed,
     recovered, diverged or failed (:func:`case_end`). The samples are read from
-    ``cases/<case>/run/samples.csv`` beside ``outcomes_csv``. ``None`` (and a message on stderr)
+    ``cases/<case>/run/`` beside ``outcomes_csv`` (samples.parquet, else samples.csv). ``None`` (and a message on stderr)
     when matplotlib is missing."""
     try:
         import matplotlib
@@ -1348,7 +1370,7 @@ def plot_campaign(outcomes_csv: Union[str, Path], dest: Union[str, Path], title:
     levels = list(dict.fromkeys(r["fault"] or "(no faults axis)" for r in rows))
     undisturbed, events = _fault_levels(outcomes_csv.parent / "campaign.json")
     reference = set(undisturbed) if undisturbed is not None else set(levels)
-    series = {r["case"]: _position_error(outcomes_csv.parent / "cases" / r["case"] / "run" / "samples.csv")
+    series = {r["case"]: _position_error(outcomes_csv.parent / "cases" / r["case"] / "run")
               for r in rows}
     t_max = max((float(s[0][-1]) for s in series.values() if s is not None), default=1.0) or 1.0
     edges = np.linspace(0.0, t_max, _PLOT_BINS + 1)
