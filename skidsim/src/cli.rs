@@ -67,11 +67,13 @@ pub struct OutputArgs {
 pub struct RecordingArgs {
     /// The sample files to write: csv (samples.csv), parquet (samples.parquet), mcap (run.mcap,
     /// for Foxglove); what each is for and costs: docs/formats.md.
-    #[arg(long, value_name = "FORMAT,...", value_delimiter = ',', default_value = DEFAULT_FORMATS)]
+    #[arg(long, value_name = "FORMAT,...", value_delimiter = ',', default_value = DEFAULT_FORMATS,
+          env = "SKIDSIM_FORMATS")]
     pub formats: Vec<Format>,
     /// Serve the run live to Foxglove (its WebSocket protocol) on ADDR while it goes on: the
     /// channels of run.mcap (docs/formats.md). Pace the run with --real-time to watch it.
-    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_LIVE)]
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_LIVE,
+          env = "SKIDSIM_LIVE")]
     pub live: Option<std::net::SocketAddr>,
 }
 
