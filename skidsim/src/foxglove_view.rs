@@ -261,7 +261,7 @@ impl FoxgloveView {
         self.live_address
     }
 
-    fn log_row(&mut self, step: u64, v: &[f64; Sample::COLUMNS.len()]) {
+    fn log_row(&mut self, v: &[f64; Sample::COLUMNS.len()]) {
         let c = &self.channels;
         let t = v[T];
         let nanos = sim_nanos(t);
@@ -352,7 +352,8 @@ impl FoxgloveView {
         if self.rows.is_multiple_of(PATH_STRIDE) {
             self.path.push(pose);
             self.path_desired.push(desired);
-            if self.path.len() as u64 % PATH_MESSAGE_EVERY == 1 || step == 0 {
+            // The first point, then every PATH_MESSAGE_EVERY-th.
+            if self.path.len() as u64 % PATH_MESSAGE_EVERY == 1 {
                 self.log_paths(stamp, nanos);
             }
         }
@@ -375,8 +376,8 @@ impl FoxgloveView {
 
 impl RowFile for FoxgloveView {
     fn write(&mut self, rows: &[Row]) -> io::Result<()> {
-        for (step, values) in rows {
-            self.log_row(*step, values);
+        for (_, values) in rows {
+            self.log_row(values);
         }
         Ok(())
     }
