@@ -13,6 +13,7 @@
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
   terrains, many ``skidsim run`` at once, a table of outcomes).
+* :func:`load` reads a run's output folder as a pandas (or polars) data frame.
 """
 
 from . import errors, wire
@@ -40,6 +41,7 @@ from .errors import (
     WireError,
 )
 from .federate import Federate, ForceFederate
+from .frames import load, load_summary
 from .launch import LocalRun
 from .scenario import Scenario
 from .timing import step_of, time_of
@@ -69,6 +71,8 @@ __all__ = [
     "ComponentError",
     "Scenario",
     "LocalRun",
+    "load",
+    "load_summary",
     "NoiseChannel",
     "Topic",
     "step_of",
