@@ -354,13 +354,20 @@ fn decode_state_fast<'py>(
         }
         Err(e) => return Err(refused(py, e)),
     };
+    let values = state_values(&sample);
+    Ok((header.step, header.epoch, Some(PyTuple::new(py, values)?)))
+}
+
+/// The 29 numbers of a state sample's columns: true state, measured state, friction,
+/// disturbance.
+fn state_values(sample: &StateSample) -> [f64; 29] {
     let mut values = [0.0; 29];
     values[..12].copy_from_slice(&sample.truth.to_array());
     values[12..24].copy_from_slice(&sample.measured.to_array());
     values[24] = sample.env.friction.a1;
     values[25] = sample.env.friction.a2;
     values[26..].copy_from_slice(&sample.env.disturbance);
-    Ok((header.step, header.epoch, Some(PyTuple::new(py, values)?)))
+    values
 }
 
 /// The body of a force sample, `Data::Sample([fx, fy, fz])`.

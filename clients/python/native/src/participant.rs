@@ -14,7 +14,7 @@ use pyo3::types::{PyBytes, PyDict, PyTuple};
 use skidsim_protocol::participant::{join_request, CoreStop, ParticipantCore};
 use skidsim_protocol::wire::{self, AnySample, JoinReply, MasterMessage, Role, Topic};
 
-use super::{refused, to_python, topic_named, HeaderPrefix};
+use super::{refused, state_values, to_python, topic_named, HeaderPrefix};
 
 /// A verdict of the core as Python sees it: (kind, value).
 type Verdict<'py> = (&'static str, Bound<'py, PyAny>);
@@ -298,13 +298,7 @@ impl Core {
         let Some(AnySample::State(sample)) = self.lock().core.take(Topic::State, step) else {
             return Ok(None);
         };
-        let mut values = [0.0; 29];
-        values[..12].copy_from_slice(&sample.truth.to_array());
-        values[12..24].copy_from_slice(&sample.measured.to_array());
-        values[24] = sample.env.friction.a1;
-        values[25] = sample.env.friction.a2;
-        values[26..].copy_from_slice(&sample.env.disturbance);
-        Ok(Some(PyTuple::new(py, values)?))
+        Ok(Some(PyTuple::new(py, state_values(&sample))?))
     }
 
     /// The first step of `topic` not consumed.
