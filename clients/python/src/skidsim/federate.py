@@ -257,7 +257,7 @@ class Federate(_Injector):
         self._master_away_since: Optional[float] = None
         self._last_news = time.monotonic()
         self._finished = False
-        # The grant this federate asked for (reset by a restore, as the core's).
+        # The grant this federate asked for (asked again after a restore).
         self._request: Optional[int] = None
 
         # Checkpoints and restores.
@@ -420,7 +420,10 @@ class Federate(_Injector):
         k, state = restored
         if self._at_step is not None:
             self._at_step = k
-        self._request = None
+        if self._request is not None:
+            # The core starts the epoch with no request: a blocking federate still holds the
+            # grants at the step it asked for (its advance_to goes on waiting for it).
+            self._core.request(self._request)
         # The checkpoint of K is in the time-master's store: the next one is due.
         self._next_checkpoint = self.config.next_checkpoint(k + 1)
         self._restore_pending = (k, bytes(state))
