@@ -25,6 +25,10 @@ use skidsim_protocol::wire::{
     RunConfig, SenderKey, PROTOCOL_VERSION,
 };
 
+/// A participant whose heartbeat (every 50 ms) came within this long is alive for the stall
+/// rule: a run stalls only while everyone is alive; a silent one (stopped, paused) is the
+/// heartbeat timeout's to judge, or the run would go back once for the stall and again for it.
+const ALIVE_WITHIN_MS: u64 = 500;
 /// Where the run is.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Phase {
@@ -538,6 +542,10 @@ impl TimeMaster {
                     self.lose(&name, why, now_ms);
                 } else if self.config.stall_timeout_ms > 0
                     && now_ms.saturating_sub(self.advanced_ms) > self.config.stall_timeout_ms
+                    && self.members.iter().all(|(_, m)| {
+                        m.progress.finished
+                            || now_ms.saturating_sub(m.last_heard_ms) <= ALIVE_WITHIN_MS
+                    })
                 {
                     self.stalled(now_ms);
                 }
@@ -1266,6 +1274,8 @@ mod tests {
             m.poll(),
             Some(MasterMessage::Grant { horizon: 17, .. })
         ));
+        m.progress("plant", 1, progress(13, None, false), 1300);
+        m.progress("fed", 1, progress(12, None, false), 1300);
         m.check_timeouts(1300);
         let Phase::Failed(why) = m.phase() else {
             panic!("{:?}", m.phase())
@@ -1289,11 +1299,15 @@ mod tests {
             m.check_timeouts(now);
         }
         assert_eq!((m.stalls(), m.epoch()), (0, 0), "{:?}", m.phase());
+        m.progress("plant", 0, progress(2, None, false), 3600);
+        m.progress("fed", 0, progress(2, None, false), 3600);
         m.check_timeouts(3600);
         assert_eq!((m.stalls(), m.epoch()), (1, 1));
         ready_again(&mut m, 3600);
         m.progress("plant", 1, progress(5, None, false), 3700);
         m.progress("fed", 1, progress(4, None, false), 3700);
+        m.progress("plant", 1, progress(5, None, false), 4300);
+        m.progress("fed", 1, progress(4, None, false), 4300);
         m.check_timeouts(4300);
         assert_eq!((m.stalls(), m.epoch()), (2, 2), "{:?}", m.phase());
     }
@@ -1301,11 +1315,30 @@ mod tests {
     #[test]
     fn a_stall_before_the_first_checkpoint_fails_the_run() {
         let mut m = stalling();
-        m.progress("plant", 0, progress(0, None, false), 100);
+        m.progress("plant", 0, progress(0, None, false), 601);
+        m.progress("fed", 0, progress(0, None, false), 601);
         m.check_timeouts(601);
         let Phase::Failed(why) = m.phase() else {
             panic!("{:?}", m.phase())
         };
         assert!(why.contains("before its first checkpoint"), "{why}");
+    }
+
+    #[test]
+    fn a_run_with_a_silent_participant_is_no_stall_but_a_hang() {
+        let mut m = stalling();
+        m.config.heartbeat_timeout_ms = 2000;
+        checkpoint_at(&mut m, 0, 0);
+        m.progress("plant", 0, progress(3, None, false), 100);
+        m.progress("fed", 0, progress(3, None, false), 100);
+        // The federate stops (paused): only the plant's heartbeats go on.
+        for now in (150..=2000).step_by(50) {
+            m.progress("plant", 0, progress(3, None, false), now);
+            m.check_timeouts(now);
+        }
+        assert_eq!((m.stalls(), m.epoch()), (0, 0), "{:?}", m.phase());
+        m.check_timeouts(2200);
+        assert_eq!(*m.phase(), Phase::Recovering, "lost as hung, not stalled");
+        assert_eq!(m.stalls(), 0);
     }
 }
