@@ -476,15 +476,14 @@ impl ParticipantCore {
         if self.hold(topic, frame) {
             return Ok(None);
         }
-        let run = self.run.clone();
         let decoded = self
             .open_data(topic, frame)
-            .and_then(|message| decode_data(topic, message, &run));
+            .and_then(|message| decode_data(topic, message, &self.run));
         let (header, samples) = match decoded {
             Ok(v) => v,
             Err(e) => {
                 let sender = unsealed(frame)
-                    .and_then(|m| decode_data(topic, m, &run))
+                    .and_then(|m| decode_data(topic, m, &self.run))
                     .map_or_else(|_| "?".to_string(), |(h, _)| h.source.to_string());
                 self.reject(reason_of(&e), &sender, || {
                     format!("on {}: {e}", topic.name())
