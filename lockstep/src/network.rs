@@ -145,12 +145,11 @@ impl NetworkOptions {
             // A router stamps every sample with its clock by default; nothing here reads stamps.
             Mode::Router => settings.push(("timestamping/enabled", "false".to_string())),
         }
-        if self.mode == Mode::Client
-            && std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("tx:(handover"))
-        {
+        if std::env::var("ZENOH_RUNTIME").is_ok_and(|r| r.contains("tx:(handover")) {
             tracing::warn!(
-                "ZENOH_RUNTIME hands tx over to rx: behind a router that stalled the controller \
-                 (docs/hosts.md); leave ZENOH_RUNTIME unset there"
+                "ZENOH_RUNTIME hands tx over to rx: a put inside a callback can then wait for \
+                 its link's tx task until Zenoh closes the link (docs/speed.md, Zenoh's \
+                 runtime); give tx a thread of its own"
             );
         }
         if self.lowlatency {

@@ -56,16 +56,19 @@ pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
-/// Zenoh's runtime for the universal transport: every pool but app handed over to rx, which has
-/// two threads. The thread that reads a link polls its socket (acc accepts, net connects) and
-/// sends what a callback put (tx), so a step stays on the thread its sample arrived on, with
-/// no wake-up of a tx thread (docs/speed.md). The second
-/// thread is for a put that waits for a full queue inside a callback (a peer that stopped
-/// reading): with one thread nothing else is then sent, heartbeats included, and the time-master
-/// restarted the plant as hung; with two, the other thread still polls and sends, so the loop
-/// goes on once the peer reads again, and Zenoh drops a peer still stalled after
-/// `wait_before_close` (`skidsim/tests/observer.rs`).
-const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(handover:rx),acc:(handover:rx),net:(handover:rx))";
+/// Zenoh's runtime for the universal transport: one app thread, two rx threads that also poll
+/// the sockets (acc accepts, net connects), and a tx thread of its own. A service steps inside
+/// the Zenoh callback of the sample that completes a step, on an rx thread, and its puts wake
+/// the links' tx tasks. Were tx handed over to rx, the task woken last would sit in that rx
+/// thread's LIFO slot, which Tokio's other workers cannot steal: when the same thread went on to
+/// step again in the same poll (a burst of late samples) and its put found that link's queue
+/// full, it waited for the very task it held, until Zenoh closed the link after
+/// `wait_before_close` (a non-blocking Python federate lost its link to the plant in about one
+/// run in six; routers stalled the same way, docs/hosts.md). Woken from an rx thread, a task of
+/// the tx runtime goes to that runtime's queue, where its own thread runs it (docs/speed.md).
+/// The second rx thread is for a put that waits for a peer that stopped reading: it polls the
+/// sockets, so the tx thread learns that the peer reads again (`skidsim/tests/observer.rs`).
+const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))";
 
 /// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The
 /// low-latency transport writes to a link from the sending thread, under the link's lock; with
@@ -99,7 +102,101 @@ pub fn pin_current_thread(cpu: usize) {
 
 #[cfg(test)]
 mod tests {
+    use std::process::Command;
+    use std::time::{Duration, Instant};
+
+    use zenoh::qos::CongestionControl;
+    use zenoh::Wait;
+
     use super::UNIVERSAL_RUNTIME;
+
+    /// Samples a callback puts in one go, more than a link's queue holds.
+    const BURST: usize = 200;
+
+    fn peer(listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
+        let mut config = zenoh::Config::default();
+        let mut set = |key: &str, value: String| config.insert_json5(key, &value).unwrap();
+        set("mode", "\"peer\"".into());
+        set("scouting/multicast/enabled", "false".into());
+        set(
+            "listen/endpoints",
+            format!("{:?}", listen.into_iter().collect::<Vec<_>>()),
+        );
+        set(
+            "connect/endpoints",
+            format!("{:?}", connect.into_iter().collect::<Vec<_>>()),
+        );
+        zenoh::open(config).wait().unwrap()
+    }
+
+    /// A service steps inside the callback of the sample that completes a step and may step
+    /// several times in one poll: a burst of Block puts from a callback reaches the peer with
+    /// the services' runtime. With tx handed over to rx the link's tx task waited in the
+    /// callback thread's LIFO slot and Zenoh closed the link after 5 s, 2 of 200 samples sent.
+    /// Zenoh reads `ZENOH_RUNTIME` once per process: the burst runs in a child of this binary.
+    #[test]
+    fn a_burst_of_puts_in_a_callback_reaches_the_peer_with_the_services_runtime() {
+        let out = Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "placement::tests::put_burst_in_a_callback"])
+            .args(["--ignored", "--nocapture", "--test-threads", "1"])
+            .env("ZENOH_RUNTIME", UNIVERSAL_RUNTIME)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("1 passed"),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
+    #[test]
+    #[ignore = "run by the test above, in a process of its own with the services' runtime"]
+    fn put_burst_in_a_callback() {
+        let port = skidsim_lockstep::network::free_loopback_port().unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let sender = peer(Some(&endpoint), None);
+        let publisher = sender
+            .declare_publisher("burst/x")
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .unwrap();
+        let _trigger = sender
+            .declare_subscriber("burst/go")
+            .callback(move |_| {
+                for _ in 0..BURST {
+                    publisher.put(vec![0u8; 300]).wait().unwrap();
+                }
+            })
+            .wait()
+            .unwrap();
+        let receiver = peer(None, Some(&endpoint));
+        let samples = receiver.declare_subscriber("burst/x").wait().unwrap();
+        // The trigger is sent again until the sender's subscription has reached the receiver.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let mut received = 0;
+        while received == 0 && Instant::now() < deadline {
+            receiver.put("burst/go", "go").wait().unwrap();
+            if samples
+                .recv_timeout(Duration::from_millis(200))
+                .unwrap()
+                .is_some()
+            {
+                received = 1;
+            }
+        }
+        while received < BURST {
+            match samples.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+                Ok(Some(_)) => received += 1,
+                _ => break,
+            }
+        }
+        assert_eq!(
+            received, BURST,
+            "the peer got {received} of the burst's {BURST} samples"
+        );
+    }
 
     /// compose.yaml spells the same runtime out as its default (YAML cannot use the constant):
     /// a change to one must reach the other.

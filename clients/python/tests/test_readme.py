@@ -82,19 +82,7 @@ def run_client_example(block: str, bin_dir: Path, tmp_path: Path) -> str:
     return local.summary()["digest"]
 
 
-#: An open bug: in about one run in six here, the plant's link to a non-blocking federate with an
-#: input (the README's ``Counter``) stops being read, Zenoh closes it and the federate times out
-#: (docs/python.md, "A non-blocking reader's lost link"). Run, so that a fix shows as XPASS.
-INPUT_LOSS = pytest.mark.xfail(strict=False, reason="the plant's link to a non-blocking federate "
-                               "can stop mid-run (docs/python.md)")
-
-
-def client_example_params() -> list[Any]:
-    return [pytest.param(b, marks=INPUT_LOSS) if "class Counter(" in b else b
-            for b in client_examples()]
-
-
-@pytest.mark.parametrize("block", client_example_params(), ids=lambda b: b.split("\n")[0])
+@pytest.mark.parametrize("block", client_examples(), ids=lambda b: b.split("\n")[0])
 def test_the_client_readme_examples_run_as_written(block: str, bin_dir: Path,
                                                    tmp_path: Path) -> None:
     assert len(run_client_example(block, bin_dir, tmp_path)) == 64
