@@ -2,11 +2,11 @@
 //! Python encodes and decodes every message with the codec the services use (docs/protocol.md)
 //! instead of a copy of it.
 //!
-//! A message body crosses into Python as its serde value (what `serde_json` would give, with
-//! NaN and infinities kept): dicts for structs, `{"Variant": value}` or `"Variant"` for enum
-//! variants, lists for sequences and arrays, None for `None` and `()`. `skidsim.wire` turns
-//! these into its dataclasses. The federate's hot paths (a state sample into 29 floats, a force
-//! sample's body, a header of a step) have functions of their own that build no such value.
+//! The wire types are Python classes holding the Rust values ([`types`]); a [`Codec`] of one
+//! Rust type encodes and decodes those values with bincode, and gives their JSON value (what
+//! `serde_json` gives: the time-master's status reply and event logs) with `serde_json`. The
+//! federate's hot paths (a state sample into 29 floats, a force sample's body, a header of a
+//! step) have functions of their own that build no such value.
 //!
 //! Besides the codec: the seal of messages ([`SealKey`], `skidsim_protocol::seal`), the key
 //! expressions ([`Keys`]), the constants of the protocol, the wire order and JSON names of its
@@ -16,6 +16,8 @@
 mod control;
 mod model;
 mod participant;
+mod types;
+mod values;
 
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -24,6 +26,7 @@ use pyo3::types::{PyBytes, PyDict, PyList, PyTuple, PyType};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use skidsim_model::controller::ControllerOutput;
+use skidsim_model::events::{Event, ScheduledEvent};
 use skidsim_model::faults::{flags, Link, Measurement, Side};
 use skidsim_model::limits;
 use skidsim_model::noise::NoiseChannel;
@@ -31,9 +34,10 @@ use skidsim_model::trajectory::Reference;
 use skidsim_protocol::keys::{self, Keys as RunKeys};
 use skidsim_protocol::seal::{self, KEY_BYTES, TAG_BYTES};
 use skidsim_protocol::wire::{
-    self, Data, Header, HeaderRef, JoinReply, JoinRequest, MasterMessage, PlantRecord, Progress,
-    ReadyReply, Role, Snapshot, StateSample, Topic, WireError,
+    self, Data, Header, HeaderRef, JoinReply, JoinRequest, Lost, MasterMessage, PlantRecord,
+    Progress, ReadyReply, Report, Role, RunConfig, Snapshot, StateSample, Topic, WireError,
 };
+use values::Value;
 
 static WIRE_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
@@ -47,26 +51,6 @@ fn wire_error(py: Python<'_>, message: String) -> PyErr {
 
 fn refused(py: Python<'_>, e: WireError) -> PyErr {
     wire_error(py, e.to_string())
-}
-
-/// A Python value that is not the serde value of the type it is encoded as.
-fn not_a_value(what: &str, e: pythonize::PythonizeError) -> PyErr {
-    PyTypeError::new_err(format!("not a {what}: {e}"))
-}
-
-fn to_python<'py, T: Serialize + ?Sized>(
-    py: Python<'py>,
-    value: &T,
-) -> PyResult<Bound<'py, PyAny>> {
-    pythonize::pythonize(py, value)
-        .map_err(|e| PyValueError::new_err(format!("cannot convert to Python: {e}")))
-}
-
-/// The header as (protocol, run, source, step, epoch).
-type HeaderTuple<'a> = (u32, &'a str, &'a str, u64, u64);
-
-fn header_tuple<'a>(h: &HeaderRef<'a>) -> HeaderTuple<'a> {
-    (h.protocol, h.run, h.source, h.step, h.epoch)
 }
 
 /// The header of `bytes`, checked as `wire::decode_header` (the run id only when given).
@@ -86,6 +70,8 @@ fn header_of<'a>(
 type I64 = i64;
 /// The body of a readiness report on `ctl/ready`.
 type ReadyRequest = ();
+/// An event log (the time-master's `--event-log`, the status reply's events).
+type EventLog = Vec<ScheduledEvent>;
 
 /// Runs `$body` with `$t` the Rust type of a body kind.
 macro_rules! with_type {
@@ -147,6 +133,30 @@ macro_rules! with_type {
                 type $t = I64;
                 $body
             }
+            Kind::RunConfig => {
+                type $t = RunConfig;
+                $body
+            }
+            Kind::Lost => {
+                type $t = Lost;
+                $body
+            }
+            Kind::Report => {
+                type $t = Report;
+                $body
+            }
+            Kind::Event => {
+                type $t = Event;
+                $body
+            }
+            Kind::ScheduledEvent => {
+                type $t = ScheduledEvent;
+                $body
+            }
+            Kind::EventLog => {
+                type $t = EventLog;
+                $body
+            }
         }
     };
 }
@@ -168,10 +178,16 @@ enum Kind {
     Progress,
     Snapshot,
     I64,
+    RunConfig,
+    Lost,
+    Report,
+    Event,
+    ScheduledEvent,
+    EventLog,
 }
 
 impl Kind {
-    const ALL: [(Kind, &'static str); 14] = [
+    const ALL: [(Kind, &'static str); 20] = [
         (Kind::State, "Data<StateSample>"),
         (Kind::PlantRecord, "Data<PlantRecord>"),
         (Kind::Reference, "Data<Reference>"),
@@ -186,6 +202,12 @@ impl Kind {
         (Kind::Progress, "Progress"),
         (Kind::Snapshot, "Snapshot"),
         (Kind::I64, "i64"),
+        (Kind::RunConfig, "RunConfig"),
+        (Kind::Lost, "Lost"),
+        (Kind::Report, "Report"),
+        (Kind::Event, "Event"),
+        (Kind::ScheduledEvent, "ScheduledEvent"),
+        (Kind::EventLog, "Vec<ScheduledEvent>"),
     ];
 }
 
@@ -196,32 +218,22 @@ struct Codec {
     name: &'static str,
 }
 
-fn decode_to_python<'py, T: DeserializeOwned + Serialize>(
+fn decode_to_python<'py, T: DeserializeOwned + Serialize + Value>(
     py: Python<'py>,
     bytes: &[u8],
     source: &str,
 ) -> PyResult<Bound<'py, PyAny>> {
     let body: T = wire::decode_body(bytes, source).map_err(|e| refused(py, e))?;
-    to_python(py, &body)
+    body.to_py(py)
 }
 
-fn encode_value<T: DeserializeOwned + Serialize>(
+fn encode_value<T: Serialize + Value>(
     value: &Bound<'_, PyAny>,
-    name: &str,
-    header: Option<HeaderTuple<'_>>,
+    header: Option<HeaderRef<'_>>,
 ) -> PyResult<Vec<u8>> {
-    let body: T = pythonize::depythonize(value).map_err(|e| not_a_value(name, e))?;
+    let body = T::from_py(value)?;
     let out = match header {
-        Some((protocol, run, source, step, epoch)) => wire::encode(
-            HeaderRef {
-                protocol,
-                run,
-                source,
-                step,
-                epoch,
-            },
-            &body,
-        ),
+        Some(header) => wire::encode(header, &body),
         None => wire::encode_body(&body),
     };
     if out.len() > wire::MAX_MESSAGE_BYTES {
@@ -232,6 +244,26 @@ fn encode_value<T: DeserializeOwned + Serialize>(
         )));
     }
     Ok(out)
+}
+
+/// The JSON value `serde_json` gives of a value, as Python's `json` module reads it.
+fn to_json<'py, T: Serialize + Value>(value: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let json = serde_json::to_value(T::from_py(value)?)
+        .map_err(|e| PyValueError::new_err(format!("no JSON value: {e}")))?;
+    pythonize::pythonize(value.py(), &json)
+        .map_err(|e| PyValueError::new_err(format!("cannot convert to Python: {e}")))
+}
+
+/// A value from its JSON value, as `serde_json` reads it (ValueError if it is not one).
+fn from_json<'py, T: DeserializeOwned + Value>(
+    value: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let json: serde_json::Value = pythonize::depythonize(value)
+        .map_err(|e| PyTypeError::new_err(format!("not a JSON value: {e}")))?;
+    let parsed: T = serde_json::from_value(json)
+        .map_err(|e| PyValueError::new_err(format!("not a {name}: {e}")))?;
+    parsed.to_py(value.py())
 }
 
 #[pymethods]
@@ -257,38 +289,37 @@ impl Codec {
         self.name
     }
 
-    /// Decodes a whole message: ((protocol, run, source, step, epoch), body value). Raises
-    /// WireError as `wire::decode` refuses (the run id checked only when given).
+    /// Decodes a whole message: (header, body). Raises WireError as `wire::decode` refuses
+    /// (the run id checked only when given).
     #[pyo3(signature = (data, run=None))]
-    fn decode<'py, 'a>(
+    fn decode<'py>(
         &self,
         py: Python<'py>,
-        data: &'a [u8],
+        data: &[u8],
         run: Option<&str>,
-    ) -> PyResult<(HeaderTuple<'a>, Bound<'py, PyAny>)> {
+    ) -> PyResult<(types::Header, Bound<'py, PyAny>)> {
         let (header, used) = header_of(py, data, run)?;
         let body =
             with_type!(self.kind, T => decode_to_python::<T>(py, &data[used..], header.source))?;
-        Ok((header_tuple(&header), body))
+        Ok((types::Header(header.into()), body))
     }
 
     /// Decodes a value alone that uses every byte.
     fn decode_body<'py>(&self, py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>> {
         with_type!(self.kind, T => wire::decode_value::<T>(data)
             .map_err(|e| refused(py, e))
-            .and_then(|v| to_python(py, &v)))
+            .and_then(|v| v.to_py(py)))
     }
 
-    /// The bytes of a message: the header (protocol, run, source, step, epoch), then the body.
+    /// The bytes of a message: the header, then the body; ValueError beyond the size limit.
     fn encode<'py>(
         &self,
         py: Python<'py>,
-        header: (u32, String, String, u64, u64),
+        header: &Bound<'py, types::Header>,
         value: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyBytes>> {
-        let (protocol, run, source, step, epoch) = &header;
-        let header = (*protocol, run.as_str(), source.as_str(), *step, *epoch);
-        let out = with_type!(self.kind, T => encode_value::<T>(value, self.name, Some(header)))?;
+        let header = HeaderRef::from(&header.get().0);
+        let out = with_type!(self.kind, T => encode_value::<T>(value, Some(header)))?;
         Ok(PyBytes::new(py, &out))
     }
 
@@ -298,8 +329,20 @@ impl Codec {
         py: Python<'py>,
         value: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyBytes>> {
-        let out = with_type!(self.kind, T => encode_value::<T>(value, self.name, None))?;
+        let out = with_type!(self.kind, T => encode_value::<T>(value, None))?;
         Ok(PyBytes::new(py, &out))
+    }
+
+    /// The JSON value of a value (dicts, lists, numbers, strings, None), as `serde_json`
+    /// writes it.
+    fn to_json<'py>(&self, value: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        with_type!(self.kind, T => to_json::<T>(value))
+    }
+
+    /// The value of a JSON value, checked as `serde_json` reads it.
+    #[pyo3(name = "from_json")]
+    fn of_json<'py>(&self, value: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        with_type!(self.kind, T => from_json::<T>(value, self.name))
     }
 
     fn __repr__(&self) -> String {
@@ -307,16 +350,16 @@ impl Codec {
     }
 }
 
-/// The header alone: ((protocol, run, source, step, epoch), the offset of the body).
+/// The header alone and the offset of the body.
 #[pyfunction]
 #[pyo3(signature = (data, run=None))]
-fn decode_header<'a>(
+fn decode_header(
     py: Python<'_>,
-    data: &'a [u8],
+    data: &[u8],
     run: Option<&str>,
-) -> PyResult<(HeaderTuple<'a>, usize)> {
+) -> PyResult<(types::Header, usize)> {
     let (header, used) = header_of(py, data, run)?;
-    Ok((header_tuple(&header), used))
+    Ok((types::Header(header.into()), used))
 }
 
 /// A `data/state` message of `run` from `source` as (step, epoch, the 29 numbers of the
@@ -640,7 +683,10 @@ fn table<'py, T: DeserializeOwned + Serialize + std::fmt::Debug>(
     let rows = variants::<T>()
         .iter()
         .map(|v| {
-            let json: String = to_python(py, v)?.extract()?;
+            let json = match serde_json::to_value(v) {
+                Ok(serde_json::Value::String(json)) => json,
+                _ => return Err(PyValueError::new_err(format!("{v:?} has no JSON name"))),
+            };
             Ok((format!("{v:?}"), name(v), json))
         })
         .collect::<PyResult<Vec<_>>>()?;
@@ -707,6 +753,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<SealKey>()?;
     m.add_class::<Keys>()?;
     m.add_class::<participant::Core>()?;
+    types::register(m)?;
     m.add_function(wrap_pyfunction!(decode_header, m)?)?;
     m.add_function(wrap_pyfunction!(decode_state_fast, m)?)?;
     m.add_function(wrap_pyfunction!(encode_force_body, m)?)?;

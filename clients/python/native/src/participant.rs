@@ -2,9 +2,9 @@
 //! state machine the Rust services run, so the federate's shell only moves frames between it
 //! and eclipse-zenoh and keeps its Python conveniences.
 //!
-//! Values cross as elsewhere in this module (serde values that `skidsim.wire` turns into its
-//! dataclasses); the federate's hot paths (a frame in, a state sample out as 29 numbers, a
-//! sealed message out of an encoded body) build no such value.
+//! Values cross as the wire types of [`crate::types`]; the federate's hot paths (a frame in, a
+//! state sample out as 29 numbers, a sealed message out of an encoded body) build no such
+//! value.
 
 use std::sync::{Mutex, MutexGuard};
 
@@ -14,7 +14,8 @@ use pyo3::types::{PyBytes, PyDict, PyTuple};
 use skidsim_protocol::participant::{join_request, CoreStop, ParticipantCore};
 use skidsim_protocol::wire::{self, AnySample, JoinReply, MasterMessage, Role, Topic};
 
-use super::{refused, state_values, to_python, topic_named, HeaderPrefix};
+use super::{refused, state_values, topic_named, HeaderPrefix};
+use crate::values::{self, Value};
 
 /// A verdict of the core as Python sees it: (kind, value).
 type Verdict<'py> = (&'static str, Bound<'py, PyAny>);
@@ -54,7 +55,7 @@ fn stop<'py>(
     stop: CoreStop,
 ) -> PyResult<Verdict<'py>> {
     Ok(match stop {
-        CoreStop::Finished => ("finished", to_python(py, &core.take_final_reports())?),
+        CoreStop::Finished => ("finished", core.take_final_reports().to_py(py)?),
         CoreStop::Aborted(why) => ("aborted", why.into_pyobject(py)?.into_any()),
         CoreStop::Refused(why) => ("refused", why.into_pyobject(py)?.into_any()),
         CoreStop::Restoring(k) => ("restoring", k.into_pyobject(py)?.into_any()),
@@ -65,11 +66,11 @@ fn stop<'py>(
 
 fn sample_to_python<'py>(py: Python<'py>, sample: &AnySample) -> PyResult<Bound<'py, PyAny>> {
     match sample {
-        AnySample::State(s) => to_python(py, s),
-        AnySample::PlantRecord(r) => to_python(py, r),
-        AnySample::Reference(r) => to_python(py, r),
-        AnySample::Control(c) => to_python(py, c.as_ref()),
-        AnySample::Force(f) => to_python(py, f),
+        AnySample::State(s) => s.to_py(py),
+        AnySample::PlantRecord(r) => r.to_py(py),
+        AnySample::Reference(r) => r.to_py(py),
+        AnySample::Control(c) => c.to_py(py),
+        AnySample::Force(f) => f.to_py(py),
     }
 }
 
@@ -130,9 +131,9 @@ impl Core {
         Ok(())
     }
 
-    /// The run's configuration (the serde value of `RunConfig`).
+    /// The run's configuration (a `RunConfig`).
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, self.lock().core.config())
+        self.lock().core.config().to_py(py)
     }
 
     #[getter]
@@ -176,9 +177,9 @@ impl Core {
         PyBytes::new(py, &self.lock().core.progress_frame())
     }
 
-    /// The progress it reports (the serde value of `Progress`).
+    /// The progress it reports (a `Progress`).
     fn progress<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, self.lock().core.progress())
+        self.lock().core.progress().to_py(py)
     }
 
     fn set_next_step(&self, step: u64) {
@@ -263,9 +264,7 @@ impl Core {
             Ok(Some(MasterMessage::Grant { horizon, .. })) => {
                 Some(("grant", horizon.into_pyobject(py)?.into_any()))
             }
-            Ok(Some(MasterMessage::Recovering(lost))) => {
-                Some(("recovering", to_python(py, &lost)?))
-            }
+            Ok(Some(MasterMessage::Recovering(lost))) => Some(("recovering", lost.to_py(py)?)),
             Ok(Some(MasterMessage::Restore(_))) => Some(("restore", none())),
             // The core makes stops of these.
             Ok(Some(MasterMessage::Finished(_) | MasterMessage::Abort(_))) => None,
@@ -277,7 +276,7 @@ impl Core {
         Ok(self.lock().core.has(topic_named(topic)?, step))
     }
 
-    /// Takes the sample of `topic` for `step` (its serde value) if it has arrived.
+    /// Takes the sample of `topic` for `step`  if it has arrived.
     fn take<'py>(
         &self,
         py: Python<'py>,
@@ -306,19 +305,19 @@ impl Core {
         Ok(self.lock().core.next_of(topic_named(topic)?))
     }
 
-    /// The events that apply from `step` on, not yet returned (serde values).
+    /// The events that apply from `step` on, not yet returned.
     fn due_events<'py>(&self, py: Python<'py>, step: u64) -> PyResult<Bound<'py, PyAny>> {
         let due = self.lock().core.due_events(step);
-        to_python(py, &due)
+        due.to_py(py)
     }
 
-    /// Every event of the run's log known so far, in log order (serde values).
+    /// Every event of the run's log known so far, in log order.
     fn event_log<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, self.lock().core.event_log())
+        values::list(py, self.lock().core.event_log())
     }
 
     fn lost<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        to_python(py, self.lock().core.lost())
+        values::list(py, self.lock().core.lost())
     }
 
     /// The rejections so far by reason.

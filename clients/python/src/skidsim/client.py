@@ -743,7 +743,7 @@ class Run(_Injector):
                   *, maxsize: int = 1 << 20) -> SampleStream:
         """Subscribes to a data topic (``state``, ``reference``, ``control``, ``force``).
 
-        Samples arrive as dataclasses (:class:`~skidsim.wire.StateSample`,
+        Samples arrive as the wire types (:class:`~skidsim.wire.StateSample`,
         :class:`~skidsim.wire.Reference`, :class:`~skidsim.wire.ControllerOutput`, a 3-tuple for
         a force); each has ``as_array()`` for numpy. With ``callback``, each ``(header, sample)``
         is handed to it on Zenoh's thread (keep it short); otherwise they queue in the stream.

@@ -356,7 +356,7 @@ class Federate(_Injector):
         """The participants the time-master last said it waits to replace."""
         with self._cond:
             lost = self._core.lost() if self._core is not None else []
-        return [wire.LOST.load(v, False) for v in lost]
+        return list(lost)
 
     @property
     def events(self) -> List[ScheduledEvent]:
@@ -364,7 +364,7 @@ class Federate(_Injector):
         delivered; after a restore, the restore's whole log), in log order."""
         with self._cond:
             events = self._core.event_log() if self._core is not None else []
-        return [wire.SCHEDULED_EVENT.load(v, False) for v in events]
+        return list(events)
 
     @property
     def rejected(self) -> Dict[str, int]:
@@ -397,7 +397,7 @@ class Federate(_Injector):
             self._begin_restore()
         elif kind == "finished":
             if self._end is None:
-                self._end = Finished([wire.REPORT.load(r, False) for r in value])
+                self._end = Finished(value)
         elif kind == "aborted":
             if self._end is None:
                 self._end = Abort(value)
@@ -531,7 +531,7 @@ class Federate(_Injector):
                 raise FederateError(f"reply on {self.keys.join}: {e}") from None
             if core is None:
                 raise JoinRefused(refusal)
-            config = wire.RUN_CONFIG.load(core.config(), False)
+            config = core.config()
             with self._cond:
                 self._config = config
                 self._next_checkpoint = config.next_checkpoint(0)
@@ -871,7 +871,6 @@ class Federate(_Injector):
         t = Topic(topic)
         if t not in self.inputs:
             raise ValueError(f"{t.value} is not an input of `{self.name}`")
-        item = wire.DATA_CODECS[t].conversion.item
         core = self._core
 
         def take() -> Any:
@@ -879,7 +878,7 @@ class Federate(_Injector):
                 raise self._restored_error()
             value = core.take(t.value, step)
             core.set_next_step(min(core.next_of(i.value) for i in self.inputs))
-            return item.load(value, False)
+            return value
 
         return self._wait(lambda: self._loop_epoch != core.epoch or core.has(t.value, step),
                           timeout, f"{t.value} of step {step}", then=take)
