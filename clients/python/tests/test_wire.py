@@ -13,6 +13,7 @@ import pytest
 from skidsim import _native, wire
 from skidsim.errors import WireError
 from skidsim.keys import Keys
+from skidsim.samples import COLUMNS
 from skidsim.timing import step_of, time_of
 
 from conftest import GOLDEN, GOLDEN_CONSTANTS
@@ -157,6 +158,8 @@ def test_typed_values_of_the_state_sample() -> None:
     assert s.env.friction == wire.Friction(0.9, 0.1)
     arr = s.as_array()
     assert arr.shape == (29,) and arr[0] == -10.0 and arr[-1] == 200000.0
+    assert wire.StateSample.COLUMNS == COLUMNS[1:25] + ("a1", "a2", "eps_eta1", "eps_eta2",
+                                                        "eps_eta3")
     assert s.measured.q[2] == -0.75 and s.measured.zeta[0] == 0.51
     # The fast path of the force federate agrees with the codec.
     step, epoch, values = wire.decode_state_fast(bytes.fromhex(m["hex"]), "golden-run", "plant")

@@ -12,8 +12,8 @@
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
-use pyo3::IntoPyObjectExt;
 use pyo3::types::{PyDict, PyList, PyTuple};
+use pyo3::IntoPyObjectExt;
 use skidsim_model::{controller, events, faults, noise, plant, state, terrain, trajectory};
 use skidsim_protocol::seal::KeyBytes;
 use skidsim_protocol::wire::{self, Data};
@@ -165,38 +165,13 @@ wire_struct! { flat
     Environment(plant::Environment) { friction, disturbance }
 }
 
-/// The names of a state sample's 29 numbers.
-const COLUMNS: [&str; 29] = [
-    "x",
-    "y",
-    "theta",
-    "phi1",
-    "phi2",
-    "q1",
-    "q2",
-    "eta1",
-    "eta2",
-    "eta3",
-    "dq1",
-    "dq2",
-    "x_meas",
-    "y_meas",
-    "theta_meas",
-    "phi1_meas",
-    "phi2_meas",
-    "q1_meas",
-    "q2_meas",
-    "eta1_meas",
-    "eta2_meas",
-    "eta3_meas",
-    "dq1_meas",
-    "dq2_meas",
-    "a1",
-    "a2",
-    "eps_eta1",
-    "eps_eta2",
-    "eps_eta3",
-];
+/// The names of a state sample's 29 numbers: the recorded samples' columns of the true and the
+/// measured state, then the friction and the disturbance.
+fn columns() -> Vec<&'static str> {
+    let state = &skidsim_model::sample::Sample::COLUMNS[1..25];
+    let env = ["a1", "a2", "eps_eta1", "eps_eta2", "eps_eta3"];
+    state.iter().copied().chain(env).collect()
+}
 
 wire_struct! { flat
     /// The plant's sample at t_k: the true state, the measured state (a sensor fault may act
@@ -207,7 +182,7 @@ wire_struct! { flat
         #[classattr]
         #[allow(non_snake_case)]
         fn COLUMNS(py: Python<'_>) -> PyResult<Bound<'_, PyTuple>> {
-            PyTuple::new(py, COLUMNS)
+            PyTuple::new(py, columns())
         }
 
         /// The sample of the 29 numbers of `COLUMNS`.

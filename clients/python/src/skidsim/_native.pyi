@@ -1,6 +1,6 @@
 """Stubs of skidsim._native, the native module built from clients/python/native (PyO3).
 
-tests/test_stubs.py checks these names against the module and runs mypy's stubtest on them.
+tests/test_stubs.py checks these names, and the parameters the module tells, against the module.
 """
 
 from types import ModuleType
