@@ -5,7 +5,6 @@ sealed by their sender."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import secrets
 import threading
@@ -121,7 +120,7 @@ def test_a_federate_takes_only_samples_and_grants_sealed_by_their_sender(
         # then another one: only its producer can have sealed it.
         src.publish(Topic.REFERENCE, 1, ref)
         src.publish(Topic.REFERENCE, 1, ref)
-        src.publish(Topic.REFERENCE, 1, dataclasses.replace(ref, x_d=ref.x_d + 1.0))
+        src.publish(Topic.REFERENCE, 1, ref.replace(x_d=ref.x_d + 1.0))
         with pytest.raises(RunAborted, match="two different samples of step 1 on reference in "
                                              "epoch 0, both sealed with the key of `src`"):
             rec.receive(Topic.REFERENCE, 2, timeout=20)

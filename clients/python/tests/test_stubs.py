@@ -62,6 +62,7 @@ def test_every_class_of_the_stub_declares_the_members_of_the_class() -> None:
 
 def _parameters(node: ast.FunctionDef) -> List[str]:
     names = [a.arg for a in node.args.posonlyargs + node.args.args + node.args.kwonlyargs]
+    names += [a.arg for a in (node.args.vararg, node.args.kwarg) if a is not None]
     return [n for n in names if n not in ("self", "cls")]
 
 

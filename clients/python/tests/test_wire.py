@@ -227,6 +227,15 @@ def test_the_new_messages_round_trip(epoch: int) -> None:
     _round_trip(wire.JOIN_REPLY, wire.JoinAccepted(config, b"\x00" * 32, b"\xff" * 32), epoch)
 
 
+def test_a_copy_with_fields_replaced() -> None:
+    f = wire.Friction(0.9, 0.1)
+    assert f.replace(a2=0.4) == wire.Friction(0.9, 0.4) and f == wire.Friction(0.9, 0.1)
+    with pytest.raises(TypeError, match="no field `a3`"):
+        f.replace(a3=1.0)
+    with pytest.raises(TypeError, match="Friction.a1"):
+        f.replace(a1="wet")
+
+
 def test_checkpoint_steps_of_the_run_config() -> None:
     config = wire.RunConfig("", [], 2000, 64, None, 500)
     assert [k for k in range(2001) if config.is_checkpoint(k)] == [0, 500, 1000, 1500]

@@ -9,7 +9,7 @@
 //! A data topic's body, `Data<T>`, is the sample itself, [`Hello`] (the one `HELLO`) or a
 //! [`Batch`] of samples.
 
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyList, PyTuple};
@@ -35,6 +35,29 @@ fn repr(obj: &Bound<'_, PyAny>, class: &str, fields: &[&str]) -> PyResult<String
         .map(|f| Ok(format!("{f}={}", obj.getattr(*f)?.repr()?)))
         .collect::<PyResult<Vec<_>>>()?;
     Ok(format!("{class}({})", fields.join(", ")))
+}
+
+/// A new value of `obj`'s class with the fields of `obj`, but those of `changes`.
+fn replaced<'py>(
+    obj: &Bound<'py, PyAny>,
+    fields: &[&str],
+    changes: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let kwargs = PyDict::new(obj.py());
+    for f in fields {
+        kwargs.set_item(f, obj.getattr(*f)?)?;
+    }
+    for (name, value) in changes.into_iter().flatten() {
+        let name: String = name.extract()?;
+        if !fields.contains(&name.as_str()) {
+            let class = obj.get_type().name()?;
+            return Err(PyTypeError::new_err(format!(
+                "{class} has no field `{name}`"
+            )));
+        }
+        kwargs.set_item(name, value)?;
+    }
+    obj.get_type().call((), Some(&kwargs))
 }
 
 /// The numbers of a value in declaration order, flattened (for `as_array`).
@@ -126,6 +149,15 @@ macro_rules! wire_struct {
 
             fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
                 repr(slf.as_any(), stringify!($name), &[$(stringify!($field)),*])
+            }
+
+            /// A copy with the fields named in `changes` replaced (as `dataclasses.replace`).
+            #[pyo3(signature = (**changes))]
+            fn replace<'py>(
+                slf: &Bound<'py, Self>,
+                changes: Option<&Bound<'py, PyDict>>,
+            ) -> PyResult<Bound<'py, PyAny>> {
+                replaced(slf.as_any(), &[$(stringify!($field)),*], changes)
             }
 
             $($($extra)*)?
