@@ -900,6 +900,26 @@ class Federate(_Injector):
         self._wait(lambda: self._loop_epoch != self._core.epoch or bool(self.inputs)
                    or self._core.horizon > k, timeout, f"a grant for step {k}", then=check)
 
+    def _arrived_step(self, k: int) -> Optional[Dict[Topic, Any]]:
+        """Step k's samples, taken under one hold of the lock, when every input of k has arrived
+        and nothing else is due: no restore, no grant to ask for. The loop's usual case, which
+        :meth:`_enter_step` and :meth:`receive` would reach through a wait each; None for
+        them to handle everything else."""
+        if not self.inputs:
+            return None
+        core = self._core
+        with self._cond:
+            self._raise_if_over()
+            if (self._restore_pending is not None or self._loop_epoch != core.epoch
+                    or (self.blocking and (self._request is None or self._request <= k))):
+                return None
+            names = [t.value for t in self.inputs]
+            if not all(core.has(name, k) for name in names):
+                return None
+            samples = {t: core.take(name, k) for t, name in zip(self.inputs, names)}
+            core.set_next_step(k + 1)
+            return samples
+
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:
         """Every step from ``start`` to ``stop`` (default: the run's end) with the sample of
@@ -912,6 +932,11 @@ class Federate(_Injector):
         stop = self.steps if stop is None else stop
         k = start
         while k < stop:
+            samples = self._arrived_step(k)
+            if samples is not None:
+                yield k, samples
+                k += 1
+                continue
             try:
                 self._enter_step(k, timeout)
                 samples = {t: self.receive(t, k, timeout) for t in self.inputs}
