@@ -39,6 +39,13 @@
 #                                          --aux-cpu 1` (SKIDSIM_CPU=0,1 SKIDSIM_AUX_CPU=0,1 leaves
 #                                          two cores to the scheduler; one core: SKIDSIM_AUX_CPU=0)
 #   SKIDSIM_LOWLATENCY  [false]            Zenoh's low-latency transport (all services agree)
+#   SKIDSIM_CONTROLLER_COMPONENT, SKIDSIM_PLANT_COMPONENT, SKIDSIM_TRAJECTORY_COMPONENT [unset]
+#                                          FILE.py:CLASS, a Python class in the place of that
+#                                          role's service (docs/components.md), FILE relative
+#                                          to SKIDSIM_COMPONENTS_DIR; unset: the service
+#   SKIDSIM_COMPONENTS_DIR [./clients/python/examples]
+#                                          the folder of the components' files, bind-mounted
+#                                          read-only at /components (no rebuild for a new one)
 #   SKIDSIM_PARTICIPANTS [plant=plant,controller=controller,trajectory=trajectory,recorder=recorder,terrain=federate,noise=federate]
 #                                          whom the time-master waits for, and whom the
 #                                          credentials are made for
@@ -88,6 +95,23 @@ x-participant: &participant
     <<: *environment
     SKIDSIM_CONNECT: tls/time-master:7447
     SKIDSIM_LISTEN: tls/0.0.0.0:0
+
+# The plant, the controller and the trajectory: a participant from the python image, built
+# here too (the same image as the Python clients'), told which roles are Python components.
+x-loop-role: &loop-role
+  <<: *participant
+  image: skidsim/python:${SKIDSIM_IMAGE_TAG:-local}
+  build:
+    context: .
+    dockerfile: docker/Dockerfile
+    target: python
+  environment:
+    <<: *environment
+    SKIDSIM_CONNECT: tls/time-master:7447
+    SKIDSIM_LISTEN: tls/0.0.0.0:0
+    SKIDSIM_CONTROLLER_COMPONENT: ${SKIDSIM_CONTROLLER_COMPONENT:-}
+    SKIDSIM_PLANT_COMPONENT: ${SKIDSIM_PLANT_COMPONENT:-}
+    SKIDSIM_TRAJECTORY_COMPONENT: ${SKIDSIM_TRAJECTORY_COMPONENT:-}
 
 services:
   # One-shot: the run's credentials (made on first use, kept in SKIDSIM_CREDENTIALS_DIR) and
@@ -139,25 +163,30 @@ services:
       - ${SKIDSIM_CREDENTIALS_DIR:-./out/compose-credentials}/time-master:/credentials:ro
 
   # The loop's two share a core under batch scheduling (chrt --batch 0, as `skidsim run` does):
-  # a thread one of them wakes does not preempt its waker (docs/speed.md).
+  # a thread one of them wakes does not preempt its waker (docs/speed.md). The three roles run
+  # from the python image, whose skidsim-role (docker/role.sh) starts the role's service, or the
+  # Python class SKIDSIM_<ROLE>_COMPONENT names in its place.
   plant:
-    <<: *participant
+    <<: *loop-role
     cpuset: "${SKIDSIM_CPU:-0}"
-    command: [chrt, --batch, "0", plant-service, --name=plant]
+    command: [chrt, --batch, "0", skidsim-role, plant]
     volumes:
+      - ${SKIDSIM_COMPONENTS_DIR:-./clients/python/examples}:/components:ro
       - ${SKIDSIM_CREDENTIALS_DIR:-./out/compose-credentials}/plant:/credentials:ro
 
   controller:
-    <<: *participant
+    <<: *loop-role
     cpuset: "${SKIDSIM_CPU:-0}"
-    command: [chrt, --batch, "0", controller-service, --name=controller]
+    command: [chrt, --batch, "0", skidsim-role, controller]
     volumes:
+      - ${SKIDSIM_COMPONENTS_DIR:-./clients/python/examples}:/components:ro
       - ${SKIDSIM_CREDENTIALS_DIR:-./out/compose-credentials}/controller:/credentials:ro
 
   trajectory:
-    <<: *participant
-    command: [trajectory-service, --name=trajectory]
+    <<: *loop-role
+    command: [skidsim-role, trajectory]
     volumes:
+      - ${SKIDSIM_COMPONENTS_DIR:-./clients/python/examples}:/components:ro
       - ${SKIDSIM_CREDENTIALS_DIR:-./out/compose-credentials}/trajectory:/credentials:ro
 
   recorder:

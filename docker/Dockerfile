@@ -5,7 +5,9 @@
 #                    trajectory-service and skidsim on Debian bookworm, with the plots' font
 #   target python    skidsim/python: Python 3.11 with a virtual environment at /opt/skidsim (on
 #                    PATH) holding eclipse-zenoh, numpy and the skidsim package (its native
-#                    module compiled here)
+#                    module compiled here); and plant-service, controller-service and
+#                    trajectory-service with skidsim-role (docker/role.sh), which runs a role's
+#                    service or a Python component in its place (docs/components.md)
 #
 # Both are built from one stage, `build`, which compiles the Rust workspace and the Python
 # package's wheel once: whichever image is built first does the work, the other finds it in the
@@ -118,14 +120,21 @@ ENV VIRTUAL_ENV=/opt/skidsim \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1
 COPY docker/entrypoint.sh /usr/local/bin/skidsim-entrypoint
+COPY docker/role.sh /usr/local/bin/skidsim-role
 COPY --from=build /wheels/ /tmp/wheels/
 RUN python3 -m venv /opt/skidsim \
     && pip install --no-index --find-links /tmp/wheels -c /tmp/wheels/requirements.txt /tmp/wheels/local/*.whl \
     && rm -rf /tmp/wheels \
     && python -c "import zenoh, numpy, skidsim.wire; print('numpy', numpy.__version__, 'skidsim protocol', skidsim.wire.PROTOCOL_VERSION)"
+# The loop's services, so that one image runs a role's service or a component in its place.
+COPY --from=build /dist/bin/plant-service /dist/bin/controller-service /dist/bin/trajectory-service /usr/local/bin/
+RUN for b in plant-service controller-service trajectory-service; do \
+        "$b" --version >/dev/null || { echo "python image: $b does not run here" >&2; exit 1; }; \
+    done \
+    && python -m skidsim.component --help >/dev/null
 WORKDIR /work
 LABEL org.skidsim.image=python \
       org.opencontainers.image.title="skidsim python" \
-      org.opencontainers.image.description="Python 3.11 with eclipse-zenoh, numpy and skidsim's client"
+      org.opencontainers.image.description="Python 3.11 with eclipse-zenoh, numpy and skidsim's client; the loop's services and skidsim-role"
 ENTRYPOINT ["skidsim-entrypoint"]
 CMD ["python"]

@@ -84,16 +84,23 @@ struct ScenarioFile {
 #[serde(deny_unknown_fields)]
 struct ComponentsFile {
     controller: Option<String>,
+    plant: Option<String>,
+    trajectory: Option<String>,
 }
 
 impl ComponentsFile {
     fn validate(&self) -> Result<Components, ScenarioError> {
-        let controller = self
-            .controller
-            .as_deref()
-            .map(|spec| ComponentSpec::parse(spec).map_err(|e| err("components.controller", e)))
-            .transpose()?;
-        Ok(Components { controller })
+        let spec = |role: &str, given: &Option<String>| {
+            given
+                .as_deref()
+                .map(|s| ComponentSpec::parse(s).map_err(|e| err(format!("components.{role}"), e)))
+                .transpose()
+        };
+        Ok(Components {
+            controller: spec("controller", &self.controller)?,
+            plant: spec("plant", &self.plant)?,
+            trajectory: spec("trajectory", &self.trajectory)?,
+        })
     }
 }
 
@@ -134,6 +141,8 @@ impl fmt::Display for ComponentSpec {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Components {
     pub controller: Option<ComponentSpec>,
+    pub plant: Option<ComponentSpec>,
+    pub trajectory: Option<ComponentSpec>,
 }
 
 /// The components a scenario file names, their files relative to the scenario file's folder;
@@ -148,7 +157,14 @@ pub fn components(path: &Path) -> Result<Components, ScenarioError> {
         ..e
     })?;
     let dir = path.parent().unwrap_or(Path::new(""));
-    if let Some(c) = components.controller.as_mut() {
+    for c in [
+        &mut components.controller,
+        &mut components.plant,
+        &mut components.trajectory,
+    ]
+    .into_iter()
+    .flatten()
+    {
         c.file = dir.join(&c.file);
     }
     Ok(components)

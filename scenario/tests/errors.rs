@@ -56,6 +56,12 @@ fn cases() -> Vec<Case> {
             &["`pd.py` is not FILE.py:CLASS"],
         ),
         case(
+            "a plant component that is not FILE.py:CLASS",
+            with("[components]\nplant = \"plant.py:1\"\n"),
+            "components.plant",
+            &["`plant.py:1` is not FILE.py:CLASS"],
+        ),
+        case(
             "a component of an unknown role",
             with("[components]\nobserver = \"pd.py:Pd\"\n"),
             "",
@@ -722,21 +728,27 @@ fn every_event_field_refuses_nan_infinities_and_out_of_range_values() {
 }
 
 #[test]
-fn a_component_is_named_relative_to_the_scenario_file() {
+fn components_are_named_relative_to_the_scenario_file() {
     let dir = std::env::temp_dir().join(format!("skidsim-components-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("pd.toml");
     std::fs::write(
         &path,
-        with("[components]\ncontroller = \"laws/pd.py:Pd\"\n"),
+        with(
+            "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"plants/kin.py:Kin\"\n\
+             trajectory = \"/abs/eight.py:Eight\"\n",
+        ),
     )
     .unwrap();
     assert!(skidsim_scenario::load(&path).is_ok());
-    let controller = skidsim_scenario::components(&path)
-        .unwrap()
-        .controller
-        .unwrap();
+    let components = skidsim_scenario::components(&path).unwrap();
+    let controller = components.controller.unwrap();
     assert_eq!(controller.file, dir.join("laws/pd.py"));
     assert_eq!(controller.class, "Pd");
+    let plant = components.plant.unwrap();
+    assert_eq!((plant.file, plant.class.as_str()), (dir.join("plants/kin.py"), "Kin"));
+    // An absolute path stays as it is.
+    let trajectory = components.trajectory.unwrap();
+    assert_eq!(trajectory.file, std::path::PathBuf::from("/abs/eight.py"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -227,7 +227,7 @@ fn measure_distributed(
         faults: vec![],
         master: MasterArgs::default(),
         record: true,
-        controller: None,
+        components: Default::default(),
     };
     let mut digest = RunDigest::new();
     let outcome = run_network(

@@ -1,6 +1,7 @@
-//! Python components in the place of a service (docs/components.md): which one a run takes
-//! (`--controller`, else the scenario's `[components]`), the Python that runs it, the check
-//! before the run, its command line, and the failure of its code it reports.
+//! Python components in the place of services (docs/components.md): which ones a run takes
+//! (`--controller`, `--plant`, `--trajectory`, else the scenario's `[components]`), the Python
+//! that runs them, the check before the run, their command lines, and the failure of their code
+//! they report.
 //!
 //! A component's process is `python -m skidsim.component FILE.py:CLASS --role ROLE ...`,
 //! supervised as the service it replaces (same name, same restarts). When the user's code fails
@@ -13,16 +14,22 @@ use std::process::Command;
 use anyhow::{anyhow, bail, Context};
 use skidsim_scenario::ComponentSpec;
 
-/// The file beside the run's output naming its Python controller, for `skidsim resume`.
-const CONTROLLER_FILE: &str = "controller.component";
+/// The roles a component can take, by the participant name of the service it replaces.
+pub const ROLES: [&str; 3] = ["controller", "plant", "trajectory"];
 
-/// A Python controller and the interpreter that runs it.
+/// A Python class in the place of one service, and the interpreter that runs it.
 #[derive(Clone, Debug)]
 pub struct PythonComponent {
+    /// One of [`ROLES`].
+    pub role: &'static str,
     /// Its file made absolute, so that it does not depend on the working directory.
     pub spec: ComponentSpec,
     pub python: PathBuf,
 }
+
+/// The components of a run, at most one a role.
+#[derive(Clone, Debug, Default)]
+pub struct Components(Vec<PythonComponent>);
 
 /// The interpreter: as given (`--python`, `SKIDSIM_PYTHON`), else the checkout's `.venv`
 /// (made by `scripts/lib/setup.sh`) if this binary was built in one, else `python3`.
@@ -37,41 +44,101 @@ pub fn python(given: Option<&Path>) -> PathBuf {
     PathBuf::from("python3")
 }
 
-impl PythonComponent {
-    /// The run's controller: `given` (the command line's), else the one the scenario file
-    /// names, else none (the controller service).
-    pub fn controller(
-        given: Option<&ComponentSpec>,
+/// The file beside a run's output naming the Python class of `role`, for `skidsim resume`.
+fn saved_file(out: &Path, role: &str) -> PathBuf {
+    out.join(format!("{role}.component"))
+}
+
+impl Components {
+    /// The run's components: for each role of [`ROLES`] the one `given` (the command line's,
+    /// in that order), else the one the scenario file names, else none (the service).
+    pub fn of_run(
+        given: [Option<&ComponentSpec>; 3],
         scenario: &Path,
         python_given: Option<&Path>,
-    ) -> anyhow::Result<Option<PythonComponent>> {
-        let spec = match given {
-            Some(spec) => Some(spec.clone()),
-            None => {
-                skidsim_scenario::components(scenario)
-                    .map_err(|e| anyhow!("{e}"))?
-                    .controller
-            }
-        };
-        spec.map(|spec| {
+    ) -> anyhow::Result<Components> {
+        let named = skidsim_scenario::components(scenario).map_err(|e| anyhow!("{e}"))?;
+        let named = [named.controller, named.plant, named.trajectory];
+        let mut components = Vec::new();
+        for ((role, given), named) in ROLES.into_iter().zip(given).zip(named) {
+            let Some(spec) = given.cloned().or(named) else {
+                continue;
+            };
             let file = std::path::absolute(&spec.file)
                 .with_context(|| format!("{}", spec.file.display()))?;
-            Ok(PythonComponent {
+            components.push(PythonComponent {
+                role,
                 spec: ComponentSpec { file, ..spec },
                 python: python(python_given),
-            })
-        })
-        .transpose()
+            });
+        }
+        Ok(Components(components))
     }
 
-    /// The command that runs it as `role`, writing a failure of its code to `error_file`.
-    pub fn command(&self, role: &str, error_file: &Path) -> Command {
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &PythonComponent> {
+        self.0.iter()
+    }
+
+    /// The component in the place of the participant `name`, if any.
+    pub fn of(&self, name: &str) -> Option<&PythonComponent> {
+        self.0.iter().find(|c| c.role == name)
+    }
+
+    /// Before the run: each loads, builds for the scenario and snapshots (a bad usage else).
+    pub fn check(&self, scenario: &Path) -> anyhow::Result<()> {
+        self.0.iter().try_for_each(|c| c.check(scenario))
+    }
+
+    /// Records the run's components in its output folder for `skidsim resume`: a file for each
+    /// role a component took, none for a role its service ran.
+    pub fn save(&self, out: &Path) -> anyhow::Result<()> {
+        for role in ROLES {
+            let path = saved_file(out, role);
+            match self.of(role) {
+                Some(c) => std::fs::write(&path, format!("{}\n", c.spec)),
+                None => match std::fs::remove_file(&path) {
+                    Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+                    _ => Ok(()),
+                },
+            }
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        Ok(())
+    }
+
+    /// The components a run in `out` was recorded with.
+    pub fn saved(out: &Path) -> anyhow::Result<Components> {
+        let mut components = Vec::new();
+        for role in ROLES {
+            let path = saved_file(out, role);
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue;
+            };
+            let spec = ComponentSpec::parse(text.trim())
+                .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            components.push(PythonComponent {
+                role,
+                spec,
+                python: python(None),
+            });
+        }
+        Ok(Components(components))
+    }
+}
+
+impl PythonComponent {
+    /// The command that runs it, writing a failure of its code to `error_file`.
+    pub fn command(&self, error_file: &Path) -> Command {
         let mut cmd = Command::new(&self.python);
         cmd.arg("-m")
             .arg("skidsim.component")
             .arg(self.spec.to_string())
             .arg("--role")
-            .arg(role)
+            .arg(self.role)
             .arg("--error-file")
             .arg(error_file);
         cmd
@@ -79,17 +146,18 @@ impl PythonComponent {
 
     /// Before the run: the interpreter runs `skidsim.component`, which loads the class, builds
     /// it for the scenario and snapshots it; the error says what failed (a bad usage: exit 2).
-    pub fn check(&self, scenario: &Path) -> anyhow::Result<()> {
+    fn check(&self, scenario: &Path) -> anyhow::Result<()> {
         let out = Command::new(&self.python)
             .args(["-m", "skidsim.component"])
             .arg(self.spec.to_string())
-            .args(["--role", "controller", "--check"])
+            .args(["--role", self.role, "--check"])
             .arg(scenario)
             .output()
             .with_context(|| {
                 format!(
-                    "cannot start {} for the component {} (give --python or SKIDSIM_PYTHON)",
+                    "cannot start {} for the {} component {} (give --python or SKIDSIM_PYTHON)",
                     self.python.display(),
+                    self.role,
                     self.spec
                 )
             })?;
@@ -100,38 +168,11 @@ impl PythonComponent {
         let last = stderr.trim().lines().last().unwrap_or("").trim();
         let why = last.strip_prefix("error: ").unwrap_or(last);
         bail!(
-            "the component {} does not load with {}: {why}",
+            "the {} component {} does not load with {}: {why}",
+            self.role,
             self.spec,
             self.python.display()
         )
-    }
-
-    /// Records the run's controller in its output folder for `skidsim resume`: the component,
-    /// or (none) that the controller service ran.
-    pub fn save(component: Option<&PythonComponent>, out: &Path) -> anyhow::Result<()> {
-        let path = out.join(CONTROLLER_FILE);
-        match component {
-            Some(c) => std::fs::write(&path, format!("{}\n", c.spec)),
-            None => match std::fs::remove_file(&path) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
-                _ => Ok(()),
-            },
-        }
-        .with_context(|| format!("cannot write {}", path.display()))
-    }
-
-    /// The controller a run in `out` was recorded with, if a component.
-    pub fn saved(out: &Path) -> anyhow::Result<Option<PythonComponent>> {
-        let path = out.join(CONTROLLER_FILE);
-        let Ok(text) = std::fs::read_to_string(&path) else {
-            return Ok(None);
-        };
-        let spec =
-            ComponentSpec::parse(text.trim()).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        Ok(Some(PythonComponent {
-            spec,
-            python: python(None),
-        }))
     }
 }
 

@@ -22,7 +22,7 @@ use skidsim_model::scenario::{same_events_before, Scenario};
 use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
 
 use crate::cli::ResumeArgs;
-use crate::components::PythonComponent;
+use crate::components::Components;
 use crate::read_back::SampleRows;
 use crate::record::RunOutput;
 use crate::resume::{replay_rows, resume_launch};
@@ -199,11 +199,11 @@ fn fork_distributed(
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     recorder.write_unfinished_summary(&run_id, secured)?;
     println!("run {run_id}: forked from run {base_run} at step {from}");
-    // The base's snapshots are its controller's: the fork runs the same one.
-    let controller = PythonComponent::saved(&args.out)?;
-    PythonComponent::save(controller.as_ref(), out)?;
+    // The base's snapshots are its components': the fork runs the same ones.
+    let components = Components::saved(&args.out)?;
+    components.save(out)?;
     let launch = Launch {
-        controller,
+        components,
         ..resume_launch(
             args,
             out,

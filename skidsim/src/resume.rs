@@ -17,7 +17,7 @@ use skidsim_model::scenario::Scenario;
 use skidsim_protocol::saved::SavedRun;
 
 use crate::cli::{MasterArgs, ResumeArgs};
-use crate::components::PythonComponent;
+use crate::components::Components;
 use crate::formats::samples_file;
 use crate::read_back::SampleRows;
 use crate::record::RunOutput;
@@ -101,8 +101,8 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
     )?;
 
     let launch = Launch {
-        // The checkpoint's snapshots are its controller's: the run goes on with the same one.
-        controller: PythonComponent::saved(dir)?,
+        // The checkpoint's snapshots are its components': the run goes on with the same ones.
+        components: Components::saved(dir)?,
         ..resume_launch(
             args,
             dir,
@@ -193,6 +193,6 @@ pub(crate) fn resume_launch(
         credentials: credentials.map(Path::to_path_buf),
         master: MasterArgs::default(),
         record: true,
-        controller: None,
+        components: Components::default(),
     }
 }

@@ -15,7 +15,7 @@ use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::Scenario;
 
 use crate::cli::{RecordArgs, RunArgs, RunMode};
-use crate::components::PythonComponent;
+use crate::components::Components;
 use crate::fork::checkpoints_dir;
 use crate::record::{NetworkReport, RunEnd, RunOutput};
 use crate::summary::Summary;
@@ -37,10 +37,15 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let controller = match PythonComponent::controller(
-        args.components.controller.as_ref(),
+    let c = &args.components;
+    let components = match Components::of_run(
+        [
+            c.controller.as_ref(),
+            c.plant.as_ref(),
+            c.trajectory.as_ref(),
+        ],
         &args.scenario,
-        args.components.python.as_deref(),
+        c.python.as_deref(),
     ) {
         Ok(c) => c,
         Err(e) => {
@@ -48,13 +53,14 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Some(c) = &controller {
+    if let Some(c) = components.iter().next() {
         let checked = match args.in_process {
             true => Err(anyhow::anyhow!(
-                "the component {} runs in a distributed run only, not --in-process",
+                "the {} component {} runs in a distributed run only, not --in-process",
+                c.role,
                 c.spec
             )),
-            false => c.check(&args.scenario),
+            false => components.check(&args.scenario),
         };
         if let Err(e) = checked {
             eprintln!("error: {e:#}");
@@ -81,7 +87,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
     if let Err(e) = save_scenario(&args.scenario, &dir)
-        .and_then(|()| PythonComponent::save(controller.as_ref(), &dir))
+        .and_then(|()| components.save(&dir))
     {
         eprintln!("error: {e:#}");
         return ExitCode::from(1);
@@ -89,10 +95,10 @@ pub fn run(args: &RunArgs) -> ExitCode {
     let summary = match args.mode() {
         RunMode::InProcess => record_in_process(args, &scenario, events, &dir, started),
         RunMode::Distributed if args.no_record => {
-            return supervise(args, &scenario, &dir, lowlatency, controller)
+            return supervise(args, &scenario, &dir, lowlatency, components)
         }
         RunMode::Distributed => {
-            record_distributed(args, &scenario, &dir, lowlatency, controller, started)
+            record_distributed(args, &scenario, &dir, lowlatency, components, started)
         }
     };
     report(summary, &dir)
@@ -249,13 +255,13 @@ fn record_distributed(
     scenario: &Scenario,
     dir: &Path,
     lowlatency: bool,
-    controller: Option<PythonComponent>,
+    components: Components,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
     let mut recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
     let bar = progress_bar(scenario.steps, args.output.quiet);
-    let mut launch = local_launch(args, dir, lowlatency, credentials.as_ref(), controller);
+    let mut launch = local_launch(args, dir, lowlatency, credentials.as_ref(), components);
     let run_id = launch.run_id.get_or_insert_with(|| new_run_id(scenario));
     recorder.write_unfinished_summary(run_id, credentials.is_some())?;
     let interrupted = interrupt_flag();
@@ -278,10 +284,10 @@ fn supervise(
     scenario: &Scenario,
     dir: &Path,
     lowlatency: bool,
-    controller: Option<PythonComponent>,
+    components: Components,
 ) -> ExitCode {
     let outcome = args.security.credentials().and_then(|credentials| {
-        let launch = local_launch(args, dir, lowlatency, credentials.as_ref(), controller);
+        let launch = local_launch(args, dir, lowlatency, credentials.as_ref(), components);
         run_network(
             &args.scenario,
             scenario,
@@ -321,7 +327,7 @@ fn local_launch(
     dir: &Path,
     lowlatency: bool,
     credentials: Option<&RunCredentials>,
-    controller: Option<PythonComponent>,
+    components: Components,
 ) -> Launch {
     Launch {
         bin_dir: default_bin_dir(),
@@ -344,7 +350,7 @@ fn local_launch(
         faults: args.recovery.faults(),
         master: args.master.clone(),
         record: !args.no_record,
-        controller,
+        components,
     }
 }
 

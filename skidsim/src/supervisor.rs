@@ -32,7 +32,7 @@ use skidsim_protocol::keys::Keys;
 use skidsim_protocol::wire::{Lost, MasterMessage, Report};
 
 use crate::cli::MasterArgs;
-use crate::components::{self, PythonComponent};
+use crate::components::{self, Components, PythonComponent};
 use crate::process_faults::{ProcessFault, ProcessFaultKind};
 
 /// The service binaries, in start order: the time-master first, as everyone connects to it.
@@ -85,8 +85,8 @@ pub struct Launch {
     pub master: MasterArgs,
     /// Whether this process joins as the recorder, or only supervises.
     pub record: bool,
-    /// A Python controller in the place of the controller service.
-    pub controller: Option<PythonComponent>,
+    /// Python components in the place of services.
+    pub components: Components,
 }
 
 /// The credentials of a secured local run: given, or made for this one run in a private
@@ -188,10 +188,7 @@ impl Children {
 
     /// The Python component started in the place of `service`, if any.
     fn component(&self, service: &str) -> Option<&PythonComponent> {
-        self.launch
-            .controller
-            .as_ref()
-            .filter(|_| service == "controller-service")
+        self.launch.components.of(identity(service))
     }
 
     /// Where the component in the place of `service` reports a failure of its code.
@@ -954,7 +951,7 @@ fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
         .append(true)
         .open(launch.log_dir.join(format!("{service}.log")))?;
     let mut cmd = match children.component(service) {
-        Some(component) => component.command(identity(service), &children.error_file(service)),
+        Some(component) => component.command(&children.error_file(service)),
         None => Command::new(&bin),
     };
     cmd.arg("--run-id")
@@ -1027,8 +1024,9 @@ fn spawn(service: &'static str, children: &Children) -> anyhow::Result<Child> {
     cmd.spawn()
         .with_context(|| match children.component(service) {
             Some(c) => format!(
-                "starting {} for the component {}",
+                "starting {} for the {} component {}",
                 c.python.display(),
+                c.role,
                 c.spec
             ),
             None => format!(

@@ -6,9 +6,10 @@
   injects events at exact steps, reads every sample, publishes its own, sends its snapshots at
   the run's checkpoints and goes back to one when the run recovers from a lost participant;
   :class:`ForceFederate` publishes a disturbance force at every step.
-* :class:`Controller` is a control law of your own in the place of the controller service
-  (``skidsim run SCENARIO --controller FILE.py:CLASS``; :mod:`skidsim.component` runs it,
-  docs/components.md); it gets the run's :class:`Scenario`.
+* :class:`Controller`, :class:`Plant` and :class:`Trajectory` are a control law, a plant
+  model and a reference of your own in the place of that service (``skidsim run SCENARIO
+  --controller/--plant/--trajectory FILE.py:CLASS``; :mod:`skidsim.component` runs them,
+  docs/components.md); each gets the run's :class:`Scenario`.
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
@@ -43,8 +44,10 @@ from .errors import (
 from .federate import Federate, ForceFederate
 from .frames import load, load_summary
 from .launch import LocalRun
+from .plant import Plant
 from .scenario import Scenario
 from .timing import step_of, time_of
+from .trajectory import Trajectory
 from .wire import NoiseChannel, Topic
 
 __version__ = "0.1.0"
@@ -68,6 +71,8 @@ __all__ = [
     "Federate",
     "ForceFederate",
     "Controller",
+    "Plant",
+    "Trajectory",
     "ComponentError",
     "Scenario",
     "LocalRun",

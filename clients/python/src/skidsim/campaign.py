@@ -608,7 +608,8 @@ def case_scenario(case: Case, campaign: Campaign) -> Dict[str, Any]:
     ``[[faults]]``, every noise seed and fault seed derived from the case's seed
     (:func:`derive_seed`), its ``[[terrain]]`` replaced by the terrain level's, and the campaign's
     ``duration`` / ``checkpoint_every``; a Python component it names (``[components]``, so that
-    scenarios of the campaign can differ in their controller) by its absolute path."""
+    scenarios of the campaign can differ in their controller, plant or trajectory) by its
+    absolute path."""
     scenario = tomllib.loads(case.scenario.path.read_text())
     faults = [dict(t) for t in scenario.get("faults", [])]
     if case.fault is not None:

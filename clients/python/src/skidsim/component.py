@@ -1,14 +1,16 @@
 """Runs a Python component as a participant of the lockstep, under its role's name
 (docs/components.md)::
 
-    python -m skidsim.component FILE.py:CLASS --role controller --run-id ID --connect ENDPOINT
+    python -m skidsim.component FILE.py:CLASS --role ROLE --run-id ID --connect ENDPOINT
 
-``skidsim run SCENARIO --controller FILE.py:CLASS`` starts it so in the place of the
-controller service, and restarts it like a service when its process dies. The component joins as
-``controller`` in the controller's role, so the plant and the recorder take its samples as the
-controller's; it reads the state and the reference of every step, hands them to the class and
-publishes what the class returned, to the plant at once and to the recorder in batches. Its
-snapshot at each checkpoint is the class's :meth:`~skidsim.controller.Controller.snapshot`.
+``skidsim run SCENARIO --controller FILE.py:CLASS`` (``--plant``, ``--trajectory``) starts it so
+in the place of that role's service, and restarts it like a service when its process dies. The
+component joins under the role's name (``controller``, ``plant``, ``trajectory``) in its role,
+so the other participants and the recorder take its samples as the service's: it reads the
+role's inputs of every step, hands them to the class and publishes what the class returned,
+checked (:class:`ComponentParticipant` and one runner a role). Its snapshot at each checkpoint
+is the class's :meth:`~skidsim.roles.Component.snapshot` (with the runner's own state, for the
+plant).
 
 Exit codes: 0 the run completed; 1 the component's code failed (the message, also written to
 ``--error-file``, names the component, the step and what was wrong) or the run did; 2 bad
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import pickle
 import sys
 import traceback
 from pathlib import Path
@@ -27,18 +30,18 @@ from typing import Any, Dict, List, NoReturn, Optional, Tuple, Type
 
 from . import _native, wire
 from .controller import Controller, control_values
-from .errors import ComponentError
+from .errors import ComponentError, RunRestored
 from .federate import Federate
+from .plant import Plant, state_values
 from .scenario import Scenario
+from .trajectory import Trajectory, reference_values
 from .wire import Role, Topic
 
-__all__ = ["ComponentSpec", "ControllerParticipant", "load_class", "main"]
+__all__ = ["ComponentSpec", "ComponentParticipant", "ControllerParticipant", "PlantParticipant",
+           "TrajectoryParticipant", "ROLES", "load_class", "main"]
 
 #: ``encode_control_body(items, batch)``: the controller's samples from their values.
 _encode = _native.control.encode_control_body
-
-#: The roles a component can take, with the base class it must derive from.
-ROLES: Dict[str, Type[Any]] = {"controller": Controller}
 
 
 class ComponentSpec:
@@ -73,7 +76,7 @@ def load_class(spec: ComponentSpec, role: str) -> Type[Any]:
     except Exception as e:  # noqa: BLE001 - the user's module: any error is a bad file
         raise ValueError(f"{spec.file} does not import: {type(e).__name__}: {e}") from None
     cls = getattr(module, spec.cls, None)
-    base = ROLES[role]
+    base = ROLES[role][0]
     if cls is None:
         raise ValueError(f"{spec.file} has no `{spec.cls}`")
     if not (isinstance(cls, type) and issubclass(cls, base)):
@@ -81,20 +84,29 @@ def load_class(spec: ComponentSpec, role: str) -> Type[Any]:
     return cls
 
 
-class ControllerParticipant(Federate):
-    """A :class:`~skidsim.controller.Controller` behind the lockstep, as the controller service
-    is: it joins as ``controller``, takes the state and the reference of every step and
-    publishes u(k) on ``control``, and its outputs again in batches on ``record/control``."""
+class ComponentParticipant(Federate):
+    """A component's class behind the lockstep, under the name and in the role of the service
+    it replaces. A subclass says what the role takes and publishes (:meth:`_steps`); this
+    calls the class, turns any failure of its code into a :class:`ComponentError` that names
+    the component and the step, hands it the run's events, takes its snapshots and restores
+    them, and publishes the role's record in batches."""
 
-    def __init__(self, spec: ComponentSpec, cls: Type[Controller], run: str, endpoint: List[str],
+    #: The participant name and role (one of :data:`ROLES`).
+    ROLE = ""
+    #: Its inputs (topic → source) and outputs.
+    INPUTS: Dict[Topic, str] = {}
+    OUTPUTS: Tuple[Topic, ...] = ()
+    #: The topic of its record, published in batches.
+    RECORD: Topic
+
+    def __init__(self, spec: ComponentSpec, cls: Type[Any], run: str, endpoint: List[str],
                  **kwargs: Any) -> None:
-        super().__init__("controller", run, endpoint, True, role=Role.CONTROLLER,
-                         inputs={Topic.STATE: "plant", Topic.REFERENCE: "trajectory"},
-                         outputs=[Topic.CONTROL, Topic.CONTROL_RECORD], **kwargs)
+        super().__init__(self.ROLE, run, endpoint, True, role=Role(self.ROLE),
+                         inputs=self.INPUTS, outputs=self.OUTPUTS, **kwargs)
         self.spec = spec
         self.cls = cls
-        self.component: Optional[Controller] = None
-        self._record: List[Tuple[float, ...]] = []
+        self.component: Any = None
+        self._record: List[Any] = []
         self._record_first = 0
         #: The next step the component computes.
         self._computing = 0
@@ -103,7 +115,7 @@ class ControllerParticipant(Federate):
 
     def _fail(self, k: Optional[int], what: str) -> ComponentError:
         at = "at start" if k is None else f"at step {k}"
-        return ComponentError(f"controller component `{self.spec}` {at}: {what}")
+        return ComponentError(f"{self.ROLE} component `{self.spec}` {at}: {what}")
 
     def _call(self, k: Optional[int], what: str, f: Any, *args: Any) -> Any:
         """Calls the component; any exception of its code becomes a ComponentError."""
@@ -116,11 +128,37 @@ class ControllerParticipant(Federate):
             raise self._fail(k, f"{what} raised {type(e).__name__}: {e} "
                                 f"({Path(where.filename).name}:{where.lineno})") from None
 
+    def _checked(self, k: int, check: Any, result: Any, *args: Any) -> Any:
+        """What ``check`` makes of the component's result at step k; a ComponentError that
+        says it returned a wrong value otherwise."""
+        try:
+            return check(result, *args)
+        except ComponentError as e:
+            raise self._fail(k, f"step() returned a wrong value: {e}") from None
+
+    def _push(self, k: int, item: Any) -> None:
+        """Adds the record of step k, published once a batch is full or the grant is reached
+        (whatever waits goes out before a wait for the next grant)."""
+        if not self._record:
+            self._record_first = k
+        self._record.append(item)
+        if len(self._record) >= wire.BATCH or k + 1 >= self.horizon:
+            self._flush()
+
     def _flush(self) -> None:
         if self._record:
-            self.publish_body(Topic.CONTROL_RECORD, self._record_first,
-                              _encode(self._record, True))
+            self._publish_record(self._record_first, self._record)
             self._record = []
+
+    def _publish_record(self, first: int, items: List[Any]) -> None:
+        self.publish(self.RECORD, first, wire.Batch(items))
+
+    def _own_state(self) -> Any:
+        """The runner's own part of the role's state at a checkpoint (picklable), if any."""
+        return None
+
+    def _set_own_state(self, state: Any) -> None:
+        """Sets :meth:`_own_state` back."""
 
     def snapshot(self) -> bytes:
         # The recorder reaches the checkpoint only with every output below it.
@@ -130,12 +168,16 @@ class ControllerParticipant(Federate):
         if not isinstance(state, bytes):
             raise self._fail(self._computing, f"snapshot() returned {type(state).__name__}, "
                                               "not bytes")
-        return state
+        own = self._own_state()
+        return state if own is None else pickle.dumps((own, state), protocol=4)
 
     def restore(self, state: bytes) -> None:
         self._record = []
         assert self.component is not None
         self._computing = self.restored_step or 0
+        if self._own_state() is not None:
+            own, state = pickle.loads(state)
+            self._set_own_state(own)
         self._call(self._computing, "restore()", self.component.restore, state)
 
     def _events_of(self, k: int) -> List[Any]:
@@ -147,37 +189,157 @@ class ControllerParticipant(Federate):
                 self._events_at.setdefault(e.step, []).append(e.event)
         return self._events_at.get(k, [])
 
+    def _apply_events(self, k: int) -> None:
+        for event in self._events_of(k):
+            self._on_event(event)
+            self._call(k, "event()", self.component.event, k, event)
+
+    def _on_event(self, event: Any) -> None:
+        """What the runner itself takes of an event, before the component gets it."""
+
+    def _start(self, scenario: Scenario) -> None:
+        """Before the barrier: whatever the role's runner needs of the scenario."""
+
     def run(self) -> None:
         """Joins, steps the component to the run's end and leaves."""
         self.join()
         scenario = Scenario.from_toml(self.config.scenario_toml)
         self.component = self._call(None, f"{self.cls.__name__}(scenario)", self.cls, scenario)
+        self._start(scenario)
         # A replacement of a lost process is restored at the barrier, into the component.
         self.barrier()
-        component = self.component
-        publish, batch = self.publish_body, wire.BATCH
-        for k, samples in self.steps_iter():
-            self._computing = k
-            state, reference = samples[Topic.STATE], samples[Topic.REFERENCE]
-            for event in self._events_of(k):
-                self._call(k, "event()", component.event, k, event)
-            result = self._call(k, "step()", component.step, k, state.measured, reference)
-            try:
-                out = control_values(result, state.measured, reference)
-            except ComponentError as e:
-                raise self._fail(k, f"step() returned a wrong value: {e}") from None
-            publish(Topic.CONTROL, k, _encode([out], False))
-            if not self._record:
-                self._record_first = k
-            self._record.append(out)
-            if len(self._record) >= batch or k + 1 >= self.horizon:
-                self._flush()
-            self._computing = k + 1
+        self._steps()
         self._flush()
         self.finish()
 
+    def _steps(self) -> None:
+        """Computes every step of the run, from a restore's step again after one."""
+        raise NotImplementedError
 
-def _check(cls: Type[Controller], spec: ComponentSpec, scenario_file: Path) -> None:
+
+class ControllerParticipant(ComponentParticipant):
+    """A :class:`~skidsim.controller.Controller` as the controller service is: it takes the
+    state and the reference of every step and publishes u(k) on ``control``, and its outputs
+    again in batches on ``record/control``."""
+
+    ROLE = "controller"
+    INPUTS = {Topic.STATE: "plant", Topic.REFERENCE: "trajectory"}
+    OUTPUTS = (Topic.CONTROL, Topic.CONTROL_RECORD)
+    RECORD = Topic.CONTROL_RECORD
+
+    def _publish_record(self, first: int, items: List[Any]) -> None:
+        self.publish_body(Topic.CONTROL_RECORD, first, _encode(items, True))
+
+    def _steps(self) -> None:
+        component, publish = self.component, self.publish_body
+        for k, samples in self.steps_iter():
+            self._computing = k
+            state, reference = samples[Topic.STATE], samples[Topic.REFERENCE]
+            self._apply_events(k)
+            result = self._call(k, "step()", component.step, k, state.measured, reference)
+            out = self._checked(k, control_values, result, state.measured, reference)
+            publish(Topic.CONTROL, k, _encode([out], False))
+            self._push(k, out)
+            self._computing = k + 1
+
+
+class TrajectoryParticipant(ComponentParticipant):
+    """A :class:`~skidsim.trajectory.Trajectory` as the trajectory service is: no input, the
+    reference of every granted step published in batches on ``reference`` (which the
+    controller and the recorder read)."""
+
+    ROLE = "trajectory"
+    OUTPUTS = (Topic.REFERENCE,)
+    RECORD = Topic.REFERENCE
+
+    def _steps(self) -> None:
+        component = self.component
+        for k, _ in self.steps_iter():
+            self._computing = k
+            self._apply_events(k)
+            result = self._call(k, "step()", component.step, k)
+            self._push(k, self._checked(k, reference_values, result))
+            self._computing = k + 1
+
+
+class PlantParticipant(ComponentParticipant):
+    """A :class:`~skidsim.plant.Plant` as the plant service is: at step k it publishes the state
+    sample (the true state, the measured one, the environment) on ``state``, waits for u(k),
+    has the class integrate to k+1, and publishes its record of k (the sample, the input
+    applied) in batches on ``record/state``. The true state and the environment are the
+    runner's, kept in its snapshots with the class's."""
+
+    ROLE = "plant"
+    INPUTS = {Topic.CONTROL: "controller"}
+    OUTPUTS = (Topic.STATE, Topic.STATE_RECORD)
+    RECORD = Topic.STATE_RECORD
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.truth: Optional[wire.State] = None
+        self.env: Optional[wire.Environment] = None
+
+    def _start(self, scenario: Scenario) -> None:
+        if self.config.force_from is not None:
+            raise self._fail(None, f"the run has a force federate (`{self.config.force_from}`),"
+                                   " whose force only the plant service takes")
+        self.truth = wire.State(q=scenario.initial_q, zeta=scenario.initial_zeta)
+        self.env = wire.Environment(friction=wire.Friction(*scenario.initial_friction),
+                                    disturbance=(0.0, 0.0, 0.0))
+
+    def _own_state(self) -> Any:
+        truth, env = self.truth, self.env
+        assert truth is not None and env is not None
+        return (truth.q, truth.zeta, (env.friction.a1, env.friction.a2), env.disturbance)
+
+    def _set_own_state(self, state: Any) -> None:
+        q, zeta, friction, disturbance = state
+        self.truth = wire.State(q=q, zeta=zeta)
+        self.env = wire.Environment(friction=wire.Friction(*friction), disturbance=disturbance)
+
+    def _on_event(self, event: Any) -> None:
+        assert self.env is not None
+        if isinstance(event, wire.Terrain):
+            self.env = wire.Environment(friction=event.friction,
+                                        disturbance=self.env.disturbance)
+        elif isinstance(event, wire.Disturbance):
+            self.env = wire.Environment(friction=self.env.friction,
+                                        disturbance=tuple(event.force))
+
+    def _steps(self) -> None:
+        component = self.component
+        k = 0
+        while k < self.steps:
+            self._computing = k
+            try:
+                # The state of k goes out once k is granted (and the checkpoint of k is taken).
+                self._enter_step(k, None, grant=True)
+                self._apply_events(k)
+                truth, env = self.truth, self.env
+                measured = self._checked(k, state_values,
+                                         self._call(k, "measure()", component.measure, k, truth))
+                sample = wire.StateSample(truth=truth, measured=measured, env=env)
+                self.publish(Topic.STATE, k, sample)
+                u = self.receive(Topic.CONTROL, k).terms.u
+            except RunRestored as restored:
+                k = restored.step
+                continue
+            applied = (u[0], u[1], u[3], u[4])
+            result = self._call(k, "step()", component.step, k, applied, truth, env)
+            self.truth = self._checked(k, state_values, result)
+            self._push(k, wire.PlantRecord(sample=sample, applied=applied, faults=0))
+            k += 1
+
+
+#: The roles a component can take: the base class it must derive from, and its runner.
+ROLES: Dict[str, Tuple[Type[Any], Type[ComponentParticipant]]] = {
+    "controller": (Controller, ControllerParticipant),
+    "plant": (Plant, PlantParticipant),
+    "trajectory": (Trajectory, TrajectoryParticipant),
+}
+
+
+def _check(cls: Type[Any], spec: ComponentSpec, scenario_file: Path) -> None:
     """What can be known before the run: the class builds for the scenario, and its state
     survives a snapshot and a restore (else recovery could not be done)."""
     try:
@@ -201,6 +363,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--role", choices=sorted(ROLES), default="controller")
     p.add_argument("--run-id")
     p.add_argument("--connect", action="append", default=[], help="the time-master's endpoint")
+    p.add_argument("--listen", action="append", default=None,
+                   help="this participant's own endpoint [tcp/127.0.0.1:0]; under compose "
+                        "tls/0.0.0.0:0, so that the others connect to it directly")
     p.add_argument("--join-timeout", type=float, default=30.0)
     p.add_argument("--credentials", help="this participant's credentials folder (secured runs)")
     p.add_argument("--lowlatency", action="store_true")
@@ -230,9 +395,11 @@ def main(argv: Optional[List[str]] = None) -> None:
             raise ValueError("--run-id and --connect are needed to join a run")
     except ValueError as e:
         _exit(2, str(e), args.error_file)
-    participant = ControllerParticipant(spec, cls, args.run_id, args.connect,
-                                        join_timeout=args.join_timeout,
-                                        credentials=args.credentials, lowlatency=args.lowlatency)
+    listen = {"listen": args.listen} if args.listen else {}
+    participant = ROLES[args.role][1](spec, cls, args.run_id, args.connect,
+                                      join_timeout=args.join_timeout,
+                                      credentials=args.credentials, lowlatency=args.lowlatency,
+                                      **listen)
     try:
         participant.run()
     except ComponentError as e:

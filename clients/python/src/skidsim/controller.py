@@ -15,13 +15,11 @@ summary reports no peak for such a column and the plots draw no line).
 from __future__ import annotations
 
 import math
-import numbers
-import pickle
 from typing import Any, Mapping, Sequence, Tuple, Union
 
 from . import wire
 from .errors import ComponentError
-from .scenario import Scenario
+from .roles import Component, number, numbers_of
 from .trig import sin_cos
 
 __all__ = ["Controller", "control_values", "tracking_errors", "MAX_INPUT"]
@@ -37,33 +35,15 @@ _TAU = 2.0 * math.pi
 StepResult = Union[Sequence[float], Mapping[str, Any]]
 
 
-class Controller:
-    """The controller role's contract. Override :meth:`step`; the rest has defaults.
-
-    A controller must be deterministic: its outputs a function of the scenario, its inputs and
-    its own state, so that a run repeats its digest and a restore from a checkpoint computes the
-    same steps again (the plant refuses a second, different output of a step it has)."""
-
-    def __init__(self, scenario: Scenario) -> None:
-        #: The run's validated scenario.
-        self.scenario = scenario
+class Controller(Component):
+    """The controller role's contract. Override :meth:`step`; the rest has defaults
+    (:class:`~skidsim.roles.Component`: the snapshot, deterministic outputs)."""
 
     def step(self, k: int, measured: wire.State, reference: wire.Reference) -> StepResult:
         """The plant's input of step k from the measured state (``q`` = (x, y, θ, φ1, φ2, q1,
         q2), ``zeta`` = (η1, η2, η3, q̇1, q̇2)) and the reference of k (``wire.Reference``:
         x_d, y_d, θ_d, v_d, ω_d and their derivatives, q_rd, q̇_rd, q̈_rd)."""
         raise NotImplementedError(f"{type(self).__name__} does not define step()")
-
-    def snapshot(self) -> bytes:
-        """The controller's state at a checkpoint, taken before the step of the checkpoint is
-        computed. The default pickles the instance's ``__dict__``; override it (with
-        :meth:`restore`) for state that does not pickle, or to keep less."""
-        return pickle.dumps(self.__dict__, protocol=4)
-
-    def restore(self, state: bytes) -> None:
-        """Sets the state back to a :meth:`snapshot` (after a restart, in a new process)."""
-        self.__dict__.clear()
-        self.__dict__.update(pickle.loads(state))
 
     def event(self, k: int, event: Any) -> None:
         """An event of the run's log that applies from step k on (``wire.ScheduledEvent.event``),
@@ -96,26 +76,6 @@ def tracking_errors(measured: wire.State,
             q[5] - reference.q_rd[0], q[6] - reference.q_rd[1])
 
 
-def _number(value: Any, what: str) -> float:
-    if type(value) is float and math.isfinite(value):
-        return value
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ComponentError(f"{what} is {value!r}, not a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ComponentError(f"{what} is {v}")
-    return v
-
-
-def _numbers(values: Any, names: Sequence[str], what: str) -> Tuple[float, ...]:
-    n = len(names)
-    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__"):
-        raise ComponentError(f"{what} is {values!r}, not a sequence of {n} numbers")
-    if len(values) != n:
-        raise ComponentError(f"{what} has {len(values)} values, not {n}")
-    return tuple(_number(v, name) for v, name in zip(values, names))
-
-
 _INPUTS = ("u1", "u2", "tau1", "tau2")
 _EXTRAS = {"u", "u_v", "eta3r", "ahat"}
 
@@ -140,12 +100,12 @@ def control_values(result: StepResult, measured: wire.State,
                 f"step() returned a mapping with keys {sorted(result)}: it takes \"u\" and any "
                 "of \"u_v\", \"eta3r\", \"ahat\"")
         extras, result = result, result["u"]
-    u1, u2, tau1, tau2 = _numbers(result, _INPUTS, "(u1, u2, tau1, tau2)")
+    u1, u2, tau1, tau2 = numbers_of(result, _INPUTS, "(u1, u2, tau1, tau2)")
     for name, v in zip(_INPUTS, (u1, u2, tau1, tau2)):
         if abs(v) > MAX_INPUT:
             raise ComponentError(f"{name} = {v} N m is out of range: allowed ±{MAX_INPUT:g} N m")
-    u_v = _number(extras["u_v"], "u_v") if "u_v" in extras else _NAN
-    eta3r = _number(extras["eta3r"], "eta3r") if "eta3r" in extras else _NAN
-    ahat = _numbers(extras["ahat"], ("ahat1", "ahat2"), "ahat") if "ahat" in extras else (_NAN, _NAN)
+    u_v = number(extras["u_v"], "u_v") if "u_v" in extras else _NAN
+    eta3r = number(extras["eta3r"], "eta3r") if "eta3r" in extras else _NAN
+    ahat = numbers_of(extras["ahat"], ("ahat1", "ahat2"), "ahat") if "ahat" in extras else (_NAN, _NAN)
     return ((u1, u2, u_v, tau1, tau2) + tracking_errors(measured, reference) + (eta3r,) + ahat
             + tuple(measured.q) + tuple(measured.zeta))

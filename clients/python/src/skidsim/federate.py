@@ -884,9 +884,10 @@ class Federate(_Injector):
         return self._wait(lambda: self._loop_epoch != core.epoch or core.has(t.value, step),
                           timeout, f"{t.value} of step {step}", then=take)
 
-    def _enter_step(self, k: int, timeout: Optional[float]) -> None:
+    def _enter_step(self, k: int, timeout: Optional[float], grant: bool = False) -> None:
         """The loop of :meth:`steps_iter` is about to compute step k: ask for grants ahead (a
-        blocking federate, without waiting for them), and without inputs wait for k's grant."""
+        blocking federate, without waiting for them), and without inputs (or with ``grant``: a
+        loop that publishes before it receives) wait for k's grant."""
         with self._cond:
             if not self.inputs:
                 self._at_step = k
@@ -898,8 +899,9 @@ class Federate(_Injector):
             if self._loop_epoch != self._core.epoch:
                 raise self._restored_error()
 
-        self._wait(lambda: self._loop_epoch != self._core.epoch or bool(self.inputs)
-                   or self._core.horizon > k, timeout, f"a grant for step {k}", then=check)
+        self._wait(lambda: self._loop_epoch != self._core.epoch
+                   or (bool(self.inputs) and not grant) or self._core.horizon > k,
+                   timeout, f"a grant for step {k}", then=check)
 
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:

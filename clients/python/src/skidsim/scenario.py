@@ -5,7 +5,7 @@ Units are SI throughout (docs/model.md); docs/components.md lists every field.""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Any, Mapping, Optional, Tuple
 
 from . import _native
 
@@ -67,6 +67,11 @@ class Scenario:
     checkpoint_every: int
     toml: str
     constants: Constants
+    #: The trajectory's segments in order, each a mapping: ``from_step``, ``from_time`` [s],
+    #: ``start`` ((x, y) [m], or None: where the previous segment ends), ``kind``: ``"line"``
+    #: with ``velocity`` (vx, vy) [m/s], or ``"arc"`` with ``center`` (x, y) [m] and ``rate``
+    #: [rad/s, > 0 counter-clockwise].
+    segments: Tuple[Mapping[str, Any], ...] = ()
 
     @classmethod
     def from_toml(cls, text: str) -> "Scenario":
@@ -83,4 +88,5 @@ class Scenario:
             initial_friction=tuple(d["initial_friction"]),
             arm_reference=tuple(d["arm_reference"]), checkpoint_every=d["checkpoint_every"],
             toml=text, constants=Constants(**_model.constants()),
+            segments=tuple(d["segments"]),
         )

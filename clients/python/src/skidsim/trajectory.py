@@ -1,0 +1,71 @@
+"""A trajectory of your own in the place of the trajectory service (docs/components.md).
+
+Subclass :class:`Trajectory` and give ``skidsim run SCENARIO --trajectory FILE.py:CLASS``: at
+every step k the class returns the reference of k, which the controller follows and the
+recorder records. It needs no input, so the runner (:mod:`skidsim.component`) computes ahead of
+the loop up to the grant's horizon and publishes the references in batches, as the service
+does; :func:`reference_values` checks what the class returned.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Union
+
+from . import wire
+from .errors import ComponentError
+from .roles import Component, number, numbers_of
+
+__all__ = ["Trajectory", "reference_values", "REFERENCE_FIELDS"]
+
+#: The fields of a reference besides ``segment``, in the order of ``wire.Reference``: the
+#: position [m] and its first three derivatives, the heading, speed, turn rate and their
+#: derivatives [rad, m/s, rad/s, m/s², rad/s²], and the arm's joint references (pairs) [rad,
+#: rad/s, rad/s²].
+REFERENCE_FIELDS = ("x_d", "y_d", "xdot_d", "ydot_d", "xddot_d", "yddot_d", "xdddot_d",
+                    "ydddot_d", "theta_d", "v_d", "omega_d", "vdot_d", "omegadot_d", "q_rd",
+                    "qdot_rd", "qddot_rd")
+_PAIRS = {"q_rd", "qdot_rd", "qddot_rd"}
+
+#: What ``step`` returns: a ``wire.Reference``, or a mapping of its fields.
+StepResult = Union[wire.Reference, Mapping[str, Any]]
+
+
+class Trajectory(Component):
+    """The trajectory role's contract. Override :meth:`step`; the rest has defaults (events
+    are ignored: the trajectory service takes none either)."""
+
+    def step(self, k: int) -> StepResult:
+        """The reference of step k (t = k·dt): a ``wire.Reference`` or a mapping with
+        ``segment`` (an integer ≥ 0, the piece of the path, 1 for the first) and every one of
+        :data:`REFERENCE_FIELDS`."""
+        raise NotImplementedError(f"{type(self).__name__} does not define step()")
+
+
+def reference_values(result: StepResult) -> wire.Reference:
+    """The reference a trajectory returned, checked: every field there and finite, the segment
+    an integer of 0 to 2³² − 1; :class:`ComponentError` otherwise."""
+    if isinstance(result, Mapping):
+        get = result.get
+        unknown = set(result) - set(REFERENCE_FIELDS) - {"segment"}
+        if unknown:
+            raise ComponentError(f"step() returned unknown fields {sorted(unknown)}")
+    elif isinstance(result, wire.Reference):
+        def get(name: str) -> Any:
+            return getattr(result, name)
+    else:
+        raise ComponentError(f"{result!r} is not a wire.Reference or a mapping of its fields")
+    values = {}
+    for name in ("segment",) + REFERENCE_FIELDS:
+        v = get(name)
+        if v is None:
+            raise ComponentError(f"{name} is missing")
+        if name == "segment":
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 1 << 32:
+                raise ComponentError(f"segment = {v!r} is out of range: an integer of 0 to "
+                                     "2**32 - 1")
+        elif name in _PAIRS:
+            v = numbers_of(v, (f"{name}[0]", f"{name}[1]"), name)
+        else:
+            v = number(v, name)
+        values[name] = v
+    return wire.Reference(**values)
