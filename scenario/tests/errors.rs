@@ -746,7 +746,10 @@ fn components_are_named_relative_to_the_scenario_file() {
     assert_eq!(controller.file, dir.join("laws/pd.py"));
     assert_eq!(controller.class, "Pd");
     let plant = components.plant.unwrap();
-    assert_eq!((plant.file, plant.class.as_str()), (dir.join("plants/kin.py"), "Kin"));
+    assert_eq!(
+        (plant.file, plant.class.as_str()),
+        (dir.join("plants/kin.py"), "Kin")
+    );
     // An absolute path stays as it is.
     let trajectory = components.trajectory.unwrap();
     assert_eq!(trajectory.file, std::path::PathBuf::from("/abs/eight.py"));

@@ -195,6 +195,14 @@ pub struct ComponentArgs {
     /// skidsim.Controller [default: the scenario's `[components] controller`, else the service].
     #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
     pub controller: Option<skidsim_scenario::ComponentSpec>,
+    /// A Python class in the place of the plant service: FILE.py:CLASS, a subclass of
+    /// skidsim.Plant [default: the scenario's `[components] plant`, else the service].
+    #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
+    pub plant: Option<skidsim_scenario::ComponentSpec>,
+    /// A Python class in the place of the trajectory service: FILE.py:CLASS, a subclass of
+    /// skidsim.Trajectory [default: the scenario's `[components] trajectory`, else the service].
+    #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
+    pub trajectory: Option<skidsim_scenario::ComponentSpec>,
     /// The Python that runs components, with the skidsim package [default: $SKIDSIM_PYTHON,
     /// else the checkout's .venv, else python3].
     #[arg(long, value_name = "PATH", env = "SKIDSIM_PYTHON")]

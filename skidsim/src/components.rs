@@ -75,10 +75,6 @@ impl Components {
         Ok(Components(components))
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.0.is_empty()
-    }
-
     pub fn iter(&self) -> impl Iterator<Item = &PythonComponent> {
         self.0.iter()
     }
@@ -180,4 +176,51 @@ impl PythonComponent {
 pub fn failure(error_file: &Path) -> Option<String> {
     let text = std::fs::read_to_string(error_file).ok()?;
     Some(text.trim().to_string()).filter(|t| !t.is_empty())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(text: &str) -> ComponentSpec {
+        ComponentSpec::parse(text).unwrap()
+    }
+
+    #[test]
+    fn the_command_line_wins_role_by_role_and_a_run_keeps_its_components() {
+        let dir = tempfile::tempdir().unwrap();
+        let scenario = dir.path().join("s.toml");
+        std::fs::write(
+            &scenario,
+            "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"p.py:P\"\n",
+        )
+        .unwrap();
+        let given = spec("/abs/eight.py:Eight");
+        let other = spec("/abs/kin.py:Kin");
+        let run = Components::of_run([None, Some(&other), Some(&given)], &scenario, None).unwrap();
+        let named: Vec<_> = run.iter().map(|c| (c.role, c.spec.to_string())).collect();
+        assert_eq!(
+            named,
+            [
+                (
+                    "controller",
+                    dir.path().join("laws/pd.py:Pd").display().to_string()
+                ),
+                ("plant", "/abs/kin.py:Kin".to_string()),
+                ("trajectory", "/abs/eight.py:Eight".to_string()),
+            ]
+        );
+        assert_eq!(run.of("plant").unwrap().spec, other);
+        assert!(run.of("recorder").is_none());
+
+        let out = dir.path().join("out");
+        std::fs::create_dir_all(&out).unwrap();
+        run.save(&out).unwrap();
+        let saved = Components::saved(&out).unwrap();
+        let again: Vec<_> = saved.iter().map(|c| (c.role, c.spec.to_string())).collect();
+        assert_eq!(again, named);
+        // A run of the services alone leaves no component behind for a resume.
+        Components::default().save(&out).unwrap();
+        assert_eq!(Components::saved(&out).unwrap().iter().count(), 0);
+    }
 }

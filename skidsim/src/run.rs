@@ -86,9 +86,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
-    if let Err(e) = save_scenario(&args.scenario, &dir)
-        .and_then(|()| components.save(&dir))
-    {
+    if let Err(e) = save_scenario(&args.scenario, &dir).and_then(|()| components.save(&dir)) {
         eprintln!("error: {e:#}");
         return ExitCode::from(1);
     }

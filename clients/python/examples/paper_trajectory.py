@@ -7,15 +7,16 @@ first three derivatives.
 
 It gives the trajectory service's run bit for bit (same digest): every expression in the order
 of ``skidsim_model::trajectory``, with atan2, sin, cos and the arc's radius from
-``skidsim.trig`` (the model's own functions; Python's ``math`` may differ in the last bit).
+``skidsim.trig`` (the model's own functions; Python's ``math`` may differ in the last bit), and
+the reference from the path's derivatives by ``skidsim.trajectory.from_path``.
 """
 
 from __future__ import annotations
 
 import bisect
-import math
 
 import skidsim
+from skidsim.trajectory import from_path
 from skidsim.trig import atan2, hypot, sin_cos
 
 
@@ -64,16 +65,4 @@ class PaperTrajectory(skidsim.Trajectory):
     def step(self, k):
         index = max(bisect.bisect_right(self.starts, k) - 1, 0)
         p, v, a, j = self.segments[index].jet(k * self.scenario.dt)
-        speed_sq = v[0] * v[0] + v[1] * v[1]
-        v_d = math.sqrt(speed_sq)
-        omega_d = (v[0] * a[1] - v[1] * a[0]) / speed_sq
-        vdot_d = (v[0] * a[0] + v[1] * a[1]) / v_d
-        return skidsim.wire.Reference(
-            segment=index + 1,
-            x_d=p[0], y_d=p[1], xdot_d=v[0], ydot_d=v[1], xddot_d=a[0], yddot_d=a[1],
-            xdddot_d=j[0], ydddot_d=j[1],
-            theta_d=atan2(v[1], v[0]),
-            v_d=v_d, omega_d=omega_d, vdot_d=vdot_d,
-            omegadot_d=(v[0] * j[1] - v[1] * j[0]) / speed_sq - 2.0 * omega_d * vdot_d / v_d,
-            q_rd=tuple(self.scenario.arm_reference), qdot_rd=(0.0, 0.0), qddot_rd=(0.0, 0.0),
-        )
+        return from_path(index + 1, p, v, a, j, self.scenario.arm_reference)

@@ -9,13 +9,15 @@ does; :func:`reference_values` checks what the class returned.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Union
+import math
+from typing import Any, Mapping, Sequence, Tuple, Union
 
 from . import wire
 from .errors import ComponentError
 from .roles import Component, number, numbers_of
+from .trig import atan2
 
-__all__ = ["Trajectory", "reference_values", "REFERENCE_FIELDS"]
+__all__ = ["Trajectory", "from_path", "reference_values", "REFERENCE_FIELDS"]
 
 #: The fields of a reference besides ``segment``, in the order of ``wire.Reference``: the
 #: position [m] and its first three derivatives, the heading, speed, turn rate and their
@@ -39,6 +41,28 @@ class Trajectory(Component):
         ``segment`` (an integer ≥ 0, the piece of the path, 1 for the first) and every one of
         :data:`REFERENCE_FIELDS`."""
         raise NotImplementedError(f"{type(self).__name__} does not define step()")
+
+
+def from_path(segment: int, p: Sequence[float], v: Sequence[float], a: Sequence[float],
+              j: Sequence[float], arm: Tuple[float, float]) -> wire.Reference:
+    """The reference at a point of a planar path from its position ``p`` [m] and first three
+    time derivatives ``v``, ``a``, ``j`` (pairs), the arm held at ``arm`` [rad]: the heading
+    along the velocity, the speed, the turn rate and their derivatives, bit for bit as the
+    trajectory service computes them (docs/model.md §7; atan2 is the model's). The path must
+    move (v ≠ 0)."""
+    speed_sq = v[0] * v[0] + v[1] * v[1]
+    v_d = math.sqrt(speed_sq)
+    omega_d = (v[0] * a[1] - v[1] * a[0]) / speed_sq
+    vdot_d = (v[0] * a[0] + v[1] * a[1]) / v_d
+    return wire.Reference(
+        segment=segment,
+        x_d=p[0], y_d=p[1], xdot_d=v[0], ydot_d=v[1], xddot_d=a[0], yddot_d=a[1],
+        xdddot_d=j[0], ydddot_d=j[1],
+        theta_d=atan2(v[1], v[0]),
+        v_d=v_d, omega_d=omega_d, vdot_d=vdot_d,
+        omegadot_d=(v[0] * j[1] - v[1] * j[0]) / speed_sq - 2.0 * omega_d * vdot_d / v_d,
+        q_rd=(arm[0], arm[1]), qdot_rd=(0.0, 0.0), qddot_rd=(0.0, 0.0),
+    )
 
 
 def reference_values(result: StepResult) -> wire.Reference:
