@@ -338,7 +338,8 @@ class TrajectoryNan(skidsim.Trajectory):
 
 class TrajectorySegment(skidsim.Trajectory):
     def step(self, k):
-        return reference(k, segment=-1 if k == 10 else 1)
+        # paper.toml has three segments.
+        return reference(k, segment=4 if k == 10 else 1)
 
 
 class TrajectoryMissing(skidsim.Trajectory):
@@ -366,7 +367,8 @@ def broken_roles(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ("plant", "PlantShape", 0, "q has 6 values, not 7"),
     ("trajectory", "TrajectoryRaises", 1200, "step() raised RuntimeError: broken on purpose"),
     ("trajectory", "TrajectoryNan", 700, "step() returned a wrong value: theta_d is nan"),
-    ("trajectory", "TrajectorySegment", 10, "segment = -1 is out of range"),
+    ("trajectory", "TrajectorySegment", 10,
+     "segment = 4 is out of range: the scenario's segments are 1 to 3"),
     ("trajectory", "TrajectoryMissing", 0, "v_d is missing"),
 ])
 def test_a_broken_plant_or_trajectory_ends_the_run_naming_the_step(

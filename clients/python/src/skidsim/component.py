@@ -252,13 +252,16 @@ class TrajectoryParticipant(ComponentParticipant):
     OUTPUTS = (Topic.REFERENCE,)
     RECORD = Topic.REFERENCE
 
+    def _start(self, scenario: Scenario) -> None:
+        self._segments = len(scenario.segments)
+
     def _steps(self) -> None:
-        component = self.component
+        component, segments = self.component, self._segments
         for k, _ in self.steps_iter():
             self._computing = k
             self._apply_events(k)
             result = self._call(k, "step()", component.step, k)
-            self._push(k, self._checked(k, reference_values, result))
+            self._push(k, self._checked(k, reference_values, result, segments))
             self._computing = k + 1
 
 

@@ -38,8 +38,8 @@ class Trajectory(Component):
 
     def step(self, k: int) -> StepResult:
         """The reference of step k (t = k·dt): a ``wire.Reference`` or a mapping with
-        ``segment`` (an integer ≥ 0, the piece of the path, 1 for the first) and every one of
-        :data:`REFERENCE_FIELDS`."""
+        ``segment`` (the scenario's segment the step belongs to, 1 for the first: the summary
+        gives the tracking errors per segment) and every one of :data:`REFERENCE_FIELDS`."""
         raise NotImplementedError(f"{type(self).__name__} does not define step()")
 
 
@@ -65,9 +65,10 @@ def from_path(segment: int, p: Sequence[float], v: Sequence[float], a: Sequence[
     )
 
 
-def reference_values(result: StepResult) -> wire.Reference:
+def reference_values(result: StepResult, segments: int) -> wire.Reference:
     """The reference a trajectory returned, checked: every field there and finite, the segment
-    an integer of 0 to 2³² − 1; :class:`ComponentError` otherwise."""
+    one of the scenario's ``segments`` (counted from 1: the summary's errors are per segment of
+    the scenario); :class:`ComponentError` otherwise."""
     if isinstance(result, Mapping):
         get = result.get
         unknown = set(result) - set(REFERENCE_FIELDS) - {"segment"}
@@ -84,9 +85,9 @@ def reference_values(result: StepResult) -> wire.Reference:
         if v is None:
             raise ComponentError(f"{name} is missing")
         if name == "segment":
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 1 << 32:
-                raise ComponentError(f"segment = {v!r} is out of range: an integer of 0 to "
-                                     "2**32 - 1")
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= segments:
+                raise ComponentError(f"segment = {v!r} is out of range: the scenario's "
+                                     f"segments are 1 to {segments}")
         elif name in _PAIRS:
             v = numbers_of(v, (f"{name}[0]", f"{name}[1]"), name)
         else:
