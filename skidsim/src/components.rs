@@ -190,9 +190,11 @@ mod tests {
     fn the_command_line_wins_role_by_role_and_a_run_keeps_its_components() {
         let dir = tempfile::tempdir().unwrap();
         let scenario = dir.path().join("s.toml");
+        let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
         std::fs::write(
             &scenario,
-            "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"p.py:P\"\n",
+            std::fs::read_to_string(paper).unwrap()
+                + "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"p.py:P\"\n",
         )
         .unwrap();
         let given = spec("/abs/eight.py:Eight");
