@@ -177,7 +177,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub master: MasterArgs,
     #[command(flatten)]
-    pub components: ComponentArgs,
+    // Boxed: three optional components would make `Run` the one large variant of `Command`.
+    pub components: Box<ComponentArgs>,
     #[command(flatten)]
     pub recovery: RecoveryArgs,
     #[command(flatten)]
