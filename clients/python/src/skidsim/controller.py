@@ -80,18 +80,32 @@ _INPUTS = ("u1", "u2", "tau1", "tau2")
 _EXTRAS = {"u", "u_v", "eta3r", "ahat"}
 
 
+def _plain_inputs(u: Any) -> bool:
+    """Four floats within ±:data:`MAX_INPUT` in a tuple."""
+    return type(u) is tuple and len(u) == 4 and all(
+        type(v) is float and abs(v) <= MAX_INPUT for v in u)
+
+
 def control_values(result: StepResult, measured: wire.State,
                    reference: wire.Reference) -> Tuple[float, ...]:
     """The controller's sample of a step from what ``step`` returned, as the 25 values
     ``skidsim._native.control.encode_control_body`` takes (u, the tracking errors, η3r, â, the
     measured state); :class:`ComponentError` for anything but four finite numbers within
     ±:data:`MAX_INPUT` (and finite extras)."""
-    if type(result) is tuple and len(result) == 4 and all(
-            type(v) is float and abs(v) <= MAX_INPUT for v in result):
-        # The common case at once (a NaN or an infinity fails the test and is named below).
+    # The common cases at once: plain floats in range (a NaN or an infinity fails these tests
+    # and is named by the checks below).
+    if _plain_inputs(result):
         return (result[0], result[1], _NAN, result[2], result[3]) \
             + tracking_errors(measured, reference) + (_NAN, _NAN, _NAN) \
             + tuple(measured.q) + tuple(measured.zeta)
+    if type(result) is dict and len(result) == 4 and _plain_inputs(result.get("u")):
+        u, u_v, eta3r, ahat = result["u"], result.get("u_v"), result.get("eta3r"), result.get("ahat")
+        if (type(u_v) is float and type(eta3r) is float and type(ahat) is tuple
+                and len(ahat) == 2 and type(ahat[0]) is float and type(ahat[1]) is float
+                and math.isfinite(u_v) and math.isfinite(eta3r)
+                and math.isfinite(ahat[0]) and math.isfinite(ahat[1])):
+            return (u[0], u[1], u_v, u[2], u[3]) + tracking_errors(measured, reference) \
+                + (eta3r,) + ahat + tuple(measured.q) + tuple(measured.zeta)
     extras: Mapping[str, Any] = {}
     if isinstance(result, Mapping):
         unknown = set(result) - _EXTRAS
