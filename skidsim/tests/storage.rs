@@ -122,46 +122,6 @@ fn every_flipped_bit_of_a_checkpoint_is_refused_and_the_intact_one_resumes() {
     assert_eq!(summary(&out)["digest"], reference);
 }
 
-/// A small tmpfs mounted for one test, unmounted when dropped.
-struct Tmpfs(PathBuf);
-
-impl Tmpfs {
-    /// Mounts one of `megabytes` at `at`, or says why it cannot (not root, no mount).
-    fn mount(at: &Path, megabytes: u64) -> Result<Tmpfs, String> {
-        // SAFETY: geteuid has no preconditions.
-        if unsafe { libc::geteuid() } != 0 {
-            return Err("not root: mounting a tmpfs needs root".into());
-        }
-        std::fs::create_dir_all(at).unwrap();
-        let size = format!("size={megabytes}m");
-        let o = Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &size, "tmpfs"])
-            .arg(at)
-            .output()
-            .map_err(|e| format!("mount: {e}"))?;
-        match o.status.success() {
-            true => Ok(Tmpfs(at.to_path_buf())),
-            false => Err(String::from_utf8_lossy(&o.stderr).into_owned()),
-        }
-    }
-
-    fn resize(&self, megabytes: u64) {
-        let options = format!("remount,size={megabytes}m");
-        let o = Command::new("mount")
-            .args(["-o", &options])
-            .arg(&self.0)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
-}
-
-impl Drop for Tmpfs {
-    fn drop(&mut self) {
-        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
-    }
-}
-
 /// The output folder on a 14 MB tmpfs: samples.csv (about 820 bytes a row) fills it after
 /// the checkpoint of 10 s, before the one of 20 s. The run fails (exit 1) naming samples.csv
 /// and the reason, every row on disk is whole, checkpoint.bin is whole, and once the tmpfs

@@ -3,6 +3,7 @@
 //! and a Zenoh session on loopback.
 #![allow(dead_code, unused_imports)] // each test file uses its part
 
+pub mod hosts;
 pub mod netns;
 
 pub use skidsim_test_support::{free_port, repo, scenario, shortened, Guard};
@@ -224,4 +225,59 @@ pub fn pid_of(service: &str, run_id: &str) -> Option<i32> {
                 && args.contains(&run_id.as_bytes());
             is_it.then_some(pid)
         })
+}
+
+/// A small tmpfs mounted for one test, unmounted when dropped.
+pub struct Tmpfs(pub PathBuf);
+
+impl Tmpfs {
+    /// Mounts one of `megabytes` at `at`, or says why it cannot (not root, no mount).
+    pub fn mount(at: &Path, megabytes: u64) -> Result<Tmpfs, String> {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: mounting a tmpfs needs root".into());
+        }
+        std::fs::create_dir_all(at).unwrap();
+        let size = format!("size={megabytes}m");
+        let o = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &size, "tmpfs"])
+            .arg(at)
+            .output()
+            .map_err(|e| format!("mount: {e}"))?;
+        match o.status.success() {
+            true => Ok(Tmpfs(at.to_path_buf())),
+            false => Err(String::from_utf8_lossy(&o.stderr).into_owned()),
+        }
+    }
+
+    pub fn resize(&self, megabytes: u64) {
+        let options = format!("remount,size={megabytes}m");
+        let o = Command::new("mount")
+            .args(["-o", &options])
+            .arg(&self.0)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+
+    /// Fills what room is left with a file, `filler` at the top (a disk that became full).
+    pub fn fill(&self) {
+        use std::io::Write;
+        let mut filler = std::fs::File::create(self.0.join("filler")).unwrap();
+        let block = vec![0u8; 1 << 16];
+        while filler.write_all(&block).is_ok() {}
+        // The last partial block: byte by byte, until not one more fits.
+        while filler.write_all(&[0]).is_ok() {}
+    }
+
+    /// Removes the filler: room again.
+    pub fn free(&self) {
+        let _ = std::fs::remove_file(self.0.join("filler"));
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
 }
