@@ -19,7 +19,8 @@
 //! schedule. The invariant, checked on every run: it ends with the digest of the unfaulted run,
 //! or with exit 1 and a message naming its fault (the killed time-master, the full disk), and
 //! then `skidsim resume`, once the fault is gone, ends with that digest; and it never goes longer
-//! than [`PROGRESS_BOUND`] without recording a new sample. Every run's longest time without
+//! without recording a new sample than its detection and one recomputation explain
+//! ([`PROGRESS_BOUND`]). Every run's longest time without
 //! progress and each fault's recovery time are printed, and a table of them at the end.
 //!
 //! `SKIDSIM_NEMESIS_SEED` (default 1) and `SKIDSIM_NEMESIS_RUNS` (default 3, the CI's: one run
@@ -50,12 +51,15 @@ const SECONDS: f64 = 20.0;
 /// window, 4.096 s, ahead of the recorder): see `recovery.rs`.
 const LAST_KILL: f64 = SECONDS - 4.096 - 1.0;
 const PARTICIPANTS: [&str; 3] = ["plant-service", "controller-service", "trajectory-service"];
-/// The longest a run may go without recording a new sample, wall seconds: a lost service is
-/// noticed within 1.5 s (hung) or 1 s (gone), a stall within 3 s, a restart and the steps
-/// computed again from the last checkpoint (at most 10 s of the run) take a few seconds more on
-/// two shared cores, and two faults may follow one another. A stretch this long is a fault that
-/// waited for a timeout rather than for its detection.
-const PROGRESS_BOUND: f64 = 25.0;
+/// The longest a run may go without recording a new sample is this (wall seconds) plus the time
+/// the run takes, at its own mean rate, to compute [`RECOMPUTED`] seconds of it: a lost service
+/// is noticed within 1.5 s (hung) or 1 s (gone), a stall within 3 s, a restart takes a second
+/// or two, and then the steps from the last checkpoint (at most 10 s of the run before) are
+/// computed again without a new row; a fault during that recomputation starts it over once
+/// more. A longer stretch is a fault that waited for a timeout rather than its detection.
+const PROGRESS_BOUND: f64 = 15.0;
+/// Two checkpoint intervals.
+const RECOMPUTED: f64 = 20.0;
 /// A stretch without a new sample shorter than this is the recorder's batching, not a fault.
 const HELD_UP: f64 = 0.5;
 /// The Python controller, in the place of the controller service.
@@ -272,6 +276,15 @@ impl Progress {
         self.stop.store(true, Ordering::Relaxed);
         self.thread.join().unwrap()
     }
+}
+
+/// The bound of a run's longest time without a new row ([`PROGRESS_BOUND`]).
+fn progress_bound(events: &[(f64, u64)]) -> f64 {
+    let (Some(first), Some(last)) = (events.first(), events.last()) else {
+        return PROGRESS_BOUND;
+    };
+    let rate = (last.1 - first.1) as f64 / (last.0 - first.0).max(1e-3);
+    PROGRESS_BOUND + RECOMPUTED * 1000.0 / rate.max(1.0)
 }
 
 /// The longest time between two new rows, from the first to the last.
@@ -680,6 +693,7 @@ fn every_run_under_a_seeded_schedule_of_faults_ends_with_the_unfaulted_digest_or
             }
         };
         let stretch = longest_without_progress(&events);
+        let bound = progress_bound(&events);
         longest = longest.max(stretch);
         let mut times = vec![];
         for fault in received(&faults) {
@@ -695,18 +709,18 @@ fn every_run_under_a_seeded_schedule_of_faults_ends_with_the_unfaulted_digest_or
             Outcome::Unexplained(why) => bad.push(format!("{run}: {why}")),
             other => bad.push(format!("{run}: another digest: {other:?}")),
         }
-        if stretch > PROGRESS_BOUND {
+        if stretch > bound {
             bad.push(format!(
-                "{run}: {stretch:.1} s without a new sample (the bound: {PROGRESS_BOUND} s)"
+                "{run}: {stretch:.1} s without a new sample (the bound: {bound:.1} s)"
             ));
         }
         eprintln!(
-            "seed {seed}, run {i}: {outcome:?} after {:.1} s; longest without progress {stretch:.2} s; recoveries: {}",
+            "seed {seed}, run {i}: {outcome:?} after {:.1} s; longest without progress {stretch:.2} s (bound {bound:.1} s); recoveries: {}",
             started.elapsed().as_secs_f64(),
             times.join(", ")
         );
     }
-    eprintln!("seed {seed}, {runs} runs: {completed} with the unfaulted digest, {loud:?} failed loudly then resumed to it, {} otherwise, {skipped} skipped; longest without progress {longest:.2} s (bound {PROGRESS_BOUND} s)", bad.len());
+    eprintln!("seed {seed}, {runs} runs: {completed} with the unfaulted digest, {loud:?} failed loudly then resumed to it, {} otherwise, {skipped} skipped; longest without progress {longest:.2} s", bad.len());
     for (kind, times) in &recoveries {
         let held = times.iter().filter(|t| **t > 0.0).count();
         eprintln!(
