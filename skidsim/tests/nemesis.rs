@@ -450,6 +450,13 @@ enum Outcome {
     Unexplained(String),
 }
 
+/// A run's end: its outcome, its progress (`Progress::stop`) and the digest it must end with.
+struct Ended {
+    outcome: Outcome,
+    events: Vec<(f64, u64)>,
+    reference: String,
+}
+
 /// `skidsim ARGS` run to its end while `driver` inflicts its faults; (exit code, stderr).
 fn supervised(
     mut cmd: Command,
@@ -506,9 +513,10 @@ fn run_locally(
     setup: Setup,
     faults: &[Fault],
     scenario: &Path,
+    reference: &str,
     dir: &Path,
     i: u64,
-) -> Result<(Outcome, Vec<(f64, u64)>), String> {
+) -> Result<Ended, String> {
     let run_id = &format!("nemesis-{}-{i}", std::process::id());
     let disk = match faults.iter().any(|f| matches!(f, Fault::DiskFull(_))) {
         true => Some(Tmpfs::mount(&dir.join("disk"), 96)?),
@@ -578,7 +586,11 @@ fn run_locally(
         Ok((code, stderr)) => Outcome::Unexplained(format!("exit {code:?}: {stderr}")),
     };
     keep_logs(&out.join("logs"), i);
-    Ok((outcome, progress.stop()))
+    Ok(Ended {
+        outcome,
+        events: progress.stop(),
+        reference: reference.to_string(),
+    })
 }
 
 /// The fault of `faults` that a failed run's message names, if it names one.
@@ -608,7 +620,7 @@ fn keep_logs(logs: &Path, i: u64) {
 }
 
 /// A run on hosts apart under `faults`, this test its supervisor.
-fn run_on_hosts(faults: &[Fault], i: u64) -> Result<(Outcome, Vec<(f64, u64)>, String), String> {
+fn run_on_hosts(faults: &[Fault], i: u64) -> Result<Ended, String> {
     let mut d = deployment("nemesis", Layout::TwoRouters, SECONDS, false)
         .ok_or("no network namespaces here")?;
     let reference = in_process_digest(&d.scenario);
@@ -625,7 +637,11 @@ fn run_on_hosts(faults: &[Fault], i: u64) -> Result<(Outcome, Vec<(f64, u64)>, S
         Err(why) => Outcome::Unexplained(format!("{why}\n{}", d.logs())),
     };
     keep_logs(&d.dir.path().join("logs"), i);
-    Ok((outcome, progress.stop(), reference))
+    Ok(Ended {
+        outcome,
+        events: progress.stop(),
+        reference,
+    })
 }
 
 fn env_u64(name: &str, default: u64) -> u64 {
@@ -679,10 +695,13 @@ fn every_run_under_a_seeded_schedule_of_faults_ends_with_the_unfaulted_digest_or
         std::fs::create_dir(&run_dir).unwrap();
         let ended = match setup {
             Setup::Hosts => run_on_hosts(&faults, i),
-            _ => run_locally(setup, &faults, &scenario, &run_dir, i)
-                .map(|(o, p)| (o, p, local_reference.clone())),
+            _ => run_locally(setup, &faults, &scenario, &local_reference, &run_dir, i),
         };
-        let (outcome, events, reference) = match ended {
+        let Ended {
+            outcome,
+            events,
+            reference,
+        } = match ended {
             Ok(ended) => ended,
             Err(why) => {
                 assert!(std::env::var_os("CI").is_none(), "{run}: {why}");
