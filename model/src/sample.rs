@@ -5,8 +5,14 @@
 //! u64 followed by each value of [`Sample::values`] (in [`Sample::COLUMNS`] order, after `step`)
 //! as the little-endian bytes of its IEEE-754 bit pattern. The in-process runner and the
 //! distributed recorder build the same [`Sample`] and so the same digest.
+//!
+//! A sample is 7 blocks of SHA-256 (8 + 56 × 8 = 448 bytes), so between samples the hash has no
+//! partial block and its whole state is its eight words and the count of samples, which a
+//! [`RunDigest`] serialises as: a run's recorder saves it with each kept checkpoint, and a fork
+//! from there goes on hashing instead of hashing the prefix again.
 
-use sha2::{Digest as _, Sha256};
+use serde::{Deserialize, Serialize};
+use sha2::digest::generic_array::GenericArray;
 
 use crate::controller::ControllerOutput;
 use crate::plant::Environment;
@@ -160,10 +166,34 @@ impl Sample {
 }
 
 /// The running digest of a run's samples.
-#[derive(Clone, Default)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RunDigest {
-    hasher: Sha256,
+    /// SHA-256's state after the samples so far.
+    state: [u32; 8],
     samples: u64,
+}
+
+/// The bytes a sample adds to the hash: its step, then its values' bits.
+const SAMPLE_BYTES: usize = 8 * (1 + Sample::COLUMNS.len());
+const BLOCK: usize = 64;
+const _: () = assert!(
+    SAMPLE_BYTES.is_multiple_of(BLOCK),
+    "a sample is whole blocks"
+);
+type Block = GenericArray<u8, sha2::digest::consts::U64>;
+
+/// SHA-256's initial state (FIPS 180-4, 5.3.3).
+const INITIAL: [u32; 8] = [
+    0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab, 0x5be0cd19,
+];
+
+impl Default for RunDigest {
+    fn default() -> Self {
+        RunDigest {
+            state: INITIAL,
+            samples: 0,
+        }
+    }
 }
 
 impl RunDigest {
@@ -177,14 +207,13 @@ impl RunDigest {
 
     /// Adds a sample given as its step and [`Sample::values`] (a row read back from a file).
     pub fn add_values(&mut self, step_of_sample: u64, sample: &[f64; Sample::COLUMNS.len()]) {
-        // The sample's bytes gathered first: one update of 448 bytes is cheaper than 56 of 8.
-        let mut bytes = [0u8; 8 * (1 + Sample::COLUMNS.len())];
-        let (step, values) = bytes.split_at_mut(8);
-        step.copy_from_slice(&step_of_sample.to_le_bytes());
-        for (chunk, v) in values.chunks_exact_mut(8).zip(sample) {
-            chunk.copy_from_slice(&v.to_bits().to_le_bytes());
+        let mut blocks = [Block::default(); SAMPLE_BYTES / BLOCK];
+        let words = std::iter::once(step_of_sample).chain(sample.iter().map(|v| v.to_bits()));
+        for (i, word) in words.enumerate() {
+            let (block, at) = (8 * i / BLOCK, 8 * i % BLOCK);
+            blocks[block][at..at + 8].copy_from_slice(&word.to_le_bytes());
         }
-        self.hasher.update(bytes);
+        sha2::compress256(&mut self.state, &blocks);
         self.samples += 1;
     }
 
@@ -194,11 +223,54 @@ impl RunDigest {
 
     /// The digest as 64 lowercase hex digits.
     pub fn hex(&self) -> String {
-        self.hasher
-            .clone()
-            .finalize()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect()
+        // The message is whole blocks, so its padding is one block: the bit 1, zeros, and the
+        // message's length in bits, big-endian.
+        let mut padding = Block::default();
+        padding[0] = 0x80;
+        let bits = self.samples * SAMPLE_BYTES as u64 * 8;
+        padding[BLOCK - 8..].copy_from_slice(&bits.to_be_bytes());
+        let mut state = self.state;
+        sha2::compress256(&mut state, &[padding]);
+        state.iter().map(|w| format!("{w:08x}")).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sha2::{Digest as _, Sha256};
+
+    /// The digest is SHA-256 of the samples' bytes, and one carried through its serialised
+    /// state goes on to the same digest.
+    #[test]
+    fn the_digest_is_sha256_of_the_samples_and_resumes_from_its_state() {
+        let mut digest = RunDigest::new();
+        let mut bytes = Vec::new();
+        let mut values = [0.0; Sample::COLUMNS.len()];
+        for step in 0..5u64 {
+            assert_eq!(
+                digest.hex(),
+                hex(&Sha256::digest(&bytes)),
+                "after {step} samples"
+            );
+            for (i, v) in values.iter_mut().enumerate() {
+                *v = (step as f64 + 1.0) * (i as f64 - 20.5) / 3.0;
+            }
+            values[3] = f64::NAN;
+            values[4] = -0.0;
+            bytes.extend_from_slice(&step.to_le_bytes());
+            for v in &values {
+                bytes.extend_from_slice(&v.to_bits().to_le_bytes());
+            }
+            let saved = serde_json::to_string(&digest).unwrap();
+            digest = serde_json::from_str(&saved).unwrap();
+            digest.add_values(step, &values);
+        }
+        assert_eq!(digest.samples(), 5);
+        assert_eq!(digest.hex(), hex(&Sha256::digest(&bytes)));
+    }
+
+    fn hex(bytes: &[u8]) -> String {
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
     }
 }

@@ -6,7 +6,7 @@
 
 use std::fmt::Write as _;
 use std::fs::File;
-use std::io::{self, Write};
+use std::io::{self, BufRead, Write};
 use std::path::Path;
 
 use skidsim_model::sample::Sample;
@@ -41,6 +41,45 @@ impl CsvFile {
             line: String::with_capacity(1024),
         };
         writeln!(csv.buffer, "{}", header())?;
+        csv.write_out()?;
+        Ok(csv)
+    }
+
+    /// The file of a fork: its header and the rows of the steps before `until` copied from the
+    /// base's samples.csv `base` (their text is the same whichever run wrote it).
+    pub fn continuing(path: &Path, base: &Path, until: u64) -> io::Result<CsvFile> {
+        let mut csv = CsvFile::create(path)?;
+        let mut reader = io::BufReader::with_capacity(BUFFER, File::open(base)?);
+        let ends = |what: String| {
+            io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("{}: {what}", base.display()),
+            )
+        };
+        let mut line = Vec::with_capacity(4096);
+        reader.read_until(b'\n', &mut line)?;
+        if line.strip_suffix(b"\n") != Some(header().as_bytes()) {
+            return Err(ends("its header is not that of samples.csv".into()));
+        }
+        for step in 0..until {
+            line.clear();
+            if reader.read_until(b'\n', &mut line)? == 0 || !line.ends_with(b"\n") {
+                return Err(ends(format!("it ends before the row of step {step}")));
+            }
+            csv.buffer.extend_from_slice(&line);
+            if csv.buffer.len() >= BUFFER {
+                csv.write_out()?;
+            }
+        }
+        // The rows were written in step order from step 0: the last one copied names its step.
+        let last = format!(",{}\n", until.saturating_sub(1));
+        if until > 0 && !line.ends_with(last.as_bytes()) {
+            return Err(ends(format!(
+                "line {} is not the row of step {}",
+                until + 1,
+                until - 1
+            )));
+        }
         csv.write_out()?;
         Ok(csv)
     }

@@ -4,10 +4,14 @@
 //! Cases of a fault campaign are often the same run up to the time their faults begin. The
 //! prefix is then computed once: the base run keeps its checkpoints (`skidsim run
 //! --keep-checkpoints`), and each case starts from the base's checkpoint at T. The steps below
-//! T are the base's (read back from its samples.parquet or samples.csv, so the fork's sample
-//! files, summary and digest cover the whole run); a fork's digest is that of the case run from step 0, because a
-//! checkpoint holds the whole state of the run and the case is checked to be the same run as
-//! the base before T ([`Scenario::same_run_before`]).
+//! T are the base's, so the fork's sample files, summary and digest cover the whole run: its
+//! recorder goes on from the base's recorder state kept with the checkpoint
+//! ([`crate::recorder_state`]) with the rows of its sample files copied from the base's, or,
+//! when the base kept no such state or the fork writes a file the base has not (run.mcap, the
+//! live view), reads the rows back from the base's samples.parquet or samples.csv and records
+//! them again. A fork's digest is that of the case run from step 0, because a checkpoint holds
+//! the whole state of the run and the case is checked to be the same run as the base before T
+//! ([`Scenario::same_run_before`]).
 //!
 //! A fork runs as its base did: in-process from an in-process base, distributed (a new run id,
 //! the services started on this machine) from a distributed one.
@@ -24,7 +28,8 @@ use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedR
 use crate::cli::ResumeArgs;
 use crate::components::PythonComponent;
 use crate::read_back::SampleRows;
-use crate::record::RunOutput;
+use crate::record::{Prefix, RunOutput};
+use crate::recorder_state::RecorderState;
 use crate::resume::{replay_rows, resume_launch};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
@@ -138,11 +143,9 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         .map_err(not_a_fork)?;
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
 
-    let prefix = SampleRows::open_dir(base)?;
-    let mut recorder = RunOutput::create(&case, out, 1, &args.recording)?;
+    let recorder = prefix_recorder(args, &case, out, k)?;
     skidsim_protocol::durable::write_atomically(&out.join(SCENARIO_FILE), case_toml.as_bytes())
         .with_context(|| format!("cannot write {}", out.join(SCENARIO_FILE).display()))?;
-    replay_rows(prefix, &case, k, &mut recorder)?;
     println!(
         "forking {} at its checkpoint of step {k} (t = {at} s) into {}",
         base.display(),
@@ -198,6 +201,9 @@ fn fork_distributed(
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     recorder.write_unfinished_summary(&run_id, secured)?;
+    if args.keep_checkpoints {
+        recorder.keep_states(&checkpoints_dir(out)?);
+    }
     println!("run {run_id}: forked from run {base_run} at step {from}");
     // The base's snapshots are its controller's: the fork runs the same one.
     let controller = PythonComponent::saved(&args.out)?;
@@ -225,6 +231,45 @@ fn fork_distributed(
     )?;
     bar.finish_and_clear();
     finish_network(recorder, resume_hint(outcome, out), started)
+}
+
+/// The fork's recorder, holding the base's steps before `k`: resumed from the base's recorder
+/// state at `k` with the prefix of its sample files copied, when the base kept that state and
+/// has a file of each of the fork's formats; else with the base's rows read back, digested,
+/// summarised and written again. A damaged state is refused, not read around.
+fn prefix_recorder(
+    args: &ResumeArgs,
+    case: &Scenario,
+    out: &Path,
+    k: u64,
+) -> anyhow::Result<RunOutput> {
+    let base = &args.out;
+    let state = RecorderState::read(&base.join(CHECKPOINTS_DIR), k).map_err(BadFile)?;
+    let why_not = match (&state, RunOutput::cannot_continue(&args.recording, base)) {
+        (None, _) => Some("the base kept no recorder state at that step".to_string()),
+        (Some(_), why) => why,
+    };
+    match (state, why_not) {
+        (Some(state), None) => {
+            println!(
+                "the steps before {k}: the base's recorder state, and the rows of its sample \
+                 files copied"
+            );
+            let prefix = Prefix { base, until: k };
+            RunOutput::continue_from(case, out, &args.recording, prefix, state)
+        }
+        (_, why) => {
+            let rows = SampleRows::open_dir(base)?;
+            println!(
+                "the steps before {k}: read back from {} ({})",
+                rows.path().display(),
+                why.unwrap_or_default()
+            );
+            let mut recorder = RunOutput::create(case, out, 1, &args.recording)?;
+            replay_rows(rows, case, k, &mut recorder)?;
+            Ok(recorder)
+        }
+    }
 }
 
 fn read_summary(dir: &Path) -> anyhow::Result<serde_json::Value> {

@@ -36,8 +36,14 @@ impl Format {
 pub fn samples_file(dir: &Path) -> Option<(Format, std::path::PathBuf)> {
     [Format::Parquet, Format::Csv]
         .into_iter()
-        .map(|f| (f, dir.join(f.file_name())))
-        .find(|(f, path)| path.is_file() && (*f != Format::Parquet || complete_parquet(path)))
+        .find_map(|f| samples_file_of(dir, f).map(|path| (f, path)))
+}
+
+/// The file of `format` in a run's folder, if it is there and complete (a samples.parquet ends
+/// with its footer).
+pub fn samples_file_of(dir: &Path, format: Format) -> Option<std::path::PathBuf> {
+    let path = dir.join(format.file_name());
+    (path.is_file() && (format != Format::Parquet || complete_parquet(&path))).then_some(path)
 }
 
 /// Whether a Parquet file ends with its footer (a recorder killed mid-run leaves one without).

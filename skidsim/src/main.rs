@@ -19,6 +19,7 @@ mod plots;
 mod process_faults;
 mod read_back;
 mod record;
+mod recorder_state;
 mod resume;
 mod router;
 mod rows;

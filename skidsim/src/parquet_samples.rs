@@ -14,10 +14,13 @@ use std::sync::Arc;
 use anyhow::{bail, Context};
 use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::column::reader::{ColumnReader, ColumnReaderImpl};
-use parquet::column::writer::ColumnWriter;
+use parquet::column::writer::{ColumnCloseResult, ColumnWriter};
 use parquet::data_type::DataType;
+use parquet::file::metadata::ColumnChunkMetaData;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::reader::{FileReader, SerializedFileReader};
+use parquet::file::serialized_reader::ReadOptionsBuilder;
+use parquet::file::statistics::Statistics;
 use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::{ColumnPath, Type};
 use skidsim_model::sample::Sample;
@@ -83,6 +86,77 @@ impl ParquetFile {
             columns: (0..N).map(|_| Vec::with_capacity(ROW_GROUP)).collect(),
             steps: Vec::with_capacity(ROW_GROUP),
         })
+    }
+
+    /// The file of a fork: the rows of the steps before `until` from the base's samples.parquet
+    /// `base`, its whole row groups copied as they are (their encoded pages, not decoded and
+    /// encoded again) and the rows of the group it ends in decoded into the group being filled,
+    /// so that the file is laid out as the case's run from step 0 lays it out.
+    pub fn continuing(path: &Path, base: &Path, until: u64) -> anyhow::Result<ParquetFile> {
+        let mut file = ParquetFile::create(path)?;
+        let source = File::open(base).with_context(|| format!("cannot read {}", base.display()))?;
+        // The page index and the pages' encoding statistics as they are, for the copied chunks'
+        // metadata to be what the writer gave them.
+        let options = ReadOptionsBuilder::new()
+            .with_page_index()
+            .with_encoding_stats_as_mask(false)
+            .build();
+        let reader = SerializedFileReader::new_with_options(source.try_clone()?, options)
+            .with_context(|| format!("cannot read {}", base.display()))?;
+        check_schema(base, &reader)?;
+        let metadata = reader.metadata();
+        let whole = (until / ROW_GROUP as u64) as usize;
+        for g in 0..whole {
+            let group = metadata.row_group(g);
+            let first = (g * ROW_GROUP) as i64;
+            let steps = match group.column(N).statistics() {
+                Some(Statistics::Int64(s)) => s.min_opt().zip(s.max_opt()),
+                _ => None,
+            };
+            if group.num_rows() != ROW_GROUP as i64
+                || steps != Some((&first, &(first + ROW_GROUP as i64 - 1)))
+            {
+                bail!(
+                    "{}: row group {g} is not the rows of steps {first} to {}",
+                    base.display(),
+                    first + ROW_GROUP as i64 - 1
+                );
+            }
+            let mut out = file.writer.next_row_group()?;
+            for (i, column) in group.columns().iter().enumerate() {
+                let index = metadata.page_index();
+                out.append_column(
+                    &source,
+                    ColumnCloseResult {
+                        bytes_written: column.compressed_size() as u64,
+                        rows_written: group.num_rows() as u64,
+                        metadata: as_written(column)?,
+                        bloom_filter: None,
+                        column_index: index.and_then(|p| p.column_index(g, i)).cloned(),
+                        offset_index: index.and_then(|p| p.offset_index(g, i)).cloned(),
+                    },
+                )?;
+            }
+            out.close()?;
+        }
+        let mut rows = ParquetRows::with_reader(base, reader, whole);
+        let mut values = [0.0; N];
+        for step in (whole * ROW_GROUP) as u64..until {
+            match rows.next_row(&mut values)? {
+                Some(s) if s == step => {}
+                found => bail!(
+                    "{} row {}: {} where the row of step {step} was expected",
+                    base.display(),
+                    rows.rows(),
+                    found.map_or("the end".to_string(), |s| format!("the row of step {s}"))
+                ),
+            }
+            for (column, v) in file.columns.iter_mut().zip(&values) {
+                column.push(*v);
+            }
+            file.steps.push(step as i64);
+        }
+        Ok(file)
     }
 
     fn write_row_group(&mut self) -> parquet::errors::Result<()> {
@@ -162,45 +236,21 @@ impl ParquetRows {
                 path.display()
             )
         })?;
-        let found: Vec<String> = reader
-            .metadata()
-            .file_metadata()
-            .schema_descr()
-            .columns()
-            .iter()
-            .map(|c| format!("{} {}", c.name(), c.physical_type()))
-            .collect();
-        let expected = parquet::schema::parser::parse_message_type(&schema())
-            .map(|t| columns_of(&t))
-            .context("the schema of samples.parquet")?;
-        if found != expected {
-            let why = match found.iter().zip(&expected).position(|(f, e)| f != e) {
-                Some(i) => format!(
-                    "column {} is `{}` where `{}` was expected",
-                    i + 1,
-                    found[i],
-                    expected[i]
-                ),
-                None => format!(
-                    "{} columns where samples.parquet has {}",
-                    found.len(),
-                    expected.len()
-                ),
-            };
-            bail!(
-                "{}: not a samples.parquet of skidsim ({why})",
-                path.display()
-            );
-        }
-        Ok(ParquetRows {
+        check_schema(path, &reader)?;
+        Ok(ParquetRows::with_reader(path, reader, 0))
+    }
+
+    /// The rows of `reader`'s file (its schema checked) from its row group `group` on.
+    fn with_reader(path: &Path, reader: SerializedFileReader<File>, group: usize) -> ParquetRows {
+        ParquetRows {
             path: path.to_path_buf(),
             reader,
-            next_group: 0,
+            next_group: group,
             columns: vec![Vec::new(); N],
             steps: Vec::new(),
             at: 0,
-            rows: 0,
-        })
+            rows: (group * ROW_GROUP) as u64,
+        }
     }
 
     pub fn path(&self) -> &Path {
@@ -267,6 +317,60 @@ impl ParquetRows {
         }
         Ok(())
     }
+}
+
+/// A column chunk's metadata as read back, with its statistics as the writer gives them: the
+/// reader does not say whether the deprecated min and max fields were there, which the writer
+/// fills in for a column of signed order.
+fn as_written(column: &ColumnChunkMetaData) -> parquet::errors::Result<ColumnChunkMetaData> {
+    let signed = column.column_descr().sort_order().is_signed();
+    let statistics = match column.statistics().cloned() {
+        Some(Statistics::Double(s)) => s.with_backwards_compatible_min_max(signed).into(),
+        Some(Statistics::Int32(s)) => s.with_backwards_compatible_min_max(signed).into(),
+        Some(Statistics::Int64(s)) => s.with_backwards_compatible_min_max(signed).into(),
+        _ => return Ok(column.clone()),
+    };
+    column
+        .clone()
+        .into_builder()
+        .set_statistics(statistics)
+        .build()
+}
+
+/// Checks the columns of the file `path` that `reader` reads against those [`ParquetFile`]
+/// writes.
+fn check_schema(path: &Path, reader: &SerializedFileReader<File>) -> anyhow::Result<()> {
+    let found: Vec<String> = reader
+        .metadata()
+        .file_metadata()
+        .schema_descr()
+        .columns()
+        .iter()
+        .map(|c| format!("{} {}", c.name(), c.physical_type()))
+        .collect();
+    let expected = parquet::schema::parser::parse_message_type(&schema())
+        .map(|t| columns_of(&t))
+        .context("the schema of samples.parquet")?;
+    if found != expected {
+        let why = match found.iter().zip(&expected).position(|(f, e)| f != e) {
+            Some(i) => format!(
+                "column {} is `{}` where `{}` was expected",
+                i + 1,
+                found[i],
+                expected[i]
+            ),
+            None => format!(
+                "{} columns where samples.parquet has {}",
+                found.len(),
+                expected.len()
+            ),
+        };
+        bail!(
+            "{}: not a samples.parquet of skidsim ({why})",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// Reads up to `rows` values of a column chunk into `out`; returns how many it read.

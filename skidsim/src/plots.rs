@@ -22,7 +22,7 @@ const N: usize = Sample::COLUMNS.len();
 const MAX_BUCKETS: u64 = 2500;
 const T: usize = column("t");
 
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, bincode::Encode, bincode::Decode)]
 struct Bucket {
     first: [f64; N],
     min: [f64; N],
@@ -64,6 +64,13 @@ impl Bucket {
 /// The decimated record of a run, built one sample at a time.
 pub struct PlotBuffer {
     stride: u64,
+    state: PlotState,
+}
+
+/// What a [`PlotBuffer`] holds of the samples so far, saved with a kept checkpoint so that a
+/// fork from there goes on decimating (its stride is the scenario's).
+#[derive(Clone, bincode::Encode, bincode::Decode)]
+pub struct PlotState {
     buckets: Vec<Bucket>,
     current: Option<Bucket>,
     last: Option<[f64; N]>,
@@ -75,34 +82,66 @@ impl PlotBuffer {
         let stride = expected_steps.div_ceil(MAX_BUCKETS).max(1);
         PlotBuffer {
             stride,
-            buckets: Vec::with_capacity(expected_steps.div_ceil(stride) as usize),
-            current: None,
-            last: None,
+            state: PlotState {
+                buckets: Vec::with_capacity(expected_steps.div_ceil(stride) as usize),
+                current: None,
+                last: None,
+            },
         }
     }
 
+    pub fn state(&self) -> &PlotState {
+        &self.state
+    }
+
+    /// The buffer of a run of `expected_steps` that goes on from `state`, the buffer of `samples`
+    /// samples; an error if it is not.
+    pub fn resume(
+        expected_steps: u64,
+        samples: u64,
+        state: PlotState,
+    ) -> Result<PlotBuffer, String> {
+        let mut buffer = PlotBuffer::new(expected_steps);
+        let held = state.buckets.len() as u64 * buffer.stride
+            + state.current.as_ref().map_or(0, |b| b.samples);
+        if held != samples || state.buckets.iter().any(|b| b.samples != buffer.stride) {
+            return Err(format!(
+                "its plot buffer holds {held} samples in buckets of {} where {samples} in buckets \
+                 of {} were expected",
+                state.buckets.first().map_or(0, |b| b.samples),
+                buffer.stride
+            ));
+        }
+        buffer.state.buckets.extend(state.buckets);
+        buffer.state.current = state.current;
+        buffer.state.last = state.last;
+        Ok(buffer)
+    }
+
     pub fn add(&mut self, values: &[f64; N]) {
-        let full = match &mut self.current {
+        let state = &mut self.state;
+        let full = match &mut state.current {
             Some(bucket) => {
                 bucket.extend(values);
                 bucket.samples == self.stride
             }
             None => {
-                self.current = Some(Bucket::start(values));
+                state.current = Some(Bucket::start(values));
                 self.stride == 1
             }
         };
         if full {
-            self.buckets.extend(self.current.take());
+            state.buckets.extend(state.current.take());
         }
-        self.last = Some(*values);
+        state.last = Some(*values);
     }
 
-    pub fn finish(mut self) -> Traces {
-        self.buckets.extend(self.current);
+    pub fn finish(self) -> Traces {
+        let mut state = self.state;
+        state.buckets.extend(state.current);
         Traces {
-            buckets: self.buckets,
-            last: self.last,
+            buckets: state.buckets,
+            last: state.last,
         }
     }
 }

@@ -18,6 +18,7 @@ use crate::formats::Format;
 use crate::foxglove_view::FoxgloveView;
 use crate::parquet_samples::ParquetFile;
 use crate::plots::{self, PlotBuffer};
+use crate::recorder_state::{is_kept_step, RecorderState};
 use crate::rows::{RowFile, RowFiles};
 use crate::summary::{Stats, Summary};
 
@@ -103,6 +104,15 @@ pub struct RunOutput {
     digest: RunDigest,
     stats: Stats,
     plot: PlotBuffer,
+    /// Where the recorder's state is written before each checkpoint step, if it is.
+    keep_states: Option<PathBuf>,
+}
+
+/// Where a fork's sample files start: the files of its base's folder, up to a step.
+#[derive(Clone, Copy)]
+pub struct Prefix<'a> {
+    pub base: &'a Path,
+    pub until: u64,
 }
 
 impl RunOutput {
@@ -113,6 +123,66 @@ impl RunOutput {
         dir: &Path,
         every: u64,
         recording: &RecordingArgs,
+    ) -> anyhow::Result<RunOutput> {
+        RunOutput::open(scenario, dir, every, recording, None)
+    }
+
+    /// Why a fork's recorder cannot go on from its base's files and state
+    /// ([`RunOutput::continue_from`]), if it cannot: run.mcap and the live view are written
+    /// from rows, and each other file is copied from the base's own.
+    pub fn cannot_continue(recording: &RecordingArgs, base: &Path) -> Option<String> {
+        if recording.live.is_some() {
+            return Some("the live view is sent every row".into());
+        }
+        recording.formats.iter().find_map(|&format| match format {
+            Format::Mcap => Some("run.mcap is written from every row".into()),
+            _ if crate::formats::samples_file_of(base, format).is_none() => Some(format!(
+                "the base has no complete {} to copy",
+                format.file_name()
+            )),
+            _ => None,
+        })
+    }
+
+    /// The recorder of a fork from `prefix`: its sample files start with the base's rows before
+    /// `prefix.until`, copied, and its digest, statistics and plots go on from the base's
+    /// `state` at that step. [`RunOutput::cannot_continue`] must have said it can.
+    pub fn continue_from(
+        scenario: &Scenario,
+        dir: &Path,
+        recording: &RecordingArgs,
+        prefix: Prefix<'_>,
+        state: RecorderState,
+    ) -> anyhow::Result<RunOutput> {
+        let why = |e: String| anyhow::anyhow!("the recorder state of step {}: {e}", prefix.until);
+        let stats = Stats::resume(scenario, state.stats).map_err(why)?;
+        let plot = PlotBuffer::resume(scenario.steps, prefix.until, state.plot).map_err(why)?;
+        if state.rows != prefix.until {
+            return Err(why(format!(
+                "{} rows were written where {} were expected",
+                state.rows, prefix.until
+            )));
+        }
+        let mut output = RunOutput::open(scenario, dir, 1, recording, Some(prefix))?;
+        output.rows = state.rows;
+        output.digest = state.digest;
+        output.stats = stats;
+        output.plot = plot;
+        Ok(output)
+    }
+
+    /// Writes the recorder's state to `dir` before each checkpoint step from now on, for forks
+    /// (`skidsim run --keep-checkpoints`).
+    pub fn keep_states(&mut self, dir: &Path) {
+        self.keep_states = Some(dir.to_path_buf());
+    }
+
+    fn open(
+        scenario: &Scenario,
+        dir: &Path,
+        every: u64,
+        recording: &RecordingArgs,
+        prefix: Option<Prefix<'_>>,
     ) -> anyhow::Result<RunOutput> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
@@ -125,13 +195,25 @@ impl RunOutput {
         let mut files = Vec::new();
         for &format in &formats {
             let path = dir.join(format.file_name());
-            let file: std::io::Result<Box<dyn RowFile>> = match format {
-                Format::Csv => CsvFile::create(&path).map(|f| Box::new(f) as _),
-                Format::Parquet => ParquetFile::create(&path).map(|f| Box::new(f) as _),
+            let base = prefix.map(|p| (p.base.join(format.file_name()), p.until));
+            let file: anyhow::Result<Box<dyn RowFile>> = match (format, &base) {
+                (Format::Csv, None) => Ok(Box::new(CsvFile::create(&path)?)),
+                (Format::Csv, Some((from, k))) => {
+                    Ok(Box::new(CsvFile::continuing(&path, from, *k)?))
+                }
+                (Format::Parquet, None) => Ok(Box::new(ParquetFile::create(&path)?)),
+                (Format::Parquet, Some((from, k))) => {
+                    Ok(Box::new(ParquetFile::continuing(&path, from, *k)?))
+                }
                 // With the live view, below.
-                Format::Mcap => continue,
+                (Format::Mcap, _) => continue,
             };
-            let file = file.with_context(|| format!("cannot write {}", path.display()))?;
+            let file = file.with_context(|| match &base {
+                Some((from, _)) => {
+                    format!("cannot write {} from {}", path.display(), from.display())
+                }
+                None => format!("cannot write {}", path.display()),
+            })?;
             files.push((path.display().to_string(), file));
         }
         let mcap = formats
@@ -167,6 +249,7 @@ impl RunOutput {
             digest: RunDigest::new(),
             stats: Stats::new(scenario),
             plot: PlotBuffer::new(scenario.steps),
+            keep_states: None,
         })
     }
 
@@ -201,6 +284,20 @@ impl RunOutput {
         segment: u32,
         values: &[f64; Sample::COLUMNS.len()],
     ) -> io::Result<()> {
+        if let Some(dir) = self
+            .keep_states
+            .as_ref()
+            .filter(|_| is_kept_step(&self.scenario, step))
+        {
+            RecorderState {
+                step,
+                rows: self.rows,
+                digest: self.digest.clone(),
+                stats: self.stats.state(),
+                plot: self.plot.state().clone(),
+            }
+            .write(dir)?;
+        }
         self.digest.add_values(step, values);
         self.stats.add(step, segment, values);
         self.plot.add(values);

@@ -18,6 +18,7 @@ use crate::cli::{RecordArgs, RunArgs, RunMode};
 use crate::components::PythonComponent;
 use crate::fork::checkpoints_dir;
 use crate::record::{NetworkReport, RunEnd, RunOutput};
+use crate::recorder_state::is_kept_step;
 use crate::summary::Summary;
 use crate::supervisor::{
     default_bin_dir, new_run_id, record_run, run_network, Launch, NetworkOutcome, Recorded,
@@ -254,6 +255,9 @@ fn record_distributed(
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
     let mut recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
+    if args.keep_checkpoints {
+        recorder.keep_states(&checkpoints_dir(dir)?);
+    }
     let bar = progress_bar(scenario.steps, args.output.quiet);
     let mut launch = local_launch(args, dir, lowlatency, credentials.as_ref(), controller);
     let run_id = launch.run_id.get_or_insert_with(|| new_run_id(scenario));
@@ -459,17 +463,16 @@ pub(crate) fn record_in_process_run(
     quiet: bool,
     started: Instant,
 ) -> anyhow::Result<Summary> {
-    let (every, steps) = (run.scenario().checkpoint_every, run.scenario().steps);
+    if let Some(keep) = &keep {
+        recorder.keep_states(&keep.dir);
+    }
     let bar = progress_bar(run.scenario().steps, quiet);
     let mut error = None;
     let mut simulating = Duration::ZERO;
     let loop_start = Instant::now();
     loop {
         let k = run.next_step();
-        if let Some(keep) = keep
-            .as_ref()
-            .filter(|_| every > 0 && k > 0 && k.is_multiple_of(every) && k < steps)
-        {
+        if let Some(keep) = keep.as_ref().filter(|_| is_kept_step(run.scenario(), k)) {
             InProcessCheckpoint {
                 scenario_toml: keep.scenario_toml.clone(),
                 events: run.events().to_vec(),

@@ -41,6 +41,7 @@ impl<const N: usize> Serialize for Named<N> {
     }
 }
 
+#[derive(Clone, bincode::Encode, bincode::Decode)]
 struct SegmentAccumulator {
     from: f64,
     from_step: u64,
@@ -57,7 +58,7 @@ fn track_max(max_abs: &mut [f64; 5], values: &[f64; N]) {
 }
 
 /// One interval in which a fault bit was set.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, bincode::Encode, bincode::Decode)]
 struct FaultAccumulator {
     bit: u32,
     from: f64,
@@ -88,6 +89,17 @@ pub struct Stats {
     robustness: RobustnessReport,
 }
 
+/// What [`Stats`] accumulated from the samples so far, saved with a kept checkpoint so that a
+/// fork from there goes on accumulating (the robustness report is the scenario's, not the
+/// samples').
+#[derive(bincode::Encode, bincode::Decode)]
+pub struct StatsState {
+    segments: Vec<SegmentAccumulator>,
+    peak_abs: [f64; 5],
+    faults: Vec<FaultAccumulator>,
+    open: Vec<FaultAccumulator>,
+}
+
 impl Stats {
     pub fn new(scenario: &Scenario) -> Stats {
         Stats {
@@ -109,6 +121,40 @@ impl Stats {
             open: Vec::new(),
             robustness: RobustnessReport::of(scenario),
         }
+    }
+
+    pub fn state(&self) -> StatsState {
+        StatsState {
+            segments: self.segments.clone(),
+            peak_abs: self.peak_abs,
+            faults: self.faults.clone(),
+            open: self.open.clone(),
+        }
+    }
+
+    /// The statistics of `scenario` that go on from `state`; an error if the state has not its
+    /// segments.
+    pub fn resume(scenario: &Scenario, state: StatsState) -> Result<Stats, String> {
+        let fresh = Stats::new(scenario);
+        let starts =
+            |s: &[SegmentAccumulator]| -> Vec<u64> { s.iter().map(|a| a.from_step).collect() };
+        if starts(&state.segments) != starts(&fresh.segments) {
+            return Err(format!(
+                "its statistics are of {} trajectory segments starting at steps {:?}, the \
+                 scenario's {} start at {:?}",
+                state.segments.len(),
+                starts(&state.segments),
+                fresh.segments.len(),
+                starts(&fresh.segments)
+            ));
+        }
+        Ok(Stats {
+            segments: state.segments,
+            peak_abs: state.peak_abs,
+            faults: state.faults,
+            open: state.open,
+            ..fresh
+        })
     }
 
     /// Adds the values of step `step`; `segment` counts from 1, as in the scenario's trajectory.

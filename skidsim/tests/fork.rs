@@ -180,10 +180,15 @@ fn in_process_forks_equal_the_cases_run_from_zero() {
     let dir = TempDir::new().unwrap();
     let d = dir.path();
     let (base, base_out) = in_process_base_run(d);
-    let kept = std::fs::read_dir(base_out.join("checkpoints"))
-        .unwrap()
-        .count();
-    assert_eq!(kept, 3, "checkpoints at 2, 4 and 6 s");
+    let kept = skidsim_protocol::saved::kept_steps(&base_out.join("checkpoints"));
+    assert_eq!(kept, [2000, 4000, 6000], "checkpoints at 2, 4 and 6 s");
+    for step in kept {
+        let state = base_out.join(format!("checkpoints/step-{step}.recorder"));
+        assert!(
+            state.is_file(),
+            "the recorder's state beside the checkpoint"
+        );
+    }
 
     let mut cases: Vec<(String, PathBuf, Option<PathBuf>)> = FAULTS
         .iter()
@@ -217,10 +222,15 @@ fn in_process_forks_equal_the_cases_run_from_zero() {
         let out = d.join(format!("{name}-fork"));
         let output = fork(&base_out, case, events.as_deref(), &out);
         assert_ok(&output, name);
+        let stdout = String::from_utf8_lossy(&output.stdout);
         assert!(
-            String::from_utf8_lossy(&output.stdout).contains("at its checkpoint of step 4000"),
-            "{name}: {}",
-            String::from_utf8_lossy(&output.stdout)
+            stdout.contains("at its checkpoint of step 4000"),
+            "{name}: {stdout}"
+        );
+        // The default formats have run.mcap, which is written from every row.
+        assert!(
+            stdout.contains("read back from") && stdout.contains("run.mcap is written from"),
+            "{name}: {stdout}"
         );
         assert_eq!(
             summary_digest(&out),
@@ -228,6 +238,109 @@ fn in_process_forks_equal_the_cases_run_from_zero() {
             "{name}: fork against from step 0"
         );
     }
+}
+
+/// The summary without what differs between two runs of the same case: the times.
+fn outcome(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let mut summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for timing in [
+        "steps_per_second",
+        "simulation_seconds",
+        "loop_seconds",
+        "wall_seconds",
+    ] {
+        assert!(summary.as_object_mut().unwrap().remove(timing).is_some());
+    }
+    summary
+}
+
+fn same_file(a: &Path, b: &Path) {
+    let (x, y) = (std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
+    assert!(x == y, "{} and {} differ", a.display(), b.display());
+}
+
+/// A fork that writes files its base has (Parquet, CSV) goes on from the base's recorder state
+/// and copies the rows before its checkpoint: its summary, digest, sample files and plots are
+/// those of the case run from step 0, byte for byte; a damaged recorder state is refused.
+#[test]
+fn a_fork_resumes_its_bases_recorder_and_copies_its_files() {
+    let dir = TempDir::new().unwrap();
+    let d = dir.path();
+    let base = base_scenario(d);
+    let base_out = d.join("base-run");
+    let formats: [&dyn AsRef<std::ffi::OsStr>; 2] = [&"--formats", &"csv,parquet"];
+    let output = skidsim(&[
+        &"run",
+        &"--in-process",
+        &base,
+        &"--out",
+        &base_out,
+        &"--keep-checkpoints",
+        formats[0],
+        formats[1],
+    ]);
+    assert_ok(&output, "the base run");
+    let (name, table) = FAULTS[1];
+    let case = case_scenario(d, name, &format!("[[faults]]\n{table}"));
+    let zero = d.join("zero");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> =
+        vec![&"run", &"--in-process", &case, &"--out", &zero];
+    args.extend(formats);
+    assert_ok(&skidsim(&args), "the case from step 0");
+
+    let out = d.join("fork");
+    let output = fork_with(&base_out, &case, None, &out, &formats);
+    assert_ok(&output, "the fork");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("the base's recorder state, and the rows of its sample files copied"),
+        "{stdout}"
+    );
+    assert_eq!(outcome(&out), outcome(&zero));
+    assert_ne!(summary_digest(&out), summary_digest(&base_out));
+    for file in [
+        "samples.csv",
+        "samples.parquet",
+        "path.png",
+        "platform_errors.png",
+        "arm_errors.png",
+        "torques.png",
+    ] {
+        same_file(&out.join(file), &zero.join(file));
+    }
+
+    // Reading the rows back gives the same outcome, for a base without recorder states.
+    let states = base_out.join("checkpoints/step-4000.recorder");
+    let saved = std::fs::read(&states).unwrap();
+    std::fs::remove_file(&states).unwrap();
+    let read_back = d.join("fork-read-back");
+    let output = fork_with(&base_out, &case, None, &read_back, &formats);
+    assert_ok(&output, "the fork without a recorder state");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("the base kept no recorder state at that step"),
+        "{stdout}"
+    );
+    assert_eq!(outcome(&read_back), outcome(&zero));
+
+    // A damaged state is refused, not read around.
+    let mut damaged = saved;
+    let middle = damaged.len() / 2;
+    damaged[middle] ^= 0x10;
+    std::fs::write(&states, &damaged).unwrap();
+    let output = fork_with(&base_out, &case, None, &d.join("fork-damaged"), &formats);
+    assert_eq!(
+        output.status.code(),
+        Some(2),
+        "a damaged file is a bad input"
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("step-4000.recorder") && stderr.contains("checksum does not match"),
+        "{stderr}"
+    );
+    assert!(!d.join("fork-damaged/summary.json").exists());
 }
 
 #[test]

@@ -1,0 +1,96 @@
+//! The recorder's state at a kept checkpoint (`checkpoints/step-<K>.recorder`, beside the
+//! checkpoint `step-<K>.bin`): the digest, the summary statistics and the plot buffer after the
+//! steps before K, and the rows written. A fork from K resumes the recorder from it instead of
+//! reading the K rows back and digesting and summarising them again ([`crate::fork`]).
+//!
+//! bincode behind a tag that names the format, checksummed and written atomically
+//! ([`skidsim_protocol::durable`]): a damaged, truncated or foreign file is refused, never taken
+//! for the state of the run.
+
+use std::path::{Path, PathBuf};
+
+use bincode::serde::Compat;
+use skidsim_model::sample::RunDigest;
+use skidsim_model::scenario::Scenario;
+use skidsim_protocol::durable::{read_checked, write_checked, ReadError};
+
+use crate::plots::PlotState;
+use crate::summary::StatsState;
+
+/// The first field of the file: what it is, and the version of its layout.
+const TAG: &str = "skidsim recorder state 1";
+
+/// What the recorder had accumulated before step `step`.
+pub struct RecorderState {
+    pub step: u64,
+    pub rows: u64,
+    pub digest: RunDigest,
+    pub stats: StatsState,
+    pub plot: PlotState,
+}
+
+type Encoded = (String, u64, u64, Compat<RunDigest>, StatsState, PlotState);
+
+/// Whether a run keeps a checkpoint of step `k` (`checkpoint_every`; none at 0 or at the end).
+pub fn is_kept_step(scenario: &Scenario, k: u64) -> bool {
+    let every = scenario.checkpoint_every;
+    every > 0 && k > 0 && k.is_multiple_of(every) && k < scenario.steps
+}
+
+/// The file of the recorder's state at `step` in a folder of kept checkpoints.
+pub fn state_file(dir: &Path, step: u64) -> PathBuf {
+    dir.join(format!("step-{step}.recorder"))
+}
+
+impl RecorderState {
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        let encoded = (
+            TAG,
+            self.step,
+            self.rows,
+            Compat(&self.digest),
+            &self.stats,
+            &self.plot,
+        );
+        let bytes = bincode::encode_to_vec(encoded, bincode::config::standard())
+            .map_err(std::io::Error::other)?;
+        write_checked(&state_file(dir, self.step), &bytes)
+    }
+
+    /// The state at `step` kept in `dir`; None if there is none (a run recorded before the
+    /// recorder kept its state); an error if the file is damaged or not a state of `step`.
+    pub fn read(dir: &Path, step: u64) -> Result<Option<RecorderState>, String> {
+        let path = state_file(dir, step);
+        let bad = |why: String| format!("recorder state {}: {why}", path.display());
+        let bytes = match read_checked(&path) {
+            Ok(bytes) => bytes,
+            Err(ReadError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(bad(e.to_string())),
+        };
+        let decoded: Result<(Encoded, usize), _> =
+            bincode::decode_from_slice(&bytes, bincode::config::standard());
+        let ((tag, saved_step, rows, Compat(digest), stats, plot), read) = match decoded {
+            Ok(decoded) => decoded,
+            Err(e) => return Err(bad(format!("not a recorder state of this skidsim ({e})"))),
+        };
+        if tag != TAG || read != bytes.len() {
+            return Err(bad(format!(
+                "not a recorder state of this skidsim (`{tag}`, {read} of {} bytes read)",
+                bytes.len()
+            )));
+        }
+        if saved_step != step || digest.samples() != step {
+            return Err(bad(format!(
+                "it is the state at step {saved_step} after {} samples, not at step {step}",
+                digest.samples()
+            )));
+        }
+        Ok(Some(RecorderState {
+            step,
+            rows,
+            digest,
+            stats,
+            plot,
+        }))
+    }
+}
