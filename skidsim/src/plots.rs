@@ -22,24 +22,73 @@ const N: usize = Sample::COLUMNS.len();
 const MAX_BUCKETS: u64 = 2500;
 const T: usize = column("t");
 
+/// The columns the plots draw against t ([`FIGURES`]) and against each other ([`PATH_LINES`]):
+/// the only ones a bucket keeps, so that it is a few hundred bytes, which a run's recorder state
+/// saves at every kept checkpoint ([`crate::recorder_state`]).
+const ENVELOPES: [usize; 10] = crate::record::columns([
+    "e_x", "e_y", "e_theta", "e_q1", "e_q2", "u1", "u2", "u_v", "tau1", "tau2",
+]);
+const CURVES: [usize; 4] = crate::record::columns(["x_d", "y_d", "x", "y"]);
+
+/// Where column `c` is kept in a bucket's arrays of `kept`.
+const fn slot<const K: usize>(kept: &[usize; K], c: usize) -> usize {
+    let mut i = 0;
+    while i < K {
+        if kept[i] == c {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("a column the plots draw is not kept in their buckets");
+}
+
+// Every column the plots draw is kept: checked when this compiles.
+const _: () = {
+    let mut f = 0;
+    while f < FIGURES.len() {
+        let panels = FIGURES[f].1;
+        let mut p = 0;
+        while p < panels.len() {
+            let mut l = 0;
+            while l < panels[p].lines.len() {
+                slot(&ENVELOPES, panels[p].lines[l].0);
+                l += 1;
+            }
+            p += 1;
+        }
+        f += 1;
+    }
+    let mut i = 0;
+    while i < PATH_LINES.len() {
+        slot(&CURVES, PATH_LINES[i].0 .0);
+        slot(&CURVES, PATH_LINES[i].0 .1);
+        i += 1;
+    }
+};
+
+const E: usize = ENVELOPES.len();
+
+/// A stretch of `stride` steps: the first sample of the [`CURVES`], and the minimum and the
+/// maximum of each of the [`ENVELOPES`] with their times.
 #[derive(Clone, Copy, bincode::Encode, bincode::Decode)]
 struct Bucket {
-    first: [f64; N],
-    min: [f64; N],
-    t_min: [f64; N],
-    max: [f64; N],
-    t_max: [f64; N],
+    first: [f64; CURVES.len()],
+    min: [f64; E],
+    t_min: [f64; E],
+    max: [f64; E],
+    t_max: [f64; E],
     samples: u64,
 }
 
 impl Bucket {
     fn start(values: &[f64; N]) -> Bucket {
-        let t = [values[T]; N];
+        let t = [values[T]; E];
+        let envelopes = ENVELOPES.map(|c| values[c]);
         Bucket {
-            first: *values,
-            min: *values,
+            first: CURVES.map(|c| values[c]),
+            min: envelopes,
             t_min: t,
-            max: *values,
+            max: envelopes,
             t_max: t,
             samples: 1,
         }
@@ -47,7 +96,8 @@ impl Bucket {
 
     fn extend(&mut self, values: &[f64; N]) {
         let t = values[T];
-        for (i, &v) in values.iter().enumerate() {
+        for (i, &c) in ENVELOPES.iter().enumerate() {
+            let v = values[c];
             if v < self.min[i] {
                 self.min[i] = v;
                 self.t_min[i] = t;
@@ -154,7 +204,8 @@ pub struct Traces {
 
 impl Traces {
     /// Column `c` against t: each bucket's extremes, in time order.
-    fn envelope(&self, c: usize) -> Vec<(f64, f64)> {
+    fn envelope(&self, column: usize) -> Vec<(f64, f64)> {
+        let c = slot(&ENVELOPES, column);
         let mut points = Vec::with_capacity(2 * self.buckets.len());
         // A column a Python component leaves absent (NaN, docs/components.md) draws no line.
         for b in self.buckets.iter().filter(|b| !b.min[c].is_nan()) {
@@ -170,10 +221,10 @@ impl Traces {
 
     /// Column `cy` against column `cx`: the first sample of each bucket and the last sample.
     fn curve(&self, cx: usize, cy: usize) -> Vec<(f64, f64)> {
-        let firsts = self.buckets.iter().map(|b| &b.first);
+        let (sx, sy) = (slot(&CURVES, cx), slot(&CURVES, cy));
+        let firsts = self.buckets.iter().map(|b| (b.first[sx], b.first[sy]));
         firsts
-            .chain(self.last.as_ref())
-            .map(|v| (v[cx], v[cy]))
+            .chain(self.last.as_ref().map(|v| (v[cx], v[cy])))
             .collect()
     }
 
@@ -531,11 +582,16 @@ mod tests {
     use super::*;
 
     const U1: usize = column("u1");
+    const X: usize = column("x");
+    const Y: usize = column("y");
 
+    /// A sample at step k with u1, and the path (x, y) at (t, u1).
     fn sample(k: u64, u1: f64) -> [f64; N] {
         let mut values = [0.0; N];
         values[T] = k as f64 * 1e-3;
         values[U1] = u1;
+        values[X] = values[T];
+        values[Y] = u1;
         values
     }
 
@@ -566,7 +622,7 @@ mod tests {
         for k in 0..10_001 {
             buffer.add(&sample(k, k as f64));
         }
-        let curve = buffer.finish().curve(T, U1);
+        let curve = buffer.finish().curve(X, Y);
         assert_eq!(curve.first(), Some(&(0.0, 0.0)));
         assert_eq!(curve.last(), Some(&(10.0, 10_000.0)));
     }
