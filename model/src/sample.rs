@@ -176,10 +176,7 @@ pub struct RunDigest {
 /// The bytes a sample adds to the hash: its step, then its values' bits.
 const SAMPLE_BYTES: usize = 8 * (1 + Sample::COLUMNS.len());
 const BLOCK: usize = 64;
-const _: () = assert!(
-    SAMPLE_BYTES.is_multiple_of(BLOCK),
-    "a sample is whole blocks"
-);
+const _: () = assert!(SAMPLE_BYTES % BLOCK == 0, "a sample is whole blocks");
 type Block = GenericArray<u8, sha2::digest::consts::U64>;
 
 /// SHA-256's initial state (FIPS 180-4, 5.3.3).
