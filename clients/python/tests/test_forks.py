@@ -79,7 +79,8 @@ def test_in_process_forks_give_the_outcomes_of_the_runs_from_step_0(tmp_path: Pa
         assert got[f"disturbed_drive_s{seed}"] == f"{base} @ 2 s"
         assert got[f"disturbed_early_s{seed}"] == got[base] == ""
         kept = sorted(p.name for p in (tmp_path / "forks" / "cases" / base / "run" / "checkpoints").iterdir())
-        assert kept == ["step-2000.bin", "step-4000.bin"]
+        # each checkpoint with the recorder's state at its step, which the forks resume
+        assert kept == ["step-2000.bin", "step-2000.recorder", "step-4000.bin", "step-4000.recorder"]
         for level, step in (("loss", 4000), ("delay", 4000), ("bias", 4000), ("drive", 2000)):
             assert_ran_as_fork(tmp_path / "forks" / "cases" / f"disturbed_{level}_s{seed}", step)
     # the faults change the runs (so equal digests are no accident), and the seeds the noise

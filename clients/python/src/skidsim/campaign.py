@@ -1157,9 +1157,11 @@ def _unpack(data: bytes, folder: Path, what: str, only: Optional[Callable[[str],
 
 
 def _base_files(step: int) -> Callable[[str], bool]:
-    """The files of a base's folder that ``skidsim resume BASE/run --at`` its ``step`` reads."""
+    """The files of a base's folder that ``skidsim resume BASE/run --at`` its ``step`` reads (the
+    checkpoint, and the recorder's state at its step, which the fork resumes)."""
     wanted = {f"run/{n}" for n in ("summary.json", "samples.parquet", "samples.csv",
-                                    "scenario.toml", f"checkpoints/step-{step}.bin")}
+                                    "scenario.toml", f"checkpoints/step-{step}.bin",
+                                    f"checkpoints/step-{step}.recorder")}
     return wanted.__contains__
 
 
