@@ -22,24 +22,73 @@ const N: usize = Sample::COLUMNS.len();
 const MAX_BUCKETS: u64 = 2500;
 const T: usize = column("t");
 
-#[derive(Clone, Copy)]
+/// The columns the plots draw against t ([`FIGURES`]) and against each other ([`PATH_LINES`]):
+/// the only ones a bucket keeps, so that it is a few hundred bytes, which a run's recorder state
+/// saves at every kept checkpoint ([`crate::recorder_state`]).
+const ENVELOPES: [usize; 10] = crate::record::columns([
+    "e_x", "e_y", "e_theta", "e_q1", "e_q2", "u1", "u2", "u_v", "tau1", "tau2",
+]);
+const CURVES: [usize; 4] = crate::record::columns(["x_d", "y_d", "x", "y"]);
+
+/// Where column `c` is kept in a bucket's arrays of `kept`.
+const fn slot<const K: usize>(kept: &[usize; K], c: usize) -> usize {
+    let mut i = 0;
+    while i < K {
+        if kept[i] == c {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("a column the plots draw is not kept in their buckets");
+}
+
+// Every column the plots draw is kept: checked when this compiles.
+const _: () = {
+    let mut f = 0;
+    while f < FIGURES.len() {
+        let panels = FIGURES[f].1;
+        let mut p = 0;
+        while p < panels.len() {
+            let mut l = 0;
+            while l < panels[p].lines.len() {
+                slot(&ENVELOPES, panels[p].lines[l].0);
+                l += 1;
+            }
+            p += 1;
+        }
+        f += 1;
+    }
+    let mut i = 0;
+    while i < PATH_LINES.len() {
+        slot(&CURVES, PATH_LINES[i].0 .0);
+        slot(&CURVES, PATH_LINES[i].0 .1);
+        i += 1;
+    }
+};
+
+const E: usize = ENVELOPES.len();
+
+/// A stretch of `stride` steps: the first sample of the [`CURVES`], and the minimum and the
+/// maximum of each of the [`ENVELOPES`] with their times.
+#[derive(Clone, Copy, bincode::Encode, bincode::Decode)]
 struct Bucket {
-    first: [f64; N],
-    min: [f64; N],
-    t_min: [f64; N],
-    max: [f64; N],
-    t_max: [f64; N],
+    first: [f64; CURVES.len()],
+    min: [f64; E],
+    t_min: [f64; E],
+    max: [f64; E],
+    t_max: [f64; E],
     samples: u64,
 }
 
 impl Bucket {
     fn start(values: &[f64; N]) -> Bucket {
-        let t = [values[T]; N];
+        let t = [values[T]; E];
+        let envelopes = ENVELOPES.map(|c| values[c]);
         Bucket {
-            first: *values,
-            min: *values,
+            first: CURVES.map(|c| values[c]),
+            min: envelopes,
             t_min: t,
-            max: *values,
+            max: envelopes,
             t_max: t,
             samples: 1,
         }
@@ -47,7 +96,8 @@ impl Bucket {
 
     fn extend(&mut self, values: &[f64; N]) {
         let t = values[T];
-        for (i, &v) in values.iter().enumerate() {
+        for (i, &c) in ENVELOPES.iter().enumerate() {
+            let v = values[c];
             if v < self.min[i] {
                 self.min[i] = v;
                 self.t_min[i] = t;
@@ -64,6 +114,13 @@ impl Bucket {
 /// The decimated record of a run, built one sample at a time.
 pub struct PlotBuffer {
     stride: u64,
+    state: PlotState,
+}
+
+/// What a [`PlotBuffer`] holds of the samples so far, saved with a kept checkpoint so that a
+/// fork from there goes on decimating (its stride is the scenario's).
+#[derive(Clone, bincode::Encode, bincode::Decode)]
+pub struct PlotState {
     buckets: Vec<Bucket>,
     current: Option<Bucket>,
     last: Option<[f64; N]>,
@@ -75,34 +132,66 @@ impl PlotBuffer {
         let stride = expected_steps.div_ceil(MAX_BUCKETS).max(1);
         PlotBuffer {
             stride,
-            buckets: Vec::with_capacity(expected_steps.div_ceil(stride) as usize),
-            current: None,
-            last: None,
+            state: PlotState {
+                buckets: Vec::with_capacity(expected_steps.div_ceil(stride) as usize),
+                current: None,
+                last: None,
+            },
         }
     }
 
+    pub fn state(&self) -> &PlotState {
+        &self.state
+    }
+
+    /// The buffer of a run of `expected_steps` that goes on from `state`, the buffer of `samples`
+    /// samples; an error if it is not.
+    pub fn resume(
+        expected_steps: u64,
+        samples: u64,
+        state: PlotState,
+    ) -> Result<PlotBuffer, String> {
+        let mut buffer = PlotBuffer::new(expected_steps);
+        let held = state.buckets.len() as u64 * buffer.stride
+            + state.current.as_ref().map_or(0, |b| b.samples);
+        if held != samples || state.buckets.iter().any(|b| b.samples != buffer.stride) {
+            return Err(format!(
+                "its plot buffer holds {held} samples in buckets of {} where {samples} in buckets \
+                 of {} were expected",
+                state.buckets.first().map_or(0, |b| b.samples),
+                buffer.stride
+            ));
+        }
+        buffer.state.buckets.extend(state.buckets);
+        buffer.state.current = state.current;
+        buffer.state.last = state.last;
+        Ok(buffer)
+    }
+
     pub fn add(&mut self, values: &[f64; N]) {
-        let full = match &mut self.current {
+        let state = &mut self.state;
+        let full = match &mut state.current {
             Some(bucket) => {
                 bucket.extend(values);
                 bucket.samples == self.stride
             }
             None => {
-                self.current = Some(Bucket::start(values));
+                state.current = Some(Bucket::start(values));
                 self.stride == 1
             }
         };
         if full {
-            self.buckets.extend(self.current.take());
+            state.buckets.extend(state.current.take());
         }
-        self.last = Some(*values);
+        state.last = Some(*values);
     }
 
-    pub fn finish(mut self) -> Traces {
-        self.buckets.extend(self.current);
+    pub fn finish(self) -> Traces {
+        let mut state = self.state;
+        state.buckets.extend(state.current);
         Traces {
-            buckets: self.buckets,
-            last: self.last,
+            buckets: state.buckets,
+            last: state.last,
         }
     }
 }
@@ -115,7 +204,8 @@ pub struct Traces {
 
 impl Traces {
     /// Column `c` against t: each bucket's extremes, in time order.
-    fn envelope(&self, c: usize) -> Vec<(f64, f64)> {
+    fn envelope(&self, column: usize) -> Vec<(f64, f64)> {
+        let c = slot(&ENVELOPES, column);
         let mut points = Vec::with_capacity(2 * self.buckets.len());
         // A column a Python component leaves absent (NaN, docs/components.md) draws no line.
         for b in self.buckets.iter().filter(|b| !b.min[c].is_nan()) {
@@ -131,10 +221,10 @@ impl Traces {
 
     /// Column `cy` against column `cx`: the first sample of each bucket and the last sample.
     fn curve(&self, cx: usize, cy: usize) -> Vec<(f64, f64)> {
-        let firsts = self.buckets.iter().map(|b| &b.first);
+        let (sx, sy) = (slot(&CURVES, cx), slot(&CURVES, cy));
+        let firsts = self.buckets.iter().map(|b| (b.first[sx], b.first[sy]));
         firsts
-            .chain(self.last.as_ref())
-            .map(|v| (v[cx], v[cy]))
+            .chain(self.last.as_ref().map(|v| (v[cx], v[cy])))
             .collect()
     }
 
@@ -492,11 +582,16 @@ mod tests {
     use super::*;
 
     const U1: usize = column("u1");
+    const X: usize = column("x");
+    const Y: usize = column("y");
 
+    /// A sample at step k with u1, and the path (x, y) at (t, u1).
     fn sample(k: u64, u1: f64) -> [f64; N] {
         let mut values = [0.0; N];
         values[T] = k as f64 * 1e-3;
         values[U1] = u1;
+        values[X] = values[T];
+        values[Y] = u1;
         values
     }
 
@@ -527,7 +622,7 @@ mod tests {
         for k in 0..10_001 {
             buffer.add(&sample(k, k as f64));
         }
-        let curve = buffer.finish().curve(T, U1);
+        let curve = buffer.finish().curve(X, Y);
         assert_eq!(curve.first(), Some(&(0.0, 0.0)));
         assert_eq!(curve.last(), Some(&(10.0, 10_000.0)));
     }
