@@ -55,7 +55,7 @@
 #                                          replacement
 #   SKIDSIM_JOIN_TIMEOUT [60]              seconds a participant waits for the time-master
 #   RUST_LOG            [info,zenoh=warn,zenoh_link_tls::utils=error]
-#   ZENOH_RUNTIME       [app and tx one thread each; acc and net handed to rx, two threads]
+#   ZENOH_RUNTIME       [one thread for each of app, tx, acc and net; rx two threads]
 #                                          Zenoh's runtime threads (RON), as `skidsim run` gives
 #                                          the universal transport; with SKIDSIM_LOWLATENCY=true
 #                                          set one thread per pool and nothing handed over
@@ -73,7 +73,7 @@ x-environment: &environment
   SKIDSIM_LOWLATENCY: ${SKIDSIM_LOWLATENCY:-false}
   SKIDSIM_JOIN_TIMEOUT: ${SKIDSIM_JOIN_TIMEOUT:-60}
   RUST_LOG: ${RUST_LOG:-info,zenoh=warn,zenoh_link_tls::utils=error}
-  ZENOH_RUNTIME: "${ZENOH_RUNTIME:-(app:(worker_threads:1),rx:(worker_threads:2),tx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))}"
+  ZENOH_RUNTIME: "${ZENOH_RUNTIME:-(app:(worker_threads:1),rx:(worker_threads:2),tx:(worker_threads:1),acc:(worker_threads:1),net:(worker_threads:1))}"
   SKIDSIM_CREDENTIALS: /credentials
 
 # Every participant connects to the time-master by service name and listens on a free port of

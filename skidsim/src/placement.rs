@@ -56,19 +56,21 @@ pub fn pin_loop_command(cmd: &mut Command, cpu: usize) {
     }
 }
 
-/// Zenoh's runtime for the universal transport: one app thread, two rx threads that also poll
-/// the sockets (acc accepts, net connects), and a tx thread of its own. A service steps inside
-/// the Zenoh callback of the sample that completes a step, on an rx thread, and its puts wake
-/// the links' tx tasks. Were tx handed over to rx, the task woken last would sit in that rx
-/// thread's LIFO slot, which Tokio's other workers cannot steal: when the same thread went on to
-/// step again in the same poll (a burst of late samples) and its put found that link's queue
-/// full, it waited for the very task it held, until Zenoh closed the link after
+/// Zenoh's runtime for the universal transport: one thread for each of app, tx, acc and net,
+/// two for rx. A service steps inside the Zenoh callback of the sample that completes a step,
+/// on an rx thread, and its puts wake the links' tx tasks. Were tx handed over to rx, the task
+/// woken last would sit in that rx thread's LIFO slot, which Tokio's other workers cannot
+/// steal: when the same thread went on to step again in the same poll and its put found that
+/// link's queue full, it waited for the very task it held, until Zenoh closed the link after
 /// `wait_before_close` (a non-blocking Python federate lost its link to the plant in about one
-/// run in six; routers stalled the same way, docs/hosts.md). Woken from an rx thread, a task of
-/// the tx runtime goes to that runtime's queue, where its own thread runs it (docs/speed.md).
-/// The second rx thread is for a put that waits for a peer that stopped reading: it polls the
-/// sockets, so the tx thread learns that the peer reads again (`skidsim/tests/observer.rs`).
-const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(worker_threads:1),acc:(handover:rx),net:(handover:rx))";
+/// run in six; routers stalled the same way, docs/hosts.md). Woken from an rx thread, a task
+/// of the tx runtime goes to that runtime's queue, where its own thread runs it. Acc and net
+/// have threads of their own as well: with them handed to rx (and tx on its thread), Zenoh
+/// dropped a peer that had stopped reading after 5 s although it read again
+/// (`skidsim/tests/observer.rs`), likely because a link's socket is polled by the runtime that
+/// accepted or connected it, whose threads were the rx ones waiting in the put. The second rx
+/// thread keeps the other links read while one waits in a put (docs/speed.md).
+const UNIVERSAL_RUNTIME: &str = "(app:(worker_threads:1),rx:(worker_threads:2),tx:(worker_threads:1),acc:(worker_threads:1),net:(worker_threads:1))";
 
 /// Zenoh's runtime for the low-latency transport: one thread per pool, none handed over. The
 /// low-latency transport writes to a link from the sending thread, under the link's lock; with

@@ -1,10 +1,10 @@
 //! An observer that stops reading: a Zenoh peer whose callback on the state key sleeps until the
 //! loop, whose puts wait for it (Block), has stopped, then reads on. The run waits for it and goes
 //! on: no restart, the in-process digest, and the observer gets every state sample from its first
-//! on, each once. This guards Zenoh's runtime (`skidsim/src/placement.rs`, docs/speed.md): the
-//! second rx thread polls the sockets while the first waits in a put (with one rx thread the
-//! plant's heartbeats stopped with it and the time-master restarted the plant; with one rx
-//! thread and a tx thread, Zenoh dropped the observer after 5 s).
+//! on, each once. This guards Zenoh's runtime (`skidsim/src/placement.rs`, docs/speed.md): with
+//! acc and net handed to rx (tx on its own thread) Zenoh dropped the observer after 5 s and it
+//! missed samples; with one rx thread
+//! the plant's heartbeats stopped with it and the time-master restarted the plant.
 //!
 //! Needs the service binaries beside `skidsim` (`cargo test --workspace` builds them).
 
