@@ -121,6 +121,21 @@ fn fork(base: &Path, case: &Path, events: Option<&Path>, out: &Path) -> Output {
 }
 
 /// [`fork`] with more options.
+/// Forks `base` into `out` and checks that it succeeded and printed `says` (how it took its
+/// prefix).
+fn fork_saying(
+    base: &Path,
+    case: &Path,
+    out: &Path,
+    more: &[&dyn AsRef<std::ffi::OsStr>],
+    says: &str,
+) {
+    let output = fork_with(base, case, None, out, more);
+    assert_ok(&output, &format!("the fork to {}", out.display()));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains(says), "{stdout}");
+}
+
 fn fork_with(
     base: &Path,
     case: &Path,
@@ -290,12 +305,12 @@ fn a_fork_resumes_its_bases_recorder_and_copies_its_files() {
     assert_ok(&skidsim(&args), "the case from step 0");
 
     let out = d.join("fork");
-    let output = fork_with(&base_out, &case, None, &out, &formats);
-    assert_ok(&output, "the fork");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        stdout.contains("the base's recorder state, and the rows of its sample files copied"),
-        "{stdout}"
+    fork_saying(
+        &base_out,
+        &case,
+        &out,
+        &formats,
+        "the base's recorder state, and the rows of its sample files copied",
     );
     assert_eq!(outcome(&out), outcome(&zero));
     assert_ne!(summary_digest(&out), summary_digest(&base_out));
@@ -315,12 +330,12 @@ fn a_fork_resumes_its_bases_recorder_and_copies_its_files() {
     let saved = std::fs::read(&states).unwrap();
     std::fs::remove_file(&states).unwrap();
     let read_back = d.join("fork-read-back");
-    let output = fork_with(&base_out, &case, None, &read_back, &formats);
-    assert_ok(&output, "the fork without a recorder state");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        stdout.contains("the base kept no recorder state at that step"),
-        "{stdout}"
+    fork_saying(
+        &base_out,
+        &case,
+        &read_back,
+        &formats,
+        "the base kept no recorder state at that step",
     );
     assert_eq!(outcome(&read_back), outcome(&zero));
 

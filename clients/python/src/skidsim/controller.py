@@ -86,6 +86,13 @@ def _plain_inputs(u: Any) -> bool:
         type(v) is float and abs(v) <= MAX_INPUT for v in u)
 
 
+def _sample(u: Sequence[float], u_v: float, eta3r: float, ahat: Tuple[float, ...],
+            measured: wire.State, reference: wire.Reference) -> Tuple[float, ...]:
+    """The 25 values of the controller's sample, in the encoder's order."""
+    return ((u[0], u[1], u_v, u[2], u[3]) + tracking_errors(measured, reference) + (eta3r,)
+            + tuple(ahat) + tuple(measured.q) + tuple(measured.zeta))
+
+
 def control_values(result: StepResult, measured: wire.State,
                    reference: wire.Reference) -> Tuple[float, ...]:
     """The controller's sample of a step from what ``step`` returned, as the 25 values
@@ -95,17 +102,14 @@ def control_values(result: StepResult, measured: wire.State,
     # The common cases at once: plain floats in range (a NaN or an infinity fails these tests
     # and is named by the checks below).
     if _plain_inputs(result):
-        return (result[0], result[1], _NAN, result[2], result[3]) \
-            + tracking_errors(measured, reference) + (_NAN, _NAN, _NAN) \
-            + tuple(measured.q) + tuple(measured.zeta)
+        return _sample(result, _NAN, _NAN, (_NAN, _NAN), measured, reference)
     if type(result) is dict and len(result) == 4 and _plain_inputs(result.get("u")):
         u, u_v, eta3r, ahat = result["u"], result.get("u_v"), result.get("eta3r"), result.get("ahat")
         if (type(u_v) is float and type(eta3r) is float and type(ahat) is tuple
                 and len(ahat) == 2 and type(ahat[0]) is float and type(ahat[1]) is float
                 and math.isfinite(u_v) and math.isfinite(eta3r)
                 and math.isfinite(ahat[0]) and math.isfinite(ahat[1])):
-            return (u[0], u[1], u_v, u[2], u[3]) + tracking_errors(measured, reference) \
-                + (eta3r,) + ahat + tuple(measured.q) + tuple(measured.zeta)
+            return _sample(u, u_v, eta3r, ahat, measured, reference)
     extras: Mapping[str, Any] = {}
     if isinstance(result, Mapping):
         unknown = set(result) - _EXTRAS
@@ -121,5 +125,4 @@ def control_values(result: StepResult, measured: wire.State,
     u_v = number(extras["u_v"], "u_v") if "u_v" in extras else _NAN
     eta3r = number(extras["eta3r"], "eta3r") if "eta3r" in extras else _NAN
     ahat = numbers_of(extras["ahat"], ("ahat1", "ahat2"), "ahat") if "ahat" in extras else (_NAN, _NAN)
-    return ((u1, u2, u_v, tau1, tau2) + tracking_errors(measured, reference) + (eta3r,) + ahat
-            + tuple(measured.q) + tuple(measured.zeta))
+    return _sample((u1, u2, tau1, tau2), u_v, eta3r, ahat, measured, reference)
