@@ -6,6 +6,7 @@
 //! the value and the range. Times in seconds become steps once, here, by `step = round(t / dt)`
 //! (half away from zero).
 
+use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -79,13 +80,69 @@ struct ScenarioFile {
     components: ComponentsFile,
 }
 
-/// `[components]`: Python classes that take the place of a role's service (docs/components.md).
+/// `[components]`: Python classes or FMI units that take the place of a role's service
+/// (docs/components.md).
 #[derive(Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 struct ComponentsFile {
     controller: Option<String>,
     plant: Option<String>,
     trajectory: Option<String>,
+    #[serde(default)]
+    fmu: FmuMappingsFile,
+}
+
+/// `[components.fmu.ROLE]`: how a unit in a role's place maps to the role's inputs, outputs
+/// and parameters. The host (`skidsim.fmu`) checks the names against the unit and the role;
+/// here only the form is.
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct FmuMappingsFile {
+    controller: Option<FmuMappingFile>,
+    plant: Option<FmuMappingFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FmuMappingFile {
+    /// The role's input → the unit's variable.
+    #[serde(default)]
+    inputs: BTreeMap<String, String>,
+    /// The role's output → the unit's variable.
+    #[serde(default)]
+    outputs: BTreeMap<String, String>,
+    /// The unit's parameter → its value.
+    #[serde(default)]
+    parameters: BTreeMap<String, toml::Value>,
+}
+
+impl FmuMappingFile {
+    fn validate(&self, role: &str) -> Result<(), ScenarioError> {
+        let key = |table: &str, name: &str| format!("components.fmu.{role}.{table}.{name}");
+        for (table, map) in [("inputs", &self.inputs), ("outputs", &self.outputs)] {
+            if let Some((name, _)) = map.iter().find(|(_, var)| var.is_empty()) {
+                return Err(err(key(table, name), "names no variable of the unit"));
+            }
+        }
+        for (name, value) in &self.parameters {
+            match value {
+                toml::Value::Float(_)
+                | toml::Value::Integer(_)
+                | toml::Value::Boolean(_)
+                | toml::Value::String(_) => {}
+                other => {
+                    return Err(err(
+                        key("parameters", name),
+                        format!(
+                            "takes a number, a boolean or a string, not this {}",
+                            other.type_str()
+                        ),
+                    ))
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 impl ComponentsFile {
@@ -96,6 +153,12 @@ impl ComponentsFile {
                 .map(|s| ComponentSpec::parse(s).map_err(|e| err(format!("components.{role}"), e)))
                 .transpose()
         };
+        for (role, mapping) in [
+            ("controller", &self.fmu.controller),
+            ("plant", &self.fmu.plant),
+        ] {
+            mapping.as_ref().map_or(Ok(()), |m| m.validate(role))?;
+        }
         Ok(Components {
             controller: spec("controller", &self.controller)?,
             plant: spec("plant", &self.plant)?,
@@ -104,17 +167,25 @@ impl ComponentsFile {
     }
 }
 
-/// A Python component, `FILE.py:CLASS`: the class `CLASS` of the Python file `FILE.py`.
+/// A component: `FILE.py:CLASS`, the class `CLASS` of the Python file `FILE.py`, or `FILE.fmu`,
+/// an FMI co-simulation unit (no class).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ComponentSpec {
     pub file: PathBuf,
-    pub class: String,
+    pub class: Option<String>,
 }
 
 impl ComponentSpec {
-    /// `FILE.py:CLASS`, the class a Python identifier (the file is not looked at here).
+    /// `FILE.py:CLASS`, the class a Python identifier, or `FILE.fmu` (the file is not looked at
+    /// here).
     pub fn parse(text: &str) -> Result<ComponentSpec, String> {
-        let shape = || format!("`{text}` is not FILE.py:CLASS");
+        if text.ends_with(".fmu") {
+            return Ok(ComponentSpec {
+                file: PathBuf::from(text),
+                class: None,
+            });
+        }
+        let shape = || format!("`{text}` is not FILE.py:CLASS nor FILE.fmu");
         let (file, class) = text.rsplit_once(':').ok_or_else(shape)?;
         let identifier = class
             .chars()
@@ -126,14 +197,17 @@ impl ComponentSpec {
         }
         Ok(ComponentSpec {
             file: PathBuf::from(file),
-            class: class.to_string(),
+            class: Some(class.to_string()),
         })
     }
 }
 
 impl fmt::Display for ComponentSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}:{}", self.file.display(), self.class)
+        match &self.class {
+            Some(class) => write!(f, "{}:{class}", self.file.display()),
+            None => write!(f, "{}", self.file.display()),
+        }
     }
 }
 

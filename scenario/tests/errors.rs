@@ -53,13 +53,31 @@ fn cases() -> Vec<Case> {
             "a component that is not FILE.py:CLASS",
             with("[components]\ncontroller = \"pd.py\"\n"),
             "components.controller",
-            &["`pd.py` is not FILE.py:CLASS"],
+            &["`pd.py` is not FILE.py:CLASS nor FILE.fmu"],
         ),
         case(
             "a plant component that is not FILE.py:CLASS",
             with("[components]\nplant = \"plant.py:1\"\n"),
             "components.plant",
-            &["`plant.py:1` is not FILE.py:CLASS"],
+            &["`plant.py:1` is not FILE.py:CLASS nor FILE.fmu"],
+        ),
+        case(
+            "an FMU parameter that is an array",
+            with("[components.fmu.controller.parameters]\nki_x = [1.0]\n"),
+            "components.fmu.controller.parameters.ki_x",
+            &["takes a number, a boolean or a string, not this array"],
+        ),
+        case(
+            "an FMU input mapped to no variable",
+            with("[components.fmu.plant.inputs]\nu1 = \"\"\n"),
+            "components.fmu.plant.inputs.u1",
+            &["names no variable of the unit"],
+        ),
+        case(
+            "an FMU mapping of the trajectory",
+            with("[components.fmu.trajectory]\ninputs = {}\n"),
+            "",
+            &["unknown field `trajectory`"],
         ),
         case(
             "a component of an unknown role",
@@ -735,8 +753,9 @@ fn components_are_named_relative_to_the_scenario_file() {
     std::fs::write(
         &path,
         with(
-            "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"plants/kin.py:Kin\"\n\
-             trajectory = \"/abs/eight.py:Eight\"\n",
+            "[components]\ncontroller = \"laws/pd.py:Pd\"\nplant = \"plants/kin.fmu\"\n\
+             trajectory = \"/abs/eight.py:Eight\"\n\
+             [components.fmu.plant.parameters]\nki_x = 20.0\n",
         ),
     )
     .unwrap();
@@ -744,11 +763,11 @@ fn components_are_named_relative_to_the_scenario_file() {
     let components = skidsim_scenario::components(&path).unwrap();
     let controller = components.controller.unwrap();
     assert_eq!(controller.file, dir.join("laws/pd.py"));
-    assert_eq!(controller.class, "Pd");
+    assert_eq!(controller.class.as_deref(), Some("Pd"));
     let plant = components.plant.unwrap();
     assert_eq!(
-        (plant.file, plant.class.as_str()),
-        (dir.join("plants/kin.py"), "Kin")
+        (plant.file, plant.class.as_deref()),
+        (dir.join("plants/kin.fmu"), None)
     );
     // An absolute path stays as it is.
     let trajectory = components.trajectory.unwrap();

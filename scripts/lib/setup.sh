@@ -69,7 +69,7 @@ python_env() {
         python3 -m venv "$venv"
         "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
         "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-            -e "$repo/clients/python[test,compose]"
+            -e "$repo/clients/python[test,compose,fmu]"
         echo "$want" >"$stamp"
         echo "$native_want" >"$native_stamp"
     elif [ "$(cat "$native_stamp" 2>/dev/null)" != "$native_want" ] \

@@ -189,16 +189,18 @@ pub struct RunArgs {
     pub security: SecureArgs,
 }
 
-/// Python components in the place of services (docs/components.md).
+/// Python components or FMI units in the place of services (docs/components.md).
 #[derive(Args, Clone, Debug, Default)]
 pub struct ComponentArgs {
     /// A Python class in the place of the controller service: FILE.py:CLASS, a subclass of
-    /// skidsim.Controller [default: the scenario's `[components] controller`, else the service].
-    #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
+    /// skidsim.Controller, or FILE.fmu, an FMI 2.0 co-simulation unit [default: the scenario's
+    /// `[components] controller`, else the service].
+    #[arg(long, value_name = "FILE.py:CLASS|FILE.fmu", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
     pub controller: Option<skidsim_scenario::ComponentSpec>,
     /// A Python class in the place of the plant service: FILE.py:CLASS, a subclass of
-    /// skidsim.Plant [default: the scenario's `[components] plant`, else the service].
-    #[arg(long, value_name = "FILE.py:CLASS", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
+    /// skidsim.Plant, or FILE.fmu, an FMI 2.0 co-simulation unit [default: the scenario's
+    /// `[components] plant`, else the service].
+    #[arg(long, value_name = "FILE.py:CLASS|FILE.fmu", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
     pub plant: Option<skidsim_scenario::ComponentSpec>,
     /// A Python class in the place of the trajectory service: FILE.py:CLASS, a subclass of
     /// skidsim.Trajectory [default: the scenario's `[components] trajectory`, else the service].

@@ -3,8 +3,9 @@
 //! that runs them, the check before the run, their command lines, and the failure of their code
 //! they report.
 //!
-//! A component's process is `python -m skidsim.component FILE.py:CLASS --role ROLE ...`,
-//! supervised as the service it replaces (same name, same restarts). When the user's code fails
+//! A component's process is `python -m skidsim.component FILE.py:CLASS --role ROLE ...` (or
+//! `FILE.fmu`: an FMI unit, hosted by `skidsim.fmu` in the same runner), supervised as the
+//! service it replaces (same name, same restarts). When the user's code fails
 //! (an exception, a NaN, a wrong value) it writes the message to its error file and exits 1: the
 //! run then ends with that message instead of restarting a process that would fail the same way.
 
@@ -198,7 +199,7 @@ mod tests {
         )
         .unwrap();
         let given = spec("/abs/eight.py:Eight");
-        let other = spec("/abs/kin.py:Kin");
+        let other = spec("/abs/kin.fmu");
         let run = Components::of_run([None, Some(&other), Some(&given)], &scenario, None).unwrap();
         let named: Vec<_> = run.iter().map(|c| (c.role, c.spec.to_string())).collect();
         assert_eq!(
@@ -208,7 +209,7 @@ mod tests {
                     "controller",
                     dir.path().join("laws/pd.py:Pd").display().to_string()
                 ),
-                ("plant", "/abs/kin.py:Kin".to_string()),
+                ("plant", "/abs/kin.fmu".to_string()),
                 ("trajectory", "/abs/eight.py:Eight".to_string()),
             ]
         );

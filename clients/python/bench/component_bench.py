@@ -9,6 +9,12 @@ per-step cost of the Python hop: 1/(component steps/s) − 1/(Rust steps/s), in 
 digest is checked against the first Rust run's when the component is the paper's law in Python
 (``--same-digest``).
 
+The component can be an FMI unit (``--controller unit.fmu``, docs/components.md, "FMUs"); the
+bench then also times the unit's calls alone, in this process, outside a run: one step of the
+adapter (fmi2SetReal, fmi2DoStep, fmi2GetReal on the paper's first inputs) and one snapshot and
+restore of its state (fmi2GetFMUstate + fmi2SerializeFMUstate, fmi2DeSerializeFMUstate +
+fmi2SetFMUstate), each the median of ``--unit-rounds`` rounds of ``--unit-calls`` calls.
+
     python clients/python/bench/component_bench.py [--scenario scenarios/paper.toml] [--repeat 3] \\
         [--controller clients/python/examples/paper_controller.py:PaperController] [--json FILE]
 """
@@ -21,10 +27,13 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Dict, List
 
+from skidsim import wire
 from skidsim.launch import find_binary
+from skidsim.scenario import Scenario
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -37,6 +46,42 @@ def one_run(skidsim: Path, scenario: Path, out: Path, extra: List[str]) -> Dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def _median_us(f, calls: int, rounds: int) -> float:
+    """The median over ``rounds`` of the time of one call of ``f``, from ``calls`` calls, µs."""
+    per_call = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(calls):
+            f()
+        per_call.append((time.perf_counter() - start) / calls)
+    return 1e6 * statistics.median(per_call)
+
+
+def unit_timing(unit: Path, scenario: Path, calls: int, rounds: int) -> Dict[str, float]:
+    """µs per adapter step and per snapshot + restore of the unit, outside a run."""
+    from skidsim.fmu import adapter
+    s = Scenario.from_toml(scenario.read_text())
+    controller = adapter(unit, "controller")(s)
+    measured = wire.State(q=s.initial_q, zeta=s.initial_zeta)
+    zero = (0.0, 0.0)
+    reference = wire.Reference(
+        segment=1, x_d=s.initial_q[0], y_d=s.initial_q[1], xdot_d=1.0, ydot_d=0.0, xddot_d=0.0,
+        yddot_d=0.0, xdddot_d=0.0, ydddot_d=0.0, theta_d=0.0, v_d=1.0, omega_d=0.0, vdot_d=0.0,
+        omegadot_d=0.0, q_rd=s.arm_reference, qdot_rd=zero, qddot_rd=zero)
+    k = [0]
+
+    def step() -> None:
+        controller.step(k[0], measured, reference)
+        k[0] += 1
+
+    step_us = _median_us(step, calls, rounds)
+    snapshot = controller.snapshot()
+    snapshot_us = _median_us(controller.snapshot, calls, rounds)
+    restore_us = _median_us(lambda: controller.restore(snapshot), calls, rounds)
+    return {"step_us": step_us, "snapshot_us": snapshot_us, "restore_us": restore_us,
+            "state_bytes": len(snapshot)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -47,6 +92,8 @@ def main() -> int:
     ap.add_argument("--same-digest", action="store_true",
                     help="require every run's digest to be the Rust run's")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--unit-calls", type=int, default=10_000)
+    ap.add_argument("--unit-rounds", type=int, default=5)
     args = ap.parse_args()
     skidsim = find_binary("skidsim")
     component = ["--controller", args.controller, "--python", sys.executable]
@@ -70,6 +117,15 @@ def main() -> int:
     print(f"Python component  {python:8.0f} steps/s (median of {args.repeat})")
     print(f"ratio             {python / rust:8.3f}")
     print(f"Python hop        {result['python_hop_us']:8.1f} µs per step")
+    if args.controller.endswith(".fmu"):
+        timing = unit_timing(Path(args.controller), args.scenario, args.unit_calls,
+                             args.unit_rounds)
+        result["unit"] = timing
+        print(f"unit step         {timing['step_us']:8.2f} µs (fmi2SetReal, fmi2DoStep, "
+              "fmi2GetReal, through the adapter)")
+        print(f"unit snapshot     {timing['snapshot_us']:8.2f} µs (get + serialize, "
+              f"{timing['state_bytes']} bytes)")
+        print(f"unit restore      {timing['restore_us']:8.2f} µs (deserialize + set)")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     if args.same_digest and len(digests) != 1:

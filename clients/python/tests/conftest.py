@@ -3,9 +3,13 @@
 
 from __future__ import annotations
 
+import json
 import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
-from typing import Callable, Iterator, List
+from typing import Callable, Dict, Iterator, List
 
 import pytest
 
@@ -86,6 +90,57 @@ def scenarios(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "force_const": scenario_with(paper, d / "force-const.toml", duration=DURATION,
                                      append="[[disturbance]]\nfrom = 0.0\nforce = [20.0, -10.0, 50.0]"),
     }
+
+
+#: Long enough for a loaded machine; a run of 3000 steps takes a few seconds, the paper's full
+#: run with a component tens of seconds.
+TIMEOUT = 300
+
+
+class Ran:
+    """A finished ``skidsim run``: its exit code, its output and its folder."""
+
+    def __init__(self, proc: subprocess.CompletedProcess, out: Path) -> None:
+        self.code, self.stdout, self.stderr, self.out = (proc.returncode, proc.stdout,
+                                                         proc.stderr, out)
+
+    def summary(self) -> Dict:
+        return json.loads((self.out / "summary.json").read_text())
+
+    def rows(self) -> int:
+        return len((self.out / "samples.csv").read_text().splitlines()) - 1
+
+
+@pytest.fixture
+def skidsim_run(tmp_path: Path, bin_dir: Path):
+    """``skidsim run`` in a process group of its own, killed whole if a test gives up."""
+    groups: List[subprocess.Popen] = []
+
+    def run(scenario: Path, *args: str, name: str = "run", timeout: float = TIMEOUT) -> Ran:
+        out = tmp_path / name
+        cmd = [str(bin_dir / "skidsim"), "run", str(scenario), "--out", str(out), "--quiet",
+               "--python", sys.executable, *args]
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+        groups.append(p)
+        stdout, stderr = p.communicate(timeout=timeout)
+        return Ran(subprocess.CompletedProcess(cmd, p.returncode, stdout, stderr), out)
+
+    try:
+        yield run
+    finally:
+        for p in groups:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def diff_runs(bin_dir: Path, a: Path, b: Path) -> Dict:
+    """``skidsim diff A B --json -``: the report of two runs' samples."""
+    p = subprocess.run([str(bin_dir / "skidsim"), "diff", str(a), str(b), "--json", "-"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode in (0, 1), p.stderr
+    return json.loads(p.stdout)
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ import pytest
 
 from skidsim.launch import scenario_with
 
-from conftest import REPO, SCENARIOS
+from conftest import REPO, SCENARIOS, TIMEOUT, Ran, diff_runs
 
 PAPER_CONTROLLER = REPO / "clients/python/examples/paper_controller.py:PaperController"
 PAPER_PLANT = REPO / "clients/python/examples/paper_plant.py:PaperPlant"
@@ -28,45 +28,6 @@ PAPER_TRAJECTORY = REPO / "clients/python/examples/paper_trajectory.py:PaperTraj
 #: 3000 steps with a checkpoint every second: the kill at 1.5 s goes back to step 1000.
 DURATION = 3.0
 EVERY = 1.0
-#: Long enough for a loaded machine; a run of 3000 steps takes a few seconds.
-TIMEOUT = 300
-
-
-class Ran:
-    def __init__(self, proc: subprocess.CompletedProcess, out: Path) -> None:
-        self.code, self.stdout, self.stderr, self.out = (proc.returncode, proc.stdout,
-                                                         proc.stderr, out)
-
-    def summary(self) -> Dict:
-        return json.loads((self.out / "summary.json").read_text())
-
-    def rows(self) -> int:
-        return len((self.out / "samples.csv").read_text().splitlines()) - 1
-
-
-@pytest.fixture
-def skidsim_run(tmp_path: Path, bin_dir: Path):
-    """``skidsim run`` in a process group of its own, killed whole if a test gives up."""
-    groups: List[subprocess.Popen] = []
-
-    def run(scenario: Path, *args: str, name: str = "run") -> Ran:
-        out = tmp_path / name
-        cmd = [str(bin_dir / "skidsim"), "run", str(scenario), "--out", str(out), "--quiet",
-               "--python", sys.executable, *args]
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True)
-        groups.append(p)
-        stdout, stderr = p.communicate(timeout=TIMEOUT)
-        return Ran(subprocess.CompletedProcess(cmd, p.returncode, stdout, stderr), out)
-
-    try:
-        yield run
-    finally:
-        for p in groups:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-
 
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -75,19 +36,12 @@ def paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
                          checkpoint_every=EVERY)
 
 
-def _diff(bin_dir: Path, a: Path, b: Path) -> Dict:
-    p = subprocess.run([str(bin_dir / "skidsim"), "diff", str(a), str(b), "--json", "-"],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode in (0, 1), p.stderr
-    return json.loads(p.stdout)
-
-
 def test_the_paper_law_in_python_gives_the_rust_controllers_run(skidsim_run, paper, bin_dir):
     rust = skidsim_run(paper, name="rust")
     python = skidsim_run(paper, "--controller", str(PAPER_CONTROLLER), name="python")
     assert rust.code == 0, rust.stderr
     assert python.code == 0, python.stderr
-    report = _diff(bin_dir, rust.out, python.out)
+    report = diff_runs(bin_dir, rust.out, python.out)
     assert report["rows"] == int(DURATION * 1000)
     worst = {c["column"]: c["max_abs"] for c in report["columns"]}
     assert max(worst.get("x", 0.0), worst.get("y", 0.0)) <= 1e-9, report
@@ -263,7 +217,7 @@ def test_the_paper_plant_and_trajectory_in_python_give_the_services_run(skidsim_
     assert omega_d[0] == 0.0 and min(omega_d) == pytest.approx(-0.1)
     assert theta_d[0] == 0.0 and theta_d[-1] == pytest.approx(-math.pi / 2)
     for r in (plant, trajectory, python):
-        report = _diff(bin_dir, rust.out, r.out)
+        report = diff_runs(bin_dir, rust.out, r.out)
         assert report["identical"], report
         assert r.summary()["digest"] == rust.summary()["digest"]
     for role in ("controller", "plant", "trajectory"):

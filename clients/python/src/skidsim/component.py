@@ -2,6 +2,7 @@
 (docs/components.md)::
 
     python -m skidsim.component FILE.py:CLASS --role ROLE --run-id ID --connect ENDPOINT
+    python -m skidsim.component FILE.fmu --role ROLE ...    # an FMI unit (skidsim.fmu)
 
 ``skidsim run SCENARIO --controller FILE.py:CLASS`` (``--plant``, ``--trajectory``) starts it so
 in the place of that role's service, and restarts it like a service when its process dies. The
@@ -31,6 +32,7 @@ from typing import Any, Dict, List, NoReturn, Optional, Tuple, Type
 from . import _native, wire
 from .controller import Controller, control_values
 from .errors import ComponentError, RunRestored
+from .fmu import UnitError, adapter
 from .federate import Federate
 from .plant import Plant, state_values
 from .scenario import Scenario
@@ -45,12 +47,16 @@ _encode = _native.control.encode_control_body
 
 
 class ComponentSpec:
-    """``FILE.py:CLASS``, as given."""
+    """``FILE.py:CLASS``, or ``FILE.fmu`` (an FMI unit, :mod:`skidsim.fmu`; ``cls`` None), as
+    given."""
 
     def __init__(self, text: str) -> None:
+        if text.endswith(".fmu"):
+            self.text, self.file, self.cls = text, Path(text), None
+            return
         file, sep, cls = text.rpartition(":")
         if not sep or not file.endswith(".py") or not cls.isidentifier():
-            raise ValueError(f"`{text}` is not FILE.py:CLASS")
+            raise ValueError(f"`{text}` is not FILE.py:CLASS nor FILE.fmu")
         self.text, self.file, self.cls = text, Path(file), cls
 
     def __str__(self) -> str:
@@ -60,7 +66,10 @@ class ComponentSpec:
 def load_class(spec: ComponentSpec, role: str) -> Type[Any]:
     """Imports the file as a module of its own and returns the class; ValueError if the file,
     the class or its base is not right. The file's folder goes first on ``sys.path``, so that it
-    can import modules beside it."""
+    can import modules beside it. For a unit, the role's adapter class of
+    :mod:`skidsim.fmu`, its model description checked."""
+    if spec.cls is None:
+        return adapter(spec.file, role)
     if not spec.file.is_file():
         raise ValueError(f"{spec.file}: no such file")
     name = f"skidsim_component_{spec.file.stem}"
@@ -352,6 +361,9 @@ def _check(cls: Type[Any], spec: ComponentSpec, scenario_file: Path) -> None:
     try:
         component = cls(scenario)
         component.restore(component.snapshot())
+    except (UnitError, ComponentError) as e:
+        # A unit's mapping or state, named by the host.
+        raise ValueError(str(e)) from None
     except Exception as e:  # noqa: BLE001 - the user's code
         raise ValueError(
             f"`{spec}` cannot be built and snapshot for {scenario_file} ({type(e).__name__}: "
@@ -362,7 +374,7 @@ def _check(cls: Type[Any], spec: ComponentSpec, scenario_file: Path) -> None:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m skidsim.component",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("component", help="FILE.py:CLASS")
+    p.add_argument("component", help="FILE.py:CLASS, or FILE.fmu")
     p.add_argument("--role", choices=sorted(ROLES), default="controller")
     p.add_argument("--run-id")
     p.add_argument("--connect", action="append", default=[], help="the time-master's endpoint")

@@ -1,0 +1,225 @@
+"""FMI 2.0 co-simulation units in the controller's and the plant's place (docs/components.md,
+"FMUs"), run by ``skidsim run SCENARIO --controller unit.fmu`` (``--plant``) with the real
+services: the PD unit built here from C (fmu/pd_unit.c, fmu/build_units.py) runs the paper's
+run, repeats its digest, gives the outputs of the same law as a Python component, survives a
+SIGKILL and a crash of its own native code through its serialized state; the unit without state
+support is refused where the run takes checkpoints; a plant unit closes the loop; a unit or a
+mapping that cannot run is refused before the run (exit 2); a doStep error ends the run naming
+the step (exit 1)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from skidsim.launch import scenario_with
+
+from conftest import HERE, REPO, SCENARIOS, diff_runs
+
+try:
+    import fmpy
+except ImportError:
+    if os.environ.get("CI"):
+        raise
+    pytest.skip("FMPy hosts the units: pip install 'skidsim[fmu]'", allow_module_level=True)
+
+sys.path.insert(0, str(HERE / "fmu"))
+from build_units import PLANT, build_unit  # noqa: E402
+
+PAPER = SCENARIOS / "paper.toml"
+#: The paper's full run, 100 000 steps: minutes on a loaded machine.
+FULL = 1200
+PLATFORM_PD = REPO / "clients/python/examples/pd_controller.py:PlatformPd"
+
+
+@pytest.fixture(scope="module")
+def units(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if shutil.which("gcc") is None:
+        (pytest.fail if os.environ.get("CI") else pytest.skip)("gcc builds the test units")
+    d = tmp_path_factory.mktemp("units")
+    build_unit(d / "pd.fmu")
+    build_unit(d / "pd-stateless.fmu", state=False)
+    build_unit(d / "plant.fmu", PLANT)
+    return d
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The paper's run, 3 s, a checkpoint every second."""
+    d = tmp_path_factory.mktemp("fmu-scenarios")
+    return scenario_with(PAPER, d / "short.toml", duration=3.0, checkpoint_every=1.0)
+
+
+def _with_mapping(scenario: Path, dest: Path, mapping: str) -> Path:
+    dest.write_text(scenario.read_text() + "\n" + mapping)
+    return dest
+
+
+def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, units, bin_dir):
+    unit = str(units / "pd.fmu")
+    first = skidsim_run(PAPER, "--controller", unit, name="first", timeout=FULL)
+    again = skidsim_run(PAPER, "--controller", unit, name="again", timeout=FULL)
+    python = skidsim_run(PAPER, "--controller", str(PLATFORM_PD), name="python", timeout=FULL)
+    for r in (first, again, python):
+        assert r.code == 0, r.stderr
+        assert r.summary()["completed"]
+    assert first.rows() == 100_000
+    assert again.summary()["digest"] == first.summary()["digest"]
+    # The same law in C, evaluated in the same order, its cos glibc's as Python's math.cos
+    # is, no FMA contraction (build_units.py): the same bits.
+    report = diff_runs(bin_dir, python.out, first.out)
+    assert report["rows"] == 100_000
+    assert report["identical"], report
+    assert first.summary()["digest"] == python.summary()["digest"]
+    assert (first.out / "controller.component").read_text().strip() == unit
+
+
+def test_a_sigkilled_unit_comes_back_through_its_serialized_state(skidsim_run, units, tmp_path):
+    # With an integral term the unit's state changes its outputs; a restore that lost it, or
+    # its time, would compute other outputs again (the recorder fails the run) or fail doStep.
+    scenario = _with_mapping(PAPER, tmp_path / "pid.toml",
+                             "[components.fmu.controller.parameters]\nki_x = 50.0\n")
+    unit = str(units / "pd.fmu")
+    first = skidsim_run(scenario, "--controller", unit, name="first", timeout=FULL)
+    killed = skidsim_run(scenario, "--controller", unit, "--kill", "controller-service@40",
+                         name="killed", timeout=FULL)
+    for r in (first, killed):
+        assert r.code == 0, r.stderr
+    assert killed.summary()["network"]["restarts"] == 1
+    assert killed.summary()["digest"] == first.summary()["digest"]
+
+
+def test_a_crash_in_the_units_native_code_kills_only_its_process(skidsim_run, units, short,
+                                                                 tmp_path):
+    marker = tmp_path / "crashed"
+    scenario = _with_mapping(short, tmp_path / "crash.toml",
+                             "[components.fmu.controller.parameters]\ncrash_at_step = 1500\n"
+                             f'crash_marker = "{marker}"\n')
+    unit = str(units / "pd.fmu")
+    clean = skidsim_run(short, "--controller", unit, name="clean")
+    crashed = skidsim_run(scenario, "--controller", unit, name="crashed")
+    assert clean.code == 0, clean.stderr
+    assert crashed.code == 0, crashed.stderr
+    assert marker.exists()
+    assert crashed.summary()["network"]["restarts"] == 1
+    assert crashed.summary()["digest"] == clean.summary()["digest"]
+
+
+def test_a_unit_without_state_support_runs_only_without_checkpoints(skidsim_run, units, short,
+                                                                    tmp_path):
+    stateless = str(units / "pd-stateless.fmu")
+    refused = skidsim_run(short, "--controller", stateless, name="refused")
+    assert refused.code == 2, refused.stderr
+    assert f"{stateless} cannot give its state for the run's checkpoints: " \
+           "canGetAndSetFMUstate and canSerializeFMUstate false" in refused.stderr, refused.stderr
+    assert "checkpoint_every = 0" in refused.stderr
+    plain = scenario_with(short, tmp_path / "no-checkpoints.toml", checkpoint_every=0.0)
+    ran = skidsim_run(plain, "--controller", stateless, name="stateless")
+    stateful = skidsim_run(plain, "--controller", str(units / "pd.fmu"), name="stateful")
+    assert ran.code == 0, ran.stderr
+    assert stateful.code == 0, stateful.stderr
+    assert ran.summary()["digest"] == stateful.summary()["digest"]
+
+
+def _not_a_zip(d: Path) -> Path:
+    (d / "text.fmu").write_text("not a zip\n")
+    return d / "text.fmu"
+
+
+def _no_description(d: Path) -> Path:
+    with zipfile.ZipFile(d / "empty.fmu", "w") as z:
+        z.writestr("readme.txt", "no model description\n")
+    return d / "empty.fmu"
+
+
+@pytest.mark.parametrize("make, says", [
+    (_not_a_zip, "is not an FMU: not a zip archive"),
+    (_no_description, "is not an FMU: no modelDescription.xml in it"),
+    (lambda d: build_unit(d / "nobin.fmu", binary=False),
+     f"has no binary for this platform: binaries/{fmpy.platform}/skidsim_pd"),
+    (lambda d: build_unit(d / "fmi3.fmu", fmi_version="3.0"),
+     "is an FMI 3.0 unit: skidsim hosts FMI 2.0 co-simulation units"),
+    (lambda d: build_unit(d / "me.fmu", cosimulation=False),
+     "has no co-simulation interface (model exchange only)"),
+])
+def test_a_unit_that_cannot_be_hosted_is_refused_before_the_run(skidsim_run, units, short,
+                                                                tmp_path, make, says: str):
+    unit = make(tmp_path)
+    r = skidsim_run(short, "--controller", str(unit), name="refused")
+    assert r.code == 2, r.stderr
+    assert f"the controller component {unit} does not load" in r.stderr, r.stderr
+    assert f"{unit}" in r.stderr and says in r.stderr, r.stderr
+    assert not (tmp_path / "refused" / "samples.csv").exists()
+
+
+@pytest.mark.parametrize("mapping, says", [
+    ('inputs = { e_x = "nope" }', "has no variable `nope` (the controller's input `e_x`)"),
+    ('outputs = { u1 = "e_x" }',
+     "the controller's output `u1` is the unit's `e_x`, whose causality is input, not output"),
+    ('inputs = { segment = "e_x" }',
+     "the controller's input `segment` is the unit's `e_x`, of type Real, not Integer"),
+    ('inputs = { eta1 = "e_x" }',
+     "the controller's input `eta1` is in m/s, the unit's `e_x` in m"),
+    ('inputs = { e_x = "e_y" }', "its input `e_x` is fed by nothing"),
+    ('inputs = { speed = "e_x" }', "the controller has no input `speed`"),
+    ("parameters = { fail_at_step = 1.5 }",
+     "parameter `fail_at_step` is Integer, and is given 1.5"),
+    ("parameters = { u1 = 1.0 }", "sets `u1`, a variable of causality output of the unit"),
+])
+def test_a_mapping_that_does_not_fit_the_unit_is_refused_before_the_run(skidsim_run, units,
+                                                                        short, tmp_path,
+                                                                        mapping: str,
+                                                                        says: str):
+    scenario = _with_mapping(short, tmp_path / "mapped.toml",
+                             f"[components.fmu.controller]\n{mapping}\n")
+    r = skidsim_run(scenario, "--controller", str(units / "pd.fmu"), name="refused")
+    assert r.code == 2, r.stderr
+    assert says in r.stderr, r.stderr
+
+
+def test_a_unit_takes_no_role_but_the_controllers_or_the_plants(skidsim_run, units, short):
+    r = skidsim_run(short, "--trajectory", str(units / "pd.fmu"), name="trajectory")
+    assert r.code == 2, r.stderr
+    assert "an FMU takes the controller's or the plant's place, not the trajectory's" in r.stderr
+    # The PD unit as a plant: it has none of the plant's inputs and outputs.
+    r = skidsim_run(short, "--plant", str(units / "pd.fmu"), name="plant")
+    assert r.code == 2, r.stderr
+    assert "its input `e_x` is fed by nothing" in r.stderr, r.stderr
+
+
+def test_a_dostep_error_ends_the_run_naming_the_step(skidsim_run, units, short, tmp_path):
+    scenario = _with_mapping(short, tmp_path / "fails.toml",
+                             "[components.fmu.controller.parameters]\nfail_at_step = 1200\n")
+    unit = units / "pd.fmu"
+    r = skidsim_run(scenario, "--controller", str(unit), name="fails")
+    assert r.code == 1, r.stderr
+    assert f"controller component `{unit}` at step 1200: the unit's fmi2DoStep from t = 1.2 s " \
+           "failed" in r.stderr, r.stderr
+    assert r.rows() <= 1200
+    assert not r.summary()["completed"]
+
+
+def test_a_plant_unit_takes_the_plants_place(skidsim_run, units, short, tmp_path):
+    plant = str(units / "plant.fmu")
+    first = skidsim_run(short, "--plant", plant, name="first")
+    again = skidsim_run(short, "--plant", plant, name="again")
+    killed = skidsim_run(short, "--plant", plant, "--kill", "plant-service@1.5", name="killed")
+    both = skidsim_run(short, "--plant", plant, "--controller", str(units / "pd.fmu"),
+                       name="both")
+    for r in (first, again, killed, both):
+        assert r.code == 0, r.stderr
+    assert again.summary()["digest"] == first.summary()["digest"]
+    assert killed.summary()["network"]["restarts"] == 1
+    assert killed.summary()["digest"] == first.summary()["digest"]
+    assert both.summary()["digest"] != first.summary()["digest"]
+    # The unit starts where the scenario says, or is refused.
+    moved = _with_mapping(short, tmp_path / "moved.toml",
+                          "[components.fmu.plant.parameters]\ninitial_x = 5.0\n")
+    r = skidsim_run(moved, "--plant", plant, name="moved")
+    assert r.code == 2, r.stderr
+    assert "its `x` starts at 5.0, the scenario's initial x is -10.0" in r.stderr, r.stderr
