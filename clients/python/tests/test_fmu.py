@@ -32,7 +32,7 @@ sys.path.insert(0, str(HERE / "fmu"))
 from build_units import PLANT, build_unit  # noqa: E402
 
 PAPER = SCENARIOS / "paper.toml"
-#: The paper's full run, 100 000 steps: minutes on a loaded machine.
+#: The paper's full run, 100 000 steps: a minute or two on a loaded machine.
 FULL = 1200
 PLATFORM_PD = REPO / "clients/python/examples/pd_controller.py:PlatformPd"
 
@@ -65,11 +65,18 @@ def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, un
     first = skidsim_run(PAPER, "--controller", unit, name="first", timeout=FULL)
     again = skidsim_run(PAPER, "--controller", unit, name="again", timeout=FULL)
     python = skidsim_run(PAPER, "--controller", str(PLATFORM_PD), name="python", timeout=FULL)
-    for r in (first, again, python):
+    # SIGKILLed at 40 s, the unit comes back in a new process through its serialized state: a
+    # restore that lost its time would fail doStep (pd_unit.c checks it), one that lost its
+    # state would compute other outputs again (the recorder fails the run).
+    killed = skidsim_run(PAPER, "--controller", unit, "--kill", "controller-service@40",
+                         name="killed", timeout=FULL)
+    for r in (first, again, python, killed):
         assert r.code == 0, r.stderr
         assert r.summary()["completed"]
     assert first.rows() == 100_000
     assert again.summary()["digest"] == first.summary()["digest"]
+    assert killed.summary()["network"]["restarts"] == 1
+    assert killed.summary()["digest"] == first.summary()["digest"]
     # The same law in C, evaluated in the same order, its cos glibc's as Python's math.cos
     # is, no FMA contraction (build_units.py): the same bits.
     report = diff_runs(bin_dir, python.out, first.out)
@@ -79,35 +86,25 @@ def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, un
     assert (first.out / "controller.component").read_text().strip() == unit
 
 
-def test_a_sigkilled_unit_comes_back_through_its_serialized_state(skidsim_run, units, tmp_path):
-    # With an integral term the unit's state changes its outputs; a restore that lost it, or
-    # its time, would compute other outputs again (the recorder fails the run) or fail doStep.
-    scenario = _with_mapping(PAPER, tmp_path / "pid.toml",
-                             "[components.fmu.controller.parameters]\nki_x = 50.0\n")
-    unit = str(units / "pd.fmu")
-    first = skidsim_run(scenario, "--controller", unit, name="first", timeout=FULL)
-    killed = skidsim_run(scenario, "--controller", unit, "--kill", "controller-service@40",
-                         name="killed", timeout=FULL)
-    for r in (first, killed):
-        assert r.code == 0, r.stderr
-    assert killed.summary()["network"]["restarts"] == 1
-    assert killed.summary()["digest"] == first.summary()["digest"]
-
-
 def test_a_crash_in_the_units_native_code_kills_only_its_process(skidsim_run, units, short,
                                                                  tmp_path):
-    marker = tmp_path / "crashed"
-    scenario = _with_mapping(short, tmp_path / "crash.toml",
-                             "[components.fmu.controller.parameters]\ncrash_at_step = 1500\n"
-                             f'crash_marker = "{marker}"\n')
+    # With an integral term the unit's state changes its outputs: the restored process must
+    # get it back to compute the steps after the checkpoint again as they were.
+    integral = "[components.fmu.controller.parameters]\nki_x = 50.0\n"
+    marker = tmp_path / "crash-marker"
+    clean = _with_mapping(short, tmp_path / "clean.toml", integral)
+    crash = _with_mapping(short, tmp_path / "crash.toml",
+                          f'{integral}crash_at_step = 1500\ncrash_marker = "{marker}"\n')
     unit = str(units / "pd.fmu")
-    clean = skidsim_run(short, "--controller", unit, name="clean")
-    crashed = skidsim_run(scenario, "--controller", unit, name="crashed")
-    assert clean.code == 0, clean.stderr
-    assert crashed.code == 0, crashed.stderr
+    plain = skidsim_run(short, "--controller", unit, name="plain")
+    clean_run = skidsim_run(clean, "--controller", unit, name="clean")
+    crashed = skidsim_run(crash, "--controller", unit, name="crashed")
+    for r in (plain, clean_run, crashed):
+        assert r.code == 0, r.stderr
     assert marker.exists()
     assert crashed.summary()["network"]["restarts"] == 1
-    assert crashed.summary()["digest"] == clean.summary()["digest"]
+    assert crashed.summary()["digest"] == clean_run.summary()["digest"]
+    assert clean_run.summary()["digest"] != plain.summary()["digest"]
 
 
 def test_a_unit_without_state_support_runs_only_without_checkpoints(skidsim_run, units, short,
@@ -205,21 +202,25 @@ def test_a_dostep_error_ends_the_run_naming_the_step(skidsim_run, units, short, 
 
 
 def test_a_plant_unit_takes_the_plants_place(skidsim_run, units, short, tmp_path):
-    plant = str(units / "plant.fmu")
-    first = skidsim_run(short, "--plant", plant, name="first")
-    again = skidsim_run(short, "--plant", plant, name="again")
-    killed = skidsim_run(short, "--plant", plant, "--kill", "plant-service@1.5", name="killed")
-    both = skidsim_run(short, "--plant", plant, "--controller", str(units / "pd.fmu"),
-                       name="both")
+    # The PD law closes the loop around the plain plant unit (the paper's law, tuned for the
+    # paper's model, drives it out of range).
+    plant = ("--plant", str(units / "plant.fmu"))
+    pd = ("--controller", str(PLATFORM_PD))
+    first = skidsim_run(short, *plant, *pd, name="first")
+    again = skidsim_run(short, *plant, *pd, name="again")
+    killed = skidsim_run(short, *plant, *pd, "--kill", "plant-service@1.5", name="killed")
+    both = skidsim_run(short, *plant, "--controller", str(units / "pd.fmu"), name="both")
     for r in (first, again, killed, both):
         assert r.code == 0, r.stderr
+    assert first.rows() == 3000
     assert again.summary()["digest"] == first.summary()["digest"]
     assert killed.summary()["network"]["restarts"] == 1
     assert killed.summary()["digest"] == first.summary()["digest"]
-    assert both.summary()["digest"] != first.summary()["digest"]
+    # Two units in the loop: the PD unit gives the Python law's bits here too.
+    assert both.summary()["digest"] == first.summary()["digest"]
     # The unit starts where the scenario says, or is refused.
     moved = _with_mapping(short, tmp_path / "moved.toml",
                           "[components.fmu.plant.parameters]\ninitial_x = 5.0\n")
-    r = skidsim_run(moved, "--plant", plant, name="moved")
+    r = skidsim_run(moved, *plant, *pd, name="moved")
     assert r.code == 2, r.stderr
     assert "its `x` starts at 5.0, the scenario's initial x is -10.0" in r.stderr, r.stderr

@@ -74,7 +74,7 @@ PLANT = Model(
                        ("eps_eta3", "N")],
     outputs=_STATE,
     parameters=[("m_tot", "kg", 0.0), ("c", "m", 0.0), ("r", "m", 0.0), ("m2", "kg", 0.0),
-                ("g", "m/s2", 0.0), ("ell", "m", 0.0), ("j1", "kg.m2", 0.0)]
+                ("g", "m/s2", 0.0), ("ell", "m", 0.0), ("i_r", "kg.m2", 0.0)]
     + [(f"initial_{n}", u, 0.0) for n, u in _STATE])
 
 
