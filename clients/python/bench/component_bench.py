@@ -10,10 +10,9 @@ digest is checked against the first Rust run's when the component is the paper's
 (``--same-digest``).
 
 The component can be an FMI unit (``--controller unit.fmu``, docs/components.md, "FMUs"); the
-bench then also times the unit's calls alone, in this process, outside a run: one step of the
-adapter (fmi2SetReal, fmi2DoStep, fmi2GetReal on the paper's first inputs) and one snapshot and
-restore of its state (fmi2GetFMUstate + fmi2SerializeFMUstate, fmi2DeSerializeFMUstate +
-fmi2SetFMUstate), each the median of ``--unit-rounds`` rounds of ``--unit-calls`` calls.
+bench then also times the unit's calls alone, in this process, outside a run (:func:`unit_timing`:
+fmi2DoStep, the adapter's step, a state get and set, a checkpoint's snapshot and restore), each
+the median of ``--unit-rounds`` rounds of ``--unit-calls`` calls.
 
     python clients/python/bench/component_bench.py [--scenario scenarios/paper.toml] [--repeat 3] \\
         [--controller clients/python/examples/paper_controller.py:PaperController] [--json FILE]
@@ -58,10 +57,14 @@ def _median_us(f, calls: int, rounds: int) -> float:
 
 
 def unit_timing(unit: Path, scenario: Path, calls: int, rounds: int) -> Dict[str, float]:
-    """µs per adapter step and per snapshot + restore of the unit, outside a run."""
+    """µs per call of the unit, outside a run: fmi2DoStep alone, the adapter's whole step
+    (its inputs gathered, fmi2SetReal, fmi2DoStep, fmi2GetReal), a state get and set in memory
+    (fmi2GetFMUstate + fmi2SetFMUstate), and the snapshot and the restore of a checkpoint (with
+    fmi2SerializeFMUstate, fmi2DeSerializeFMUstate)."""
     from skidsim.fmu import adapter
     s = Scenario.from_toml(scenario.read_text())
     controller = adapter(unit, "controller")(s)
+    fmu, dt = controller.fmu, s.dt
     measured = wire.State(q=s.initial_q, zeta=s.initial_zeta)
     zero = (0.0, 0.0)
     reference = wire.Reference(
@@ -70,16 +73,27 @@ def unit_timing(unit: Path, scenario: Path, calls: int, rounds: int) -> Dict[str
         omegadot_d=0.0, q_rd=s.arm_reference, qdot_rd=zero, qddot_rd=zero)
     k = [0]
 
+    def do_step() -> None:
+        fmu.doStep(k[0] * dt, dt)
+        k[0] += 1
+
     def step() -> None:
         controller.step(k[0], measured, reference)
         k[0] += 1
 
+    def get_set() -> None:
+        state = fmu.getFMUstate()
+        fmu.setFMUstate(state)
+        fmu.freeFMUstate(state)
+
+    do_step_us = _median_us(do_step, calls, rounds)
     step_us = _median_us(step, calls, rounds)
+    get_set_us = _median_us(get_set, calls, rounds)
     snapshot = controller.snapshot()
     snapshot_us = _median_us(controller.snapshot, calls, rounds)
     restore_us = _median_us(lambda: controller.restore(snapshot), calls, rounds)
-    return {"step_us": step_us, "snapshot_us": snapshot_us, "restore_us": restore_us,
-            "state_bytes": len(snapshot)}
+    return {"do_step_us": do_step_us, "step_us": step_us, "get_set_us": get_set_us,
+            "snapshot_us": snapshot_us, "restore_us": restore_us, "state_bytes": len(snapshot)}
 
 
 def main() -> int:
@@ -121,8 +135,11 @@ def main() -> int:
         timing = unit_timing(Path(args.controller), args.scenario, args.unit_calls,
                              args.unit_rounds)
         result["unit"] = timing
-        print(f"unit step         {timing['step_us']:8.2f} µs (fmi2SetReal, fmi2DoStep, "
-              "fmi2GetReal, through the adapter)")
+        print(f"unit doStep       {timing['do_step_us']:8.2f} µs (fmi2DoStep alone)")
+        print(f"unit step         {timing['step_us']:8.2f} µs (the adapter's: inputs, "
+              "fmi2SetReal, fmi2DoStep, fmi2GetReal)")
+        print(f"unit get + set    {timing['get_set_us']:8.2f} µs (fmi2GetFMUstate + "
+              "fmi2SetFMUstate)")
         print(f"unit snapshot     {timing['snapshot_us']:8.2f} µs (get + serialize, "
               f"{timing['state_bytes']} bytes)")
         print(f"unit restore      {timing['restore_us']:8.2f} µs (deserialize + set)")
