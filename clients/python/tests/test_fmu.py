@@ -135,6 +135,7 @@ def _no_description(d: Path) -> Path:
 
 
 @pytest.mark.parametrize("make, says", [
+    (lambda d: d / "missing.fmu", "missing.fmu: no such file"),
     (_not_a_zip, "is not an FMU: not a zip archive"),
     (_no_description, "is not an FMU: no modelDescription.xml in it"),
     (lambda d: build_unit(d / "nobin.fmu", binary=False),

@@ -31,6 +31,7 @@ import shutil
 import sys
 import tempfile
 import zipfile
+from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Type
@@ -211,7 +212,6 @@ class UnitLog:
         self.last: Optional[str] = None
 
     def callbacks(self) -> Any:
-        from ctypes import byref
         import fmpy
         from fmpy import fmi2
         from fmpy.logging import addLoggerProxy
@@ -223,11 +223,13 @@ class UnitLog:
         addLoggerProxy(byref(callbacks))
         return callbacks
 
-    def _log(self, env: Any, instance: bytes, status: int, category: bytes,
-             message: bytes) -> None:
-        text = message.decode("utf-8", "replace")
-        print(f"unit {instance.decode('utf-8', 'replace')} [{category.decode('utf-8', 'replace')}]"
-              f" {text}", file=sys.stderr, flush=True)
+    def _log(self, env: Any, instance: Optional[bytes], status: int,
+             category: Optional[bytes], message: Optional[bytes]) -> None:
+        def text_of(b: Optional[bytes]) -> str:
+            return (b or b"").decode("utf-8", "replace")
+        text = text_of(message)
+        print(f"unit {text_of(instance)} [{text_of(category)}] {text}", file=sys.stderr,
+              flush=True)
         if status >= 1:
             self.last = text
 
