@@ -9,7 +9,8 @@
 * :class:`Controller`, :class:`Plant` and :class:`Trajectory` are a control law, a plant
   model and a reference of your own in the place of that service (``skidsim run SCENARIO
   --controller/--plant/--trajectory FILE.py:CLASS``; :mod:`skidsim.component` runs them,
-  docs/components.md); each gets the run's :class:`Scenario`.
+  docs/components.md); each gets the run's :class:`Scenario`. :mod:`skidsim.fmu` hosts an FMI
+  2.0 co-simulation unit in the controller's or the plant's place (``--controller unit.fmu``).
 * :mod:`skidsim.wire` is the bincode wire format; :mod:`skidsim.errors` the exceptions;
   :mod:`skidsim.launch` starts a run's services on this machine; :mod:`skidsim.timing` the
   seconds-to-step rule; :mod:`skidsim.campaign` runs fault-experiment campaigns (faults × seeds ×
