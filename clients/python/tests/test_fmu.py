@@ -164,6 +164,8 @@ def test_a_unit_that_cannot_be_hosted_is_refused_before_the_run(skidsim_run, uni
     ('inputs = { eta1 = "e_x" }',
      "the controller's input `eta1` is in m/s, the unit's `e_x` in m"),
     ('inputs = { e_x = "e_y" }', "its input `e_x` is fed by nothing"),
+    ('inputs = { e_x = "e_y", e_y = "e_y" }',
+     "its input `e_y` is fed twice, by the controller's `e_x` and `e_y`"),
     ('inputs = { speed = "e_x" }', "the controller has no input `speed`"),
     ("parameters = { fail_at_step = 1.5 }",
      "parameter `fail_at_step` is Integer, and is given 1.5"),

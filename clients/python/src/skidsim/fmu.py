@@ -69,8 +69,8 @@ def _ports(names: str, kind: str, unit: Optional[str]) -> Dict[str, Port]:
 
 @dataclass(frozen=True)
 class Contract:
-    """A role's side of the mapping: what it can feed the unit, what it takes back (``required``
-    of those at least), and the parameters it can set from the scenario."""
+    """A role's side of the mapping: what it can feed the unit and what it takes back
+    (``required`` of those at least); the parameters it sets are :func:`_parameter_sources`."""
 
     inputs: Dict[str, Port]
     outputs: Dict[str, Port]
@@ -307,7 +307,12 @@ def map_unit(unit: Unit, scenario: Scenario, role: str) -> UnitMapping:
                                                              f"`{name}`")
             side_map[name] = var
         mapped[side] = side_map
-    fed = {v.name for v in mapped["inputs"].values()}
+    fed: Dict[str, str] = {}
+    for name, var in mapped["inputs"].items():
+        if var.name in fed:
+            raise UnitError(f"{unit.path}: its input `{var.name}` is fed twice, by the {role}'s "
+                            f"`{fed[var.name]}` and `{name}`")
+        fed[var.name] = name
     for var in unit.md.modelVariables:
         if var.causality == "input" and var.name not in fed:
             raise UnitError(f"{unit.path}: its input `{var.name}` is fed by nothing: name it in "
