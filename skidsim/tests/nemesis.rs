@@ -5,8 +5,9 @@
 //!   (SIGKILL) or hung (SIGSTOP until restarted), each service at most once; a service paused
 //!   (SIGSTOP, then SIGCONT within the heartbeat timeout); a sample lost in flight (the test
 //!   fault of `lockstep/src/lost_sample.rs`); and at most one of the time-master killed (then
-//!   `skidsim resume`) and the recorder's disk full (the output folder on a small tmpfs, filled
-//!   by this test, then emptied for `skidsim resume`);
+//!   `skidsim resume`), the recorder's disk full (the output folder on a small tmpfs, filled
+//!   by this test, then emptied for `skidsim resume`) and its output folder made unwritable
+//!   (immutable, then writable again for `skidsim resume`);
 //! - **Python controller**: the same with the controller a Python process (`skidsim run
 //!   --controller clients/python/examples/paper_controller.py:PaperController`, the Rust
 //!   controller's law, bit for bit), killed once and restarted by `skidsim run`;
@@ -25,8 +26,9 @@
 //!
 //! `SKIDSIM_NEMESIS_SEED` (default 1) and `SKIDSIM_NEMESIS_RUNS` (default 3, the CI's: one run
 //! of each set-up) choose the schedules, `SKIDSIM_NEMESIS_ONLY=I` replays run I alone, and
-//! `SKIDSIM_NEMESIS_LOGS=DIR` keeps every run's logs in `DIR/run-I`. The hosts set-up needs root (network namespaces), the
-//! disk-full fault too (a tmpfs), and the Python controller the checkout's `.venv`; a run that
+//! `SKIDSIM_NEMESIS_LOGS=DIR` keeps every run's logs in `DIR/run-I`,
+//! `SKIDSIM_NEMESIS_RUN_TIMEOUT=S` gives each run (and its resume) S seconds instead of 180. The hosts set-up needs root (network namespaces), the
+//! disk-full and unwritable-folder faults too (a tmpfs, `chattr +i`), and the Python controller the checkout's `.venv`; a run that
 //! cannot have them says it was skipped (in CI it fails).
 
 mod common;
@@ -58,6 +60,19 @@ const PARTICIPANTS: [&str; 3] = ["plant-service", "controller-service", "traject
 /// computed again without a new row; a fault during that recomputation starts it over once
 /// more. A longer stretch is a fault that waited for a timeout rather than its detection.
 const PROGRESS_BOUND: f64 = 15.0;
+
+/// How long a run (or its resume) may take in all: `SKIDSIM_NEMESIS_RUN_TIMEOUT` seconds, by
+/// default [`RUN_TIMEOUT`]. A loaded machine runs the long campaign several times slower; the
+/// bound on progress, not this, is the invariant.
+fn run_timeout() -> Duration {
+    std::env::var("SKIDSIM_NEMESIS_RUN_TIMEOUT")
+        .ok()
+        .map(|v| match v.parse::<f64>() {
+            Ok(s) if s > 0.0 => Duration::from_secs_f64(s),
+            _ => panic!("SKIDSIM_NEMESIS_RUN_TIMEOUT={v}: not a number of seconds > 0"),
+        })
+        .unwrap_or(RUN_TIMEOUT)
+}
 /// Two checkpoint intervals.
 const RECOMPUTED: f64 = 20.0;
 /// A stretch without a new sample shorter than this is the recorder's batching, not a fault.
@@ -113,6 +128,8 @@ enum Fault {
     KillTimeMaster(f64),
     /// The output folder's filesystem filled, then emptied for `skidsim resume`.
     DiskFull(f64),
+    /// The output folder made unwritable, then writable again for `skidsim resume`.
+    Unwritable(f64),
     /// The Python controller killed (`--kill controller-service@T`), restarted by `skidsim run`.
     KillPython(f64),
     /// A host's links down for this many wall seconds.
@@ -129,6 +146,7 @@ impl Fault {
             | Fault::Pause(_, at, _)
             | Fault::KillTimeMaster(at)
             | Fault::DiskFull(at)
+            | Fault::Unwritable(at)
             | Fault::KillPython(at)
             | Fault::CutLink(_, at, _)
             | Fault::KillRouter(at, _) => at,
@@ -145,6 +163,7 @@ impl Fault {
             Fault::LoseSample(_) => "sample lost",
             Fault::KillTimeMaster(_) => "time-master killed, resumed",
             Fault::DiskFull(_) => "disk full, resumed",
+            Fault::Unwritable(_) => "output folder unwritable, resumed",
             Fault::KillPython(_) => "Python controller killed",
             Fault::CutLink(..) => "link cut",
             Fault::KillRouter(_, down) if *down < 1.0 => "router killed within the grace",
@@ -154,7 +173,10 @@ impl Fault {
 
     /// Whether the run ends with it (exit 1), to be resumed.
     fn ends_the_run(&self) -> bool {
-        matches!(self, Fault::KillTimeMaster(_) | Fault::DiskFull(_))
+        matches!(
+            self,
+            Fault::KillTimeMaster(_) | Fault::DiskFull(_) | Fault::Unwritable(_)
+        )
     }
 }
 
@@ -210,7 +232,11 @@ fn schedule(setup: Setup, draw: &mut Draw) -> Vec<Fault> {
                 Fault::KillTimeMaster(draw.time(10.5, SECONDS - 1.0))
             }
             (_, 5) if !has(&faults, Fault::ends_the_run) => {
-                Fault::DiskFull(draw.time(1.0, SECONDS - 1.0))
+                let at = draw.time(1.0, SECONDS - 1.0);
+                match draw.next() % 2 {
+                    0 => Fault::DiskFull(at),
+                    _ => Fault::Unwritable(at),
+                }
             }
             _ => continue,
         };
@@ -312,10 +338,12 @@ fn recovery_time(events: &[(f64, u64)], fault: &Fault) -> f64 {
 
 /// Where the test inflicts its faults.
 enum Target<'a> {
-    /// `skidsim run`'s services, found by their run id; the output folder's disk.
+    /// `skidsim run`'s services, found by their run id; the output folder's disk, and the
+    /// output folder.
     Loopback {
         run_id: &'a str,
         disk: Option<&'a Tmpfs>,
+        folder: Option<&'a Unwritable>,
     },
     Hosts(&'a mut Deployment),
 }
@@ -363,7 +391,10 @@ impl Driver {
             .iter()
             .filter(|f| match setup {
                 Setup::Hosts => true,
-                _ => matches!(f, Fault::Pause(..) | Fault::DiskFull(_)),
+                _ => matches!(
+                    f,
+                    Fault::Pause(..) | Fault::DiskFull(_) | Fault::Unwritable(_)
+                ),
             })
             .cloned()
             .collect();
@@ -409,6 +440,13 @@ impl Driver {
                     disk: Some(disk), ..
                 },
             ) => disk.fill(),
+            (
+                Fault::Unwritable(_),
+                Target::Loopback {
+                    folder: Some(folder),
+                    ..
+                },
+            ) => folder.freeze(),
             (Fault::CutLink(service, _, length), Target::Hosts(d)) => {
                 let host = host_of(service);
                 d.host(host).set_linked(false);
@@ -478,13 +516,14 @@ fn supervised(
         let _ = std::io::BufReader::new(stderr).read_to_string(&mut text);
         text
     });
-    let deadline = Instant::now() + RUN_TIMEOUT;
+    let within = run_timeout();
+    let deadline = Instant::now() + within;
     let status = loop {
         if let Some(status) = run.0.try_wait().unwrap() {
             break status;
         }
         if Instant::now() > deadline {
-            return Err(format!("no end within {RUN_TIMEOUT:?}"));
+            return Err(format!("no end within {within:?}"));
         }
         driver.tick(progress.rows(), target);
         std::thread::sleep(Duration::from_millis(20));
@@ -526,6 +565,10 @@ fn run_locally(
         .as_ref()
         .map_or(dir.to_path_buf(), |d| d.0.clone())
         .join("out");
+    let folder = match faults.iter().any(|f| matches!(f, Fault::Unwritable(_))) {
+        true => Some(Unwritable::at(&out)?),
+        false => None,
+    };
     let mut cmd = skidsim();
     cmd.arg("run")
         .arg(scenario)
@@ -556,6 +599,7 @@ fn run_locally(
     let mut target = Target::Loopback {
         run_id,
         disk: disk.as_ref(),
+        folder: folder.as_ref(),
     };
     let outcome = match supervised(cmd, &progress, &mut driver, &mut target) {
         Err(why) => Outcome::Unexplained(why),
@@ -567,6 +611,9 @@ fn run_locally(
             Some(cause) => {
                 if let Some(disk) = &disk {
                     disk.free();
+                }
+                if let Some(folder) = &folder {
+                    folder.thaw();
                 }
                 let mut resume = skidsim();
                 resume.arg("resume").arg(&out).arg("--quiet");
@@ -602,6 +649,9 @@ fn named_fault(faults: &[Fault], stderr: &str) -> Option<&'static str> {
             Some("the time-master killed")
         }
         Fault::DiskFull(_) if stderr.contains("No space left on device") => Some("disk full"),
+        Fault::Unwritable(_) if stderr.contains("Operation not permitted") => {
+            Some("the output folder unwritable")
+        }
         _ => None,
     })
 }
@@ -627,7 +677,9 @@ fn run_on_hosts(faults: &[Fault], i: u64) -> Result<Ended, String> {
     d.start();
     let progress = Progress::watch(d.out().join("samples.csv"));
     let mut driver = Driver::new(Setup::Hosts, faults);
-    let end = d.supervise(&mut |d| driver.tick(progress.rows(), &mut Target::Hosts(d)));
+    let end = d.supervise(run_timeout(), &mut |d| {
+        driver.tick(progress.rows(), &mut Target::Hosts(d))
+    });
     driver.finish(&mut Target::Hosts(&mut d));
     let outcome = match end {
         Ok(summary) => match summary["digest"].as_str() {

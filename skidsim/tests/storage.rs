@@ -1,7 +1,7 @@
 //! Storage faults lose nothing and fool nobody (docs/faults.md, "Storage faults"): a damaged
-//! checkpoint is refused, never resumed into another result; a disk that fills under a run
-//! fails it loudly with whole rows on disk, and `skidsim resume` completes it once there is
-//! space again.
+//! checkpoint is refused, never resumed into another result; a disk that fills under a run, or
+//! an output folder that becomes unwritable, fails it loudly with whole rows on disk, and
+//! `skidsim resume` completes it once the fault is gone.
 
 mod common;
 
@@ -158,6 +158,57 @@ fn a_full_disk_fails_the_run_loudly_and_resume_completes_it_once_there_is_room()
     assert_eq!(saved.checkpoint.step, 10_000);
 
     disk.resize(64);
+    let o = resume(&out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(summary(&out)["digest"], reference);
+    assert_eq!(whole_rows(&csv), 30_000);
+}
+
+/// The output folder made unwritable (immutable) once the run has recorded past its first
+/// checkpoint: the checkpoint of 20 s cannot be saved. The run fails (exit 1) naming
+/// checkpoint.bin and the reason, every row on disk is whole, checkpoint.bin is the one of
+/// 10 s, and once the folder is writable again `skidsim resume` completes the run to the
+/// unfaulted digest.
+#[test]
+fn an_output_folder_made_unwritable_fails_the_run_loudly_and_resume_completes_it() {
+    let dir = TempDir::new().unwrap();
+    let scenario = shortened("paper.toml", SECONDS, dir.path());
+    let reference = in_process_digest(&scenario);
+    let out = dir.path().join("out");
+    let folder = match Unwritable::at(&out) {
+        Ok(folder) => folder,
+        Err(why) => {
+            eprintln!("SKIPPED, NOT PASSED: the folder cannot be made immutable: {why}");
+            return;
+        }
+    };
+    let mut run = start_run(&scenario, &out, &[]);
+    let csv = out.join("samples.csv");
+    let deadline = std::time::Instant::now() + RUN_TIMEOUT;
+    // 10 500 rows of about 820 bytes: past the checkpoint of 10 s.
+    while std::fs::metadata(&csv).map_or(0, |m| m.len()) < 10_500 * 820 {
+        assert!(std::time::Instant::now() < deadline, "no progress to 10 s");
+        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    folder.freeze();
+    let done = finish(run, &out);
+    folder.thaw();
+    assert_eq!(done.status.code(), Some(1), "{}", done.stderr);
+    let checkpoint = out.join("checkpoint.bin");
+    assert!(
+        done.stderr.contains(&checkpoint.display().to_string())
+            && done.stderr.contains("Operation not permitted")
+            && done.stderr.contains("skidsim resume"),
+        "{}",
+        done.stderr
+    );
+    let rows = whole_rows(&csv);
+    assert!((10_000..30_000).contains(&rows), "{rows} rows");
+    let run_id = done.summary["network"]["run_id"].as_str().unwrap();
+    let saved = SavedRun::read(&checkpoint, run_id).unwrap();
+    assert_eq!(saved.checkpoint.step, 10_000);
+
     let o = resume(&out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(summary(&out)["digest"], reference);

@@ -17,6 +17,9 @@
 #   4. `python -m skidsim.compose fault --kill plant@30 --hang controller@60` in it (run id
 #      faults): both recovered, the run completed with the same digest, two restores;
 #      summary.json's `restarts` is 2 (0 is the recorder's known gap under compose: a warning);
+#  4b. `SKIDSIM_CONTROLLER_COMPONENT=pd_controller.py:PlatformPd docker compose up` (run id
+#      component): the controller's container runs the Python component, and the digest equals
+#      the host's distributed run of the same component with the run's events.json;
 #   5. the same scenario and events by `skidsim run --secure` on the host, for the speed figure.
 # It prints the times of the first build, the cached build and the run. Everything it started is
 # torn down at the end, also on failure or interrupt; the copy is kept on failure or with --keep.
@@ -42,7 +45,7 @@ while [ $# -gt 0 ]; do
         --worktree) COPY=worktree ;;
         --fresh) FRESH=1 ;;
         --keep) KEEP=1 ;;
-        -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,37p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
     shift
@@ -259,6 +262,29 @@ RESTARTS=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["netw
 [ "$RESTARTS" = 2 ] || fail "run 2: summary.json says restarts ${RESTARTS:-(none)}, the run made 2"
 say "run 2: summary.json counts the 2 restarts"
 say "run 2: kill and hang recovered, digest $FAULT_DIGEST = the unfaulted run's"
+teardown
+
+# 4b. a Python component in the controller's place (docs/compose.md, Python components)
+COMPONENT=pd_controller.py:PlatformPd
+say "run 3: SKIDSIM_CONTROLLER_COMPONENT=$COMPONENT compose up (run id component)"
+COMPONENT_OUT=$CLONE/out/compose/component
+rc=0
+(cd "$CLONE" && SKIDSIM_RUN_ID=component SKIDSIM_CONTROLLER_COMPONENT=$COMPONENT \
+    timeout "$TIMEOUT" "${COMPOSE[@]}" up --no-color) >"$WORK/component-up.log" 2>&1 || rc=$?
+[ $rc = 0 ] || { tail -n 40 "$WORK/component-up.log" >&2; fail "run 3: compose up exited $rc"; }
+grep -q "the controller is the Python component $COMPONENT" <(docker logs "$(container controller)" 2>&1) \
+    || fail "run 3: the controller's container did not run the component"
+[ "$(state controller '{{.State.ExitCode}}')" = 0 ] || fail "run 3: the component's container exited $(state controller '{{.State.ExitCode}}')"
+COMPONENT_DIGEST=$(json "$COMPONENT_OUT/summary.json" digest)
+[ -n "$COMPONENT_DIGEST" ] || fail "run 3: no digest in $COMPONENT_OUT/summary.json"
+# The same component and events on the host, distributed: the same digest.
+timeout "$TIMEOUT" "$SKIDSIM" run --quiet --events "$COMPONENT_OUT/events.json" --out "$WORK/ref/component" \
+    --controller "$REPO/clients/python/examples/$COMPONENT" --python "$PY" \
+    "$REPO/scenarios/paper-clients.toml" >"$WORK/ref/component.log" 2>&1 \
+    || { tail -n 5 "$WORK/ref/component.log" >&2; fail "run 3: the host run of the component failed"; }
+[ "$(json "$WORK/ref/component/summary.json" digest)" = "$COMPONENT_DIGEST" ] \
+    || fail "run 3: compose's digest $COMPONENT_DIGEST != the host run's of the same component and events"
+say "run 3: the component ran under compose, digest $COMPONENT_DIGEST = the host run's"
 teardown
 
 # 5. the local distributed run, secured as compose's is, for the speed figure

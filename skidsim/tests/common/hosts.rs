@@ -418,7 +418,7 @@ impl Deployment {
     /// time-master names lost is killed if still there and started again. Then waits for the
     /// others, checks that each exited 0, and returns the recorder's summary.json.
     pub fn finish(&mut self) -> Value {
-        self.supervise(&mut |_| {})
+        self.supervise(RUN_TIMEOUT, &mut |_| {})
             .unwrap_or_else(|why| panic!("{why}\n{}", self.logs()))
     }
 
@@ -427,9 +427,10 @@ impl Deployment {
     /// service is started again only once its site's router runs, else it could not join.
     pub fn supervise(
         &mut self,
+        within: Duration,
         meanwhile: &mut dyn FnMut(&mut Deployment),
     ) -> Result<Value, String> {
-        let deadline = Instant::now() + RUN_TIMEOUT;
+        let deadline = Instant::now() + within;
         let mut lost = vec![];
         loop {
             let recorder = self.processes.get_mut("recorder").unwrap();
@@ -440,7 +441,7 @@ impl Deployment {
                 break;
             }
             if Instant::now() > deadline {
-                return Err(format!("no end within {RUN_TIMEOUT:?}"));
+                return Err(format!("no end within {within:?}"));
             }
             meanwhile(self);
             if let Some(now) = self

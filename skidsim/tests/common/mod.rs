@@ -281,3 +281,48 @@ impl Drop for Tmpfs {
         let _ = Command::new("umount").arg("-l").arg(&self.0).status();
     }
 }
+
+/// A folder that can be made unwritable under a running process: immutable (`chattr +i`),
+/// which refuses even root a new file or a rename in it, while files already open stay
+/// writable. Writable again when dropped, so that the test's folder can be removed.
+pub struct Unwritable(PathBuf);
+
+impl Unwritable {
+    /// The folder `dir` (made if missing), or why it cannot be made immutable here (not root,
+    /// no `chattr`, a filesystem without the flag).
+    pub fn at(dir: &Path) -> Result<Unwritable, String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let folder = Unwritable(dir.to_path_buf());
+        folder.chattr("+i")?;
+        folder.chattr("-i")?;
+        Ok(folder)
+    }
+
+    /// Makes it unwritable.
+    pub fn freeze(&self) {
+        self.chattr("+i").unwrap();
+    }
+
+    /// Makes it writable again.
+    pub fn thaw(&self) {
+        self.chattr("-i").unwrap();
+    }
+
+    fn chattr(&self, flag: &str) -> Result<(), String> {
+        let o = Command::new("chattr")
+            .arg(flag)
+            .arg(&self.0)
+            .output()
+            .map_err(|e| format!("chattr: {e}"))?;
+        match o.status.success() {
+            true => Ok(()),
+            false => Err(String::from_utf8_lossy(&o.stderr).into_owned()),
+        }
+    }
+}
+
+impl Drop for Unwritable {
+    fn drop(&mut self) {
+        let _ = self.chattr("-i");
+    }
+}

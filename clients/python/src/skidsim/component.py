@@ -153,6 +153,12 @@ class ComponentParticipant(Federate):
     def _publish_record(self, first: int, items: List[Any]) -> None:
         self.publish(self.RECORD, first, wire.Batch(items))
 
+    def _direct_callbacks(self) -> bool:
+        # The loop waits for its inputs while nothing else of the component runs Python code:
+        # taken on Zenoh's thread, an input wakes the loop without a hop through a thread of
+        # its own (docs/components.md, Speed).
+        return True
+
     def _own_state(self) -> Any:
         """The runner's own part of the role's state at a checkpoint (picklable), if any."""
         return None
