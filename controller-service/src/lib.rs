@@ -3,16 +3,17 @@
 //! to the plant at once and to the recorders in batches.
 
 use skidsim_lockstep::batch::Batcher;
-use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
+use skidsim_lockstep::drive::Stepper;
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::service::ServiceKind;
 use skidsim_model::controller::{Controller, ControllerInput, ControllerOutput};
 use skidsim_model::core::Core;
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::wire::{AnySample, Role, Topic};
+use skidsim_services::cores;
+use skidsim_services::service::ServiceKind;
 
 /// What the service is, for its `main` and for a test that runs it in its own process.
 pub const KIND: ServiceKind = ServiceKind {
@@ -35,9 +36,7 @@ impl Stepper for ControllerService {
         k: u64,
         events: &[ScheduledEvent],
     ) -> Result<(), Stop> {
-        for e in events {
-            self.controller.apply(&e.event);
-        }
+        cores::apply_events(&mut self.controller, events);
         let AnySample::State(state) = p.receive(Topic::State, k).await? else {
             unreachable!("state topic carries states")
         };
@@ -60,13 +59,11 @@ impl Stepper for ControllerService {
     }
 
     fn snapshot(&mut self) -> Vec<u8> {
-        encode_snapshot(&self.controller.snapshot())
+        cores::snapshot(&self.controller)
     }
 
     fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
-        self.controller.restore(&decode_snapshot(snapshot)?);
-        self.record.discard();
-        Ok(())
+        cores::restore(&mut self.controller, &mut self.record, snapshot)
     }
 }
 

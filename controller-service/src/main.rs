@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use skidsim_lockstep::service::serve_participant;
+use skidsim_services::service::serve_participant;
 
 fn main() -> ExitCode {
     serve_participant(

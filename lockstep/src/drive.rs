@@ -6,10 +6,9 @@
 use std::future::Future;
 use std::sync::mpsc::channel;
 
-use skidsim_model::events::ScheduledEvent;
-
 use crate::participant::{Participant, Stop, TICK};
 use crate::poller::{run_here, Driving};
+use skidsim_protocol::events::ScheduledEvent;
 use skidsim_protocol::wire::Report;
 
 /// A service's cores behind the lockstep.
@@ -39,22 +38,6 @@ pub trait Stepper {
     /// At the end: the digest of what it recorded (the recorder).
     fn digest(&self) -> Option<String> {
         None
-    }
-}
-
-/// Encodes a snapshot (bincode, as the wire).
-pub fn encode_snapshot<T: serde::Serialize>(state: &T) -> Vec<u8> {
-    bincode::serde::encode_to_vec(state, bincode::config::standard()).expect("snapshots encode")
-}
-
-/// Decodes a snapshot of [`encode_snapshot`]; it comes from the network, so it may be anything.
-pub fn decode_snapshot<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
-    let config =
-        bincode::config::standard().with_limit::<{ skidsim_protocol::wire::MAX_MESSAGE_BYTES }>();
-    match bincode::serde::decode_from_slice(bytes, config) {
-        Ok((state, used)) if used == bytes.len() => Ok(state),
-        Ok((_, used)) => Err(format!("{} trailing bytes", bytes.len() - used)),
-        Err(e) => Err(e.to_string()),
     }
 }
 

@@ -15,7 +15,7 @@
 
 use std::collections::BTreeMap;
 
-use skidsim_model::events::{Event, ScheduledEvent};
+use skidsim_protocol::events::{Event, ScheduledEvent};
 
 use skidsim_protocol::inject::{parse_inject, InjectReply};
 use skidsim_protocol::saved::{Checkpoint, SavedRun};

@@ -3,20 +3,23 @@
 //! around [`TimeMaster`], whose decisions these are. The `time-master` binary parses its
 //! command line into a [`MasterRun`] and calls [`serve`]; a test can do the same in one process.
 
+use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::sync::mpsc::{channel, RecvTimeoutError};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
 use skidsim_protocol::inject::Status;
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
 use skidsim_protocol::saved::{kept_file, write_event_log, SavedRun};
-use skidsim_protocol::seal::{open_from, unsealed};
+use skidsim_protocol::seal::{open_from, unsealed, SealKey};
 use skidsim_protocol::wire::{
     decode, decode_header_of_any_run, encode, Header, JoinReply, JoinRequest, MasterMessage,
     Progress, ReadyReply, Snapshot, WireError, PROTOCOL_VERSION,
 };
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
-use zenoh::query::Query;
+use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
@@ -24,6 +27,9 @@ use crate::liveliness::{Vanished, TOKEN_GRACE};
 use crate::master::{MasterConfig, Phase, TimeMaster};
 use crate::network::NetworkOptions;
 use crate::rejections::{reason_of, Rejections};
+
+/// How often the time-master checks its timeouts and sends again what the run waits for.
+const TICK: Duration = Duration::from_millis(20);
 
 /// Where a run's files go.
 #[derive(Clone, Debug, Default)]
@@ -115,44 +121,67 @@ fn claimed_sender(frame: &[u8]) -> String {
         .map_or_else(|_| "?".into(), |(h, _)| h.source.to_string())
 }
 
-/// Runs the master until the run ends; true if it completed.
-pub fn serve(run: MasterRun) -> Result<bool, String> {
-    let MasterRun {
-        network,
-        keys,
-        config,
-        dt,
-        saved,
-        join_timeout,
-        files,
-    } = run;
-    let zconfig = network.zenoh_config().map_err(|e| e.to_string())?;
-    let session = zenoh::open(zconfig).wait().map_err(|e| e.to_string())?;
-    let (tx, rx) = channel();
-    let t = tx.clone();
-    let _progress = session
-        .declare_subscriber(keys.progress_all())
+/// The run's Zenoh side: the session, what it subscribes and answers (each forwarding to one
+/// channel as [`Inbound`]), the grant publisher and the master's liveliness token. Dropped, the
+/// declarations are undone.
+struct Endpoints {
+    session: zenoh::Session,
+    inbound: Receiver<Inbound>,
+    grants: Publisher<'static>,
+    _subscribers: Vec<Subscriber<()>>,
+    _queryables: Vec<Queryable<()>>,
+    _token: LivelinessToken,
+}
+
+fn zerr(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// Forwards the samples published under `key` as `wrap(name, payload)`, where the name is the
+/// key's last chunk (the sender's, as its key claims).
+fn forward_samples(
+    session: &zenoh::Session,
+    key: String,
+    tx: &Sender<Inbound>,
+    wrap: fn(String, Vec<u8>) -> Inbound,
+) -> Result<Subscriber<()>, String> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
         .callback(move |s| {
-            let _ = t.send(Inbound::Progress(
+            let _ = tx.send(wrap(
                 Keys::last_chunk(s.key_expr().as_str()).to_string(),
                 s.payload().to_bytes().into_owned(),
             ));
         })
         .wait()
-        .map_err(|e| e.to_string())?;
-    let t = tx.clone();
-    let _checkpoints = session
-        .declare_subscriber(keys.checkpoint_all())
-        .callback(move |s| {
-            let _ = t.send(Inbound::Checkpoint(
-                Keys::last_chunk(s.key_expr().as_str()).to_string(),
-                s.payload().to_bytes().into_owned(),
-            ));
-        })
+        .map_err(zerr)
+}
+
+/// Forwards the queries on `key` as `wrap(query)`.
+fn forward_queries(
+    session: &zenoh::Session,
+    key: String,
+    tx: &Sender<Inbound>,
+    wrap: fn(Query) -> Inbound,
+) -> Result<Queryable<()>, String> {
+    let tx = tx.clone();
+    session
+        .declare_queryable(key)
+        .callback(move |q| drop(tx.send(wrap(q))))
         .wait()
-        .map_err(|e| e.to_string())?;
+        .map_err(zerr)
+}
+
+/// Opens the session and declares everything the time-master listens to and publishes.
+fn open_endpoints(network: &NetworkOptions, keys: &Keys) -> Result<Endpoints, String> {
+    let zconfig = network.zenoh_config().map_err(zerr)?;
+    let session = zenoh::open(zconfig).wait().map_err(zerr)?;
+    let (tx, inbound) = channel();
+    let progress = forward_samples(&session, keys.progress_all(), &tx, Inbound::Progress)?;
+    let checkpoints = forward_samples(&session, keys.checkpoint_all(), &tx, Inbound::Checkpoint)?;
     let t = tx.clone();
-    let _alive = session
+    let alive = session
         .liveliness()
         .declare_subscriber(keys.alive_all())
         .callback(move |s| {
@@ -165,54 +194,379 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
             }
         })
         .wait()
-        .map_err(|e| e.to_string())?;
-    let t = tx.clone();
-    let _ready = session
-        .declare_queryable(keys.ready())
-        .callback(move |q| drop(t.send(Inbound::Ready(q))))
-        .wait()
-        .map_err(|e| e.to_string())?;
-    let t = tx.clone();
-    let _inject = session
-        .declare_queryable(keys.inject())
-        .callback(move |q| drop(t.send(Inbound::Inject(q))))
-        .wait()
-        .map_err(|e| e.to_string())?;
-    let t = tx.clone();
-    let _status = session
-        .declare_queryable(keys.status())
-        .callback(move |q| drop(t.send(Inbound::Status(q))))
-        .wait()
-        .map_err(|e| e.to_string())?;
-    let t = tx;
-    let _join = session
-        .declare_queryable(keys.join())
-        .callback(move |q| drop(t.send(Inbound::Join(q))))
-        .wait()
-        .map_err(|e| e.to_string())?;
+        .map_err(zerr)?;
+    let queryables = vec![
+        forward_queries(&session, keys.ready(), &tx, Inbound::Ready)?,
+        forward_queries(&session, keys.inject(), &tx, Inbound::Inject)?,
+        forward_queries(&session, keys.status(), &tx, Inbound::Status)?,
+        forward_queries(&session, keys.join(), &tx, Inbound::Join)?,
+    ];
     let grants = session
         .declare_publisher(keys.grant())
         .congestion_control(CongestionControl::Block)
         .express(true)
         .wait()
-        .map_err(|e| e.to_string())?;
-    let _token = session
+        .map_err(zerr)?;
+    let token = session
         .liveliness()
         .declare_token(keys.alive(MASTER_NAME, std::process::id().into()))
         .wait()
-        .map_err(|e| e.to_string())?;
+        .map_err(zerr)?;
+    Ok(Endpoints {
+        session,
+        inbound,
+        grants,
+        _subscribers: vec![progress, checkpoints, alive],
+        _queryables: queryables,
+        _token: token,
+    })
+}
 
-    let run = keys.run().to_string();
-    let header = Header {
-        protocol: PROTOCOL_VERSION,
-        run: run.clone(),
-        source: MASTER_NAME.to_string(),
-        step: 0,
-        epoch: 0,
-    };
-    let join_deadline = join_timeout;
-    let expected: Vec<String> = config.expected.iter().map(|(n, _)| n.clone()).collect();
-    let mut master = match saved {
+/// The time-master's shell around [`TimeMaster`]: turns each inbound message into a call of the
+/// state machine and its decisions into replies, grants and files.
+struct Shell {
+    run: String,
+    /// The header of what the time-master sends (its step and epoch set per message).
+    header: Header,
+    master: TimeMaster,
+    seal: SealKey,
+    dt: f64,
+    files: RunFiles,
+    start: Instant,
+    join_timeout: Duration,
+    /// The liveliness tokens present, and those away within their grace.
+    alive: BTreeSet<(String, u64)>,
+    vanished: Vanished<(String, u64)>,
+    /// What the run waits for, as last sent.
+    waiting_sent: Option<MasterMessage>,
+    rejections: Rejections,
+}
+
+impl Shell {
+    fn new(
+        run: String,
+        master: TimeMaster,
+        dt: f64,
+        files: RunFiles,
+        join_timeout: Duration,
+    ) -> Shell {
+        Shell {
+            header: Header {
+                protocol: PROTOCOL_VERSION,
+                run: run.clone(),
+                source: MASTER_NAME.to_string(),
+                step: 0,
+                epoch: 0,
+            },
+            run,
+            seal: master.master_key(),
+            master,
+            dt,
+            files,
+            start: Instant::now(),
+            join_timeout,
+            alive: Default::default(),
+            vanished: Vanished::default(),
+            waiting_sent: None,
+            rejections: Rejections::new(MASTER_NAME),
+        }
+    }
+
+    fn now_ms(&self) -> u64 {
+        self.start.elapsed().as_millis() as u64
+    }
+
+    /// Hands one inbound message to the state machine.
+    fn handle(&mut self, inbound: Inbound) {
+        match inbound {
+            Inbound::Join(q) => self.on_join(q),
+            Inbound::Ready(q) => self.on_ready(q),
+            Inbound::Progress(name, bytes) => self.on_progress(name, &bytes),
+            Inbound::Checkpoint(name, bytes) => self.on_checkpoint(name, &bytes),
+            Inbound::Inject(q) => self.on_inject(q),
+            Inbound::Status(q) => self.on_status(q),
+            Inbound::Alive(name, instance, true) => self.on_token_back((name, instance)),
+            Inbound::Alive(name, instance, false) => self.on_token_gone((name, instance)),
+        }
+    }
+
+    fn on_join(&mut self, q: Query) {
+        let reply = match q
+            .payload()
+            .map(|p| decode::<JoinRequest>(&p.to_bytes(), &self.run))
+        {
+            Some(Ok((h, req))) => self.join(&h, &req),
+            Some(Err(e)) => JoinReply::Refused(format!("join request not understood: {e}")),
+            None => JoinReply::Refused("join request without payload".into()),
+        };
+        let _ = q
+            .reply(q.key_expr().clone(), encode(&self.header, &reply))
+            .wait();
+    }
+
+    fn join(&mut self, h: &Header, req: &JoinRequest) -> JoinReply {
+        // A new instance replaces one whose token is away: that one is gone without waiting out
+        // the grace.
+        let replaced = self
+            .vanished
+            .take_where(|(name, instance), _| *name == h.source && *instance != req.instance);
+        for (name, instance) in replaced {
+            self.master.vanished(&name, instance, self.now_ms());
+        }
+        let reply = self.master.join(
+            &h.source,
+            h.protocol,
+            req.role,
+            req.blocking,
+            req.instance,
+            self.now_ms(),
+        );
+        match &reply {
+            JoinReply::Accepted(_) => {
+                tracing::info!("time-master: `{}` joined as {}", h.source, req.role.name())
+            }
+            JoinReply::Refused(why) => tracing::warn!("time-master: refused a join: {why}"),
+        }
+        reply
+    }
+
+    fn on_ready(&mut self, q: Query) {
+        let payload = q.payload().map(|p| p.to_bytes().into_owned());
+        let answer = match payload
+            .as_deref()
+            .map(|p| open_participant(&self.master, p, &self.run))
+        {
+            Some(Ok((h, ()))) => self.master.ready(&h.source, h.epoch, self.now_ms()),
+            Some(Err(e)) => {
+                let sender = claimed_sender(payload.as_deref().unwrap_or_default());
+                self.rejections
+                    .add(reason_of(&e), &sender, || format!("a ready report: {e}"));
+                ReadyReply::Refused(format!("ready report not accepted: {e}"))
+            }
+            None => ReadyReply::Refused("ready report without payload".into()),
+        };
+        let _ = q
+            .reply(
+                q.key_expr().clone(),
+                self.seal.seal(encode(&self.header, &answer)),
+            )
+            .wait();
+    }
+
+    fn on_progress(&mut self, name: String, bytes: &[u8]) {
+        match open_participant::<Progress>(&self.master, bytes, &self.run) {
+            Ok((h, p)) if h.source == name => {
+                let now = self.now_ms();
+                self.master.progress(&name, h.epoch, p, now)
+            }
+            Ok((h, _)) => self.rejections.add("unexpected source", &h.source, || {
+                format!("progress of `{name}` sent by `{}`", h.source)
+            }),
+            Err(e) => self
+                .rejections
+                .add(reason_of(&e), &claimed_sender(bytes), || {
+                    format!("progress of `{name}`: {e}")
+                }),
+        }
+    }
+
+    fn on_checkpoint(&mut self, name: String, bytes: &[u8]) {
+        match open_participant::<Snapshot>(&self.master, bytes, &self.run) {
+            Ok((h, snapshot)) if h.source == name => {
+                let complete = self
+                    .master
+                    .checkpoint(&name, h.epoch, h.step, snapshot.state)
+                    .map(|checkpoint| checkpoint.map(|c| c.step));
+                match complete {
+                    Ok(Some(step)) => self.save_checkpoint(step),
+                    Ok(None) => {}
+                    Err(why) => tracing::warn!("time-master: {why}: ignored"),
+                }
+            }
+            Ok((h, _)) => self.rejections.add("unexpected source", &h.source, || {
+                format!("snapshot of `{name}` sent by `{}`", h.source)
+            }),
+            Err(e) => self
+                .rejections
+                .add(reason_of(&e), &claimed_sender(bytes), || {
+                    format!("snapshot of `{name}`: {e}")
+                }),
+        }
+    }
+
+    /// A checkpoint complete: the file to resume from, and a kept copy for forks.
+    fn save_checkpoint(&mut self, step: u64) {
+        tracing::debug!("time-master: checkpoint of step {step}");
+        if let Some(path) = &self.files.checkpoint_file {
+            save(&mut self.master, path, &self.run);
+        }
+        if let Some(dir) = &self.files.keep_checkpoints {
+            save(&mut self.master, &kept_file(dir, step), &self.run);
+        }
+    }
+
+    fn on_inject(&mut self, q: Query) {
+        let payload = q
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let (reply, placed) = self.master.handle_inject(self.dt, &payload);
+        match placed {
+            Some(e) => {
+                tracing::info!("time-master: injected {:?} at step {}", e.event, e.step);
+                if let Some(path) = &self.files.checkpoint_file {
+                    save(&mut self.master, path, &self.run);
+                }
+            }
+            None => tracing::warn!(
+                "time-master: refused an injection: {}",
+                reply.error.as_deref().unwrap_or("")
+            ),
+        }
+        let json = serde_json::to_vec(&reply).expect("replies serialise");
+        let _ = q.reply(q.key_expr().clone(), json).wait();
+    }
+
+    fn on_status(&self, q: Query) {
+        let json = serde_json::to_vec(&status(&self.run, &self.master, self.dt))
+            .expect("status serialises");
+        let _ = q.reply(q.key_expr().clone(), json).wait();
+    }
+
+    fn on_token_back(&mut self, key: (String, u64)) {
+        if let Some(away) = self.vanished.came_back(&key, Instant::now()) {
+            tracing::info!(
+                "time-master: `{}`'s liveliness token is back after {away:?}",
+                key.0
+            );
+        }
+        self.alive.insert(key);
+    }
+
+    fn on_token_gone(&mut self, key: (String, u64)) {
+        tracing::info!(
+            "time-master: `{}`'s liveliness token vanished: it counts as gone unless it is back \
+             within {TOKEN_GRACE:?}",
+            key.0
+        );
+        self.alive.remove(&key);
+        self.vanished.vanished(key, Instant::now());
+    }
+
+    /// The periodic checks: tokens away past their grace, the join deadline, the timeouts; what
+    /// the run waits for goes out again.
+    fn on_tick(&mut self) {
+        for (name, instance) in self.vanished.gone(Instant::now()) {
+            self.master.vanished(&name, instance, self.now_ms());
+        }
+        if *self.master.phase() == Phase::Barrier && self.start.elapsed() > self.join_timeout {
+            self.master.fail(format!(
+                "the readiness barrier was not reached within {:?}",
+                self.join_timeout
+            ));
+        }
+        self.master.check_timeouts(self.now_ms());
+        self.waiting_sent = None;
+    }
+
+    /// Sends what the state machine decided: what the run waits for (at every tick, and at once
+    /// when it changes), then the grants and the end.
+    fn send_effects(&mut self, grants: &Publisher<'_>) -> Result<(), String> {
+        let waiting = self.master.waiting_message();
+        if let Some(message) = waiting.as_ref().filter(|_| waiting != self.waiting_sent) {
+            let header = Header {
+                epoch: self.master.epoch(),
+                ..self.header.clone()
+            };
+            let _ = grants.put(self.seal.seal(encode(&header, message))).wait();
+            self.waiting_sent = waiting;
+        }
+        self.master.pace(self.now_ms());
+        while let Some(msg) = self.master.poll() {
+            let header = Header {
+                step: self.master.granted(),
+                epoch: self.master.epoch(),
+                ..self.header.clone()
+            };
+            grants
+                .put(self.seal.seal(encode(&header, &msg)))
+                .wait()
+                .map_err(zerr)?;
+            if matches!(msg, MasterMessage::Finished(_) | MasterMessage::Abort(_)) {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the run is over, and if so whether it completed.
+    fn outcome(&self) -> Option<bool> {
+        match self.master.phase() {
+            Phase::Finished => Some(true),
+            Phase::Failed(why) => {
+                tracing::error!("time-master: run failed: {why}");
+                Some(false)
+            }
+            _ => None,
+        }
+    }
+
+    /// After the run: the rejections' summary, the event log and the report, and what each
+    /// participant reported, logged.
+    fn write_end(&mut self) -> Result<(), String> {
+        self.rejections.summarise();
+        if let Some(path) = &self.files.event_log {
+            write_event_log(path, self.master.event_log())?;
+        }
+        if let Some(path) = &self.files.report {
+            let json = serde_json::json!({
+                "restores": self.master.restores(),
+                "stalls": self.master.stalls(),
+            });
+            skidsim_protocol::durable::write_atomically(path, format!("{json}\n").as_bytes())
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        if self.master.restores() > 0 {
+            tracing::info!(
+                "time-master: the run went back to a checkpoint {} time(s)",
+                self.master.restores()
+            );
+        }
+        for report in self.master.reports() {
+            let p = &report.progress;
+            tracing::info!(
+                "time-master: {} ({}): next step {}, finished {}, rejected {}{}",
+                report.name,
+                report.role.name(),
+                p.next_step,
+                p.finished,
+                p.rejected,
+                p.digest
+                    .as_ref()
+                    .map(|d| format!(", digest {d}"))
+                    .unwrap_or_default()
+            );
+        }
+        Ok(())
+    }
+
+    /// Lets the participants read the end before the session closes: waits (2 s at most) for
+    /// their tokens to go.
+    fn linger(&mut self, inbound: &Receiver<Inbound>) {
+        let linger = Instant::now() + Duration::from_secs(2);
+        while self.alive.iter().any(|(n, _)| n != MASTER_NAME) && Instant::now() < linger {
+            if let Ok(Inbound::Alive(name, instance, false)) =
+                inbound.recv_timeout(Duration::from_millis(50))
+            {
+                self.alive.remove(&(name, instance));
+            }
+        }
+    }
+}
+
+/// The state machine of the run: a new one, or one resumed from a saved run.
+fn start_master(config: MasterConfig, saved: Option<SavedRun>) -> TimeMaster {
+    match saved {
         Some(saved) => {
             tracing::info!(
                 "time-master: resuming from the checkpoint of step {}",
@@ -221,258 +575,55 @@ pub fn serve(run: MasterRun) -> Result<bool, String> {
             TimeMaster::resume(config, saved)
         }
         None => TimeMaster::new(config),
-    };
-    let start = Instant::now();
-    let now_ms = || start.elapsed().as_millis() as u64;
-    let mut next_tick = Instant::now();
-    let mut alive: std::collections::BTreeSet<(String, u64)> = Default::default();
-    let mut vanished: Vanished<(String, u64)> = Vanished::default();
-    let mut waiting_sent: Option<MasterMessage> = None;
-    let seal = master.master_key();
-    let mut rejections = Rejections::new(MASTER_NAME);
+    }
+}
+
+/// Runs the master until the run ends; true if it completed.
+pub fn serve(run: MasterRun) -> Result<bool, String> {
+    let MasterRun {
+        network,
+        keys,
+        config,
+        dt,
+        saved,
+        join_timeout,
+        files,
+    } = run;
+    let endpoints = open_endpoints(&network, &keys)?;
+    let expected: Vec<String> = config.expected.iter().map(|(n, _)| n.clone()).collect();
+    let master = start_master(config, saved);
+    let mut shell = Shell::new(keys.run().to_string(), master, dt, files, join_timeout);
     tracing::info!(
-        "time-master: run `{run}` on {:?}, waiting for {}",
+        "time-master: run `{}` on {:?}, waiting for {}",
+        shell.run,
         network.listen,
         expected.join(", ")
     );
-
+    let mut next_tick = Instant::now();
     let outcome = loop {
-        match rx.recv_timeout(next_tick.saturating_duration_since(Instant::now())) {
-            Ok(Inbound::Join(q)) => {
-                let reply = match q
-                    .payload()
-                    .map(|p| decode::<JoinRequest>(&p.to_bytes(), &run))
-                {
-                    Some(Ok((h, req))) => {
-                        // A new instance replaces one whose token is away: that one is gone
-                        // without waiting out the grace.
-                        let replaced = vanished.take_where(|(name, instance), _| {
-                            *name == h.source && *instance != req.instance
-                        });
-                        for (name, instance) in replaced {
-                            master.vanished(&name, instance, now_ms());
-                        }
-                        let reply = master.join(
-                            &h.source,
-                            h.protocol,
-                            req.role,
-                            req.blocking,
-                            req.instance,
-                            now_ms(),
-                        );
-                        match &reply {
-                            JoinReply::Accepted(_) => tracing::info!(
-                                "time-master: `{}` joined as {}",
-                                h.source,
-                                req.role.name()
-                            ),
-                            JoinReply::Refused(why) => {
-                                tracing::warn!("time-master: refused a join: {why}")
-                            }
-                        }
-                        reply
-                    }
-                    Some(Err(e)) => JoinReply::Refused(format!("join request not understood: {e}")),
-                    None => JoinReply::Refused("join request without payload".into()),
-                };
-                let _ = q
-                    .reply(q.key_expr().clone(), encode(&header, &reply))
-                    .wait();
-            }
-            Ok(Inbound::Ready(q)) => {
-                let payload = q.payload().map(|p| p.to_bytes().into_owned());
-                let answer = match payload
-                    .as_deref()
-                    .map(|p| open_participant(&master, p, &run))
-                {
-                    Some(Ok((h, ()))) => master.ready(&h.source, h.epoch, now_ms()),
-                    Some(Err(e)) => {
-                        let sender = claimed_sender(payload.as_deref().unwrap_or_default());
-                        rejections.add(reason_of(&e), &sender, || format!("a ready report: {e}"));
-                        ReadyReply::Refused(format!("ready report not accepted: {e}"))
-                    }
-                    None => ReadyReply::Refused("ready report without payload".into()),
-                };
-                let _ = q
-                    .reply(q.key_expr().clone(), seal.seal(encode(&header, &answer)))
-                    .wait();
-            }
-            Ok(Inbound::Progress(name, bytes)) => {
-                match open_participant::<Progress>(&master, &bytes, &run) {
-                    Ok((h, p)) if h.source == name => master.progress(&name, h.epoch, p, now_ms()),
-                    Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
-                        format!("progress of `{name}` sent by `{}`", h.source)
-                    }),
-                    Err(e) => rejections.add(reason_of(&e), &claimed_sender(&bytes), || {
-                        format!("progress of `{name}`: {e}")
-                    }),
-                }
-            }
-            Ok(Inbound::Checkpoint(name, bytes)) => {
-                match open_participant::<Snapshot>(&master, &bytes, &run) {
-                    Ok((h, snapshot)) if h.source == name => {
-                        match master.checkpoint(&name, h.epoch, h.step, snapshot.state) {
-                            Ok(Some(checkpoint)) => {
-                                let step = checkpoint.step;
-                                tracing::debug!("time-master: checkpoint of step {step}");
-                                if let Some(path) = &files.checkpoint_file {
-                                    save(&mut master, path, &run);
-                                }
-                                if let Some(dir) = &files.keep_checkpoints {
-                                    save(&mut master, &kept_file(dir, step), &run);
-                                }
-                            }
-                            Ok(None) => {}
-                            Err(why) => tracing::warn!("time-master: {why}: ignored"),
-                        }
-                    }
-                    Ok((h, _)) => rejections.add("unexpected source", &h.source, || {
-                        format!("snapshot of `{name}` sent by `{}`", h.source)
-                    }),
-                    Err(e) => rejections.add(reason_of(&e), &claimed_sender(&bytes), || {
-                        format!("snapshot of `{name}`: {e}")
-                    }),
-                }
-            }
-            Ok(Inbound::Inject(q)) => {
-                let payload = q
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
-                let (reply, placed) = master.handle_inject(dt, &payload);
-                match placed {
-                    Some(e) => {
-                        tracing::info!("time-master: injected {:?} at step {}", e.event, e.step);
-                        if let Some(path) = &files.checkpoint_file {
-                            save(&mut master, path, &run);
-                        }
-                    }
-                    None => tracing::warn!(
-                        "time-master: refused an injection: {}",
-                        reply.error.as_deref().unwrap_or("")
-                    ),
-                }
-                let json = serde_json::to_vec(&reply).expect("replies serialise");
-                let _ = q.reply(q.key_expr().clone(), json).wait();
-            }
-            Ok(Inbound::Status(q)) => {
-                let json =
-                    serde_json::to_vec(&status(&run, &master, dt)).expect("status serialises");
-                let _ = q.reply(q.key_expr().clone(), json).wait();
-            }
-            Ok(Inbound::Alive(name, instance, true)) => {
-                let key = (name, instance);
-                if let Some(away) = vanished.came_back(&key, Instant::now()) {
-                    tracing::info!(
-                        "time-master: `{}`'s liveliness token is back after {away:?}",
-                        key.0
-                    );
-                }
-                alive.insert(key);
-            }
-            Ok(Inbound::Alive(name, instance, false)) => {
-                tracing::info!(
-                    "time-master: `{name}`'s liveliness token vanished: it counts as gone unless \
-                     it is back within {TOKEN_GRACE:?}"
-                );
-                let key = (name, instance);
-                alive.remove(&key);
-                vanished.vanished(key, Instant::now());
-            }
+        match endpoints
+            .inbound
+            .recv_timeout(next_tick.saturating_duration_since(Instant::now()))
+        {
+            Ok(inbound) => shell.handle(inbound),
             Err(RecvTimeoutError::Timeout) => {
-                next_tick = Instant::now() + Duration::from_millis(20);
-                for (name, instance) in vanished.gone(Instant::now()) {
-                    master.vanished(&name, instance, now_ms());
-                }
-                if *master.phase() == Phase::Barrier && start.elapsed() > join_deadline {
-                    master.fail(format!(
-                        "the readiness barrier was not reached within {join_deadline:?}"
-                    ));
-                }
-                master.check_timeouts(now_ms());
-                waiting_sent = None;
+                next_tick = Instant::now() + TICK;
+                shell.on_tick();
             }
             Err(RecvTimeoutError::Disconnected) => break false,
         }
         if crate::termination::requested() {
-            master.fail("the time-master was stopped by a signal".into());
+            shell
+                .master
+                .fail("the time-master was stopped by a signal".into());
         }
-        // What the run waits for goes out at every tick, and at once when it changes.
-        let waiting = master.waiting_message();
-        if let Some(message) = waiting.as_ref().filter(|_| waiting != waiting_sent) {
-            let header = Header {
-                epoch: master.epoch(),
-                ..header.clone()
-            };
-            let _ = grants.put(seal.seal(encode(&header, message))).wait();
-            waiting_sent = waiting;
-        }
-        master.pace(now_ms());
-        while let Some(msg) = master.poll() {
-            let header = Header {
-                step: master.granted(),
-                epoch: master.epoch(),
-                ..header.clone()
-            };
-            grants
-                .put(seal.seal(encode(&header, &msg)))
-                .wait()
-                .map_err(|e| e.to_string())?;
-            match msg {
-                MasterMessage::Finished(_) => break,
-                MasterMessage::Abort(_) => break,
-                _ => {}
-            }
-        }
-        match master.phase() {
-            Phase::Finished => break true,
-            Phase::Failed(why) => {
-                tracing::error!("time-master: run failed: {why}");
-                break false;
-            }
-            _ => {}
+        shell.send_effects(&endpoints.grants)?;
+        if let Some(completed) = shell.outcome() {
+            break completed;
         }
     };
-
-    rejections.summarise();
-    if let Some(path) = &files.event_log {
-        write_event_log(path, master.event_log())?;
-    }
-    if let Some(path) = &files.report {
-        let json = serde_json::json!({ "restores": master.restores(), "stalls": master.stalls() });
-        skidsim_protocol::durable::write_atomically(path, format!("{json}\n").as_bytes())
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-    }
-    if master.restores() > 0 {
-        tracing::info!(
-            "time-master: the run went back to a checkpoint {} time(s)",
-            master.restores()
-        );
-    }
-    for report in master.reports() {
-        let p = &report.progress;
-        tracing::info!(
-            "time-master: {} ({}): next step {}, finished {}, rejected {}{}",
-            report.name,
-            report.role.name(),
-            p.next_step,
-            p.finished,
-            p.rejected,
-            p.digest
-                .as_ref()
-                .map(|d| format!(", digest {d}"))
-                .unwrap_or_default()
-        );
-    }
-    // Let the participants read the end before the session closes.
-    let linger = Instant::now() + Duration::from_secs(2);
-    while alive.iter().any(|(n, _)| n != MASTER_NAME) && Instant::now() < linger {
-        if let Ok(Inbound::Alive(name, instance, false)) =
-            rx.recv_timeout(Duration::from_millis(50))
-        {
-            alive.remove(&(name, instance));
-        }
-    }
-    let _ = session.close().wait();
+    shell.write_end()?;
+    shell.linger(&endpoints.inbound);
+    let _ = endpoints.session.close().wait();
     Ok(outcome)
 }

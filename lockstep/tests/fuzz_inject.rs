@@ -10,7 +10,7 @@
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed};
 use skidsim_lockstep::master::{MasterConfig, Phase, TimeMaster};
-use skidsim_model::events::Event;
+use skidsim_protocol::events::Event;
 use skidsim_protocol::wire::{
     JoinReply, MasterMessage, ReadyReply, Role, RunConfig, PROTOCOL_VERSION,
 };

@@ -6,17 +6,19 @@
 
 use serde::{Deserialize, Serialize};
 use skidsim_lockstep::batch::Batcher;
-use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
+use skidsim_lockstep::drive::Stepper;
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::service::ServiceKind;
 use skidsim_model::core::Core;
 use skidsim_model::events::{Event, ScheduledEvent};
 use skidsim_model::plant::{Plant, PlantSnapshot};
 use skidsim_model::runner::Cores;
 use skidsim_model::scenario::Scenario;
 use skidsim_model::sensor::{Sensor, SensorSnapshot};
+use skidsim_protocol::snapshot::encode_snapshot;
 use skidsim_protocol::wire::{AnySample, PlantRecord, Role, StateSample, Topic};
+use skidsim_services::cores;
+use skidsim_services::service::ServiceKind;
 
 /// What the service is, for its `main` and for a test that runs it in its own process.
 pub const KIND: ServiceKind = ServiceKind {
@@ -48,10 +50,8 @@ impl Stepper for PlantService {
         k: u64,
         events: &[ScheduledEvent],
     ) -> Result<(), Stop> {
-        for e in events {
-            self.plant.apply(&e.event);
-            self.sensor.apply(&e.event);
-        }
+        cores::apply_events(&mut self.plant, events);
+        cores::apply_events(&mut self.sensor, events);
         if self.forced {
             let AnySample::Force(force) = p.receive(Topic::Force, k).await? else {
                 unreachable!("force topic carries forces")
@@ -99,11 +99,10 @@ impl Stepper for PlantService {
     }
 
     fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
-        let s: PlantServiceSnapshot = decode_snapshot(snapshot)?;
-        self.plant.restore(&s.plant);
-        self.sensor.restore(&s.sensor);
-        self.record.discard();
-        Ok(())
+        cores::restore_with(&mut self.record, snapshot, |s: PlantServiceSnapshot| {
+            self.plant.restore(&s.plant);
+            self.sensor.restore(&s.sensor);
+        })
     }
 }
 

@@ -12,6 +12,13 @@ pub mod participant;
 pub mod rejections;
 pub mod saved;
 pub mod seal;
+pub mod snapshot;
 pub mod step_buffer;
 pub mod validate;
 pub mod wire;
+
+/// The events a run schedules, as its configuration, injections and saved runs carry them: the
+/// model's, named here so that the runtime reaches them through the protocol alone.
+pub mod events {
+    pub use skidsim_model::events::{Event, ScheduledEvent};
+}

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use skidsim_model::controller::{FrictionEstimate, Gains};
 use skidsim_model::events::{Event, ScheduledEvent};
-use skidsim_model::faults::FaultTable;
+use skidsim_model::faults::{Fault, FaultTable};
 use skidsim_model::limits::{
     out_of_range, MAX_DT, MAX_DURATION, MAX_FORCE, MAX_FRICTION, MAX_GAIN, MAX_POSITION, MAX_SIGMA,
     MAX_SPEED, MAX_SUBSTEPS,
@@ -49,6 +49,57 @@ fn err(key: impl Into<String>, message: impl Into<String>) -> ScenarioError {
         key: key.into(),
         message: message.into(),
     }
+}
+
+/// A `[[faults]]` table's fault and its start in seconds, checked apart from the scenario's
+/// clock; `key` names the table in the errors.
+fn fault_of(f: &FaultTable, key: &str) -> Result<(Fault, f64), ScenarioError> {
+    let fault = f
+        .fault()
+        .map_err(|e| err(format!("{key}.{}", e.field), e.message))?;
+    let from = f.from.ok_or_else(|| {
+        err(
+            format!("{key}.from"),
+            "missing: a fault needs from (its start, in s)",
+        )
+    })?;
+    Ok((fault, from))
+}
+
+/// Checks one `[[faults]]` table given as JSON, as a scenario file would give it, apart from
+/// its scenario (whose clock and length its times are checked against when the scenario is
+/// read): for a client that builds scenarios, so that a wrong table fails before any run. The
+/// errors name the table's fields under `key`.
+pub fn check_fault_table(json: &str, key: &str) -> Result<(), ScenarioError> {
+    let table: FaultTable = serde_json::from_str(json).map_err(|e| {
+        // Where in the JSON text is no help to whoever wrote the table in another form.
+        let why = e.to_string();
+        let why = why.rsplit_once(" at line ").map_or(why.as_str(), |(w, _)| w);
+        err(key, format!("not a fault table: {why}"))
+    })?;
+    let (_, from) = fault_of(&table, key)?;
+    if !(from.is_finite() && from >= 0.0) {
+        return Err(err(
+            format!("{key}.from"),
+            format!("{from} s: a fault starts at a finite time >= 0"),
+        ));
+    }
+    match table.to {
+        Some(to) if !(to.is_finite() && to > from) => Err(err(
+            format!("{key}.to"),
+            format!("{to} s must be after from = {from} s"),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The TOML text of a scenario document given as JSON (a client's scenario, parsed and changed:
+/// a campaign's case, a run made shorter): the one writer of scenario files, whose values read
+/// back exactly (floats in their shortest exact form).
+pub fn to_toml(json: &str) -> Result<String, ScenarioError> {
+    let document: toml::Table =
+        serde_json::from_str(json).map_err(|e| err("", format!("not a scenario document: {e}")))?;
+    toml::to_string(&document).map_err(|e| err("", format!("cannot be written as TOML: {e}")))
 }
 
 /// The file as written.
@@ -532,15 +583,7 @@ impl ScenarioFile {
         let mut intervals = Vec::new();
         for (i, f) in self.faults.iter().enumerate() {
             let key = format!("faults[{i}]");
-            let fault = f
-                .fault()
-                .map_err(|e| err(format!("{key}.{}", e.field), e.message))?;
-            let from_t = f.from.ok_or_else(|| {
-                err(
-                    format!("{key}.from"),
-                    "missing: a fault needs from (its start, in s)",
-                )
-            })?;
+            let (fault, from_t) = fault_of(f, &key)?;
             let from = time(&format!("{key}.from"), from_t)?;
             let to = match f.to {
                 Some(to_t) => {

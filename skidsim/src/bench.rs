@@ -18,9 +18,12 @@ use skidsim_model::scenario::Scenario;
 use skidsim_protocol::keys::Keys;
 use skidsim_protocol::wire::{encode, Data, Header, StateSample, PROTOCOL_VERSION};
 
-use crate::cli::{BenchArgs, MasterArgs, PingArgs, PongArgs};
+use crate::cli::{BenchArgs, PingArgs, PongArgs};
+use crate::launch::{Launch, MasterSettings};
 use crate::placement::{pin_loop_command, small_zenoh_runtime};
-use crate::supervisor::{default_bin_dir, run_network, Launch, Recorded, RunCredentials};
+use crate::run_credentials::RunCredentials;
+use crate::service_binaries::default_bin_dir;
+use crate::supervisor::{run_network, Recorded};
 
 /// The figures `--json` writes: those of the typical distributed run (the median ratio of
 /// `runs`), and every run's.
@@ -225,9 +228,10 @@ fn measure_distributed(
         real_time: None,
         restarts: 0,
         faults: vec![],
-        master: MasterArgs::default(),
+        master: MasterSettings::default(),
         record: true,
         components: Default::default(),
+        status_in: None,
     };
     let mut digest = RunDigest::new();
     let outcome = run_network(

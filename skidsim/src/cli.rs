@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use crate::formats::{Format, DEFAULT_FORMATS};
+use crate::launch::MasterSettings;
 use crate::process_faults::{ProcessFault, ProcessFaultKind};
 use clap::{Args, Parser, Subcommand};
 
@@ -162,7 +163,7 @@ pub struct RunArgs {
     pub port: Option<u16>,
     /// Pace the run at this multiple of real time (1: one simulated second per second), to watch
     /// it live or to let clients that act on the wall clock keep up [default: as fast as it goes].
-    #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time, conflicts_with = "in_process")]
+    #[arg(long, value_name = "FACTOR", value_parser = skidsim_services::service::parse_real_time, conflicts_with = "in_process")]
     pub real_time: Option<f64>,
     /// Keep every checkpoint (each `checkpoint_every` of the scenario) in <out>/checkpoints/,
     /// so that runs which differ from this one only from some time on can start there
@@ -216,8 +217,8 @@ impl SecureArgs {
     }
 
     /// The run's credentials: none, the given ones, or temporary ones made now.
-    pub fn credentials(&self) -> anyhow::Result<Option<crate::supervisor::RunCredentials>> {
-        use crate::supervisor::RunCredentials;
+    pub fn credentials(&self) -> anyhow::Result<Option<crate::run_credentials::RunCredentials>> {
+        use crate::run_credentials::RunCredentials;
         Ok(match (&self.credentials, self.secure) {
             (Some(dir), _) => Some(RunCredentials::Given(dir.clone())),
             (None, true) => Some(RunCredentials::temporary()?),
@@ -250,6 +251,19 @@ pub struct MasterArgs {
     /// Seconds every participant has to join and to pass the readiness barrier.
     #[arg(long, value_name = "SECONDS", conflicts_with = "in_process")]
     pub join_timeout: Option<f64>,
+}
+
+impl From<&MasterArgs> for MasterSettings {
+    fn from(args: &MasterArgs) -> MasterSettings {
+        MasterSettings {
+            federates: args.federates.clone(),
+            force_federate: args.force_federate.clone(),
+            window: args.window,
+            heartbeat_timeout_ms: args.heartbeat_timeout_ms,
+            recovery_timeout_ms: args.recovery_timeout_ms,
+            join_timeout: args.join_timeout,
+        }
+    }
 }
 
 /// Recovery from lost services, and faults inflicted on purpose to exercise it.
@@ -319,7 +333,7 @@ pub struct ResumeArgs {
     pub keep_checkpoints: bool,
     /// Pace the resumed run at this multiple of real time, as `skidsim run --real-time` does
     /// (the clock starts at the checkpoint) [default: as fast as it goes].
-    #[arg(long, value_name = "FACTOR", value_parser = skidsim_lockstep::service::parse_real_time)]
+    #[arg(long, value_name = "FACTOR", value_parser = skidsim_services::service::parse_real_time)]
     pub real_time: Option<f64>,
     #[command(flatten)]
     pub recording: RecordingArgs,
@@ -356,7 +370,7 @@ impl RunArgs {
 #[derive(Args)]
 pub struct RecordArgs {
     #[command(flatten)]
-    pub service: skidsim_lockstep::service::ServiceArgs,
+    pub service: skidsim_services::service::ServiceArgs,
     #[command(flatten)]
     pub output: OutputArgs,
     /// The output directory as the user's machine sees it, for the line that says where the

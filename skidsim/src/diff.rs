@@ -29,7 +29,7 @@ use crate::formats::{samples_file, Format};
 use crate::read_back::SampleRows;
 
 const N: usize = Sample::COLUMNS.len();
-const T: usize = crate::record::column("t");
+const T: usize = crate::columns::column("t");
 
 pub fn diff(args: &DiffArgs) -> ExitCode {
     let to_stdout = args.json.as_deref() == Some(Path::new("-"));

@@ -16,7 +16,7 @@
 //! A fork runs as its base did: in-process from an in-process base, distributed (a new run id,
 //! the services started on this machine) from a distributed one.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context};
@@ -27,19 +27,17 @@ use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedR
 
 use crate::cli::ResumeArgs;
 use crate::components::Components;
+use crate::continued::{replay_rows, resume_launch};
+use crate::launch::Launch;
 use crate::read_back::SampleRows;
 use crate::record::{Prefix, RunOutput};
-use crate::recorder_state::RecorderState;
-use crate::resume::{replay_rows, resume_launch};
+use crate::recorder_state::{checkpoints_dir, RecorderState, CHECKPOINTS_DIR};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
     record_in_process_run, resume_hint, BadFile, KeptCheckpoints, SCENARIO_FILE,
 };
 use crate::summary::Summary;
-use crate::supervisor::{new_run_id, run_network, Launch};
-
-/// The folder of a run's kept checkpoints.
-pub const CHECKPOINTS_DIR: &str = "checkpoints";
+use crate::supervisor::{new_run_id, run_network};
 
 /// The base run's checkpoint a fork starts from.
 enum BaseCheckpoint {
@@ -277,11 +275,4 @@ fn read_summary(dir: &Path) -> anyhow::Result<serde_json::Value> {
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", path.display()))
-}
-
-/// Where a run keeps its checkpoints, created.
-pub fn checkpoints_dir(out: &Path) -> anyhow::Result<PathBuf> {
-    let dir = out.join(CHECKPOINTS_DIR);
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    Ok(dir)
 }

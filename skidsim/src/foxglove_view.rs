@@ -18,7 +18,7 @@ use foxglove::{Channel, Context, McapWriteOptions, McapWriterHandle, WebSocketSe
 use skidsim_model::faults::flags;
 use skidsim_model::sample::Sample;
 
-use crate::record::{column, columns};
+use crate::columns::{column, columns};
 use crate::rows::{Row, RowFile};
 
 /// The frame the poses are given in, and those of the platform and of its reference.

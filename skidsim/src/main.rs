@@ -5,14 +5,18 @@
 //! `skidsim diff`: 0 the runs are identical, 1 they differ, 2 bad input.
 
 mod bench;
+mod children;
 mod cli;
+mod columns;
 mod components;
+mod continued;
 mod credentials;
 mod csv;
 mod diff;
 mod fork;
 mod formats;
 mod foxglove_view;
+mod launch;
 mod parquet_samples;
 mod placement;
 mod plots;
@@ -24,7 +28,10 @@ mod resume;
 mod router;
 mod rows;
 mod run;
+mod run_credentials;
+mod run_status;
 mod samples;
+mod service_binaries;
 mod summary;
 mod supervisor;
 

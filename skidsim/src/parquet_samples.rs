@@ -29,7 +29,7 @@ use crate::rows::{Row, RowFile};
 use crate::samples::Values;
 
 const N: usize = Sample::COLUMNS.len();
-const FAULTS: usize = crate::record::column("faults");
+const FAULTS: usize = crate::columns::column("faults");
 /// Rows per row group: a few MB of columns in memory, and a unit a reader can skip.
 const ROW_GROUP: usize = 16 * 1024;
 

@@ -14,7 +14,7 @@ use plotters::style::{register_font, FontStyle};
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
-use crate::record::column;
+use crate::columns::column;
 use crate::summary::FaultSummary;
 
 const N: usize = Sample::COLUMNS.len();
@@ -25,10 +25,10 @@ const T: usize = column("t");
 /// The columns the plots draw against t ([`FIGURES`]) and against each other ([`PATH_LINES`]):
 /// the only ones a bucket keeps, so that it is a few hundred bytes, which a run's recorder state
 /// saves at every kept checkpoint ([`crate::recorder_state`]).
-const ENVELOPES: [usize; 10] = crate::record::columns([
+const ENVELOPES: [usize; 10] = crate::columns::columns([
     "e_x", "e_y", "e_theta", "e_q1", "e_q2", "u1", "u2", "u_v", "tau1", "tau2",
 ]);
-const CURVES: [usize; 4] = crate::record::columns(["x_d", "y_d", "x", "y"]);
+const CURVES: [usize; 4] = crate::columns::columns(["x_d", "y_d", "x", "y"]);
 
 /// Where column `c` is kept in a bucket's arrays of `kept`.
 const fn slot<const K: usize>(kept: &[usize; K], c: usize) -> usize {

@@ -20,46 +20,7 @@ use crate::parquet_samples::ParquetFile;
 use crate::plots::{self, PlotBuffer};
 use crate::recorder_state::{is_kept_step, RecorderState};
 use crate::rows::{RowFile, RowFiles};
-use crate::summary::{Stats, Summary};
-
-/// The index of a column of [`Sample::values`], resolved at compile time so that a renamed
-/// column breaks the build rather than a plot.
-pub const fn column(name: &str) -> usize {
-    let mut i = 0;
-    while i < Sample::COLUMNS.len() {
-        if str_eq(Sample::COLUMNS[i], name) {
-            return i;
-        }
-        i += 1;
-    }
-    panic!("not a column of Sample::COLUMNS");
-}
-
-/// [`column`] for several names.
-pub const fn columns<const N: usize>(names: [&str; N]) -> [usize; N] {
-    let mut out = [0; N];
-    let mut i = 0;
-    while i < N {
-        out[i] = column(names[i]);
-        i += 1;
-    }
-    out
-}
-
-const fn str_eq(a: &str, b: &str) -> bool {
-    let (a, b) = (a.as_bytes(), b.as_bytes());
-    if a.len() != b.len() {
-        return false;
-    }
-    let mut i = 0;
-    while i < a.len() {
-        if a[i] != b[i] {
-            return false;
-        }
-        i += 1;
-    }
-    true
-}
+use crate::summary::{NetworkReport, Stats, Summary};
 
 /// How a run ended, as its driver saw it.
 pub struct RunEnd {
@@ -73,23 +34,6 @@ pub struct RunEnd {
     pub started: Instant,
     /// For a distributed run: its id and what each participant rejected.
     pub network: Option<NetworkReport>,
-}
-
-/// What a distributed run adds to the summary.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct NetworkReport {
-    pub run_id: String,
-    /// Messages each participant rejected (malformed, wrong version or run, duplicate, past…).
-    pub rejected: std::collections::BTreeMap<String, u64>,
-    /// Services restarted after they died or hung (the run went back to a checkpoint each time).
-    pub restarts: u32,
-    /// Services that exited with a failure after their steps were done: nothing was lost.
-    pub late_exits: Vec<String>,
-    /// Whether the run was secured (mutual TLS and access control): `skidsim resume` secures
-    /// it again.
-    pub secured: bool,
-    /// Times the run stalled (no step advanced, everyone alive) and went back to a checkpoint.
-    pub stalls: u64,
 }
 
 /// What a run writes to its output directory, sample by sample (not the lockstep's `Recorder`,

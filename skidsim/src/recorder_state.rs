@@ -9,6 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use bincode::serde::Compat;
 use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
@@ -16,6 +17,9 @@ use skidsim_protocol::durable::{read_checked, write_checked, ReadError};
 
 use crate::plots::PlotState;
 use crate::summary::StatsState;
+
+/// The folder of a run's kept checkpoints, in its output folder.
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
 
 /// The first field of the file: what it is, and the version of its layout.
 const TAG: &str = "skidsim recorder state 1";
@@ -93,4 +97,11 @@ impl RecorderState {
             plot,
         }))
     }
+}
+
+/// Where a run keeps its checkpoints, created.
+pub fn checkpoints_dir(out: &Path) -> anyhow::Result<PathBuf> {
+    let dir = out.join(CHECKPOINTS_DIR);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir)
 }

@@ -6,26 +6,24 @@
 //! files, the plots, the summary and the digest cover the whole run and equal those of a run
 //! that never stopped.
 
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use skidsim_model::core::Core;
-use skidsim_model::sample::Sample;
-use skidsim_model::scenario::Scenario;
 use skidsim_protocol::saved::SavedRun;
 
-use crate::cli::{MasterArgs, ResumeArgs};
+use crate::cli::ResumeArgs;
 use crate::components::Components;
+use crate::continued::{replay_rows, resume_launch};
 use crate::formats::samples_file;
+use crate::launch::Launch;
 use crate::read_back::SampleRows;
 use crate::record::RunOutput;
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, report, resume_hint, BadFile,
 };
 use crate::summary::Summary;
-use crate::supervisor::{default_bin_dir, run_network, Launch};
+use crate::supervisor::run_network;
 
 pub fn resume(args: &ResumeArgs) -> ExitCode {
     let started = Instant::now();
@@ -132,67 +130,4 @@ fn resume_run(args: &ResumeArgs, started: Instant) -> anyhow::Result<Summary> {
             .with_context(|| format!("cannot remove {}", before.display()))?;
     }
     finish_network(recorder, resume_hint(outcome, dir), started)
-}
-
-/// Hands the rows of steps below `until` of an earlier run's samples to the recorder, checking
-/// that none is missing. Reads a row at a time: a long run's file need not fit in memory.
-pub(crate) fn replay_rows(
-    mut rows: SampleRows,
-    scenario: &Scenario,
-    until: u64,
-    recorder: &mut RunOutput,
-) -> anyhow::Result<()> {
-    let mut trajectory = scenario.trajectory();
-    let mut values = [0.0; Sample::COLUMNS.len()];
-    for next in 0..until {
-        match rows.next_row(&mut values)? {
-            Some(step) if step == next => {}
-            Some(step) => bail!(
-                "{}: the row of step {step} where step {next} was expected",
-                rows.position()
-            ),
-            None => bail!(
-                "{} ends at step {next}, before the checkpoint of step {until}: the run cannot \
-                 be resumed from it",
-                rows.path().display()
-            ),
-        }
-        let segment = trajectory.step(next, &()).segment;
-        recorder.record_values(next, segment, &values)?;
-    }
-    Ok(())
-}
-
-/// The services of a run that continues from `checkpoint` (its own, or a fork's) in `out`, under
-/// `run_id`, placed and faulted as the command line says.
-pub(crate) fn resume_launch(
-    args: &ResumeArgs,
-    out: &Path,
-    run_id: String,
-    checkpoint: &Path,
-    lowlatency: bool,
-    credentials: Option<&Path>,
-    keep_checkpoints: Option<PathBuf>,
-) -> Launch {
-    Launch {
-        bin_dir: default_bin_dir(),
-        log_dir: out.join("logs"),
-        events: None,
-        event_log: Some(out.join("events.json")),
-        lowlatency,
-        cpu: args.placement.cpu(),
-        aux_cpu: args.placement.aux_cpu(),
-        run_id: Some(run_id),
-        port: None,
-        checkpoint_file: Some(checkpoint.to_path_buf()),
-        resume: true,
-        keep_checkpoints,
-        real_time: args.real_time,
-        restarts: args.recovery.restarts,
-        faults: args.recovery.faults(),
-        credentials: credentials.map(Path::to_path_buf),
-        master: MasterArgs::default(),
-        record: true,
-        components: Components::default(),
-    }
 }

@@ -7,7 +7,7 @@ use std::io::Write;
 use std::process::ExitCode;
 
 use skidsim_lockstep::router::{Router, RouterError, RouterOptions};
-use skidsim_lockstep::service::init_logging;
+use skidsim_services::service::init_logging;
 
 use crate::cli::RouterArgs;
 

@@ -16,14 +16,14 @@ use skidsim_model::scenario::Scenario;
 
 use crate::cli::{RecordArgs, RunArgs, RunMode};
 use crate::components::Components;
-use crate::fork::checkpoints_dir;
-use crate::record::{NetworkReport, RunEnd, RunOutput};
-use crate::recorder_state::is_kept_step;
-use crate::summary::Summary;
-use crate::supervisor::{
-    default_bin_dir, new_run_id, record_run, run_network, Launch, NetworkOutcome, Recorded,
-    RunCredentials, Source,
-};
+use crate::launch::Launch;
+use crate::record::{RunEnd, RunOutput};
+use crate::recorder_state::{checkpoints_dir, is_kept_step, CHECKPOINTS_DIR};
+use crate::run_credentials::RunCredentials;
+use crate::run_status;
+use crate::service_binaries::default_bin_dir;
+use crate::summary::{NetworkReport, Summary};
+use crate::supervisor::{new_run_id, record_run, run_network, NetworkOutcome, Recorded, Source};
 use skidsim_protocol::saved::InProcessCheckpoint;
 
 /// Steps between progress-bar updates: often enough to look live, rare enough to cost nothing.
@@ -87,7 +87,10 @@ pub fn run(args: &RunArgs) -> ExitCode {
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
-    if let Err(e) = save_scenario(&args.scenario, &dir).and_then(|()| components.save(&dir)) {
+    if let Err(e) = save_scenario(&args.scenario, &dir)
+        .and_then(|()| components.save(&dir))
+        .and_then(|()| run_status::start(&dir))
+    {
         eprintln!("error: {e:#}");
         return ExitCode::from(1);
     }
@@ -189,6 +192,11 @@ pub fn record(args: &RecordArgs) -> ExitCode {
 
 /// Prints the summary and turns the run's end into the exit code.
 pub(crate) fn report(summary: anyhow::Result<Summary>, dir: &Path) -> ExitCode {
+    let error = match &summary {
+        Ok(summary) => summary.error.clone(),
+        Err(e) => Some(format!("{e:#}")),
+    };
+    run_status::end(dir, error.as_deref());
     match summary {
         Ok(summary) => {
             // The files are the result; a closed stdout (`| head`) must not fail the run.
@@ -299,6 +307,11 @@ fn supervise(
             |_| Ok(()),
         )
     });
+    let error = match &outcome {
+        Ok(outcome) => outcome.error.clone(),
+        Err(e) => Some(format!("{e:#}")),
+    };
+    run_status::end(dir, error.as_deref());
     match outcome {
         Ok(NetworkOutcome {
             error: None,
@@ -344,15 +357,14 @@ fn local_launch(
         credentials: credentials.map(|c| c.root().to_path_buf()),
         checkpoint_file: Some(dir.join("checkpoint.bin")),
         resume: false,
-        keep_checkpoints: args
-            .keep_checkpoints
-            .then(|| dir.join(crate::fork::CHECKPOINTS_DIR)),
+        keep_checkpoints: args.keep_checkpoints.then(|| dir.join(CHECKPOINTS_DIR)),
         real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
-        master: args.master.clone(),
+        master: (&args.master).into(),
         record: !args.no_record,
         components,
+        status_in: Some(dir.to_path_buf()),
     }
 }
 

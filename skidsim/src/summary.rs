@@ -13,7 +13,7 @@ use skidsim_model::robustness::RobustnessReport;
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
 
-use crate::record::columns;
+use crate::columns::columns;
 
 /// The tracking errors summarised per segment.
 const ERRORS: [&str; 5] = ["e_x", "e_y", "e_theta", "e_q1", "e_q2"];
@@ -22,8 +22,8 @@ const ERROR_COLUMNS: [usize; 5] = columns(ERRORS);
 const INPUTS: [&str; 5] = ["u1", "u2", "u_v", "tau1", "tau2"];
 const INPUT_COLUMNS: [usize; 5] = columns(INPUTS);
 const INPUT_UNITS: [&str; 5] = ["N m", "N m", "N", "N m", "N m"];
-const FAULTS: usize = crate::record::column("faults");
-const T: usize = crate::record::column("t");
+const FAULTS: usize = crate::columns::column("faults");
+const T: usize = crate::columns::column("t");
 const N: usize = Sample::COLUMNS.len();
 /// The rows of ζ, which the robustness condition is stated on.
 const ZETA_ROWS: [&str; 5] = ["eta1", "eta2", "eta3", "dq1", "dq2"];
@@ -386,9 +386,26 @@ pub struct Summary {
     /// "in-process" or "distributed".
     pub mode: &'static str,
     /// For a distributed run: its id and the messages each participant rejected.
-    pub network: Option<crate::record::NetworkReport>,
+    pub network: Option<NetworkReport>,
     #[serde(flatten)]
     pub stats: StatsSummary,
+}
+
+/// What a distributed run adds to the summary.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct NetworkReport {
+    pub run_id: String,
+    /// Messages each participant rejected (malformed, wrong version or run, duplicate, past…).
+    pub rejected: std::collections::BTreeMap<String, u64>,
+    /// Services restarted after they died or hung (the run went back to a checkpoint each time).
+    pub restarts: u32,
+    /// Services that exited with a failure after their steps were done: nothing was lost.
+    pub late_exits: Vec<String>,
+    /// Whether the run was secured (mutual TLS and access control): `skidsim resume` secures
+    /// it again.
+    pub secured: bool,
+    /// Times the run stalled (no step advanced, everyone alive) and went back to a checkpoint.
+    pub stalls: u64,
 }
 
 /// Fixed point where that is readable, scientific otherwise (round-off, divergence).
@@ -508,7 +525,7 @@ impl fmt::Display for Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::column;
+    use crate::columns::column;
 
     fn paper() -> Scenario {
         skidsim_scenario::parse(include_str!("../../scenarios/paper.toml")).unwrap()

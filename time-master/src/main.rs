@@ -11,12 +11,12 @@ use std::time::Duration;
 use clap::Parser;
 use skidsim_lockstep::access::{parse_participants, Credentials, DEFAULT_PARTICIPANTS};
 use skidsim_lockstep::master::MasterConfig;
-use skidsim_lockstep::service::{init_logging, parse_real_time, ServiceArgs, EXIT_CODES};
 use skidsim_lockstep::termination::{self, OnSignal};
 use skidsim_lockstep::time_master::{serve, MasterRun, RunFiles};
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
 use skidsim_protocol::saved::{read_event_log, SavedRun};
 use skidsim_protocol::wire::RunConfig;
+use skidsim_services::service::{init_logging, parse_real_time, ServiceArgs, EXIT_CODES};
 
 /// skidsim time-master: sequences every step of a distributed run.
 #[derive(Parser)]

@@ -2,16 +2,17 @@
 //! no input, so it runs ahead of the loop up to the grant's horizon.
 
 use skidsim_lockstep::batch::Batcher;
-use skidsim_lockstep::drive::{decode_snapshot, encode_snapshot, Stepper};
+use skidsim_lockstep::drive::Stepper;
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::service::ServiceKind;
 use skidsim_model::core::Core;
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::Cores;
 use skidsim_model::scenario::Scenario;
 use skidsim_model::trajectory::{Reference, Trajectory};
 use skidsim_protocol::wire::{Role, Topic};
+use skidsim_services::cores;
+use skidsim_services::service::ServiceKind;
 
 /// What the service is, for its `main` and for a test that runs it in its own process.
 pub const KIND: ServiceKind = ServiceKind {
@@ -38,9 +39,7 @@ impl Stepper for TrajectoryService {
         k: u64,
         events: &[ScheduledEvent],
     ) -> Result<(), Stop> {
-        for e in events {
-            self.trajectory.apply(&e.event);
-        }
+        cores::apply_events(&mut self.trajectory, events);
         self.batch.push(p, k, self.trajectory.step(k, &()))?;
         // The next step needs a grant: whatever waits goes out before waiting.
         if k + 1 >= p.horizon() {
@@ -54,13 +53,11 @@ impl Stepper for TrajectoryService {
     }
 
     fn snapshot(&mut self) -> Vec<u8> {
-        encode_snapshot(&self.trajectory.snapshot())
+        cores::snapshot(&self.trajectory)
     }
 
     fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
-        self.trajectory.restore(&decode_snapshot(snapshot)?);
-        self.batch.discard();
-        Ok(())
+        cores::restore(&mut self.trajectory, &mut self.batch, snapshot)
     }
 }
 

@@ -1,8 +1,8 @@
 //! What a Python component needs of the model (docs/components.md): the transcendental
 //! functions every core uses, so that a law written in Python can match the Rust one bit for
 //! bit; the robot's constants; the plant's integrator, for a Python plant that integrates as
-//! the plant service does; and a scenario file validated by the scenario crate, as the services
-//! read it.
+//! the plant service does; a scenario file validated by the scenario crate, as the services
+//! read it; and scenario files written, and their fault tables checked, by the scenario crate.
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -171,6 +171,24 @@ fn scenario<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyDict>> {
     Ok(d)
 }
 
+/// The TOML text of a scenario document given as JSON, written by the scenario crate (a
+/// ValueError with its message if it cannot be): the one writer of the scenario files the
+/// client makes.
+#[pyfunction]
+fn scenario_toml(json: &str) -> PyResult<String> {
+    skidsim_scenario::to_toml(json).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// Why a `[[faults]]` table given as JSON is refused, as the scenario crate checks it (its kind,
+/// the kind's parameters and their ranges, `from` and `to`; the fields named under `key`), or
+/// None.
+#[pyfunction]
+fn fault_table_error(json: &str, key: &str) -> Option<String> {
+    skidsim_scenario::check_fault_table(json, key)
+        .err()
+        .map(|e| e.to_string())
+}
+
 /// Adds these functions to the module, as `skidsim._native.model`.
 pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
     let m = PyModule::new(parent.py(), "model")?;
@@ -181,5 +199,7 @@ pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(integrate, &m)?)?;
     m.add_function(wrap_pyfunction!(constants, &m)?)?;
     m.add_function(wrap_pyfunction!(scenario, &m)?)?;
+    m.add_function(wrap_pyfunction!(scenario_toml, &m)?)?;
+    m.add_function(wrap_pyfunction!(fault_table_error, &m)?)?;
     parent.add_submodule(&m)
 }

@@ -5,14 +5,14 @@
 //! over again but compared with what was recorded the first time, so a recovery that would
 //! change the result is caught at the step where it differs.
 
+use std::time::Duration;
+
+use skidsim_lockstep::drive::Stepper;
+use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
-
-use std::time::Duration;
-
-use crate::drive::{decode_snapshot, encode_snapshot, Stepper};
-use crate::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_protocol::snapshot::{decode_snapshot, encode_snapshot};
 use skidsim_protocol::wire::{AnySample, Role, Topic};
 
 /// The recorder's name and the sources it expects.

@@ -1,5 +1,6 @@
 //! What the four service binaries share: their network flags (also read from the environment,
-//! for compose), logging, and the mapping of how a run stopped to an exit code.
+//! for compose), logging, the scenario the time-master sends, and the mapping of how a run
+//! stopped to an exit code.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,11 +10,12 @@ use clap::Args;
 
 use skidsim_model::scenario::Scenario;
 
-use crate::access::outputs;
-use crate::drive::{drive, Stepper};
-use crate::network::{Mode, NetworkOptions};
-use crate::participant::{Participant, ParticipantSpec, Stop};
-use crate::poller::Driving;
+use skidsim_lockstep::access::outputs;
+use skidsim_lockstep::drive::{drive, Stepper};
+use skidsim_lockstep::network::{Mode, NetworkOptions};
+use skidsim_lockstep::participant::{Participant, ParticipantSpec, Stop};
+use skidsim_lockstep::poller::Driving;
+use skidsim_lockstep::termination;
 use skidsim_protocol::wire::{Role, Topic};
 
 /// Exit codes of the services, documented in their `--help`.
@@ -88,7 +90,7 @@ pub fn parse_real_time(text: &str) -> Result<f64, String> {
 
 /// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's warnings, but not the TLS
 /// link's warning on each link of a secured run that names are not checked: that is by design,
-/// see [`crate::access`]; its refused handshakes still show).
+/// see [`skidsim_lockstep::access`]; its refused handshakes still show).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,zenoh=warn,zenoh_link_tls::utils=error".into());
@@ -125,16 +127,21 @@ pub fn run_participant<S: Stepper + Send + 'static>(
     let network = args.network();
     network.check_identity(&spec.name).map_err(Stop::Refused)?;
     let mut participant = Participant::join(&network, &args.run_id, spec)?;
-    let scenario = skidsim_scenario::parse(&participant.config().scenario_toml).map_err(|e| {
-        Stop::Refused(format!(
-            "the time-master's scenario does not parse here: {e}"
-        ))
-    })?;
+    let scenario = scenario_of(&participant)?;
     prepare(&mut participant)?;
     let stepper = make(&participant, &scenario);
     tracing::info!("{}: joined, {} steps", participant.name(), scenario.steps);
     let driving = driving.on_transport(args.lowlatency);
     drive(participant, stepper, scenario.steps, driving).map(drop)
+}
+
+/// The scenario of the run `p` joined, from the text the time-master sent.
+pub fn scenario_of(p: &Participant) -> Result<Scenario, Stop> {
+    skidsim_scenario::parse(&p.config().scenario_toml).map_err(|e| {
+        Stop::Refused(format!(
+            "the time-master's scenario does not parse here: {e}"
+        ))
+    })
 }
 
 /// The specification of a service participant with the usual timeouts.
@@ -195,7 +202,7 @@ pub fn serve_participant<S: Stepper + Send + 'static>(
         .name
         .clone()
         .unwrap_or_else(|| kind.role.name().to_string());
-    crate::termination::install(crate::termination::OnSignal::Exit(name.clone()));
+    termination::install(termination::OnSignal::Exit(name.clone()));
     let spec = spec(&cli.service, &name, kind.role, kind.inputs);
     exit_with(
         &name,

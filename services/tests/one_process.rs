@@ -13,13 +13,13 @@ use skidsim_lockstep::master::MasterConfig;
 use skidsim_lockstep::network::{Mode, NetworkOptions};
 use skidsim_lockstep::participant::{Participant, Stop};
 use skidsim_lockstep::poller::Driving;
-use skidsim_lockstep::recorder::{recorder_spec, Recorder};
-use skidsim_lockstep::service::{run_participant, spec, ServiceArgs, ServiceKind};
 use skidsim_lockstep::time_master::{serve, MasterRun, RunFiles};
 use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::keys::Keys;
 use skidsim_protocol::wire::RunConfig;
+use skidsim_services::recorder::{recorder_spec, Recorder};
+use skidsim_services::service::{run_participant, spec, ServiceArgs, ServiceKind};
 
 fn service_args(run: &str, endpoint: &str) -> ServiceArgs {
     ServiceArgs {
