@@ -55,13 +55,13 @@ def with_fault(**fault: Any) -> Dict[str, Any]:
     (base(scenarios=[{"name": "p", "file": str(PAPER)}]), "unknown key `scenarios[0].file`; allowed: name, path"),
     (base(scenarios=[{"name": "a b", "path": str(PAPER)}]), "`scenarios.name` = 'a b' must be a name"),
     (base(faults=[{"name": "x"}, {"name": "x"}]), "`faults`: the names must differ; repeated: x"),
-    (with_fault(tables=[{**LOSS_20, "kind": "link-los"}]), "kind` = 'link-los': allowed link-delay, link-loss"),
-    (with_fault(tables=[{**LOSS_20, "link": "sensor"}]), "link` = 'sensor': allowed 'state', 'control'"),
-    (with_fault(tables=[{**LOSS_20, "probability": 1.5}]), "probability` = 1.5 is out of range: allowed [0.0, 1.0]"),
-    (with_fault(tables=[{k: v for k, v in LOSS_20.items() if k != "seed"}]), "seed` is missing (kind 'link-loss' needs link, probability, seed)"),
-    (with_fault(tables=[{k: v for k, v in LOSS_20.items() if k != "from"}]), "from` is missing"),
-    (with_fault(tables=[{**LOSS_20, "sigma": 0.1}]), "sigma`: unknown key for kind 'link-loss'"),
-    (with_fault(tables=[{"kind": "joint-limit", "joint": 3, "limit": 1.0, "from": 0.0}]), "joint` = 3: allowed 1, 2"),
+    (with_fault(tables=[{**LOSS_20, "kind": "link-los"}]), 'kind`: "link-los" is not a fault kind: allowed "link-delay", "link-loss"'),
+    (with_fault(tables=[{**LOSS_20, "link": "sensor"}]), "not a fault table: unknown variant `sensor`, expected `state` or `control`"),
+    (with_fault(tables=[{**LOSS_20, "probability": 1.5}]), "probability`: 1.5 is out of range: allowed [0, 1]"),
+    (with_fault(tables=[{k: v for k, v in LOSS_20.items() if k != "seed"}]), "seed`: missing: a link-loss fault needs link, probability, seed"),
+    (with_fault(tables=[{k: v for k, v in LOSS_20.items() if k != "from"}]), "from`: missing: a fault needs from"),
+    (with_fault(tables=[{**LOSS_20, "sigma": 0.1}]), 'sigma`: not allowed for kind = "link-loss"'),
+    (with_fault(tables=[{"kind": "joint-limit", "joint": 3, "limit": 1.0, "from": 0.0}]), "joint`: 3 is out of range: allowed 1 to 2"),
     (with_fault(expect="recovered"), "expect` = 'recovered': allowed completed, failed, any"),
     (with_fault(kill=["plant@1.0"]), "service 'plant': allowed time-master, plant-service"),
     (with_fault(kill=["plant-service"]), "must be SERVICE@SECONDS"),
@@ -219,7 +219,7 @@ def test_cli_exit_codes(tmp_path: Path, bin_dir: Path) -> None:
                  f'[[scenarios]]\nname = "paper"\npath = "{PAPER}"\n'
                  f'[[faults]]\nname = "none"\nexpect = "failed"\n')
     cmd = [sys.executable, "-m", "skidsim.campaign", str(f), "--skidsim", str(bin_dir / "skidsim"), "--no-plot"]
-    env = {"PYTHONPATH": str(Path(cp.__file__).parents[1])}
+    env = {"PYTHONPATH": str(Path(cp.__file__).parents[2])}
     import os
     env = {**os.environ, **env}
     run = subprocess.run([*cmd, "--out", str(tmp_path / "o1")], capture_output=True, text=True, timeout=60, env=env)

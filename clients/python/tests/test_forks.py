@@ -14,6 +14,8 @@ import pytest
 
 from conftest import SCENARIOS
 from skidsim import campaign as cp
+from skidsim.campaign import execute, plan
+from skidsim.processes import ProcessGroups
 
 PAPER = SCENARIOS / "paper.toml"
 DISTURBED = SCENARIOS / "paper-disturbed.toml"
@@ -177,11 +179,11 @@ def test_a_campaign_with_faults_from_0_runs_without_forks_and_says_so(tmp_path: 
 
 def test_a_refused_fork_runs_from_step_0_and_says_why(tmp_path: Path, bin_dir: Path) -> None:
     c = campaign(tmp_path, faults=copy.deepcopy(LATE[:2]))
-    job = cp._case_job(c.cases()[1], c, "0-0", cp.dumps_toml(cp.case_scenario(c.cases()[1], c)),
-                       fork=cp._ForkPoint("nowhere", "cases/nowhere", 4000, 4.0))
+    job = execute._case_job(c.cases()[1], c, "0-0", cp.dumps_toml(cp.case_scenario(c.cases()[1], c)),
+                            fork=plan._ForkPoint("nowhere", "cases/nowhere", 4000, 4.0))
     base = tmp_path / "not-a-run"
     base.mkdir()
-    run = cp._execute(job, tmp_path / "case", bin_dir / "skidsim", cp._Children(), base=base)
+    run = execute._execute(job, tmp_path / "case", bin_dir / "skidsim", ProcessGroups(), base=base)
     assert run.completed and run.forked_from == "" and run.digest
     assert run.fork_note.startswith("skidsim refused its fork from nowhere @ 4 s: exit code 1"), run.fork_note
     assert "summary.json" in (tmp_path / "case" / "fork-refused.log").read_text()

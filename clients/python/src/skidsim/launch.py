@@ -1,5 +1,5 @@
 """Start runs on this machine through ``skidsim run``, the one supervisor of a run's processes
-(``skidsim/src/supervisor.rs``): it starts the time-master on a free loopback port, the plant,
+(``skidsim/src/supervisor.rs``, ``skidsim/src/children.rs``): it starts the time-master on a free loopback port, the plant,
 controller and trajectory services beside it, waits for the federates named here, restarts a
 lost service and records the run. For tests, examples and benchmarks; the run is stopped when
 the :class:`LocalRun` closes, whatever happened.
@@ -14,17 +14,24 @@ from __future__ import annotations
 import json
 import os
 import random
-import re
 import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
 
+from . import _native
 from .errors import SkidsimError, Timeout
+from .processes import ProcessGroups
 from .wire import ScheduledEvent, scheduled_events_from_json
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python < 3.11 needs the tomli backport
+    import tomli as tomllib
 
 __all__ = [
     "SERVICES",
@@ -35,7 +42,9 @@ __all__ = [
     "run_in_process",
     "read_summary",
     "read_event_log",
+    "read_status",
     "scenario_with",
+    "scenario_toml",
 ]
 
 #: The service binaries, in start order.
@@ -123,6 +132,37 @@ def read_event_log(path: Union[str, Path]) -> List[ScheduledEvent]:
         return scheduled_events_from_json(json.load(f))
 
 
+def scenario_toml(data: Mapping[str, Any]) -> str:
+    """TOML text for a parsed scenario document (as :mod:`tomllib` gives it, changed), written by
+    the scenario crate through the binding (``skidsim._native.model.scenario_toml``), the one
+    writer of scenario files; checked by reading it back, so that a scenario is exactly what was
+    meant.
+
+    Raises:
+        ValueError: a value TOML cannot hold (None, a float that is not finite, …).
+    """
+    try:
+        text = _native.model.scenario_toml(json.dumps(data, allow_nan=False))
+    except TypeError as e:
+        raise ValueError(f"not a TOML document: {e}") from None
+    if tomllib.loads(text) != data:
+        raise AssertionError("scenario_toml: the text does not read back as the data")  # a bug
+    return str(text)
+
+
+def _merged(base: Dict[str, Any], extra: Mapping[str, Any]) -> Dict[str, Any]:
+    """``base`` with ``extra``'s keys: arrays of tables extended, tables merged, others set."""
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, list) and isinstance(out.get(k), list):
+            out[k] = [*out[k], *v]
+        elif isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merged(dict(out[k]), v)
+        else:
+            out[k] = v
+    return out
+
+
 def scenario_with(source: Union[str, Path], dest: Union[str, Path], *,
                   duration: Optional[float] = None, drop_terrain_changes: bool = False,
                   drop_noise: bool = False, checkpoint_every: Optional[float] = None,
@@ -130,38 +170,20 @@ def scenario_with(source: Union[str, Path], dest: Union[str, Path], *,
     """Writes a copy of a scenario file with a shorter ``duration``, without the terrain
     changes after the first ``[[terrain]]`` entry and/or without ``[noise.*]`` tables, with
     ``checkpoint_every`` seconds between checkpoints (0: none; else the file's, by default
-    10 s), and with ``append`` added at the end; returns ``dest``. (A line-based edit of the
-    scenario files this project ships.)"""
-    lines = Path(source).read_text().splitlines()
-    out: List[str] = []
-    terrain_seen = 0
-    skipping = False
-    top_level = True
-    for line in lines:
-        s = line.strip()
-        if s.startswith("["):
-            if top_level and checkpoint_every is not None:
-                out.append(f"checkpoint_every = {float(checkpoint_every)!r}")
-            top_level = False
-            skipping = False
-            if s.startswith("[[terrain]]"):
-                terrain_seen += 1
-                skipping = drop_terrain_changes and terrain_seen > 1
-            elif s.startswith("[noise"):
-                skipping = drop_noise
-        if skipping:
-            continue
-        if duration is not None and s.startswith("duration") and "=" in s:
-            line = f"duration = {float(duration)!r}"
-        if top_level and checkpoint_every is not None and re.match(r"checkpoint_every\s*=", s):
-            continue  # replaced above the first table
-        out.append(line)
-    if top_level and checkpoint_every is not None:
-        out.append(f"checkpoint_every = {float(checkpoint_every)!r}")
-    text = "\n".join(out).rstrip() + "\n"
+    10 s), and with the TOML of ``append`` added (its arrays of tables after the file's); returns
+    ``dest``. Written by the scenario crate (:func:`scenario_toml`)."""
+    data = tomllib.loads(Path(source).read_text())
+    if duration is not None:
+        data["duration"] = float(duration)
+    if checkpoint_every is not None:
+        data["checkpoint_every"] = float(checkpoint_every)
+    if drop_terrain_changes and isinstance(data.get("terrain"), list):
+        data["terrain"] = data["terrain"][:1]
+    if drop_noise:
+        data.pop("noise", None)
     if append:
-        text += "\n" + append.strip() + "\n"
-    Path(dest).write_text(text)
+        data = _merged(data, tomllib.loads(append))
+    Path(dest).write_text(scenario_toml(data))
     return Path(dest)
 
 
@@ -180,9 +202,25 @@ def run_in_process(scenario: Union[str, Path], out_dir: Union[str, Path], *,
     return read_summary(out_dir)
 
 
-#: What ``skidsim run`` prints once its time-master listens, and when it restarts a service.
-_LISTENING = re.compile(r"^run \S+: time-master on \w+/127\.0\.0\.1:(\d+)", re.M)
-_RESTARTING = re.compile(r"^(\S+) .*: restarting it \(restart (\d+) of at most \d+\)$", re.M)
+#: The file where ``skidsim run`` keeps its state, in its output folder (``skidsim/src/run_status.rs``).
+STATUS_FILE = "status.json"
+
+
+def read_status(out_dir: Union[str, Path]) -> Optional[Dict[str, Any]]:
+    """The state ``skidsim run`` keeps in ``OUT/status.json`` (``phase``: ``starting``,
+    ``running``, ``finished`` or ``failed``; ``pid``, ``out``, ``run_id``, ``endpoint``,
+    ``restarts`` by service, ``error``), or None before it wrote one. The file is replaced
+    whole at each change, so it is read whole or not at all."""
+    try:
+        with open(Path(out_dir) / STATUS_FILE) as f:
+            return dict(json.load(f))
+    except (OSError, ValueError):
+        return None
+
+
+def _port_of(endpoint: str) -> int:
+    """The port of a loopback endpoint (``tcp/127.0.0.1:PORT``)."""
+    return int(endpoint.rsplit(":", 1)[1])
 
 
 def _service_pids(parent: int) -> Dict[str, int]:
@@ -281,8 +319,10 @@ class LocalRun:
         self.env = dict(env or {})
         self.bin_dir = bin_dir
         self.port = 0
-        #: ``skidsim run`` once started, as ``("skidsim", process)``.
+        #: ``skidsim run`` once started, as ``("skidsim", process)``: the process is its guard
+        #: (:class:`skidsim.processes.ProcessGroups`), whose exit code is ``skidsim run``'s.
         self.children: List[tuple[str, subprocess.Popen[bytes]]] = []
+        self._groups = ProcessGroups()
         self.out_dir = self.work_dir / "out"
         self.event_log_path = self.out_dir / "events.json"
         self.log_dir = self.out_dir / "logs"
@@ -296,8 +336,14 @@ class LocalRun:
 
     @property
     def restarted(self) -> Dict[str, int]:
-        """How often each service was started again so far (from ``skidsim run``'s log)."""
-        return {name: int(n) for name, n in _RESTARTING.findall(self.log_tail("skidsim", None))}
+        """How often each service was started again so far (from ``skidsim run``'s
+        ``status.json``)."""
+        status = read_status(self.out_dir) or {}
+        return {name: int(n) for name, n in (status.get("restarts") or {}).items()}
+
+    def status(self) -> Optional[Dict[str, Any]]:
+        """``skidsim run``'s state (:func:`read_status`), None before it wrote it."""
+        return read_status(self.out_dir)
 
     def credentials_for(self, identity: str) -> Optional[Path]:
         """The credentials folder of an identity of a secured run (None when not secured)."""
@@ -332,10 +378,13 @@ class LocalRun:
         return cmd
 
     def start(self) -> "LocalRun":
-        """Starts ``skidsim run`` and waits until its time-master listens; returns self. A
-        :class:`skidsim.Run` or a federate then knows when the run answers."""
+        """Starts ``skidsim run`` and waits until its time-master listens (its ``status.json``
+        says ``running``); returns self. A :class:`skidsim.Run` or a federate then knows when
+        the run answers."""
         skidsim = find_binary("skidsim", self.bin_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        # An earlier run's status in this folder is not this run's.
+        (self.out_dir / STATUS_FILE).unlink(missing_ok=True)
         if self.secure and not self.credentials_dir.exists():
             subprocess.run([str(skidsim), "credentials", str(self.credentials_dir),
                             "--participants", self._participants(), "--days", "1"],
@@ -348,18 +397,18 @@ class LocalRun:
         env.setdefault("RUST_LOG", "info,zenoh=warn,zenoh_link_tls::utils=error")
         env.update(self.env)
         try:
-            with open(self.log_dir / "skidsim.log", "wb") as log:
-                # A session of its own: :meth:`close` stops the services with it.
-                proc = subprocess.Popen(self._command(skidsim), stdin=subprocess.DEVNULL,
-                                        stdout=log, stderr=subprocess.STDOUT, env=env,
-                                        start_new_session=True)
+            # A process group of its own: :meth:`close` stops the services with it.
+            proc = self._groups.start(self._command(skidsim), self.log_dir / "skidsim.log", env)
+            assert proc is not None  # only a group that was killed whole refuses new processes
             self.children.append(("skidsim", proc))
             deadline = time.monotonic() + 60.0
             while True:
-                listening = _LISTENING.search(self.log_tail("skidsim", None))
-                if listening:
-                    self.port = int(listening.group(1))
+                status = read_status(self.out_dir) or {}
+                if status.get("endpoint"):
+                    self.port = _port_of(status["endpoint"])
                     break
+                if status.get("phase") == "failed":
+                    raise SkidsimError(f"skidsim run failed: {status.get('error')}")
                 if proc.poll() is not None:
                     raise SkidsimError(f"skidsim run exited with {proc.returncode}: "
                                        f"{self.log_tail('skidsim')}")
@@ -380,8 +429,11 @@ class LocalRun:
             KeyError: no service of that name runs (within 10 s).
         """
         deadline = time.monotonic() + 10.0
+        skidsim = (self.status() or {}).get("pid")
+        if skidsim is None:
+            raise SkidsimError("the run is not started")
         # Just after :meth:`start` the services may not be spawned yet.
-        while (pid := _service_pids(self._process().pid).get(service)) is None:
+        while (pid := _service_pids(int(skidsim)).get(service)) is None:
             if time.monotonic() > deadline or self._process().poll() is not None:
                 raise KeyError(service)
             time.sleep(0.005)
@@ -438,19 +490,9 @@ class LocalRun:
 
     def close(self) -> None:
         """Stops the run: ``skidsim run`` is interrupted (it stops its services), and whatever
-        is left of its session after 10 s is killed."""
+        is left of its process group after 10 s is killed."""
         for _, proc in self.children:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    pass
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except OSError:
-                pass
-            proc.wait()
+            self._groups.stop(proc, grace=10.0)
 
     def __enter__(self) -> "LocalRun":
         return self.start() if not self.children else self
