@@ -74,18 +74,20 @@ pub fn check_fault_table(json: &str, key: &str) -> Result<(), ScenarioError> {
     let table: FaultTable = serde_json::from_str(json).map_err(|e| {
         // Where in the JSON text is no help to whoever wrote the table in another form.
         let why = e.to_string();
-        let why = why.rsplit_once(" at line ").map_or(why.as_str(), |(w, _)| w);
+        let why = why
+            .rsplit_once(" at line ")
+            .map_or(why.as_str(), |(w, _)| w);
         err(key, format!("not a fault table: {why}"))
     })?;
     let (_, from) = fault_of(&table, key)?;
-    if !(from.is_finite() && from >= 0.0) {
+    if !from.is_finite() || from < 0.0 {
         return Err(err(
             format!("{key}.from"),
             format!("{from} s: a fault starts at a finite time >= 0"),
         ));
     }
     match table.to {
-        Some(to) if !(to.is_finite() && to > from) => Err(err(
+        Some(to) if !to.is_finite() || to <= from => Err(err(
             format!("{key}.to"),
             format!("{to} s must be after from = {from} s"),
         )),
