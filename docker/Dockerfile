@@ -37,13 +37,14 @@ WORKDIR /src
 
 # The dependencies: the workspace's manifests, the patched crate in vendor/, and an empty crate
 # for each member (the only target a manifest names is the model's bench).
-ARG CRATES="model scenario protocol lockstep skidsim time-master plant-service controller-service trajectory-service clients/python/native test-support"
+ARG CRATES="model scenario protocol lockstep services skidsim time-master plant-service controller-service trajectory-service clients/python/native test-support"
 COPY Cargo.toml Cargo.lock ./
 COPY vendor/ vendor/
 COPY model/Cargo.toml model/
 COPY scenario/Cargo.toml scenario/
 COPY protocol/Cargo.toml protocol/
 COPY lockstep/Cargo.toml lockstep/
+COPY services/Cargo.toml services/
 COPY skidsim/Cargo.toml skidsim/
 COPY time-master/Cargo.toml time-master/
 COPY plant-service/Cargo.toml plant-service/
@@ -67,6 +68,7 @@ COPY model/ model/
 COPY scenario/ scenario/
 COPY protocol/ protocol/
 COPY lockstep/ lockstep/
+COPY services/ services/
 COPY skidsim/ skidsim/
 COPY time-master/ time-master/
 COPY plant-service/ plant-service/
