@@ -158,10 +158,7 @@ fn a_full_disk_fails_the_run_loudly_and_resume_completes_it_once_there_is_room()
     assert_eq!(saved.checkpoint.step, 10_000);
 
     disk.resize(64);
-    let o = resume(&out);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(summary(&out)["digest"], reference);
-    assert_eq!(whole_rows(&csv), 30_000);
+    resume_completes(&out, &reference);
 }
 
 /// The output folder made unwritable (immutable) once the run has recorded past its first
@@ -183,14 +180,8 @@ fn an_output_folder_made_unwritable_fails_the_run_loudly_and_resume_completes_it
         }
     };
     let mut run = start_run(&scenario, &out, &[]);
-    let csv = out.join("samples.csv");
-    let deadline = std::time::Instant::now() + RUN_TIMEOUT;
     // 10 500 rows of about 820 bytes: past the checkpoint of 10 s.
-    while std::fs::metadata(&csv).map_or(0, |m| m.len()) < 10_500 * 820 {
-        assert!(std::time::Instant::now() < deadline, "no progress to 10 s");
-        assert!(run.0.try_wait().unwrap().is_none(), "the run ended early");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    let csv = wait_for_csv_bytes(&mut run, &out, 10_500 * 820, RUN_TIMEOUT);
     folder.freeze();
     let done = finish(run, &out);
     folder.thaw();
@@ -209,8 +200,13 @@ fn an_output_folder_made_unwritable_fails_the_run_loudly_and_resume_completes_it
     let saved = SavedRun::read(&checkpoint, run_id).unwrap();
     assert_eq!(saved.checkpoint.step, 10_000);
 
-    let o = resume(&out);
+    resume_completes(&out, &reference);
+}
+
+/// `skidsim resume OUT` completes the run to `reference`, every one of its rows whole.
+fn resume_completes(out: &Path, reference: &str) {
+    let o = resume(out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(summary(&out)["digest"], reference);
-    assert_eq!(whole_rows(&csv), 30_000);
+    assert_eq!(summary(out)["digest"], reference);
+    assert_eq!(whole_rows(&out.join("samples.csv")), 30_000);
 }

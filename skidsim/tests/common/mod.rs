@@ -36,9 +36,14 @@ pub fn service_binary(name: &str) -> PathBuf {
 /// Waits (60 s at most) until a started run has recorded about 3 000 samples (1 MB of
 /// samples.csv), so a fault hits it while it runs; returns the file's path.
 pub fn wait_for_samples(run: &mut Guard, out: &Path) -> PathBuf {
-    let deadline = Instant::now() + Duration::from_secs(60);
+    wait_for_csv_bytes(run, out, 1_000_000, Duration::from_secs(60))
+}
+
+/// Waits (`within` at most) until a started run's samples.csv holds `bytes`; returns its path.
+pub fn wait_for_csv_bytes(run: &mut Guard, out: &Path, bytes: u64, within: Duration) -> PathBuf {
+    let deadline = Instant::now() + within;
     let csv = out.join("samples.csv");
-    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+    while std::fs::metadata(&csv).map(|m| m.len()).unwrap_or(0) < bytes {
         assert!(Instant::now() < deadline, "no samples recorded");
         if let Some(status) = run.0.try_wait().unwrap() {
             let (stdout, stderr) = run.take_output();
