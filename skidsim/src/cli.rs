@@ -415,6 +415,15 @@ pub struct BenchArgs {
     /// Measure secured runs: mutual TLS and access control, with credentials made for the bench.
     #[arg(long)]
     pub secure: bool,
+    /// Compare this build with another: single benches (one distributed run each) alternated
+    /// between this skidsim and the one given (another build's binary, its services beside
+    /// it), `--pairs` times, with the medians of both and the ratio of each pair.
+    #[arg(long, value_name = "SKIDSIM", conflicts_with_all = ["json", "repeat"])]
+    pub against: Option<PathBuf>,
+    /// Pairs of single benches with `--against`.
+    #[arg(long, default_value_t = 4, requires = "against",
+          value_parser = clap::value_parser!(u32).range(1..=50))]
+    pub pairs: u32,
 }
 
 #[derive(Args)]

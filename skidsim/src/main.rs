@@ -5,6 +5,7 @@
 //! `skidsim diff`: 0 the runs are identical, 1 they differ, 2 bad input.
 
 mod bench;
+mod bench_ab;
 mod children;
 mod cli;
 mod columns;
@@ -46,7 +47,10 @@ fn main() -> ExitCode {
         cli::Command::Record(args) => run::record(&args),
         cli::Command::Resume(args) => resume::resume(&args),
         cli::Command::Diff(args) => diff::diff(&args),
-        cli::Command::Bench(args) => bench::bench(&args),
+        cli::Command::Bench(args) => match &args.against {
+            Some(other) => bench_ab::bench_against(&args, other),
+            None => bench::bench(&args),
+        },
         cli::Command::Credentials(args) => credentials::credentials(&args),
         cli::Command::Router(args) => router::router(&args),
         cli::Command::Pong(args) => bench::pong(&args),
