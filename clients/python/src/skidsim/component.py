@@ -27,7 +27,9 @@ import pickle
 import sys
 import traceback
 from pathlib import Path
-from typing import Any, Dict, List, NoReturn, Optional, Tuple, Type
+from typing import Any, Callable, Dict, List, NoReturn, Optional, Tuple, Type
+
+import zenoh
 
 from . import _native, wire
 from .controller import Controller, control_values
@@ -245,17 +247,96 @@ class ControllerParticipant(ComponentParticipant):
     def _publish_record(self, first: int, items: List[Any]) -> None:
         self.publish_body(Topic.CONTROL_RECORD, first, _encode(items, True))
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # Steps on arrival: while the loop waits for the inputs of step `_arrival_next`
+        # (`_arrival_on`), the thread an input arrives on computes the steps whose inputs are all
+        # there, so that u(k) goes out without waking the loop's thread (docs/components.md,
+        # Speed). The loop takes over again for everything else: a grant to ask for, a
+        # checkpoint, a restore, the run's end, an error of the component.
+        self._arrival_on = False
+        self._arrival_next = 0
+        self._arrival_busy = False
+        self._arrival_error: Optional[BaseException] = None
+
+    def _compute(self, k: int, samples: Dict[Topic, Any]) -> None:
+        state, reference = samples[Topic.STATE], samples[Topic.REFERENCE]
+        self._computing = k
+        self._apply_events(k)
+        result = self._call(k, "step()", self.component.step, k, state.measured, reference)
+        out = self._checked(k, control_values, result, state.measured, reference)
+        self.publish_body(Topic.CONTROL, k, _encode([out], False))
+        self._push(k, out)
+        self._computing = k + 1
+
     def _steps(self) -> None:
-        component, publish = self.component, self.publish_body
         for k, samples in self.steps_iter():
-            self._computing = k
-            state, reference = samples[Topic.STATE], samples[Topic.REFERENCE]
-            self._apply_events(k)
-            result = self._call(k, "step()", component.step, k, state.measured, reference)
-            out = self._checked(k, control_values, result, state.measured, reference)
-            publish(Topic.CONTROL, k, _encode([out], False))
-            self._push(k, out)
-            self._computing = k + 1
+            self._compute(k, samples)
+
+    def _data_callback(self, topic: Topic) -> Callable[[zenoh.Sample], None]:
+        on_data = super()._data_callback(topic)
+
+        def on_input(sample: zenoh.Sample) -> None:
+            on_data(sample)
+            self._steps_on_arrival()
+
+        return on_input
+
+    def _input_wakes_loop(self) -> bool:
+        return not self._arrival_on
+
+    def _steps_on_arrival(self) -> None:
+        """On the thread an input arrived on: the steps whose inputs are all there, while the
+        loop waits; the loop is woken for whatever else stands before a step."""
+        while True:
+            with self._cond:
+                k = self._arrival_next
+                if not self._arrival_on or self._arrival_busy:
+                    return
+                try:
+                    arrived = self._arrived_step(k) if k < self.steps else None
+                except Exception:  # noqa: BLE001 - the run's end or error: the loop raises it
+                    arrived = None
+                if not isinstance(arrived, dict):
+                    if not arrived:  # not just inputs missing: the loop's part
+                        self._arrival_on = False
+                        self._cond.notify_all()
+                    return
+                self._arrival_busy = True
+            error: Optional[BaseException] = None
+            try:
+                self._compute(k, arrived)
+            except BaseException as e:  # noqa: BLE001 - handed to the loop, which raises it
+                error = e
+            with self._cond:
+                self._arrival_busy = False
+                self._arrival_next = k + 1
+                if error is not None:
+                    self._arrival_error = error
+                    self._arrival_on = False
+                if not self._arrival_on or self._checkpoint_due():
+                    self._cond.notify_all()
+
+    def _await_inputs(self, k: int, missing: List[str], timeout: Optional[float]) -> int:
+        core, epoch = self._core, self._loop_epoch
+        with self._cond:
+            if all(core.has(n, k) for n in missing):
+                return k  # they came meanwhile
+            self._arrival_next, self._arrival_on, self._arrival_error = k, True, None
+        try:
+            self._wait(lambda: not self._arrival_on or epoch != core.epoch, timeout,
+                       " and ".join(f"{n} of step {k}" for n in missing))
+        finally:
+            self._hold_arrivals()
+        if self._arrival_error is not None:
+            raise self._arrival_error
+        return self._arrival_next
+
+    def _hold_arrivals(self) -> None:
+        with self._cond:
+            self._arrival_on = False
+            while self._arrival_busy:
+                self._cond.wait(0.1)
 
 
 class TrajectoryParticipant(ComponentParticipant):

@@ -461,9 +461,15 @@ class Federate(_Injector):
                 if verdict is not None:
                     self._apply(verdict)
                 self._on_input(topic)
-                self._cond.notify_all()
+                if verdict is not None or self._input_wakes_loop():
+                    self._cond.notify_all()
 
         return on_data
+
+    def _input_wakes_loop(self) -> bool:
+        """Whether an input frame wakes the loop's thread (lock held): always, but where the
+        steps are computed where the inputs arrive (:mod:`skidsim.component`)."""
+        return True
 
     def _on_input(self, topic: Topic) -> None:
         """A hook for subclasses, called (lock held) after each frame of an input."""
@@ -729,13 +735,19 @@ class Federate(_Injector):
         """The step the federate's state is at, for its snapshots (lock held)."""
         return self.config.steps if self._finished else self._position()
 
+    def _checkpoint_due(self) -> bool:
+        """Whether the next checkpoint is to be snapshot now (lock held)."""
+        c = self._next_checkpoint
+        return not (c is None or self._restore_pending is not None or self._core.horizon < c
+                    or self._snapshot_position() < c)
+
     def _take_due_checkpoint(self) -> Optional[Tuple[int, int]]:
         """The checkpoint to snapshot now and the epoch it is of, if one is due, marked as sent
         (lock held)."""
-        c = self._next_checkpoint
-        if c is None or self._restore_pending is not None or self._core.horizon < c \
-                or self._snapshot_position() < c:
+        if not self._checkpoint_due():
             return None
+        c = self._next_checkpoint
+        assert c is not None
         self._next_checkpoint = self.config.next_checkpoint(c + 1)
         return c, self._core.epoch
 
@@ -784,6 +796,7 @@ class Federate(_Injector):
                         self._cond.wait(0.1 if deadline is None
                                         else min(0.1, max(0.0, deadline - now)))
                         continue
+            self._hold_arrivals()
             if restoring:
                 self._complete_restore()
             elif due is not None:
@@ -791,6 +804,11 @@ class Federate(_Injector):
 
     def _snapshot_state(self) -> bytes:
         return self.snapshot()
+
+    def _hold_arrivals(self) -> None:
+        """Before the loop's thread restores or snapshots the federate's state: a hook for a
+        federate that also computes steps where its inputs arrive (:mod:`skidsim.component`),
+        which stops that and waits for the step in progress."""
 
     def advance_to(self, step: int, timeout: Optional[float] = None) -> int:
         """Asks to be granted up to ``step`` (exclusive: steps below it may be computed) and
@@ -902,11 +920,12 @@ class Federate(_Injector):
                    or (bool(self.inputs) and not grant) or self._core.horizon > k,
                    timeout, f"a grant for step {k}", then=check)
 
-    def _arrived_step(self, k: int) -> Optional[Dict[Topic, Any]]:
+    def _arrived_step(self, k: int) -> Union[Dict[Topic, Any], List[str], None]:
         """Step k's samples, taken under one hold of the lock, when every input of k has arrived
         and nothing else is due: no restore, no grant to ask for. The loop's usual case, which
-        :meth:`_enter_step` and :meth:`receive` would reach through a wait each; None for
-        them to handle everything else."""
+        :meth:`_enter_step` and :meth:`receive` would reach through a wait each. When nothing
+        but inputs is missing, the names of those inputs (for :meth:`_await_inputs`); None for
+        the long way, which handles everything else."""
         if not self.inputs:
             return None
         core = self._core
@@ -916,11 +935,21 @@ class Federate(_Injector):
                     or (self.blocking and (self._request is None or self._request <= k))):
                 return None
             names = [t.value for t in self.inputs]
-            if not all(core.has(name, k) for name in names):
-                return None
+            missing = [name for name in names if not core.has(name, k)]
+            if missing:
+                return missing
             samples = {t: core.take(name, k) for t, name in zip(self.inputs, names)}
             core.set_next_step(k + 1)
             return samples
+
+    def _await_inputs(self, k: int, missing: List[str], timeout: Optional[float]) -> int:
+        """Waits, in one wait, until the ``missing`` inputs of step k have arrived or the run
+        goes back to a checkpoint, and returns the step the loop goes on from: k, whose inputs
+        it then takes through :meth:`_arrived_step`."""
+        core, epoch = self._core, self._loop_epoch
+        self._wait(lambda: epoch != core.epoch or all(core.has(n, k) for n in missing), timeout,
+                   " and ".join(f"{n} of step {k}" for n in missing))
+        return k
 
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:
@@ -934,10 +963,13 @@ class Federate(_Injector):
         stop = self.steps if stop is None else stop
         k = start
         while k < stop:
-            samples = self._arrived_step(k)
-            if samples is not None:
-                yield k, samples
+            arrived = self._arrived_step(k)
+            if isinstance(arrived, dict):
+                yield k, arrived
                 k += 1
+                continue
+            if arrived:
+                k = self._await_inputs(k, arrived, timeout)
                 continue
             try:
                 self._enter_step(k, timeout)
