@@ -14,7 +14,8 @@ is the class's :meth:`~skidsim.roles.Component.snapshot` (with the runner's own 
 plant).
 
 Exit codes: 0 the run completed; 1 the component's code failed (the message, also written to
-``--error-file``, names the component, the step and what was wrong) or the run did; 2 bad
+``--error-file``, names the component, the step and what was wrong), a call into it did not
+return within its ``call_timeout`` (:mod:`skidsim.watchdog`), or the run failed; 2 bad
 usage: the file or the class cannot be loaded, or (``--check``) the class cannot be built for
 the scenario or cannot snapshot its state.
 """
@@ -23,11 +24,12 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import pickle
 import sys
 import traceback
 from pathlib import Path
-from typing import Any, Dict, List, NoReturn, Optional, Tuple, Type
+from typing import Any, Callable, Dict, List, NoReturn, Optional, Tuple, Type
 
 from . import _native, wire
 from .controller import Controller, control_values
@@ -37,6 +39,7 @@ from .federate import Federate
 from .plant import Plant, state_values
 from .scenario import Scenario
 from .trajectory import Trajectory, reference_values
+from .watchdog import Watchdog
 from .wire import Role, Topic
 
 __all__ = ["ComponentSpec", "ComponentParticipant", "ControllerParticipant", "PlantParticipant",
@@ -109,12 +112,16 @@ class ComponentParticipant(Federate):
     RECORD: Topic
 
     def __init__(self, spec: ComponentSpec, cls: Type[Any], run: str, endpoint: List[str],
-                 **kwargs: Any) -> None:
+                 stuck: Optional[Callable[[str], None]] = None, **kwargs: Any) -> None:
+        """``stuck(message)``: what to do when a call exceeds the component's
+        ``call_timeout`` (:func:`main` reports it and ends the process)."""
         super().__init__(self.ROLE, run, endpoint, True, role=Role(self.ROLE),
                          inputs=self.INPUTS, outputs=self.OUTPUTS, **kwargs)
         self.spec = spec
         self.cls = cls
         self.component: Any = None
+        self._stuck = stuck
+        self._watchdog: Optional[Watchdog] = None
         self._record: List[Any] = []
         self._record_first = 0
         #: The next step the component computes.
@@ -127,7 +134,11 @@ class ComponentParticipant(Federate):
         return ComponentError(f"{self.ROLE} component `{self.spec}` {at}: {what}")
 
     def _call(self, k: Optional[int], what: str, f: Any, *args: Any) -> Any:
-        """Calls the component; any exception of its code becomes a ComponentError."""
+        """Calls the component; any exception of its code becomes a ComponentError. Once the
+        component is built, the call is watched (:meth:`_watch`)."""
+        watchdog = self._watchdog
+        if watchdog is not None:
+            watchdog.start(k, what)
         try:
             return f(*args)
         except ComponentError as e:
@@ -136,6 +147,21 @@ class ComponentParticipant(Federate):
             where = traceback.extract_tb(e.__traceback__)[-1]
             raise self._fail(k, f"{what} raised {type(e).__name__}: {e} "
                                 f"({Path(where.filename).name}:{where.lineno})") from None
+        finally:
+            if watchdog is not None:
+                watchdog.stop()
+
+    def _watch(self) -> None:
+        """Watches the calls into the component if it has a ``call_timeout``: one that exceeds
+        it is handed to ``stuck`` as the message of a failure, from the watchdog's thread."""
+        limit, stuck = self.component.call_timeout, self._stuck
+        if limit is None or stuck is None:
+            return
+
+        def expired(k: Optional[int], what: str) -> None:
+            doing = self.component.stuck()
+            stuck(str(self._fail(k, f"{what} did not return within {limit:g} s{doing}")))
+        self._watchdog = Watchdog(limit, expired)
 
     def _checked(self, k: int, check: Any, result: Any, *args: Any) -> Any:
         """What ``check`` makes of the component's result at step k; a ComponentError that
@@ -220,6 +246,7 @@ class ComponentParticipant(Federate):
         self.join()
         scenario = Scenario.from_toml(self.config.scenario_toml)
         self.component = self._call(None, f"{self.cls.__name__}(scenario)", self.cls, scenario)
+        self._watch()
         self._start(scenario)
         # A replacement of a lost process is restored at the barrier, into the component.
         self.barrier()
@@ -397,11 +424,22 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _exit(code: int, message: str, error_file: Optional[Path]) -> NoReturn:
-    print(f"error: {message}", file=sys.stderr)
+def _report(message: str, error_file: Optional[Path]) -> None:
+    print(f"error: {message}", file=sys.stderr, flush=True)
     if error_file is not None:
         error_file.write_text(message + "\n")
+
+
+def _exit(code: int, message: str, error_file: Optional[Path]) -> NoReturn:
+    _report(message, error_file)
     sys.exit(code)
+
+
+def _stuck(message: str, error_file: Optional[Path]) -> NoReturn:
+    """A call into the component did not return: reported as a failure of its code, then the
+    process ends at once (from the watchdog's thread: the call cannot be interrupted)."""
+    _report(message, error_file)
+    os._exit(1)
 
 
 def main(argv: Optional[List[str]] = None) -> None:
@@ -418,6 +456,7 @@ def main(argv: Optional[List[str]] = None) -> None:
         _exit(2, str(e), args.error_file)
     listen = {"listen": args.listen} if args.listen else {}
     participant = ROLES[args.role][1](spec, cls, args.run_id, args.connect,
+                                      stuck=lambda message: _stuck(message, args.error_file),
                                       join_timeout=args.join_timeout,
                                       credentials=args.credentials, lowlatency=args.lowlatency,
                                       **listen)

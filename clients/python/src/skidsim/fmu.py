@@ -12,15 +12,20 @@ The mapping is the scenario's ``[components.fmu.ROLE]`` (``inputs``, ``outputs``
 name → the unit's variable; ``parameters``: the unit's variable → its value) over a default:
 every input, output and parameter of the unit named as the role's (:data:`CONTROLLER`,
 :data:`PLANT`). Everything about the unit is checked when it is loaded, before the run starts
-(:class:`UnitError`, exit 2 from ``skidsim run``): a zip with a model description, FMI 2.0,
-co-simulation, a binary for this platform, every mapped variable present with the right
-causality, type and unit, every input of the unit fed, and state support where the run takes
-checkpoints.
+(:class:`UnitError`, exit 2 from ``skidsim run``): a zip with a model description, FMI 2.0
+or 3.0, co-simulation, a binary for this platform, every mapped variable present with the
+right causality, type and unit, every input of the unit fed, and state support where the run
+takes checkpoints. What differs between the two versions (FMPy's class, the names of the
+calls and of the types, the binaries' folder) is in :class:`_Fmi2` and :class:`_Fmi3` only.
 
-A snapshot is the unit's serialized FMU state (``fmi2GetFMUstate`` + ``fmi2SerializeFMUstate``),
-restored in a new process by ``fmi2DeSerializeFMUstate`` + ``fmi2SetFMUstate``. A unit that
-cannot do both (``canGetAndSetFMUstate``, ``canSerializeFMUstate``) runs only where the run takes
-no checkpoints (``checkpoint_every = 0``), since its state could not be got back.
+A snapshot is the unit's serialized FMU state (``fmi2GetFMUstate`` + ``fmi2SerializeFMUstate``,
+``fmi3GetFMUState`` + ``fmi3SerializeFMUState``), restored in a new process by the
+deserialize and set calls. A unit that cannot do both (``canGetAndSetFMUstate``,
+``canSerializeFMUstate``; ``…FMUState`` in FMI 3.0) runs only where the run takes no
+checkpoints (``checkpoint_every = 0``), since its state could not be got back.
+
+A call into the unit that does not return within :data:`CALL_TIMEOUT` ends the run (the
+runner's watchdog, :mod:`skidsim.watchdog`), naming the call and the step.
 """
 
 from __future__ import annotations
@@ -48,7 +53,13 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.9, 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-__all__ = ["UnitError", "Unit", "FmuController", "FmuPlant", "adapter", "CONTROLLER", "PLANT"]
+__all__ = ["UnitError", "Unit", "FmuController", "FmuPlant", "adapter", "CONTROLLER", "PLANT",
+           "CALL_TIMEOUT"]
+
+#: Seconds a call into a unit (a step, a state call) may take before the runner ends the run:
+#: below the time-master's stall timeout (3 s), after which the run would go back to a
+#: checkpoint that a unit blocked in its native code cannot reach.
+CALL_TIMEOUT = 2.0
 
 
 class UnitError(ValueError):
@@ -141,15 +152,211 @@ def _fmpy() -> Any:
     try:
         import fmpy
         import fmpy.fmi2
+        import fmpy.fmi3
     except ImportError:
         raise UnitError("FMPy is needed to host FMUs: pip install 'skidsim[fmu]'") from None
     return fmpy
 
 
+class UnitLog:
+    """The unit's logger: its messages go to stderr (the service's log), the last warning or
+    error is kept for the message of a failed call."""
+
+    def __init__(self) -> None:
+        self.last: Optional[str] = None
+
+    def say(self, instance: str, status: int, category: Optional[bytes],
+            message: Optional[bytes]) -> None:
+        """One message of the unit (its status numbered as in FMI 2.0 and 3.0 alike: 0 OK,
+        1 warning, 2 discard, 3 error, 4 fatal)."""
+        def text_of(b: Optional[bytes]) -> str:
+            return (b or b"").decode("utf-8", "replace")
+        text = text_of(message)
+        print(f"unit {instance} [{text_of(category)}] {text}", file=sys.stderr, flush=True)
+        if status >= 1:
+            self.last = text
+
+    def take(self) -> str:
+        """What the unit last said since the last take, for a message, or nothing."""
+        last, self.last = self.last, None
+        return "" if last is None else f" (the unit says: {last})"
+
+
+class _Instance:
+    """A running instance of a unit, its binary unpacked in a temporary folder removed at exit:
+    the calls the adapter makes, each named in the message of its failure by its FMI name.
+    FMPy names its methods as the FMI functions without their prefix, the first letter in lower
+    case (``fmi2DoStep``: ``doStep``), which :meth:`call` relies on. What differs between the
+    versions is a subclass's (:class:`_Fmi2`, :class:`_Fmi3`)."""
+
+    #: The model description's ``fmiVersion``.
+    VERSION = ""
+    #: The prefix of the FMI functions.
+    PREFIX = ""
+    #: This version's types of the role's Real and Integer ports.
+    REAL = ""
+    INTEGER = ""
+    #: The types a parameter may have, with the Python values each takes.
+    PARAMETER_TYPES: Dict[str, Tuple[type, ...]] = {}
+    #: The state calls' name after Get, Set, Free, Serialize and the deserializing call's.
+    STATE = ""
+    DESERIALIZE = ""
+    #: The capability flags a snapshot needs, as this version's model description spells
+    #: them (FMPy reads both versions' into ``canGetAndSetFMUstate``, ``canSerializeFMUstate``).
+    STATE_FLAGS: Tuple[str, str] = ("", "")
+
+    @staticmethod
+    def binaries(fmpy: Any) -> str:
+        """The folder of the binaries for this platform, under ``binaries/``."""
+        raise NotImplementedError
+
+    def __init__(self, unit: "Unit", name: str) -> None:
+        fmpy = _fmpy()
+        unpacked = tempfile.mkdtemp(prefix=f"skidsim-{unit.identifier}-")
+        atexit.register(shutil.rmtree, unpacked, True)
+        fmpy.extract(str(unit.path), unpacked)
+        self.name = name
+        self.log = UnitLog()
+        #: The FMI call in progress, for the message of one that does not return.
+        self.calling: Optional[str] = None
+        self.fmu = self._instantiate(fmpy, unit, unpacked)
+
+    def _instantiate(self, fmpy: Any, unit: "Unit", unpacked: str) -> Any:
+        """FMPy's instance of the unit, instantiated, its messages to :attr:`log`, ready for
+        its parameters."""
+        raise NotImplementedError
+
+    def call(self, what: str, *args: Any) -> Any:
+        """The FMI function ``PREFIX + what`` (its first word; the rest, if any, says more in
+        the message); its error or fatal status as a :class:`ComponentError` that names it,
+        with what the unit last said (the runner adds the step)."""
+        function = what.split(" ", 1)[0]
+        name = f"{self.PREFIX}{what}"
+        self.calling = name
+        try:
+            return getattr(self.fmu, function[0].lower() + function[1:])(*args)
+        except Exception as e:  # noqa: BLE001 - FMPy's FMICallException, or ctypes'
+            raise ComponentError(f"the unit's {name} failed: {e}{self.log.take()}") from None
+        finally:
+            self.calling = None
+
+    def initialize(self, parameters: Sequence[Tuple[Any, Any]]) -> None:
+        """Sets the parameters (variable, value) and initializes the unit."""
+        for var, value in parameters:
+            self.call(f"Set{var.type}", [var.valueReference], [value])
+        self.call("EnterInitializationMode")
+        self.call("ExitInitializationMode")
+
+    def set(self, kind: str, references: Sequence[int], values: Sequence[Any]) -> None:
+        self.call(f"Set{kind}", references, values)
+
+    def get_reals(self, references: Sequence[int]) -> List[float]:
+        return list(self.call(f"Get{self.REAL}", references))
+
+    def do_step(self, t: float, h: float) -> None:
+        """One step over [t, t + h)."""
+        self.call(f"DoStep from t = {t:.6g} s", t, h)
+
+    def state(self) -> bytes:
+        """The unit's serialized state."""
+        state = self.call(f"Get{self.STATE}")
+        data = self.call(f"Serialize{self.STATE}", state)
+        self.call(f"Free{self.STATE}", state)
+        return bytes(data)
+
+    def set_state(self, data: bytes) -> None:
+        """Sets the unit's state back to a serialized one."""
+        state = self.call(f"{self.DESERIALIZE}{self.STATE}", data)
+        self.call(f"Set{self.STATE}", state)
+        self.call(f"Free{self.STATE}", state)
+
+
+class _Fmi2(_Instance):
+    """FMI 2.0: ``FMU2Slave``, its logger through FMPy's native proxy (the message is
+    variadic), the start time given by ``fmi2SetupExperiment``."""
+
+    VERSION = "2.0"
+    PREFIX = "fmi2"
+    REAL = "Real"
+    INTEGER = "Integer"
+    PARAMETER_TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,),
+                       "String": (str,)}
+    STATE = "FMUstate"
+    DESERIALIZE = "DeSerialize"
+    STATE_FLAGS = ("canGetAndSetFMUstate", "canSerializeFMUstate")
+
+    @staticmethod
+    def binaries(fmpy: Any) -> str:
+        return str(fmpy.platform)
+
+    def _instantiate(self, fmpy: Any, unit: "Unit", unpacked: str) -> Any:
+        from fmpy import fmi2
+        from fmpy.logging import addLoggerProxy
+        fmu = fmi2.FMU2Slave(guid=unit.md.guid, unzipDirectory=unpacked,
+                             modelIdentifier=unit.identifier, instanceName=self.name)
+        callbacks = fmi2.fmi2CallbackFunctions()
+
+        def logger(env: Any, instance: Optional[bytes], status: int, category: Optional[bytes],
+                   message: Optional[bytes]) -> None:
+            self.log.say((instance or b"").decode("utf-8", "replace"), status, category,
+                         message)
+        callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        # FMPy's native proxy formats the variadic message before it reaches Python.
+        addLoggerProxy(byref(callbacks))
+        fmu.instantiate(visible=False, callbacks=callbacks, loggingOn=False)
+        self.fmu = fmu
+        self.call("SetupExperiment", None, 0.0)
+        return fmu
+
+
+class _Fmi3(_Instance):
+    """FMI 3.0: ``FMU3Slave``, instantiated without event mode, early return or intermediate
+    variables (a plain fixed-step unit), the start time given at
+    ``fmi3EnterInitializationMode`` (FMPy's default, 0); a step after which the unit asks to
+    terminate fails, as skidsim runs to the scenario's end."""
+
+    VERSION = "3.0"
+    PREFIX = "fmi3"
+    REAL = "Float64"
+    INTEGER = "Int32"
+    PARAMETER_TYPES = {"Float64": (float, int), "Int32": (int,), "Boolean": (bool,),
+                       "String": (str,)}
+    STATE = "FMUState"
+    DESERIALIZE = "Deserialize"
+    STATE_FLAGS = ("canGetAndSetFMUState", "canSerializeFMUState")
+
+    @staticmethod
+    def binaries(fmpy: Any) -> str:
+        return str(fmpy.platform_tuple)
+
+    def _instantiate(self, fmpy: Any, unit: "Unit", unpacked: str) -> Any:
+        from fmpy import fmi3
+        fmu = fmi3.FMU3Slave(guid=unit.md.guid, unzipDirectory=unpacked,
+                             modelIdentifier=unit.identifier, instanceName=self.name)
+
+        def log_message(env: Any, status: int, category: Optional[bytes],
+                        message: Optional[bytes]) -> None:
+            self.log.say(self.name, status, category, message)
+        fmu.instantiate(visible=False, loggingOn=False, logMessage=log_message)
+        return fmu
+
+    def do_step(self, t: float, h: float) -> None:
+        _event, terminate, _early, last = self.call(f"DoStep from t = {t:.6g} s", t, h)
+        if terminate:
+            raise ComponentError(f"the unit's fmi3DoStep from t = {t:.6g} s asked to terminate "
+                                 f"the simulation at t = {last:.6g} s{self.log.take()}")
+
+
+#: The FMI versions hosted, by the model description's ``fmiVersion``.
+_VERSIONS: Dict[str, Type[_Instance]] = {v.VERSION: v for v in (_Fmi2, _Fmi3)}
+
+
 class Unit:
     """A unit's file, its model description read and checked for co-simulation under FMI 2.0
-    on this platform (:class:`UnitError` otherwise); :meth:`instance` makes a running instance.
-    """
+    or 3.0 on this platform (:class:`UnitError` otherwise); :meth:`instance` makes a running
+    instance."""
 
     def __init__(self, path: Path) -> None:
         fmpy = _fmpy()
@@ -168,9 +375,12 @@ class Unit:
         except ElementTree.ParseError as e:
             raise UnitError(f"{path}: its modelDescription.xml is not XML: {e}") from None
         # Checked before FMPy reads it, which reads each version by its own schema.
-        if version != "2.0":
-            raise UnitError(f"{path} is an FMI {version} unit: skidsim hosts FMI 2.0 "
-                            "co-simulation units")
+        api = _VERSIONS.get(version or "")
+        if api is None:
+            raise UnitError(f"{path} is an FMI {version} unit: skidsim hosts FMI "
+                            f"{' and '.join(_VERSIONS)} co-simulation units")
+        #: The unit's FMI version's calls.
+        self.api = api
         try:
             md = fmpy.read_model_description(str(path), validate=True)
         except Exception as e:  # noqa: BLE001 - FMPy's parser and validator raise several kinds
@@ -180,63 +390,21 @@ class Unit:
                             "skidsim steps units with doStep")
         self.md = md
         self.identifier = md.coSimulation.modelIdentifier
-        binary = f"binaries/{fmpy.platform}/{self.identifier}{fmpy.sharedLibraryExtension}"
+        binary = f"binaries/{api.binaries(fmpy)}/{self.identifier}{fmpy.sharedLibraryExtension}"
         with zipfile.ZipFile(path) as z:
             if binary not in z.namelist():
                 raise UnitError(f"{path} has no binary for this platform: {binary} is missing")
         cs = md.coSimulation
         #: The capability flags a snapshot needs that the unit does not declare.
-        self.missing_state = [flag for flag in ("canGetAndSetFMUstate", "canSerializeFMUstate")
-                              if not getattr(cs, flag)]
+        self.missing_state = [
+            flag for flag, read in zip(api.STATE_FLAGS,
+                                       ("canGetAndSetFMUstate", "canSerializeFMUstate"))
+            if not getattr(cs, read)]
         self.variables = {v.name: v for v in md.modelVariables}
 
-    def instance(self, name: str) -> Tuple[Any, "UnitLog"]:
-        """An instance of the unit, instantiated, its binary unpacked in a temporary folder
-        removed at exit, and the log of what it says."""
-        fmpy = _fmpy()
-        unpacked = tempfile.mkdtemp(prefix=f"skidsim-{self.identifier}-")
-        atexit.register(shutil.rmtree, unpacked, True)
-        fmpy.extract(str(self.path), unpacked)
-        fmu = fmpy.fmi2.FMU2Slave(guid=self.md.guid, unzipDirectory=unpacked,
-                                  modelIdentifier=self.identifier, instanceName=name)
-        log = UnitLog()
-        fmu.instantiate(visible=False, callbacks=log.callbacks(), loggingOn=False)
-        return fmu, log
-
-
-class UnitLog:
-    """The unit's logger: its messages go to stderr (the service's log), the last warning or
-    error is kept for the message of a failed call."""
-
-    def __init__(self) -> None:
-        self.last: Optional[str] = None
-
-    def callbacks(self) -> Any:
-        import fmpy
-        from fmpy import fmi2
-        from fmpy.logging import addLoggerProxy
-        callbacks = fmi2.fmi2CallbackFunctions()
-        callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(self._log)
-        callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        # FMPy's native proxy formats the variadic message before it reaches Python.
-        addLoggerProxy(byref(callbacks))
-        return callbacks
-
-    def _log(self, env: Any, instance: Optional[bytes], status: int,
-             category: Optional[bytes], message: Optional[bytes]) -> None:
-        def text_of(b: Optional[bytes]) -> str:
-            return (b or b"").decode("utf-8", "replace")
-        text = text_of(message)
-        print(f"unit {text_of(instance)} [{text_of(category)}] {text}", file=sys.stderr,
-              flush=True)
-        if status >= 1:
-            self.last = text
-
-    def take(self) -> str:
-        """What the unit last said since the last take, for a message, or nothing."""
-        last, self.last = self.last, None
-        return "" if last is None else f" (the unit says: {last})"
+    def instance(self, name: str) -> _Instance:
+        """An instance of the unit, instantiated, ready for its parameters."""
+        return self.api(self, name)
 
 
 @dataclass(frozen=True)
@@ -258,9 +426,11 @@ def _check_variable(unit: Unit, var: Any, port: Port, causality: str, what: str)
     if var.causality != causality:
         raise UnitError(f"{unit.path}: {what} is the unit's `{var.name}`, whose causality is "
                         f"{var.causality}, not {causality}")
-    if var.type != port.kind:
+    # The role's Real and Integer under the unit's version's names.
+    kind = unit.api.REAL if port.kind == "Real" else unit.api.INTEGER
+    if var.type != kind:
         raise UnitError(f"{unit.path}: {what} is the unit's `{var.name}`, of type {var.type}, "
-                        f"not {port.kind}")
+                        f"not {kind}")
     declared = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
     if port.unit is not None and declared and declared != port.unit:
         raise UnitError(f"{unit.path}: {what} is in {port.unit}, the unit's `{var.name}` in "
@@ -268,12 +438,11 @@ def _check_variable(unit: Unit, var: Any, port: Port, causality: str, what: str)
 
 
 def _parameter_value(unit: Unit, var: Any, value: Any) -> Any:
-    kinds = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,)}
-    allowed = kinds.get(var.type, ())
+    allowed = unit.api.PARAMETER_TYPES.get(var.type, ())
     if isinstance(value, bool) and var.type != "Boolean" or not isinstance(value, allowed):
         raise UnitError(f"{unit.path}: parameter `{var.name}` is {var.type}, and is given "
                         f"{value!r}")
-    return float(value) if var.type == "Real" else value
+    return float(value) if var.type == unit.api.REAL else value
 
 
 def map_unit(unit: Unit, scenario: Scenario, role: str) -> UnitMapping:
@@ -331,7 +500,7 @@ def map_unit(unit: Unit, scenario: Scenario, role: str) -> UnitMapping:
             continue
         if var.name in given_parameters:
             parameters.append((var, _parameter_value(unit, var, given_parameters.pop(var.name))))
-        elif var.name in sources and var.type == "Real":
+        elif var.name in sources and var.type == unit.api.REAL:
             parameters.append((var, sources[var.name]))
     if given_parameters:
         name = next(iter(given_parameters))
@@ -348,6 +517,8 @@ class _UnitAdapter:
 
     UNIT: Unit
     ROLE = ""
+    #: The runner's limit on a call into the unit (:class:`skidsim.roles.Component`).
+    call_timeout: Optional[float] = CALL_TIMEOUT
 
     def _start(self, scenario: Scenario) -> None:
         unit = self.UNIT
@@ -359,49 +530,28 @@ class _UnitAdapter:
                 "fails the run)")
         self.mapping = map_unit(unit, scenario, self.ROLE)
         self.dt = scenario.dt
-        self.fmu, self.log = unit.instance(self.ROLE)
+        self.instance = unit.instance(self.ROLE)
         self._steps = 0
-        fmu = self.fmu
-        fmu.setupExperiment(startTime=0.0)
-        self._status("setting the parameters", self._set_parameters)
-        self._status("fmi2EnterInitializationMode", fmu.enterInitializationMode)
-        self._status("fmi2ExitInitializationMode", fmu.exitInitializationMode)
+        self.instance.initialize(self.mapping.parameters)
         self._in_real = [v.valueReference for v in self.mapping.inputs.values()
-                         if v.type == "Real"]
+                         if v.type == unit.api.REAL]
         self._in_integer = [v.valueReference for v in self.mapping.inputs.values()
-                            if v.type == "Integer"]
+                            if v.type == unit.api.INTEGER]
         self._out = [v.valueReference for v in self.mapping.outputs.values()]
 
-    def _set_parameters(self) -> None:
-        setters = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-                   "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}
-        for var, value in self.mapping.parameters:
-            setters[var.type]([var.valueReference], [value])
-
-    def _status(self, what: str, call: Any, *args: Any) -> Any:
-        """The call; its error or fatal status as a :class:`ComponentError` naming it (the
-        runner adds the step)."""
-        try:
-            return call(*args)
-        except Exception as e:  # noqa: BLE001 - FMPy's FMICallException, or ctypes'
-            raise ComponentError(f"the unit's {what} failed: {e}{self.log.take()}") from None
+    def stuck(self) -> str:
+        calling = self.instance.calling
+        return "" if calling is None else f" (in the unit's {calling})"
 
     def _do_step(self, k: int, reals: Sequence[float], integers: Sequence[int]) -> List[float]:
         """The unit's outputs after its step over [t_k, t_k+1) from these inputs."""
-        fmu, what = self.fmu, "fmi2SetReal"
-        try:
-            if reals:
-                fmu.setReal(self._in_real, reals)
-            what = "fmi2SetInteger"
-            if integers:
-                fmu.setInteger(self._in_integer, integers)
-            what = "fmi2DoStep"
-            fmu.doStep(k * self.dt, self.dt)
-            what = "fmi2GetReal"
-            out = fmu.getReal(self._out)
-        except Exception as e:  # noqa: BLE001 - FMPy's FMICallException, or ctypes'
-            raise ComponentError(f"the unit's {what} from t = {k * self.dt:.6g} s failed: "
-                                 f"{e}{self.log.take()}") from None
+        unit = self.instance
+        if reals:
+            unit.set(unit.REAL, self._in_real, reals)
+        if integers:
+            unit.set(unit.INTEGER, self._in_integer, integers)
+        unit.do_step(k * self.dt, self.dt)
+        out = unit.get_reals(self._out)
         self._steps += 1
         return out
 
@@ -410,11 +560,7 @@ class _UnitAdapter:
             # Only the check before the run takes it (the run has no checkpoints): nothing
             # computed yet, nothing to keep.
             return pickle.dumps((self.UNIT.md.guid, self._steps, None), protocol=4)
-        fmu = self.fmu
-        state = self._status("fmi2GetFMUstate", fmu.getFMUstate)
-        data = self._status("fmi2SerializeFMUstate", fmu.serializeFMUstate, state)
-        fmu.freeFMUstate(state)
-        return pickle.dumps((self.UNIT.md.guid, self._steps, bytes(data)), protocol=4)
+        return pickle.dumps((self.UNIT.md.guid, self._steps, self.instance.state()), protocol=4)
 
     def restore(self, snapshot: bytes) -> None:
         guid, steps, data = pickle.loads(snapshot)
@@ -425,10 +571,7 @@ class _UnitAdapter:
             if steps != self._steps:
                 raise ComponentError("the unit cannot set its state back")
             return
-        fmu = self.fmu
-        state = self._status("fmi2DeSerializeFMUstate", fmu.deSerializeFMUstate, data)
-        self._status("fmi2SetFMUstate", fmu.setFMUstate, state)
-        fmu.freeFMUstate(state)
+        self.instance.set_state(data)
         self._steps = steps
 
 
@@ -442,8 +585,9 @@ class FmuController(_UnitAdapter, Controller):
         Controller.__init__(self, scenario)
         self._start(scenario)
         order = {name: i for i, name in enumerate(_CONTROLLER_ORDER)}
-        self._real_index = [order[n] for n, v in self.mapping.inputs.items() if v.type == "Real"]
-        self._segment = any(v.type == "Integer" for v in self.mapping.inputs.values())
+        self._real_index = [order[n] for n, v in self.mapping.inputs.items()
+                            if v.type == self.UNIT.api.REAL]
+        self._segment = any(v.type == self.UNIT.api.INTEGER for v in self.mapping.inputs.values())
         outputs = list(self.mapping.outputs)
         self._u = [outputs.index(n) for n in ("u1", "u2", "tau1", "tau2")]
         self._extras = {n: outputs.index(n) for n in ("u_v", "eta3r") if n in outputs}
@@ -480,7 +624,7 @@ class FmuPlant(_UnitAdapter, Plant):
         outputs = list(self.mapping.outputs)
         self._state = [outputs.index(n) for n in _STATE]
         # The runner starts the true state at the scenario's: the unit must start there too.
-        start = self._status("fmi2GetReal", self.fmu.getReal, self._out)
+        start = self.instance.get_reals(self._out)
         initial = scenario.initial_q + scenario.initial_zeta
         for name, i, want in zip(_STATE, self._state, initial):
             if start[i] != want:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import numbers
 import pickle
-from typing import Any, Sequence, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from .errors import ComponentError
 from .scenario import Scenario
@@ -23,6 +23,13 @@ class Component:
     its own state, so that a run repeats its digest and a restore from a checkpoint computes the
     same steps again (the recorder refuses a second, different output of a step it has)."""
 
+    #: Seconds one call of the runner into the component (``step()``, ``measure()``,
+    #: ``event()``, ``snapshot()``, ``restore()``) may take before the runner ends the run
+    #: (exit 1, naming the component, the step and the call), or None: no limit. A call that
+    #: never returns would otherwise hold the run (:mod:`skidsim.watchdog`); the FMU adapters
+    #: set one (:data:`skidsim.fmu.CALL_TIMEOUT`).
+    call_timeout: Optional[float] = None
+
     def __init__(self, scenario: Scenario) -> None:
         #: The run's validated scenario.
         self.scenario = scenario
@@ -37,6 +44,11 @@ class Component:
         """Sets the state back to a :meth:`snapshot` (after a restart, in a new process)."""
         self.__dict__.clear()
         self.__dict__.update(pickle.loads(state))
+
+    def stuck(self) -> str:
+        """What the component is doing while a call exceeds :attr:`call_timeout`, appended to
+        the message ("" by default: the call's name says it)."""
+        return ""
 
     def event(self, k: int, event: Any) -> None:
         """An event of the run's log that applies from step k on (``wire.ScheduledEvent.event``),

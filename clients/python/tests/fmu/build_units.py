@@ -1,12 +1,13 @@
 """Builds the test units (pd_unit.c, plant_unit.c) at test time, so that no unit is committed
-or downloaded: gcc compiles the source against the FMI 2.0 headers that FMPy ships, and the
-shared object is zipped with its modelDescription.xml, in the platform's binary folder as FMPy
-names it.
+or downloaded: gcc compiles the source against the FMI 2.0 or 3.0 headers that FMPy ships (in
+its ``c-code`` folder), and the shared object is zipped with its modelDescription.xml, in the
+platform's binary folder as FMPy names it for that version.
 
-    python clients/python/tests/fmu/build_units.py OUT_DIR   # pd.fmu, pd-stateless.fmu, plant.fmu
+    python clients/python/tests/fmu/build_units.py OUT_DIR
+    # pd.fmu, pd-stateless.fmu, plant.fmu (FMI 2.0), pd3.fmu (FMI 3.0)
 
-:func:`build_unit` makes the variants the tests need: without state support, and broken ones
-(another FMI version, no co-simulation, no binary for this platform).
+:func:`build_unit` makes the variants the tests need: FMI 3.0, without state support, and
+broken ones (FMI 1.0, no co-simulation, no binary for this platform).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ HERE = Path(__file__).resolve().parent
 class Model:
     """A test unit's source and its Real variables in the order of its C enum (inputs, outputs,
     parameters): their value references are 0, 1, … in that order. Every unit also has the
-    test hooks (fmi2_unit.h)."""
+    test hooks (unit.h)."""
 
     identifier: str
     source: str
@@ -46,7 +47,8 @@ class Model:
                  for vr, (n, causality, u, start) in enumerate(reals)]
                 + [("fail_at_step", 100, "parameter", "Integer", None, -1),
                    ("crash_at_step", 101, "parameter", "Integer", None, -1),
-                   ("crash_marker", 102, "parameter", "String", None, "")])
+                   ("crash_marker", 102, "parameter", "String", None, ""),
+                   ("hang_at_step", 103, "parameter", "Integer", None, -1)])
 
 
 _TORQUES = [(n, "N.m") for n in ("u1", "u2", "tau1", "tau2")]
@@ -78,54 +80,92 @@ PLANT = Model(
     + [(f"initial_{n}", u, 0.0) for n, u in _STATE])
 
 
-def _variable(name: str, vr: int, causality: str, kind: str, unit: Optional[str],
-              start: object) -> str:
+#: The FMI 3.0 type of each FMI 2.0 type of the variables.
+_FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "String": "String"}
+
+
+def _attributes(name: str, vr: int, causality: str) -> str:
     attrs = f'name="{name}" valueReference="{vr}" causality="{causality}"'
     if causality == "parameter":
-        attrs += ' variability="fixed" initial="exact"'
-    elif causality == "output":
-        attrs += ' variability="continuous" initial="calculated"'
-    else:
-        attrs += ' variability="continuous"'
+        return attrs + ' variability="fixed" initial="exact"'
+    if causality == "output":
+        return attrs + ' variability="continuous" initial="calculated"'
+    return attrs + ' variability="continuous"'
+
+
+def _variable2(name: str, vr: int, causality: str, kind: str, unit: Optional[str],
+               start: object) -> str:
     inner = f' unit="{unit}"' if unit else ""
     if start is not None:
         inner += f' start="{start}"'
-    return f"    <ScalarVariable {attrs}><{kind}{inner}/></ScalarVariable>"
+    return (f"    <ScalarVariable {_attributes(name, vr, causality)}><{kind}{inner}/>"
+            "</ScalarVariable>")
+
+
+def _variable3(name: str, vr: int, causality: str, kind: str, unit: Optional[str],
+               start: object) -> str:
+    kind3 = _FMI3_TYPES[kind]
+    attrs = _attributes(name, vr, causality) + (f' unit="{unit}"' if unit else "")
+    if kind3 == "String":
+        # A String's start value is an element of its own in FMI 3.0.
+        return f'    <String {attrs}><Start value="{start}"/></String>'
+    if start is not None:
+        attrs += f' start="{start}"'
+    return f"    <{kind3} {attrs}/>"
 
 
 def model_description(model: Model, state: bool = True, fmi_version: str = "2.0",
                       cosimulation: bool = True) -> str:
-    """The unit's modelDescription.xml."""
+    """The unit's modelDescription.xml, in the form of FMI 3.0 for "3.0" and of FMI 2.0 for
+    any other version (the load checks refuse those by their version only)."""
     variables = model.variables()
     identifier = model.identifier
+    fmi3 = fmi_version == "3.0"
     flag = "true" if state else "false"
+    state_flags = (f'canGetAndSetFMUState="{flag}" canSerializeFMUState="{flag}"' if fmi3 else
+                   f'canGetAndSetFMUstate="{flag}" canSerializeFMUstate="{flag}"')
     interface = (f'  <CoSimulation modelIdentifier="{identifier}" '
-                 f'canHandleVariableCommunicationStepSize="true" '
-                 f'canGetAndSetFMUstate="{flag}" canSerializeFMUstate="{flag}"/>'
+                 f'canHandleVariableCommunicationStepSize="true" {state_flags}/>'
                  if cosimulation else
                  f'  <ModelExchange modelIdentifier="{identifier}"/>')
     units = sorted({v[4] for v in variables if v[4]})
-    outputs = [i + 1 for i, v in enumerate(variables) if v[2] == "output"]
+    token = f'{{{uuid.uuid4()}}}'
+    if fmi3:
+        # FMI 3.0 names the outputs by value reference, FMI 2.0 by index (from 1).
+        outputs = [v[1] for v in variables if v[2] == "output"]
+        header = f'instantiationToken="{token}"'
+        structure = [*(f'    <Output valueReference="{vr}"/>' for vr in outputs),
+                     *(f'    <InitialUnknown valueReference="{vr}"/>' for vr in outputs)]
+        # FMI 3.0 declares the independent variable, time (which the unit does not give).
+        independent = ['    <Float64 name="time" valueReference="1000" causality="independent" '
+                       'variability="continuous"/>']
+        variable = _variable3
+    else:
+        outputs = [i + 1 for i, v in enumerate(variables) if v[2] == "output"]
+        header = f'guid="{token}" numberOfEventIndicators="0"'
+        structure = ["    <Outputs>",
+                     *(f'      <Unknown index="{i}"/>' for i in outputs),
+                     "    </Outputs>",
+                     "    <InitialUnknowns>",
+                     *(f'      <Unknown index="{i}"/>' for i in outputs),
+                     "    </InitialUnknowns>"]
+        independent = []
+        variable = _variable2
     return "\n".join([
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="{fmi_version}" modelName="{identifier}" '
-        f'guid="{{{uuid.uuid4()}}}" generationTool="skidsim tests" '
-        'variableNamingConvention="flat" numberOfEventIndicators="0">',
+        f'<fmiModelDescription fmiVersion="{fmi_version}" modelName="{identifier}" {header} '
+        'generationTool="skidsim tests" variableNamingConvention="flat">',
         interface,
         "  <UnitDefinitions>",
         *(f'    <Unit name="{u}"/>' for u in units),
         "  </UnitDefinitions>",
         '  <DefaultExperiment startTime="0" stepSize="0.001"/>',
         "  <ModelVariables>",
-        *(_variable(*v) for v in variables),
+        *independent,
+        *(variable(*v) for v in variables),
         "  </ModelVariables>",
         "  <ModelStructure>",
-        "    <Outputs>",
-        *(f'      <Unknown index="{i}"/>' for i in outputs),
-        "    </Outputs>",
-        "    <InitialUnknowns>",
-        *(f'      <Unknown index="{i}"/>' for i in outputs),
-        "    </InitialUnknowns>",
+        *structure,
         "  </ModelStructure>",
         "</fmiModelDescription>",
         "",
@@ -133,14 +173,16 @@ def model_description(model: Model, state: bool = True, fmi_version: str = "2.0"
 
 
 def include_dir() -> Path:
-    """FMPy's copy of the FMI 2.0 headers (fmi2Functions.h and the two it includes)."""
+    """FMPy's copy of the FMI 2.0 and 3.0 headers (fmi2Functions.h, fmi3Functions.h and the
+    ones they include)."""
     d = Path(fmpy.__file__).parent / "c-code"
-    if not (d / "fmi2Functions.h").is_file():
-        raise FileNotFoundError(f"FMPy {fmpy.__version__} ships no fmi2Functions.h in {d}")
+    for header in ("fmi2Functions.h", "fmi3Functions.h"):
+        if not (d / header).is_file():
+            raise FileNotFoundError(f"FMPy {fmpy.__version__} ships no {header} in {d}")
     return d
 
 
-def compile_binary(model: Model, out: Path, state: bool = True) -> Path:
+def compile_binary(model: Model, out: Path, state: bool = True, fmi3: bool = False) -> Path:
     """The unit's shared object, compiled with gcc; no contraction of a*b+c into an FMA, so
     that the law gives the bits Python's evaluation gives."""
     cmd = ["gcc", "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-Wall", "-Werror",
@@ -148,6 +190,8 @@ def compile_binary(model: Model, out: Path, state: bool = True) -> Path:
            "-lm"]
     if not state:
         cmd.insert(1, "-DSKIDSIM_NO_STATE")
+    if fmi3:
+        cmd.insert(1, "-DSKIDSIM_FMI3")
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
@@ -156,21 +200,26 @@ def compile_binary(model: Model, out: Path, state: bool = True) -> Path:
 
 def build_unit(dest: Path, model: Model = PD, state: bool = True, fmi_version: str = "2.0",
                cosimulation: bool = True, binary: bool = True) -> Path:
-    """The unit `dest` (a .fmu) of `model`, with or without state support; the other
-    arguments make the broken units of the load checks."""
+    """The unit `dest` (a .fmu) of `model` under FMI `fmi_version` (2.0 or 3.0), with or
+    without state support; the other arguments make the broken units of the load checks."""
+    fmi3 = fmi_version == "3.0"
+    # The binaries' folder: FMI 3.0 names the platform by its architecture and system.
+    platform = fmpy.platform_tuple if fmi3 else fmpy.platform
     with tempfile.TemporaryDirectory() as tmp:
         with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml",
                        model_description(model, state, fmi_version, cosimulation))
             if binary:
-                so = compile_binary(model, Path(tmp) / f"{model.identifier}.so", state)
-                z.write(so, f"binaries/{fmpy.platform}/{model.identifier}.so")
+                so = compile_binary(model, Path(tmp) / f"{model.identifier}.so", state, fmi3)
+                z.write(so, f"binaries/{platform}/{model.identifier}.so")
     return dest
 
 
 if __name__ == "__main__":
     out = Path(sys.argv[1] if len(sys.argv) > 1 else ".")
     out.mkdir(parents=True, exist_ok=True)
-    for name, model, state in (("pd.fmu", PD, True), ("pd-stateless.fmu", PD, False),
-                               ("plant.fmu", PLANT, True)):
-        print(build_unit(out / name, model, state=state))
+    for name, model, state, version in (("pd.fmu", PD, True, "2.0"),
+                                        ("pd-stateless.fmu", PD, False, "2.0"),
+                                        ("plant.fmu", PLANT, True, "2.0"),
+                                        ("pd3.fmu", PD, True, "3.0")):
+        print(build_unit(out / name, model, state=state, fmi_version=version))

@@ -1,7 +1,7 @@
 /* A test unit: the platform PD law of clients/python/examples/pd_controller.py (PlatformPd) as
- * an FMI 2.0 co-simulation unit, with an integral term on e_x (ki_x, 0 by default), built at
- * test time by build_units.py and hosted by skidsim.fmu (docs/components.md, "FMUs"). The
- * FMI functions around it: fmi2_unit.h. */
+ * an FMI 2.0 or 3.0 co-simulation unit, with an integral term on e_x (ki_x, 0 by default),
+ * built at test time by build_units.py and hosted by skidsim.fmu (docs/components.md, "FMUs").
+ * The FMI functions around it: unit.h. */
 
 /* Value references of the Reals, as build_units.py writes them into modelDescription.xml. */
 enum {
@@ -23,9 +23,9 @@ static const double DEFAULTS[N_REALS] = {
     [KP_Q] = 400.0, [KD_Q] = 60.0,
 };
 
-#include "fmi2_unit.h"
+#include "unit.h"
 
-static int is_output(fmi2ValueReference vr) { return vr >= U1 && vr <= TAU2; }
+static int is_output(unsigned int vr) { return vr >= U1 && vr <= TAU2; }
 
 static void model_init(State *s) { (void)s; }
 

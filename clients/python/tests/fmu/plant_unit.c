@@ -5,7 +5,7 @@
  * i_r + m2 ell^2, for both) under gravity, and the pose
  * integrated from the speeds (semi-implicit Euler over each step). It starts from the
  * scenario's initial state, which the host sets through its initial_* parameters. Built at
- * test time by build_units.py; the FMI functions around it: fmi2_unit.h. */
+ * test time by build_units.py; the FMI functions around it: unit.h. */
 
 enum {
     /* Inputs: u(k), the terrain, the disturbance. */
@@ -27,9 +27,9 @@ enum { N_EXTRA = 1 };
 
 static const double DEFAULTS[N_REALS] = {0.0};
 
-#include "fmi2_unit.h"
+#include "unit.h"
 
-static int is_output(fmi2ValueReference vr) { return vr >= X && vr <= DQ2; }
+static int is_output(unsigned int vr) { return vr >= X && vr <= DQ2; }
 
 static void model_init(State *s) {
     memcpy(&s->reals[X], &s->reals[INITIAL], 12 * sizeof(double));
