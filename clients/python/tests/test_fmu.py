@@ -1,11 +1,12 @@
-"""FMI 2.0 co-simulation units in the controller's and the plant's place (docs/components.md,
-"FMUs"), run by ``skidsim run SCENARIO --controller unit.fmu`` (``--plant``) with the real
-services: the PD unit built here from C (fmu/pd_unit.c, fmu/build_units.py) runs the paper's
-run, repeats its digest, gives the outputs of the same law as a Python component, survives a
-SIGKILL and a crash of its own native code through its serialized state; the unit without state
-support is refused where the run takes checkpoints; a plant unit closes the loop; a unit or a
-mapping that cannot run is refused before the run (exit 2); a doStep error ends the run naming
-the step (exit 1)."""
+"""FMI 2.0 and 3.0 co-simulation units in the controller's and the plant's place
+(docs/components.md, "FMUs"), run by ``skidsim run SCENARIO --controller unit.fmu``
+(``--plant``) with the real services: the PD unit built here from C (fmu/pd_unit.c,
+fmu/build_units.py) runs the paper's run under either version with one digest, repeats it,
+gives the outputs of the same law as a Python component, survives a SIGKILL and a crash of its
+own native code through its serialized state; the unit without state support is refused where
+the run takes checkpoints; a plant unit closes the loop; a unit or a mapping that cannot run is
+refused before the run (exit 2); a doStep error, or a doStep that never returns, ends the run
+naming the step (exit 1)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,9 @@ def units(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (pytest.fail if os.environ.get("CI") else pytest.skip)("gcc builds the test units")
     d = tmp_path_factory.mktemp("units")
     build_unit(d / "pd.fmu")
+    build_unit(d / "pd3.fmu", fmi_version="3.0")
     build_unit(d / "pd-stateless.fmu", state=False)
+    build_unit(d / "pd3-stateless.fmu", state=False, fmi_version="3.0")
     build_unit(d / "plant.fmu", PLANT)
     return d
 
@@ -60,23 +63,33 @@ def _with_mapping(scenario: Path, dest: Path, mapping: str) -> Path:
     return dest
 
 
-def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, units, bin_dir):
-    unit = str(units / "pd.fmu")
-    first = skidsim_run(PAPER, "--controller", unit, name="first", timeout=FULL)
-    again = skidsim_run(PAPER, "--controller", unit, name="again", timeout=FULL)
-    python = skidsim_run(PAPER, "--controller", str(PLATFORM_PD), name="python", timeout=FULL)
-    # SIGKILLed at 40 s, the unit comes back in a new process through its serialized state: a
-    # restore that lost its time would fail doStep (pd_unit.c checks it), one that lost its
-    # state would compute other outputs again (the recorder fails the run).
+def _paper_killed_or_not(skidsim_run, unit: str, name: str):
+    """The paper's run with ``unit`` as the controller, and again with its process SIGKILLed
+    at 40 s: both complete with one digest; the first is returned. The killed unit comes back in a
+    new process through its serialized state: a restore that lost its time would fail doStep
+    (unit.h checks it), one that lost its state would compute other outputs again (the recorder
+    fails the run)."""
+    plain = skidsim_run(PAPER, "--controller", unit, name=name, timeout=FULL)
     killed = skidsim_run(PAPER, "--controller", unit, "--kill", "controller-service@40",
-                         name="killed", timeout=FULL)
-    for r in (first, again, python, killed):
+                         name=f"{name}-killed", timeout=FULL)
+    for r in (plain, killed):
         assert r.code == 0, r.stderr
         assert r.summary()["completed"]
-    assert first.rows() == 100_000
-    assert again.summary()["digest"] == first.summary()["digest"]
+    assert plain.rows() == 100_000
     assert killed.summary()["network"]["restarts"] == 1
-    assert killed.summary()["digest"] == first.summary()["digest"]
+    assert killed.summary()["digest"] == plain.summary()["digest"]
+    return plain
+
+
+def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, units, bin_dir):
+    unit = str(units / "pd.fmu")
+    first = _paper_killed_or_not(skidsim_run, unit, "first")
+    again = skidsim_run(PAPER, "--controller", unit, name="again", timeout=FULL)
+    python = skidsim_run(PAPER, "--controller", str(PLATFORM_PD), name="python", timeout=FULL)
+    for r in (again, python):
+        assert r.code == 0, r.stderr
+        assert r.summary()["completed"]
+    assert again.summary()["digest"] == first.summary()["digest"]
     # The same law in C, evaluated in the same order, its cos glibc's as Python's math.cos
     # is, no FMA contraction (build_units.py): the same bits.
     report = diff_runs(bin_dir, python.out, first.out)
@@ -84,6 +97,15 @@ def test_the_pd_unit_runs_the_paper_as_the_pd_law_in_python_does(skidsim_run, un
     assert report["identical"], report
     assert first.summary()["digest"] == python.summary()["digest"]
     assert (first.out / "controller.component").read_text().strip() == unit
+
+
+def test_the_fmi3_pd_unit_gives_the_fmi2_units_run(skidsim_run, units):
+    # The same law (pd_unit.c) behind the FMI 3.0 functions: the same bits, its state
+    # serialized through fmi3SerializeFMUState across the SIGKILL.
+    fmi3 = _paper_killed_or_not(skidsim_run, str(units / "pd3.fmu"), "fmi3")
+    fmi2 = skidsim_run(PAPER, "--controller", str(units / "pd.fmu"), name="fmi2", timeout=FULL)
+    assert fmi2.code == 0, fmi2.stderr
+    assert fmi3.summary()["digest"] == fmi2.summary()["digest"]
 
 
 def test_a_crash_in_the_units_native_code_kills_only_its_process(skidsim_run, units, short,
@@ -121,6 +143,12 @@ def test_a_unit_without_state_support_runs_only_without_checkpoints(skidsim_run,
     assert ran.code == 0, ran.stderr
     assert stateful.code == 0, stateful.stderr
     assert ran.summary()["digest"] == stateful.summary()["digest"]
+    # FMI 3.0 spells the flags with a capital S.
+    stateless3 = str(units / "pd3-stateless.fmu")
+    refused = skidsim_run(short, "--controller", stateless3, name="refused3")
+    assert refused.code == 2, refused.stderr
+    assert "canGetAndSetFMUState and canSerializeFMUState false" in refused.stderr, \
+        refused.stderr
 
 
 def _not_a_zip(d: Path) -> Path:
@@ -140,9 +168,13 @@ def _no_description(d: Path) -> Path:
     (_no_description, "is not an FMU: no modelDescription.xml in it"),
     (lambda d: build_unit(d / "nobin.fmu", binary=False),
      f"has no binary for this platform: binaries/{fmpy.platform}/skidsim_pd"),
-    (lambda d: build_unit(d / "fmi3.fmu", fmi_version="3.0"),
-     "is an FMI 3.0 unit: skidsim hosts FMI 2.0 co-simulation units"),
+    (lambda d: build_unit(d / "nobin3.fmu", fmi_version="3.0", binary=False),
+     f"has no binary for this platform: binaries/{fmpy.platform_tuple}/skidsim_pd"),
+    (lambda d: build_unit(d / "fmi1.fmu", fmi_version="1.0"),
+     "is an FMI 1.0 unit: skidsim hosts FMI 2.0 and 3.0 co-simulation units"),
     (lambda d: build_unit(d / "me.fmu", cosimulation=False),
+     "has no co-simulation interface (model exchange only)"),
+    (lambda d: build_unit(d / "me3.fmu", fmi_version="3.0", cosimulation=False),
      "has no co-simulation interface (model exchange only)"),
 ])
 def test_a_unit_that_cannot_be_hosted_is_refused_before_the_run(skidsim_run, units, short,
@@ -182,6 +214,15 @@ def test_a_mapping_that_does_not_fit_the_unit_is_refused_before_the_run(skidsim_
     assert says in r.stderr, r.stderr
 
 
+def test_a_mapping_names_the_fmi3_units_types(skidsim_run, units, short, tmp_path):
+    scenario = _with_mapping(short, tmp_path / "mapped.toml",
+                             '[components.fmu.controller]\ninputs = { segment = "e_x" }\n')
+    r = skidsim_run(scenario, "--controller", str(units / "pd3.fmu"), name="refused")
+    assert r.code == 2, r.stderr
+    assert "the controller's input `segment` is the unit's `e_x`, of type Float64, not Int32" \
+        in r.stderr, r.stderr
+
+
 def test_a_unit_takes_no_role_but_the_controllers_or_the_plants(skidsim_run, units, short):
     r = skidsim_run(short, "--trajectory", str(units / "pd.fmu"), name="trajectory")
     assert r.code == 2, r.stderr
@@ -192,14 +233,39 @@ def test_a_unit_takes_no_role_but_the_controllers_or_the_plants(skidsim_run, uni
     assert "its input `e_x` is fed by nothing" in r.stderr, r.stderr
 
 
-def test_a_dostep_error_ends_the_run_naming_the_step(skidsim_run, units, short, tmp_path):
+@pytest.mark.parametrize("unit, prefix", [("pd.fmu", "fmi2"), ("pd3.fmu", "fmi3")])
+def test_a_dostep_error_ends_the_run_naming_the_step(skidsim_run, units, short, tmp_path,
+                                                     unit: str, prefix: str):
     scenario = _with_mapping(short, tmp_path / "fails.toml",
                              "[components.fmu.controller.parameters]\nfail_at_step = 1200\n")
-    unit = units / "pd.fmu"
-    r = skidsim_run(scenario, "--controller", str(unit), name="fails")
+    r = skidsim_run(scenario, "--controller", str(units / unit), name="fails")
     assert r.code == 1, r.stderr
-    assert f"controller component `{unit}` at step 1200: the unit's fmi2DoStep from t = 1.2 s " \
-           "failed" in r.stderr, r.stderr
+    assert f"controller component `{units / unit}` at step 1200: the unit's {prefix}DoStep " \
+           "from t = 1.2 s failed" in r.stderr, r.stderr
+    assert "fail_at_step reached" in r.stderr, r.stderr
+    assert r.rows() <= 1200
+    assert not r.summary()["completed"]
+
+
+#: Far more than a run that fails within the watchdog's 2 s takes; a run that hung would go
+#: on past it (the time-master's recovery timeout alone is 30 s).
+HANG_TIMEOUT = 120
+
+
+@pytest.mark.parametrize("unit, prefix", [("pd.fmu", "fmi2"), ("pd3.fmu", "fmi3")])
+@pytest.mark.parametrize("checkpoint_every", [1.0, 0.0])
+def test_a_dostep_that_never_returns_ends_the_run_naming_the_step(
+        skidsim_run, units, short, tmp_path, unit: str, prefix: str, checkpoint_every: float):
+    # The unit blocks in doStep at step 1200 while its process's heartbeats go on: the runner's
+    # watchdog ends it, with or without a checkpoint to go back to.
+    base = scenario_with(short, tmp_path / "base.toml", checkpoint_every=checkpoint_every)
+    scenario = _with_mapping(base, tmp_path / "hangs.toml",
+                             "[components.fmu.controller.parameters]\nhang_at_step = 1200\n")
+    r = skidsim_run(scenario, "--controller", str(units / unit), name="hangs",
+                    timeout=HANG_TIMEOUT)
+    assert r.code == 1, r.stderr
+    assert f"controller component `{units / unit}` at step 1200: step() did not return within " \
+           f"2 s (in the unit's {prefix}DoStep from t = 1.2 s)" in r.stderr, r.stderr
     assert r.rows() <= 1200
     assert not r.summary()["completed"]
 
