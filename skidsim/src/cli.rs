@@ -194,13 +194,13 @@ pub struct RunArgs {
 #[derive(Args, Clone, Debug, Default)]
 pub struct ComponentArgs {
     /// A Python class in the place of the controller service: FILE.py:CLASS, a subclass of
-    /// skidsim.Controller, or FILE.fmu, an FMI 2.0 co-simulation unit [default: the scenario's
-    /// `[components] controller`, else the service].
+    /// skidsim.Controller, or FILE.fmu, an FMI 2.0 or 3.0 co-simulation unit [default: the
+    /// scenario's `[components] controller`, else the service].
     #[arg(long, value_name = "FILE.py:CLASS|FILE.fmu", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
     pub controller: Option<skidsim_scenario::ComponentSpec>,
     /// A Python class in the place of the plant service: FILE.py:CLASS, a subclass of
-    /// skidsim.Plant, or FILE.fmu, an FMI 2.0 co-simulation unit [default: the scenario's
-    /// `[components] plant`, else the service].
+    /// skidsim.Plant, or FILE.fmu, an FMI 2.0 or 3.0 co-simulation unit [default: the
+    /// scenario's `[components] plant`, else the service].
     #[arg(long, value_name = "FILE.py:CLASS|FILE.fmu", value_parser = skidsim_scenario::ComponentSpec::parse, conflicts_with = "in_process")]
     pub plant: Option<skidsim_scenario::ComponentSpec>,
     /// A Python class in the place of the trajectory service: FILE.py:CLASS, a subclass of

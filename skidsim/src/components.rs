@@ -107,8 +107,12 @@ impl Components {
         Ok(())
     }
 
-    /// The components a run in `out` was recorded with.
+    /// The components a run in `out` was recorded with, run by `$SKIDSIM_PYTHON` if set (resume
+    /// and forks take no `--python`), else as [`python`] finds one.
     pub fn saved(out: &Path) -> anyhow::Result<Components> {
+        let given = std::env::var_os("SKIDSIM_PYTHON")
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from);
         let mut components = Vec::new();
         for role in ROLES {
             let path = saved_file(out, role);
@@ -120,7 +124,7 @@ impl Components {
             components.push(PythonComponent {
                 role,
                 spec,
-                python: python(None),
+                python: python(given.as_deref()),
             });
         }
         Ok(Components(components))

@@ -83,6 +83,15 @@ class Big(skidsim.Controller):
     def step(self, k, measured, reference):
         return (0.0, 0.0, 2e5 if k == 10 else 0.0, 0.0)
 
+class Loops(skidsim.Controller):
+    # A step that never returns ends the run once it has taken a second.
+    call_timeout = 1.0
+
+    def step(self, k, measured, reference):
+        while k == 1200:
+            pass
+        return (0.0, 0.0, 0.0, 0.0)
+
 class Unpicklable(skidsim.Controller):
     def __init__(self, scenario):
         super().__init__(scenario)
@@ -107,6 +116,7 @@ def broken(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ("Nan", 700, "u2 is nan"),
     ("Shape", 0, "has 3 values, not 4"),
     ("Big", 10, "tau1 = 200000.0 N m is out of range"),
+    ("Loops", 1200, "step() did not return within 1 s"),
 ])
 def test_a_broken_controller_ends_the_run_naming_the_step(skidsim_run, paper, broken, cls,
                                                           step: int, says: str):

@@ -10,17 +10,22 @@ naming the step (exit 1)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
+from typing import Any, Iterator, List
 
 import pytest
 
 from skidsim.launch import scenario_with
 
-from conftest import HERE, REPO, SCENARIOS, diff_runs
+from conftest import HERE, REPO, SCENARIOS, TIMEOUT, Ran, diff_runs
 
 try:
     import fmpy
@@ -293,3 +298,67 @@ def test_a_plant_unit_takes_the_plants_place(skidsim_run, units, short, tmp_path
     r = skidsim_run(moved, *plant, *pd, name="moved")
     assert r.code == 2, r.stderr
     assert "its `x` starts at 5.0, the scenario's initial x is -10.0" in r.stderr, r.stderr
+
+
+@contextlib.contextmanager
+def _group(cmd: List[str], **kwargs: Any) -> Iterator[subprocess.Popen]:
+    """``cmd`` in a process group of its own, the whole group killed on the way out."""
+    p = subprocess.Popen(cmd, start_new_session=True, **kwargs)
+    try:
+        yield p
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
+
+
+def _group_gone(pgid: int, within: float) -> bool:
+    """Whether every process of group ``pgid`` is gone within ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)  # polling the process group
+    return False
+
+
+def test_a_run_with_a_unit_resumes_after_its_supervisor_is_killed(skidsim_run, units, bin_dir,
+                                                                   tmp_path):
+    # SIGKILL of `skidsim run` (no handler runs) past its checkpoint of step 4000: the unit's
+    # process stops by itself with the services, and `skidsim resume` (which runs the unit
+    # named in controller.component) completes the run from the checkpoint, the unit's state
+    # deserialized in a new process, to the digest of the run that was not killed.
+    scenario = scenario_with(PAPER, tmp_path / "ten.toml", duration=10.0, checkpoint_every=2.0)
+    unit = str(units / "pd3.fmu")
+    reference = skidsim_run(scenario, "--controller", unit, name="reference")
+    assert reference.code == 0, reference.stderr
+    out = tmp_path / "killed"
+    skidsim = str(bin_dir / "skidsim")
+    # Paced at twice real time, so that it is still running when it is killed.
+    with _group([skidsim, "run", str(scenario), "--out", str(out), "--quiet", "--python",
+                 sys.executable, "--controller", unit, "--real-time", "2"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as run:
+        deadline = time.monotonic() + TIMEOUT
+        samples = out / "samples.csv"
+        while not ((out / "checkpoint.bin").exists() and samples.exists()
+                   and len(samples.read_bytes().splitlines()) > 4500):
+            assert time.monotonic() < deadline, "no checkpoint of step 4000 in time"
+            assert run.poll() is None, "the run ended before it was killed"
+            time.sleep(0.05)  # polling the output folder
+        run.kill()
+        run.wait(timeout=30)
+        assert _group_gone(run.pid, 30), "the run's processes did not stop by themselves"
+    with _group([skidsim, "resume", str(out), "--quiet"], stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True,
+                env={**os.environ, "SKIDSIM_PYTHON": sys.executable}) as resume:
+        stdout, stderr = resume.communicate(timeout=TIMEOUT)
+    assert resume.returncode == 0, stderr
+    assert "from its checkpoint of step" in stdout, stdout
+    done = Ran(subprocess.CompletedProcess(resume.args, resume.returncode, stdout, stderr), out)
+    assert done.summary()["completed"]
+    assert done.rows() == 10_000
+    assert done.summary()["digest"] == reference.summary()["digest"]

@@ -219,7 +219,12 @@ class _Instance:
         self.log = UnitLog()
         #: The FMI call in progress, for the message of one that does not return.
         self.calling: Optional[str] = None
-        self.fmu = self._instantiate(fmpy, unit, unpacked)
+        try:
+            self.fmu = self._instantiate(fmpy, unit, unpacked)
+        except ComponentError:
+            raise
+        except Exception as e:  # noqa: BLE001 - FMPy's loader: a missing binary or function
+            raise UnitError(f"{unit.path} does not load: {e}{self.log.take()}") from None
 
     def _instantiate(self, fmpy: Any, unit: "Unit", unpacked: str) -> Any:
         """FMPy's instance of the unit, instantiated, its messages to :attr:`log`, ready for
@@ -228,8 +233,9 @@ class _Instance:
 
     def call(self, what: str, *args: Any) -> Any:
         """The FMI function ``PREFIX + what`` (its first word; the rest, if any, says more in
-        the message); its error or fatal status as a :class:`ComponentError` that names it,
-        with what the unit last said (the runner adds the step)."""
+        the message); a status above warning (discard, error, fatal: FMPy raises) as a
+        :class:`ComponentError` that names it, with what the unit last said (the runner adds
+        the step)."""
         function = what.split(" ", 1)[0]
         name = f"{self.PREFIX}{what}"
         self.calling = name
@@ -306,7 +312,7 @@ class _Fmi2(_Instance):
         # FMPy's native proxy formats the variadic message before it reaches Python.
         addLoggerProxy(byref(callbacks))
         fmu.instantiate(visible=False, callbacks=callbacks, loggingOn=False)
-        self.fmu = fmu
+        self.fmu = fmu  # for call(), before __init__ sets it
         self.call("SetupExperiment", None, 0.0)
         return fmu
 
