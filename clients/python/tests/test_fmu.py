@@ -362,3 +362,31 @@ def test_a_run_with_a_unit_resumes_after_its_supervisor_is_killed(skidsim_run, u
     assert done.summary()["completed"]
     assert done.rows() == 10_000
     assert done.summary()["digest"] == reference.summary()["digest"]
+
+
+def test_a_fork_of_a_run_with_a_unit_gives_the_case_run_from_step_0(skidsim_run, units,
+                                                                    bin_dir, tmp_path):
+    # The fork starts from the base's kept checkpoint of 2 s, the unit's state deserialized in
+    # its new process, and runs the case (a disturbance from 2.5 s on) to the digest of the
+    # case run from step 0 with the unit.
+    base = scenario_with(PAPER, tmp_path / "base.toml", duration=4.0, checkpoint_every=1.0)
+    case = tmp_path / "case.toml"
+    case.write_text(base.read_text()
+                    + "\n[[disturbance]]\nfrom = 2.5\nforce = [20.0, -10.0, 50.0]\n")
+    unit = ("--controller", str(units / "pd3.fmu"))
+    based = skidsim_run(base, *unit, "--keep-checkpoints", name="base")
+    from_zero = skidsim_run(case, *unit, name="case")
+    for r in (based, from_zero):
+        assert r.code == 0, r.stderr
+    assert from_zero.summary()["digest"] != based.summary()["digest"]
+    out = tmp_path / "fork"
+    with _group([str(bin_dir / "skidsim"), "resume", str(based.out), "--at", "2", "--scenario",
+                 str(case), "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True,
+                env={**os.environ, "SKIDSIM_PYTHON": sys.executable}) as fork:
+        stdout, stderr = fork.communicate(timeout=TIMEOUT)
+    assert fork.returncode == 0, stderr
+    forked = Ran(subprocess.CompletedProcess(fork.args, fork.returncode, stdout, stderr), out)
+    assert forked.summary()["completed"]
+    assert forked.summary()["digest"] == from_zero.summary()["digest"]
+    assert (out / "controller.component").read_text().strip() == unit[1]
