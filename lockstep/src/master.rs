@@ -367,28 +367,34 @@ impl TimeMaster {
         ReadyReply::Ready(keys)
     }
 
-    /// A progress report (also the heartbeat); reports of unknown or lost participants and from
-    /// another epoch are ignored.
+    /// A progress report (also the heartbeat); reports of unknown or lost participants are
+    /// ignored. One of an earlier epoch is no progress, but it is a heartbeat: the instance that
+    /// joined sealed it (the caller checks the seal), and it is alive, busy with the steps of
+    /// the epoch it has not yet left (it reads the restore once it next waits).
     pub fn progress(&mut self, name: &str, epoch: u64, progress: Progress, now_ms: u64) {
         if let Some(conflict) = &progress.conflict {
             // Whatever its epoch: a producer's key made two different samples.
             self.fail(format!("`{name}` received {conflict}"));
             return;
         }
-        if epoch != self.epoch {
+        if epoch > self.epoch {
             return;
         }
-        if let Some(member) = self
+        let Some(member) = self
             .members
             .get_mut(name)
             .filter(|m| m.joined && m.lost.is_none())
-        {
-            if progress.next_step > member.progress.next_step || progress.finished {
-                self.advanced_ms = now_ms;
-            }
-            member.progress = progress;
-            member.last_heard_ms = now_ms;
+        else {
+            return;
+        };
+        member.last_heard_ms = now_ms;
+        if epoch < self.epoch {
+            return;
         }
+        if progress.next_step > member.progress.next_step || progress.finished {
+            self.advanced_ms = now_ms;
+        }
+        member.progress = progress;
     }
 
     /// A participant's snapshot at checkpoint `step`; returns the checkpoint once complete (for
@@ -523,22 +529,14 @@ impl TimeMaster {
         self.phase = Phase::Restoring;
     }
 
-    /// Checks the clocks: a participant not heard from within the heartbeat timeout has hung
-    /// (and is lost); a recovery that found no replacement within its timeout fails the run.
+    /// Checks the clocks: a participant not heard from within the heartbeat timeout, while the
+    /// run runs or restores, has hung (and is lost); a recovery or a restore that did not end
+    /// within the recovery timeout fails the run. While the run waits for a replacement nobody
+    /// is judged hung: the restore that follows starts everyone's clock again.
     pub fn check_timeouts(&mut self, now_ms: u64) {
         match self.phase {
             Phase::Running => {
-                let timeout = self.config.heartbeat_timeout_ms;
-                let hung = self.members.iter().find(|(_, m)| {
-                    !m.progress.finished && now_ms.saturating_sub(m.last_heard_ms) > timeout
-                });
-                if let Some((name, m)) = hung {
-                    let why = format!(
-                        "hung: no heartbeat for {} ms (last step {})",
-                        now_ms - m.last_heard_ms,
-                        m.progress.next_step
-                    );
-                    let name = name.clone();
+                if let Some((name, why)) = self.hung(now_ms) {
                     self.lose(&name, why, now_ms);
                 } else if self.config.stall_timeout_ms > 0
                     && now_ms.saturating_sub(self.advanced_ms) > self.config.stall_timeout_ms
@@ -550,27 +548,58 @@ impl TimeMaster {
                     self.stalled(now_ms);
                 }
             }
-            Phase::Recovering | Phase::Restoring => {
-                let waited = now_ms.saturating_sub(self.recovering_since_ms);
-                if waited > self.config.recovery_timeout_ms {
-                    let lost: Vec<String> = self
-                        .lost()
-                        .iter()
-                        .map(|l| format!("`{}` {}", l.name, l.why))
-                        .collect();
-                    let step = self.last.as_ref().map_or(0, |c| c.step);
-                    let what = if lost.is_empty() {
-                        "the participants did not become ready again".to_string()
-                    } else {
-                        format!("{}; no replacement joined", lost.join(", "))
-                    };
-                    self.phase = Phase::Failed(format!(
-                        "{what} within {waited} ms; the last checkpoint is at step {step}"
-                    ));
-                }
-            }
+            Phase::Restoring => match self.hung(now_ms) {
+                Some((name, why)) => self.lose(&name, why, now_ms),
+                None => self.check_recovery_timeout(now_ms),
+            },
+            Phase::Recovering => self.check_recovery_timeout(now_ms),
             _ => {}
         }
+    }
+
+    /// The first participant in the run not heard from within the heartbeat timeout, and why
+    /// it counts as hung.
+    fn hung(&self, now_ms: u64) -> Option<(String, String)> {
+        let timeout = self.config.heartbeat_timeout_ms;
+        let (name, m) = self.members.iter().find(|(_, m)| {
+            m.joined
+                && m.lost.is_none()
+                && !m.progress.finished
+                && now_ms.saturating_sub(m.last_heard_ms) > timeout
+        })?;
+        let restoring = match self.phase {
+            Phase::Restoring => " while restoring",
+            _ => "",
+        };
+        let why = format!(
+            "hung: no heartbeat for {} ms{restoring} (last step {})",
+            now_ms - m.last_heard_ms,
+            m.progress.next_step
+        );
+        Some((name.clone(), why))
+    }
+
+    /// Fails the run once its recovery (the wait for replacements, then the restore) has taken
+    /// longer than the recovery timeout.
+    fn check_recovery_timeout(&mut self, now_ms: u64) {
+        let waited = now_ms.saturating_sub(self.recovering_since_ms);
+        if waited <= self.config.recovery_timeout_ms {
+            return;
+        }
+        let lost: Vec<String> = self
+            .lost()
+            .iter()
+            .map(|l| format!("`{}` {}", l.name, l.why))
+            .collect();
+        let step = self.last.as_ref().map_or(0, |c| c.step);
+        let what = if lost.is_empty() {
+            "the participants did not become ready again".to_string()
+        } else {
+            format!("{}; no replacement joined", lost.join(", "))
+        };
+        self.phase = Phase::Failed(format!(
+            "{what} within {waited} ms; the last checkpoint is at step {step}"
+        ));
     }
 
     /// No step advanced for the stall timeout, everyone alive (a sample lost in flight): the
@@ -1122,6 +1151,117 @@ mod tests {
             Some(MasterMessage::Grant { horizon: 40, .. })
         ));
         assert_eq!(m.restores(), 1);
+    }
+
+    /// A run past its checkpoint of step 0 whose plant vanished at 3 ms and was replaced at
+    /// 5 ms (instance 3): restoring in epoch 1, everyone last heard at 5 ms.
+    fn restoring() -> TimeMaster {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        m.progress("plant", 0, progress(7, None, false), 2);
+        m.progress("fed", 0, progress(7, None, false), 2);
+        m.vanished("plant", 1, 3);
+        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 3, 5);
+        assert_eq!((m.phase().clone(), m.epoch()), (Phase::Restoring, 1));
+        m
+    }
+
+    fn lost_names(m: &TimeMaster) -> Vec<String> {
+        m.lost().into_iter().map(|l| l.name).collect()
+    }
+
+    #[test]
+    fn a_participant_hung_while_restoring_is_lost_and_replaced() {
+        let mut m = restoring();
+        m.progress("plant", 1, progress(0, None, false), 600);
+        m.progress("plant", 1, progress(0, None, false), 1000);
+        m.check_timeouts(1005);
+        assert_eq!(*m.phase(), Phase::Restoring, "fed silent for 1000 ms only");
+        m.check_timeouts(1006);
+        assert_eq!(*m.phase(), Phase::Recovering);
+        assert_eq!(lost_names(&m), ["fed"], "the plant was heard");
+        let why = &m.lost()[0].why;
+        assert!(
+            why.contains("hung: no heartbeat for 1001 ms while restoring") && why.contains("step 0"),
+            "{why}"
+        );
+        assert!(matches!(
+            m.waiting_message(),
+            Some(MasterMessage::Recovering(_))
+        ));
+        assert!(matches!(
+            m.join("fed", PROTOCOL_VERSION, Role::Federate, false, 8, 1100),
+            JoinReply::Accepted(_)
+        ));
+        assert_eq!((m.phase().clone(), m.epoch()), (Phase::Restoring, 2));
+        let Some(MasterMessage::Restore(point)) = m.waiting_message() else {
+            panic!()
+        };
+        assert_eq!(point.instance_of("fed"), Some(8));
+        assert_ready(&mut m, "plant", 2, 1200);
+        assert_ready(&mut m, "fed", 2, 1200);
+        assert_eq!(*m.phase(), Phase::Running);
+        assert_eq!(m.restores(), 2);
+    }
+
+    #[test]
+    fn while_restoring_a_heartbeat_of_the_old_epoch_keeps_its_sender_in_but_moves_nothing() {
+        let mut m = restoring();
+        for now in [900, 1800, 2700] {
+            m.progress("plant", 1, progress(0, None, false), now);
+            // Still computing the steps of epoch 0: it has not read the restore yet.
+            m.progress("fed", 0, progress(12, None, false), now);
+            m.check_timeouts(now + 999);
+        }
+        assert_eq!(*m.phase(), Phase::Restoring);
+        let fed = m.reports().into_iter().find(|r| r.name == "fed").unwrap();
+        assert_eq!(fed.progress.next_step, 0, "the old epoch's step is not taken");
+        m.progress("plant", 1, progress(0, None, false), 3000);
+        m.progress("fed", 2, progress(0, None, false), 3000);
+        m.check_timeouts(3701);
+        assert_eq!(
+            lost_names(&m),
+            ["fed"],
+            "a report of an epoch to come is no heartbeat"
+        );
+
+        // Heard but never ready again: the recovery timeout (5 000 ms from the restore) ends it.
+        let mut m = restoring();
+        for now in (500..=5000).step_by(500) {
+            m.progress("plant", 1, progress(0, None, false), now);
+            m.progress("fed", 0, progress(12, None, false), now);
+            m.check_timeouts(now);
+        }
+        assert_eq!(*m.phase(), Phase::Restoring);
+        m.progress("plant", 1, progress(0, None, false), 5006);
+        m.progress("fed", 0, progress(12, None, false), 5006);
+        m.check_timeouts(5006);
+        let Phase::Failed(why) = m.phase().clone() else {
+            panic!("{:?}", m.phase())
+        };
+        assert!(why.contains("did not become ready again"), "{why}");
+    }
+
+    #[test]
+    fn while_a_replacement_is_awaited_nobody_is_hung_and_the_restore_starts_the_clocks_again() {
+        let mut m = checkpointing_master(20);
+        start(&mut m, false);
+        m.poll();
+        snapshot_all(&mut m, 0);
+        m.progress("fed", 0, progress(7, None, false), 2);
+        m.vanished("plant", 1, 3);
+        // The federate is silent from 2 ms on; the plant's replacement comes at 3 000 ms.
+        m.check_timeouts(2999);
+        assert_eq!(lost_names(&m), ["plant"], "nobody else is judged while recovering");
+        m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 3, 3000);
+        assert_eq!(*m.phase(), Phase::Restoring);
+        m.progress("plant", 1, progress(0, None, false), 3900);
+        m.check_timeouts(4000);
+        assert_eq!(*m.phase(), Phase::Restoring, "1000 ms since the restore began");
+        m.check_timeouts(4001);
+        assert_eq!(lost_names(&m), ["fed"]);
     }
 
     #[test]
