@@ -183,32 +183,32 @@ fn spawn_recorder(
 
 /// The one policy for the losses the time-master announces (the notice repeats): each loss, by
 /// participant and instance, is acted on once; a service of this run that was lost is
-/// restarted, as often as `--restarts` allows.
+/// restarted, as often as `--restarts` allows. A loss still announced after its service was
+/// started again is one whose replacement has not joined yet: if that replacement has exited
+/// (killed before it could join, or it gave up), it is restarted again.
 #[derive(Default)]
 struct Losses {
     handled: BTreeSet<(String, u64)>,
 }
 
 impl Losses {
-    /// Restarts the services newly lost (none where this process starts none); the services
-    /// restarted, or why one could not be.
+    /// Restarts the services newly lost, and those whose replacement exited before it joined
+    /// (none where this process starts none); the services restarted, or why one could not be.
     fn recover(
         &mut self,
         lost: Vec<Lost>,
-        children: Option<&mut Children>,
+        mut children: Option<&mut Children>,
     ) -> Result<Vec<&'static str>, String> {
-        let new: Vec<Lost> = lost
-            .into_iter()
-            .filter(|l| self.handled.insert((l.name.clone(), l.instance)))
-            .collect();
-        let Some(children) = children else {
-            return Ok(vec![]);
-        };
         let mut restarted = Vec::new();
-        for l in new {
-            let Some(service) = service_of(&l.name) else {
+        for l in lost {
+            let new = self.handled.insert((l.name.clone(), l.instance));
+            let (Some(children), Some(service)) = (children.as_deref_mut(), service_of(&l.name))
+            else {
                 continue;
             };
+            if !new && children.exited(service).is_none() {
+                continue;
+            }
             children
                 .restart(service, &l.why)
                 .map_err(|e| format!("{e:#}"))?;

@@ -27,7 +27,7 @@ use std::fs::File;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use skidsim_lockstep::network::Mode;
@@ -263,6 +263,81 @@ fn a_host_cut_off_for_two_seconds_is_lost_and_the_run_recovers_from_its_checkpoi
         "{:?}",
         d.losses
     );
+}
+
+/// The trajectory's host cut off until the trajectory, found hung, has been started again there
+/// and for `then` more, with `meanwhile` called on each round of the supervisor while it is cut
+/// off; the run must end with the digest of the run without the fault. Returns the losses.
+fn cut_off_while_replaced(
+    test: &str,
+    then: Duration,
+    meanwhile: &mut dyn FnMut(&mut Deployment),
+) -> Option<Vec<String>> {
+    let mut d = deployment(test, Layout::TwoRouters, 30.0, false)?;
+    d.start();
+    d.wait_past(first_checkpoint(&d) + 500);
+    d.host("trajectory").set_linked(false);
+    let mut back_at = None;
+    let mut cut = true;
+    let ended = d.supervise(RUN_TIMEOUT, &mut |d| {
+        if !cut || d.replaced.is_empty() {
+            return;
+        }
+        meanwhile(d);
+        if Instant::now() >= *back_at.get_or_insert_with(|| Instant::now() + then) {
+            d.host("trajectory").set_linked(true);
+            cut = false;
+        }
+    });
+    let summary = ended.unwrap_or_else(|why| panic!("{why}\n{}", d.logs()));
+    assert_eq!(summary["completed"], true, "{summary}");
+    assert_eq!(
+        summary["digest"].as_str(),
+        Some(in_process_digest(&d.scenario).as_str()),
+        "{}",
+        d.logs()
+    );
+    eprintln!("{test}: lost {:?}", d.losses);
+    Some(d.losses.clone())
+}
+
+/// A service started on a host whose link is down (the nemesis's run 19 of seed 7 started the
+/// trajectory's replacement so): its Zenoh client finds no route to its router, keeps trying
+/// (`lockstep/src/network.rs`), connects once the link is back 2 s later and joins.
+#[test]
+fn a_service_started_while_its_host_is_cut_off_joins_once_the_link_is_back() {
+    let _turn = one_at_a_time();
+    let test = "a_service_started_while_its_host_is_cut_off_joins_once_the_link_is_back";
+    let Some(losses) = cut_off_while_replaced(test, Duration::from_secs(2), &mut |_| {}) else {
+        return;
+    };
+    assert_eq!(losses.len(), 1, "{losses:?}");
+    assert!(
+        losses[0].starts_with("trajectory: ") && losses[0].contains("hung"),
+        "{losses:?}"
+    );
+}
+
+/// The trajectory's replacement killed before it could join (its host still cut off, as in
+/// the nemesis's run 19 of seed 7): the loss is still announced with the old instance, so the
+/// supervisor, seeing its replacement gone, starts another, which joins once the link is back.
+#[test]
+fn a_replacement_killed_before_it_joined_is_started_again() {
+    let _turn = one_at_a_time();
+    let test = "a_replacement_killed_before_it_joined_is_started_again";
+    let mut killed = false;
+    let Some(losses) = cut_off_while_replaced(test, Duration::from_secs(2), &mut |d| {
+        if !killed {
+            let replacement = d.processes.get_mut("trajectory").unwrap();
+            replacement.0.kill().unwrap();
+            replacement.0.wait().unwrap();
+            killed = true;
+        }
+    }) else {
+        return;
+    };
+    assert_eq!(losses.len(), 1, "one loss, replaced twice: {losses:?}");
+    assert!(killed);
 }
 
 /// Router A (the plant's and the trajectory's) killed once the first checkpoint is complete:

@@ -402,6 +402,13 @@ impl Deployment {
         });
     }
 
+    /// Whether `name`'s process has exited.
+    pub fn exited(&mut self, name: &str) -> bool {
+        self.processes
+            .get_mut(name)
+            .is_none_or(|g| g.0.try_wait().unwrap().is_some())
+    }
+
     /// The tail of every log, for a failure's message.
     pub fn logs(&self) -> String {
         let mut text = format!("{:?} on {}\n", self.layout, self.net.describe());
@@ -455,23 +462,30 @@ impl Deployment {
             for entry in lost.drain(..) {
                 let name = entry["name"].as_str().unwrap_or_default().to_string();
                 let instance = entry["instance"].as_u64().unwrap_or_default();
-                if self.replaced.contains(&(name.clone(), instance)) {
-                    continue;
-                }
                 let Some(name) = PROCESSES
                     .into_iter()
                     .find(|p| *p == name && *p != "recorder" && *p != "time-master")
                 else {
                     return Err(format!("{name} was lost: {}", entry["why"]));
                 };
+                // Still announced once replaced: the replacement has not joined yet. As
+                // `skidsim run` does, one that exited before it could is started again.
+                let again = self.replaced.contains(&(name.to_string(), instance));
+                if again && !self.exited(name) {
+                    continue;
+                }
                 let site = self.layout.site(name);
                 if self.layout.routers() > 0 && self.routers.get(site).is_none_or(Option::is_none) {
                     waiting.push(entry);
                     continue;
                 }
-                self.replaced.insert((name.to_string(), instance));
-                self.losses.push(format!("{name}: {}", entry["why"]));
-                eprintln!("supervisor: {name} lost, starting it again");
+                if again {
+                    eprintln!("supervisor: {name}'s replacement exited before it joined, starting it again");
+                } else {
+                    self.replaced.insert((name.to_string(), instance));
+                    self.losses.push(format!("{name}: {}", entry["why"]));
+                    eprintln!("supervisor: {name} lost, starting it again");
+                }
                 self.processes.remove(name);
                 self.start_process(name);
             }
