@@ -1184,7 +1184,8 @@ mod tests {
         assert_eq!(lost_names(&m), ["fed"], "the plant was heard");
         let why = &m.lost()[0].why;
         assert!(
-            why.contains("hung: no heartbeat for 1001 ms while restoring") && why.contains("step 0"),
+            why.contains("hung: no heartbeat for 1001 ms while restoring")
+                && why.contains("step 0"),
             "{why}"
         );
         assert!(matches!(
@@ -1217,7 +1218,10 @@ mod tests {
         }
         assert_eq!(*m.phase(), Phase::Restoring);
         let fed = m.reports().into_iter().find(|r| r.name == "fed").unwrap();
-        assert_eq!(fed.progress.next_step, 0, "the old epoch's step is not taken");
+        assert_eq!(
+            fed.progress.next_step, 0,
+            "the old epoch's step is not taken"
+        );
         m.progress("plant", 1, progress(0, None, false), 3000);
         m.progress("fed", 2, progress(0, None, false), 3000);
         m.check_timeouts(3701);
@@ -1254,12 +1258,20 @@ mod tests {
         m.vanished("plant", 1, 3);
         // The federate is silent from 2 ms on; the plant's replacement comes at 3 000 ms.
         m.check_timeouts(2999);
-        assert_eq!(lost_names(&m), ["plant"], "nobody else is judged while recovering");
+        assert_eq!(
+            lost_names(&m),
+            ["plant"],
+            "nobody else is judged while recovering"
+        );
         m.join("plant", PROTOCOL_VERSION, Role::Plant, false, 3, 3000);
         assert_eq!(*m.phase(), Phase::Restoring);
         m.progress("plant", 1, progress(0, None, false), 3900);
         m.check_timeouts(4000);
-        assert_eq!(*m.phase(), Phase::Restoring, "1000 ms since the restore began");
+        assert_eq!(
+            *m.phase(),
+            Phase::Restoring,
+            "1000 ms since the restore began"
+        );
         m.check_timeouts(4001);
         assert_eq!(lost_names(&m), ["fed"]);
     }
