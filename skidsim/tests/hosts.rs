@@ -340,6 +340,32 @@ fn a_replacement_killed_before_it_joined_is_started_again() {
     assert!(killed);
 }
 
+/// The controller stopped (SIGSTOP) while the run waits for the trajectory's replacement, which
+/// cannot join until its host's link is back: the restore that follows finds the controller
+/// silent, and it is lost after the heartbeat timeout, as while running (not only when its
+/// Zenoh session's lease, 10 s, runs out), started again, and the run recovers.
+#[test]
+fn a_service_hung_while_the_run_restores_is_lost_by_its_heartbeat_and_replaced() {
+    let _turn = one_at_a_time();
+    let test = "a_service_hung_while_the_run_restores_is_lost_by_its_heartbeat_and_replaced";
+    let mut stopped = false;
+    let Some(losses) = cut_off_while_replaced(test, Duration::from_secs(2), &mut |d| {
+        if !stopped {
+            let pid = d.processes["controller"].0.id() as i32;
+            // SAFETY: a signal to a process of this test's run.
+            unsafe { libc::kill(pid, libc::SIGSTOP) };
+            stopped = true;
+        }
+    }) else {
+        return;
+    };
+    assert_eq!(losses.len(), 2, "{losses:?}");
+    assert!(
+        losses[1].starts_with("controller: ") && losses[1].contains("while restoring"),
+        "{losses:?}"
+    );
+}
+
 /// Router A (the plant's and the trajectory's) killed once the first checkpoint is complete:
 /// the plant and the trajectory lose the time-master and stop, the time-master counts them as
 /// vanished; router A is started again, then this test starts them again, and the run goes back
