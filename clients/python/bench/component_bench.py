@@ -11,7 +11,7 @@ digest is checked against the first Rust run's when the component is the paper's
 
 The component can be an FMI unit (``--controller unit.fmu``, docs/components.md, "FMUs"); the
 bench then also times the unit's calls alone, in this process, outside a run (:func:`unit_timing`:
-fmi2DoStep, the adapter's step, a state get and set, a checkpoint's snapshot and restore), each
+doStep, the adapter's step, a state get and set, a checkpoint's snapshot and restore), each
 the median of ``--unit-rounds`` rounds of ``--unit-calls`` calls.
 
     python clients/python/bench/component_bench.py [--scenario scenarios/paper.toml] [--repeat 3] \\
@@ -57,14 +57,17 @@ def _median_us(f, calls: int, rounds: int) -> float:
 
 
 def unit_timing(unit: Path, scenario: Path, calls: int, rounds: int) -> Dict[str, float]:
-    """µs per call of the unit, outside a run: fmi2DoStep alone, the adapter's whole step
-    (its inputs gathered, fmi2SetReal, fmi2DoStep, fmi2GetReal), a state get and set in memory
-    (fmi2GetFMUstate + fmi2SetFMUstate), and the snapshot and the restore of a checkpoint (with
-    fmi2SerializeFMUstate, fmi2DeSerializeFMUstate)."""
+    """µs per call of the unit, outside a run: its doStep alone (fmi2DoStep or fmi3DoStep, as
+    FMPy calls it), the adapter's whole step (its inputs gathered, the set, doStep, the get), a
+    state get and set in memory (fmi2GetFMUstate + fmi2SetFMUstate, or FMI 3's), and the
+    snapshot and the restore of a checkpoint (with the state serialized and deserialized)."""
     from skidsim.fmu import adapter
     s = Scenario.from_toml(scenario.read_text())
     controller = adapter(unit, "controller")(s)
-    fmu, dt = controller.fmu, s.dt
+    instance, dt = controller.instance, s.dt
+    fmu = instance.fmu
+    get_state, set_state, free_state = (getattr(fmu, f"{verb}{instance.STATE}")
+                                        for verb in ("get", "set", "free"))
     measured = wire.State(q=s.initial_q, zeta=s.initial_zeta)
     zero = (0.0, 0.0)
     reference = wire.Reference(
@@ -82,9 +85,9 @@ def unit_timing(unit: Path, scenario: Path, calls: int, rounds: int) -> Dict[str
         k[0] += 1
 
     def get_set() -> None:
-        state = fmu.getFMUstate()
-        fmu.setFMUstate(state)
-        fmu.freeFMUstate(state)
+        state = get_state()
+        set_state(state)
+        free_state(state)
 
     do_step_us = _median_us(do_step, calls, rounds)
     step_us = _median_us(step, calls, rounds)
@@ -135,11 +138,11 @@ def main() -> int:
         timing = unit_timing(Path(args.controller), args.scenario, args.unit_calls,
                              args.unit_rounds)
         result["unit"] = timing
-        print(f"unit doStep       {timing['do_step_us']:8.2f} µs (fmi2DoStep alone)")
-        print(f"unit step         {timing['step_us']:8.2f} µs (the adapter's: inputs, "
-              "fmi2SetReal, fmi2DoStep, fmi2GetReal)")
-        print(f"unit get + set    {timing['get_set_us']:8.2f} µs (fmi2GetFMUstate + "
-              "fmi2SetFMUstate)")
+        print(f"unit doStep       {timing['do_step_us']:8.2f} µs (doStep alone)")
+        print(f"unit step         {timing['step_us']:8.2f} µs (the adapter's: inputs, set, "
+              "doStep, get)")
+        print(f"unit get + set    {timing['get_set_us']:8.2f} µs (the state got and set in "
+              "memory)")
         print(f"unit snapshot     {timing['snapshot_us']:8.2f} µs (get + serialize, "
               f"{timing['state_bytes']} bytes)")
         print(f"unit restore      {timing['restore_us']:8.2f} µs (deserialize + set)")
