@@ -290,13 +290,7 @@ fn cut_off_while_replaced(
         }
     });
     let summary = ended.unwrap_or_else(|why| panic!("{why}\n{}", d.logs()));
-    assert_eq!(summary["completed"], true, "{summary}");
-    assert_eq!(
-        summary["digest"].as_str(),
-        Some(in_process_digest(&d.scenario).as_str()),
-        "{}",
-        d.logs()
-    );
+    assert_the_in_process_digest(&d, &summary);
     eprintln!("{test}: lost {:?}", d.losses);
     Some(d.losses.clone())
 }

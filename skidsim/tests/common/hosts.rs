@@ -517,6 +517,12 @@ impl Deployment {
 /// The run's digest, checked against the in-process one; returns the summary.
 pub fn run_to_the_in_process_digest(d: &mut Deployment) -> Value {
     let summary = d.finish();
+    assert_the_in_process_digest(d, &summary);
+    summary
+}
+
+/// A completed run's summary with the in-process digest of its scenario (the logs on failure).
+pub fn assert_the_in_process_digest(d: &Deployment, summary: &Value) {
     assert_eq!(summary["completed"], true, "{summary}");
     assert_eq!(
         summary["digest"].as_str(),
@@ -524,7 +530,6 @@ pub fn run_to_the_in_process_digest(d: &mut Deployment) -> Value {
         "{}",
         d.logs()
     );
-    summary
 }
 
 /// The first checkpoint's step of a deployment's scenario.
