@@ -146,14 +146,14 @@ fn alternate(args: &BenchArgs, this: PathBuf, other: &Path, dir: &Path) -> anyho
         .zip(&figures[1])
         .map(|(a, b)| a.steps_per_second / b.steps_per_second)
         .collect();
+    let listed = per_pair
+        .iter()
+        .map(|r| format!("{r:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ");
     println!(
-        "this / other, steps/s of each pair: {} (median {:.3})",
-        per_pair
-            .iter()
-            .map(|r| format!("{r:.3}"))
-            .collect::<Vec<_>>()
-            .join(", "),
-        median(per_pair.clone())
+        "this / other, steps/s of each pair: {listed} (median {:.3})",
+        median(per_pair)
     );
     Ok(())
 }

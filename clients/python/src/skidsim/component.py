@@ -352,7 +352,7 @@ class ControllerParticipant(ComponentParticipant):
             self._arrival_next, self._arrival_on, self._arrival_error = k, True, None
         try:
             self._wait(lambda: not self._arrival_on or epoch != core.epoch, timeout,
-                       " and ".join(f"{n} of step {k}" for n in missing))
+                       self._inputs_of_step(k, missing))
         finally:
             self._hold_arrivals()
         if self._arrival_error is not None:

@@ -948,8 +948,13 @@ class Federate(_Injector):
         it then takes through :meth:`_arrived_step`."""
         core, epoch = self._core, self._loop_epoch
         self._wait(lambda: epoch != core.epoch or all(core.has(n, k) for n in missing), timeout,
-                   " and ".join(f"{n} of step {k}" for n in missing))
+                   self._inputs_of_step(k, missing))
         return k
+
+    @staticmethod
+    def _inputs_of_step(k: int, names: List[str]) -> str:
+        """What a wait for these inputs of step k waits for, in its timeout's message."""
+        return " and ".join(f"{n} of step {k}" for n in names)
 
     def steps_iter(self, start: int = 0, stop: Optional[int] = None,
                    timeout: Optional[float] = None) -> Iterator[Tuple[int, Dict[Topic, Any]]]:

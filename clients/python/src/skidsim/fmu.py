@@ -376,6 +376,7 @@ class Unit:
                 xml = z.read("modelDescription.xml")
             except KeyError:
                 raise UnitError(f"{path} is not an FMU: no modelDescription.xml in it") from None
+            files = set(z.namelist())
         try:
             version = ElementTree.fromstring(xml).get("fmiVersion")
         except ElementTree.ParseError as e:
@@ -397,9 +398,8 @@ class Unit:
         self.md = md
         self.identifier = md.coSimulation.modelIdentifier
         binary = f"binaries/{api.binaries(fmpy)}/{self.identifier}{fmpy.sharedLibraryExtension}"
-        with zipfile.ZipFile(path) as z:
-            if binary not in z.namelist():
-                raise UnitError(f"{path} has no binary for this platform: {binary} is missing")
+        if binary not in files:
+            raise UnitError(f"{path} has no binary for this platform: {binary} is missing")
         cs = md.coSimulation
         #: The capability flags a snapshot needs that the unit does not declare.
         self.missing_state = [
