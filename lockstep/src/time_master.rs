@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use skidsim_protocol::inject::Status;
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
-use skidsim_protocol::saved::{kept_file, write_event_log, SavedRun};
+use skidsim_protocol::saved::{kept_file, write_event_log, KeptCheckpoints, SavedRun};
 use skidsim_protocol::seal::{open_from, unsealed, SealKey};
 use skidsim_protocol::wire::{
     decode, decode_header_of_any_run, encode, Header, JoinReply, JoinRequest, MasterMessage,
@@ -37,8 +37,9 @@ pub struct RunFiles {
     /// The last checkpoint and the event log, rewritten at every checkpoint and injection, for
     /// a time-master that resumes the run.
     pub checkpoint_file: Option<PathBuf>,
-    /// Every checkpoint, one file each, for runs forked from this one.
-    pub keep_checkpoints: Option<PathBuf>,
+    /// Checkpoints (every one, or those of some steps), one file each, for runs forked from
+    /// this one.
+    pub keep_checkpoints: Option<KeptCheckpoints>,
     /// The run's event log, written at the end.
     pub event_log: Option<PathBuf>,
     /// What the time-master did, written at the end (JSON: `restores`, `stalls`), for the
@@ -400,8 +401,13 @@ impl Shell {
         if let Some(path) = &self.files.checkpoint_file {
             save(&mut self.master, path, &self.run);
         }
-        if let Some(dir) = &self.files.keep_checkpoints {
-            save(&mut self.master, &kept_file(dir, step), &self.run);
+        if let Some(kept) = self
+            .files
+            .keep_checkpoints
+            .as_ref()
+            .filter(|k| k.keeps(step))
+        {
+            save(&mut self.master, &kept_file(&kept.dir, step), &self.run);
         }
     }
 

@@ -37,6 +37,23 @@ pub struct SavedRun {
     pub checkpoint: Checkpoint,
 }
 
+/// Where a run keeps checkpoints for forks, and which: every checkpoint (`steps` None), or
+/// those of the given steps only, so that a base run pays for the forks it serves and no more.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeptCheckpoints {
+    pub dir: PathBuf,
+    pub steps: Option<Vec<u64>>,
+}
+
+impl KeptCheckpoints {
+    /// Whether the checkpoint of `step`, once the run reaches it, is kept.
+    pub fn keeps(&self, step: u64) -> bool {
+        self.steps
+            .as_ref()
+            .is_none_or(|steps| steps.contains(&step))
+    }
+}
+
 /// The file that keeps the checkpoint at `step` in a folder of kept checkpoints (`skidsim run
 /// --keep-checkpoints`, `time-master --keep-checkpoints DIR`), where a fork of the run starts.
 pub fn kept_file(dir: &Path, step: u64) -> PathBuf {

@@ -345,8 +345,12 @@ fn time_master_args(cmd: &mut Command, children: &Children) {
     if let Some(file) = &launch.checkpoint_file {
         cmd.arg("--checkpoint-file").arg(file);
     }
-    if let Some(dir) = &launch.keep_checkpoints {
-        cmd.arg("--keep-checkpoints").arg(dir);
+    if let Some(kept) = &launch.keep_checkpoints {
+        cmd.arg("--keep-checkpoints").arg(&kept.dir);
+        if let Some(steps) = &kept.steps {
+            let steps: Vec<String> = steps.iter().map(u64::to_string).collect();
+            cmd.arg("--keep-steps").arg(steps.join(","));
+        }
     }
     // With no restarts nobody replaces a lost service: the run fails at once.
     let recovery = master

@@ -166,10 +166,10 @@ pub struct RunArgs {
     #[arg(long, value_name = "FACTOR", value_parser = skidsim_services::service::parse_real_time, conflicts_with = "in_process")]
     pub real_time: Option<f64>,
     /// Keep every checkpoint (each `checkpoint_every` of the scenario) in <out>/checkpoints/,
-    /// so that runs which differ from this one only from some time on can start there
-    /// (`skidsim resume <out> --at T`).
-    #[arg(long)]
-    pub keep_checkpoints: bool,
+    /// or with `=T,...` those at these times (s) only, so that runs which differ from this one
+    /// only from some time on can start there (`skidsim resume <out> --at T`).
+    #[arg(long, value_name = "T,...", num_args = 0..=1, require_equals = true, value_delimiter = ',')]
+    pub keep_checkpoints: Option<Vec<f64>>,
     /// Only supervise: this process does not join as the recorder, so no samples.csv, plots nor
     /// summary.json (the event log and the services' logs are written), for clients that read
     /// the run themselves.
@@ -330,9 +330,10 @@ pub struct ResumeArgs {
     /// The fork's run id, when its base is a distributed run [default: <scenario name>-<pid>-<time>].
     #[arg(long, value_name = "ID", requires = "at")]
     pub run_id: Option<String>,
-    /// Keep the fork's checkpoints in <out>/checkpoints/, as `skidsim run --keep-checkpoints`.
-    #[arg(long, requires = "at")]
-    pub keep_checkpoints: bool,
+    /// Keep the fork's checkpoints in <out>/checkpoints/ (every one, or with `=T,...` those at
+    /// these times), as `skidsim run --keep-checkpoints`.
+    #[arg(long, value_name = "T,...", num_args = 0..=1, require_equals = true, value_delimiter = ',', requires = "at")]
+    pub keep_checkpoints: Option<Vec<f64>>,
     /// Pace the resumed run at this multiple of real time, as `skidsim run --real-time` does
     /// (the clock starts at the checkpoint) [default: as fast as it goes].
     #[arg(long, value_name = "FACTOR", value_parser = skidsim_services::service::parse_real_time)]

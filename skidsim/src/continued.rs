@@ -2,12 +2,13 @@
 //! from a saved checkpoint, and the rows recorded before that checkpoint, handed to the new
 //! recorder again.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::bail;
 use skidsim_model::core::Core;
 use skidsim_model::sample::Sample;
 use skidsim_model::scenario::Scenario;
+use skidsim_protocol::saved::KeptCheckpoints;
 
 use crate::cli::ResumeArgs;
 use crate::components::Components;
@@ -54,7 +55,7 @@ pub fn resume_launch(
     checkpoint: &Path,
     lowlatency: bool,
     credentials: Option<&Path>,
-    keep_checkpoints: Option<PathBuf>,
+    keep_checkpoints: Option<KeptCheckpoints>,
 ) -> Launch {
     Launch {
         bin_dir: default_bin_dir(),

@@ -23,7 +23,9 @@ use anyhow::{anyhow, bail, Context};
 use skidsim_model::events::ScheduledEvent;
 use skidsim_model::runner::InProcessRun;
 use skidsim_model::scenario::{same_events_before, Scenario};
-use skidsim_protocol::saved::{kept_file, kept_steps, InProcessCheckpoint, SavedRun};
+use skidsim_protocol::saved::{
+    kept_file, kept_steps, InProcessCheckpoint, KeptCheckpoints, SavedRun,
+};
 
 use crate::cli::ResumeArgs;
 use crate::components::Components;
@@ -31,10 +33,10 @@ use crate::continued::{replay_rows, resume_launch};
 use crate::launch::Launch;
 use crate::read_back::SampleRows;
 use crate::record::{Prefix, RunOutput};
-use crate::recorder_state::{checkpoints_dir, RecorderState, CHECKPOINTS_DIR};
+use crate::recorder_state::{keep_in, steps_to_keep, RecorderState, CHECKPOINTS_DIR};
 use crate::run::{
     finish_network, interrupt_flag, into_recorder, progress_bar, read_event_log,
-    record_in_process_run, resume_hint, BadFile, KeptCheckpoints, SCENARIO_FILE,
+    record_in_process_run, resume_hint, BadFile, InProcessKeep, SCENARIO_FILE,
 };
 use crate::summary::Summary;
 use crate::supervisor::{new_run_id, run_network};
@@ -140,6 +142,11 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         .same_run_before(&case, k)
         .map_err(not_a_fork)?;
     same_events_before(checkpoint.events(), &events, k).map_err(not_a_fork)?;
+    let keep_steps = args
+        .keep_checkpoints
+        .as_deref()
+        .map(|times| steps_to_keep(&case, times))
+        .transpose()?;
 
     let recorder = prefix_recorder(args, &case, out, k)?;
     skidsim_protocol::durable::write_atomically(&out.join(SCENARIO_FILE), case_toml.as_bytes())
@@ -153,18 +160,21 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         BaseCheckpoint::InProcess(c) => {
             let mut run = InProcessRun::with_events(&case, events);
             run.restore(&c.snapshot);
-            let keep = match args.keep_checkpoints {
-                true => Some(KeptCheckpoints {
-                    dir: checkpoints_dir(out)?,
+            let keep = match keep_steps {
+                Some(steps) => Some(InProcessKeep {
+                    kept: keep_in(out, steps)?,
                     scenario_toml: case_toml,
                 }),
-                false => None,
+                None => None,
             };
             record_in_process_run(run, recorder, keep, args.quiet, started)
         }
-        BaseCheckpoint::Distributed { run_id, saved } => fork_distributed(
-            args, &case, case_toml, events, saved, &run_id, recorder, out, started,
-        ),
+        BaseCheckpoint::Distributed { run_id, saved } => {
+            let keep = keep_steps.map(|steps| keep_in(out, steps)).transpose()?;
+            fork_distributed(
+                args, &case, case_toml, events, saved, &run_id, keep, recorder, out, started,
+            )
+        }
     }
 }
 
@@ -178,6 +188,7 @@ fn fork_distributed(
     events: Vec<ScheduledEvent>,
     saved: SavedRun,
     base_run: &str,
+    keep: Option<KeptCheckpoints>,
     mut recorder: RunOutput,
     out: &Path,
     started: Instant,
@@ -199,8 +210,8 @@ fn fork_distributed(
     let checkpoint = out.join("checkpoint.bin");
     forked.write(&checkpoint, &run_id).map_err(|e| anyhow!(e))?;
     recorder.write_unfinished_summary(&run_id, secured)?;
-    if args.keep_checkpoints {
-        recorder.keep_states(&checkpoints_dir(out)?);
+    if let Some(keep) = &keep {
+        recorder.keep_states(keep);
     }
     println!("run {run_id}: forked from run {base_run} at step {from}");
     // The base's snapshots are its components': the fork runs the same ones.
@@ -215,7 +226,7 @@ fn fork_distributed(
             &checkpoint,
             lowlatency,
             credentials.as_ref().map(|c| c.root()),
-            args.keep_checkpoints.then(|| out.join(CHECKPOINTS_DIR)),
+            keep,
         )
     };
     let bar = progress_bar(case.steps, args.quiet);

@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use skidsim_protocol::saved::KeptCheckpoints;
+
 use crate::components::Components;
 use crate::process_faults::ProcessFault;
 
@@ -36,8 +38,8 @@ pub struct Launch {
     pub checkpoint_file: Option<PathBuf>,
     /// Resume the run saved in `checkpoint_file` instead of starting it.
     pub resume: bool,
-    /// Where the time-master keeps every checkpoint (for forks), if anywhere.
-    pub keep_checkpoints: Option<PathBuf>,
+    /// Where the time-master keeps checkpoints (for forks), and which, if any.
+    pub keep_checkpoints: Option<KeptCheckpoints>,
     /// Pace the run at this multiple of real time.
     pub real_time: Option<f64>,
     /// How often each service may be restarted after it was lost (0: a lost service fails the

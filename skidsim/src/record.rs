@@ -11,6 +11,7 @@ use anyhow::Context;
 use skidsim_model::sample::{RunDigest, Sample};
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::durable::write_atomically;
+use skidsim_protocol::saved::KeptCheckpoints;
 
 use crate::cli::RecordingArgs;
 use crate::csv::CsvFile;
@@ -49,7 +50,7 @@ pub struct RunOutput {
     stats: Stats,
     plot: PlotBuffer,
     /// Where the recorder's state is written before each checkpoint step, if it is.
-    keep_states: Option<PathBuf>,
+    keep_states: Option<KeptCheckpoints>,
 }
 
 /// Where a fork's sample files start: the files of its base's folder, up to a step.
@@ -115,10 +116,10 @@ impl RunOutput {
         Ok(output)
     }
 
-    /// Writes the recorder's state to `dir` before each checkpoint step from now on, for forks
-    /// (`skidsim run --keep-checkpoints`).
-    pub fn keep_states(&mut self, dir: &Path) {
-        self.keep_states = Some(dir.to_path_buf());
+    /// Writes the recorder's state into the kept checkpoints' folder before each kept
+    /// checkpoint step from now on, for forks (`skidsim run --keep-checkpoints`).
+    pub fn keep_states(&mut self, kept: &KeptCheckpoints) {
+        self.keep_states = Some(kept.clone());
     }
 
     fn open(
@@ -228,10 +229,10 @@ impl RunOutput {
         segment: u32,
         values: &[f64; Sample::COLUMNS.len()],
     ) -> io::Result<()> {
-        if let Some(dir) = self
+        if let Some(kept) = self
             .keep_states
             .as_ref()
-            .filter(|_| is_kept_step(&self.scenario, step))
+            .filter(|kept| is_kept_step(&self.scenario, kept, step))
         {
             RecorderState {
                 step,
@@ -240,7 +241,7 @@ impl RunOutput {
                 stats: self.stats.state(),
                 plot: self.plot.state().clone(),
             }
-            .write(dir)?;
+            .write(&kept.dir)?;
         }
         self.digest.add_values(step, values);
         self.stats.add(step, segment, values);

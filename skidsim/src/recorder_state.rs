@@ -14,6 +14,7 @@ use bincode::serde::Compat;
 use skidsim_model::sample::RunDigest;
 use skidsim_model::scenario::Scenario;
 use skidsim_protocol::durable::{read_checked, write_checked, ReadError};
+use skidsim_protocol::saved::KeptCheckpoints;
 
 use crate::plots::PlotState;
 use crate::summary::StatsState;
@@ -35,10 +36,67 @@ pub struct RecorderState {
 
 type Encoded = (String, u64, u64, Compat<RunDigest>, StatsState, PlotState);
 
-/// Whether a run keeps a checkpoint of step `k` (`checkpoint_every`; none at 0 or at the end).
-pub fn is_kept_step(scenario: &Scenario, k: u64) -> bool {
+/// Whether a run keeping `kept` keeps a checkpoint of step `k`: one of the scenario's
+/// (`checkpoint_every`; none at 0 or at the end) that `kept` names.
+pub fn is_kept_step(scenario: &Scenario, kept: &KeptCheckpoints, k: u64) -> bool {
+    is_checkpoint_step(scenario, k) && kept.keeps(k)
+}
+
+fn is_checkpoint_step(scenario: &Scenario, k: u64) -> bool {
     let every = scenario.checkpoint_every;
     every > 0 && k > 0 && k.is_multiple_of(every) && k < scenario.steps
+}
+
+/// The steps `--keep-checkpoints[=T,...]` keeps: every checkpoint (None) with no time, else
+/// the steps of the times given, each of which must be one of the scenario's checkpoints.
+pub fn steps_to_keep(scenario: &Scenario, times: &[f64]) -> anyhow::Result<Option<Vec<u64>>> {
+    if times.is_empty() {
+        return Ok(None);
+    }
+    let every = scenario.checkpoint_every;
+    let last = scenario.steps.saturating_sub(1) / every.max(1) * every;
+    if every == 0 || last == 0 {
+        anyhow::bail!(
+            "--keep-checkpoints={}: the scenario has no checkpoint before its end \
+             (checkpoint_every = {} s)",
+            join_times(times),
+            scenario.time_of(every)
+        );
+    }
+    let mut steps = Vec::with_capacity(times.len());
+    for &t in times {
+        let k = scenario.step_of(t);
+        if !(t.is_finite() && is_checkpoint_step(scenario, k)) {
+            anyhow::bail!(
+                "--keep-checkpoints={t}: not a checkpoint of the scenario, which has one every \
+                 {} s from {} s to {} s",
+                scenario.time_of(every),
+                scenario.time_of(every),
+                scenario.time_of(last)
+            );
+        }
+        steps.push(k);
+    }
+    steps.sort_unstable();
+    steps.dedup();
+    Ok(Some(steps))
+}
+
+fn join_times(times: &[f64]) -> String {
+    times
+        .iter()
+        .map(f64::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// The checkpoints a run keeps in `out`/checkpoints (created): those of `steps` (every one
+/// when None).
+pub fn keep_in(out: &Path, steps: Option<Vec<u64>>) -> anyhow::Result<KeptCheckpoints> {
+    Ok(KeptCheckpoints {
+        dir: checkpoints_dir(out)?,
+        steps,
+    })
 }
 
 /// The file of the recorder's state at `step` in a folder of kept checkpoints.

@@ -18,13 +18,13 @@ use crate::cli::{RecordArgs, RunArgs, RunMode};
 use crate::components::Components;
 use crate::launch::Launch;
 use crate::record::{RunEnd, RunOutput};
-use crate::recorder_state::{checkpoints_dir, is_kept_step, CHECKPOINTS_DIR};
+use crate::recorder_state::{is_kept_step, keep_in, steps_to_keep};
 use crate::run_credentials::RunCredentials;
 use crate::run_status;
 use crate::service_binaries::default_bin_dir;
 use crate::summary::{NetworkReport, Summary};
 use crate::supervisor::{new_run_id, record_run, run_network, NetworkOutcome, Recorded, Source};
-use skidsim_protocol::saved::InProcessCheckpoint;
+use skidsim_protocol::saved::{InProcessCheckpoint, KeptCheckpoints};
 
 /// Steps between progress-bar updates: often enough to look live, rare enough to cost nothing.
 const PROGRESS_EVERY: u64 = 1000;
@@ -82,25 +82,41 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let keep_steps = match args
+        .keep_checkpoints
+        .as_deref()
+        .map(|times| steps_to_keep(&scenario, times))
+        .transpose()
+    {
+        Ok(steps) => steps,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
     let dir = args
         .output
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&scenario.name));
-    if let Err(e) = save_scenario(&args.scenario, &dir)
+    let keep = match save_scenario(&args.scenario, &dir)
         .and_then(|()| components.save(&dir))
         .and_then(|()| run_status::start(&dir))
+        .and_then(|()| keep_steps.map(|steps| keep_in(&dir, steps)).transpose())
     {
-        eprintln!("error: {e:#}");
-        return ExitCode::from(1);
-    }
+        Ok(keep) => keep,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(1);
+        }
+    };
     let summary = match args.mode() {
-        RunMode::InProcess => record_in_process(args, &scenario, events, &dir, started),
+        RunMode::InProcess => record_in_process(args, &scenario, events, &dir, keep, started),
         RunMode::Distributed if args.no_record => {
             return supervise(args, &scenario, &dir, lowlatency, components)
         }
         RunMode::Distributed => {
-            record_distributed(args, &scenario, &dir, lowlatency, components, started)
+            record_distributed(args, &scenario, &dir, lowlatency, components, keep, started)
         }
     };
     report(summary, &dir)
@@ -263,15 +279,23 @@ fn record_distributed(
     dir: &Path,
     lowlatency: bool,
     components: Components,
+    keep: Option<KeptCheckpoints>,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let credentials = args.security.credentials()?;
     let mut recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
-    if args.keep_checkpoints {
-        recorder.keep_states(&checkpoints_dir(dir)?);
+    if let Some(keep) = &keep {
+        recorder.keep_states(keep);
     }
     let bar = progress_bar(scenario.steps, args.output.quiet);
-    let mut launch = local_launch(args, dir, lowlatency, credentials.as_ref(), components);
+    let mut launch = local_launch(
+        args,
+        dir,
+        lowlatency,
+        credentials.as_ref(),
+        components,
+        keep,
+    );
     let run_id = launch.run_id.get_or_insert_with(|| new_run_id(scenario));
     recorder.write_unfinished_summary(run_id, credentials.is_some())?;
     let interrupted = interrupt_flag();
@@ -297,7 +321,14 @@ fn supervise(
     components: Components,
 ) -> ExitCode {
     let outcome = args.security.credentials().and_then(|credentials| {
-        let launch = local_launch(args, dir, lowlatency, credentials.as_ref(), components);
+        let launch = local_launch(
+            args,
+            dir,
+            lowlatency,
+            credentials.as_ref(),
+            components,
+            None,
+        );
         run_network(
             &args.scenario,
             scenario,
@@ -343,6 +374,7 @@ fn local_launch(
     lowlatency: bool,
     credentials: Option<&RunCredentials>,
     components: Components,
+    keep_checkpoints: Option<KeptCheckpoints>,
 ) -> Launch {
     Launch {
         bin_dir: default_bin_dir(),
@@ -357,7 +389,7 @@ fn local_launch(
         credentials: credentials.map(|c| c.root().to_path_buf()),
         checkpoint_file: Some(dir.join("checkpoint.bin")),
         resume: false,
-        keep_checkpoints: args.keep_checkpoints.then(|| dir.join(CHECKPOINTS_DIR)),
+        keep_checkpoints,
         real_time: args.real_time,
         restarts: args.recovery.restarts,
         faults: args.recovery.faults(),
@@ -445,6 +477,7 @@ fn record_in_process(
     scenario: &Scenario,
     events: Option<Vec<ScheduledEvent>>,
     dir: &Path,
+    keep: Option<KeptCheckpoints>,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     let recorder = RunOutput::create(scenario, dir, args.output.every, &args.output.recording)?;
@@ -452,35 +485,35 @@ fn record_in_process(
         Some(events) => InProcessRun::with_events(scenario, events),
         None => InProcessRun::new(scenario),
     };
-    let keep = match args.keep_checkpoints {
-        true => Some(KeptCheckpoints {
-            dir: checkpoints_dir(dir)?,
+    let keep = match keep {
+        Some(kept) => Some(InProcessKeep {
+            kept,
             scenario_toml: std::fs::read_to_string(dir.join(SCENARIO_FILE))
                 .with_context(|| format!("cannot read {}", dir.join(SCENARIO_FILE).display()))?,
         }),
-        false => None,
+        None => None,
     };
     record_in_process_run(run, recorder, keep, args.output.quiet, started)
 }
 
-/// Where an in-process run keeps its checkpoints, and the scenario they are of.
-pub(crate) struct KeptCheckpoints {
-    pub dir: PathBuf,
+/// Where an in-process run keeps checkpoints and which, and the scenario they are of.
+pub(crate) struct InProcessKeep {
+    pub kept: KeptCheckpoints,
     pub scenario_toml: String,
 }
 
 /// Steps in-process cores (from wherever `run` stands) into the recorder; a divergence ends the
-/// run but keeps its record. With `keep`, the run's state before each checkpoint step (the
-/// scenario's `checkpoint_every`, as a distributed run's) is written there.
+/// run but keeps its record. With `keep`, the run's state before each kept checkpoint step (of
+/// the scenario's `checkpoint_every`, as a distributed run's) is written there.
 pub(crate) fn record_in_process_run(
     mut run: InProcessRun,
     mut recorder: RunOutput,
-    keep: Option<KeptCheckpoints>,
+    keep: Option<InProcessKeep>,
     quiet: bool,
     started: Instant,
 ) -> anyhow::Result<Summary> {
     if let Some(keep) = &keep {
-        recorder.keep_states(&keep.dir);
+        recorder.keep_states(&keep.kept);
     }
     let bar = progress_bar(run.scenario().steps, quiet);
     let mut error = None;
@@ -488,13 +521,16 @@ pub(crate) fn record_in_process_run(
     let loop_start = Instant::now();
     loop {
         let k = run.next_step();
-        if let Some(keep) = keep.as_ref().filter(|_| is_kept_step(run.scenario(), k)) {
+        if let Some(keep) = keep
+            .as_ref()
+            .filter(|keep| is_kept_step(run.scenario(), &keep.kept, k))
+        {
             InProcessCheckpoint {
                 scenario_toml: keep.scenario_toml.clone(),
                 events: run.events().to_vec(),
                 snapshot: run.snapshot(),
             }
-            .write_kept(&keep.dir)
+            .write_kept(&keep.kept.dir)
             .map_err(|e| anyhow::anyhow!(e))?;
         }
         let step_start = Instant::now();

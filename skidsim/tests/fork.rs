@@ -364,12 +364,14 @@ fn a_distributed_fork_equals_the_case_run_from_zero() {
     let d = dir.path();
     let base = base_scenario(d);
     let base_out = d.join("base-run");
-    let done = finish(
-        start_run(&base, &base_out, &["--keep-checkpoints"]),
-        &base_out,
-    );
+    // The checkpoint the forks start from, and no other (the time-master's --keep-steps).
+    let keep = format!("--keep-checkpoints={AT}");
+    let done = finish(start_run(&base, &base_out, &[keep.as_str()]), &base_out);
     assert!(done.status.success(), "base run: {}", done.stderr);
     assert_eq!(done.summary["mode"], "distributed");
+    let checkpoints = base_out.join("checkpoints");
+    assert_eq!(skidsim_protocol::saved::kept_steps(&checkpoints), [4000]);
+    assert!(checkpoints.join("step-4000.recorder").is_file());
     let base_digest = digest(&done);
 
     let (name, table) = FAULTS[1];
@@ -399,6 +401,59 @@ fn a_distributed_fork_equals_the_case_run_from_zero() {
             expected,
             "{what}: fork against from step 0"
         );
+    }
+}
+
+#[test]
+fn a_base_keeps_the_checkpoints_it_is_told_to_and_refuses_a_time_that_is_none() {
+    let dir = TempDir::new().unwrap();
+    let d = dir.path();
+    let base = base_scenario(d);
+    let out = d.join("some");
+    let output = skidsim(&[
+        &"run",
+        &"--in-process",
+        &base,
+        &"--out",
+        &out,
+        &"--keep-checkpoints=6,2",
+    ]);
+    assert_ok(&output, "a base keeping two checkpoints");
+    let entries = |dir: &Path| {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        names
+    };
+    assert_eq!(
+        entries(&out.join("checkpoints")),
+        [
+            "step-2000.bin",
+            "step-2000.recorder",
+            "step-6000.bin",
+            "step-6000.recorder"
+        ]
+    );
+    for (times, needle) in [
+        ("5", "--keep-checkpoints=5: not a checkpoint of the scenario, which has one every 2 s from 2 s to 6 s"),
+        ("8", "--keep-checkpoints=8: not a checkpoint"),
+        ("2,x", "invalid value 'x'"),
+    ] {
+        let bad = d.join(format!("bad-{times}"));
+        let output = skidsim(&[
+            &"run",
+            &"--in-process",
+            &base,
+            &"--out",
+            &bad,
+            &format!("--keep-checkpoints={times}"),
+        ]);
+        assert_eq!(output.status.code(), Some(2), "{times}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(needle), "expected `{needle}` in: {stderr}");
+        assert!(!bad.join("summary.json").exists(), "{times}: nothing ran");
     }
 }
 

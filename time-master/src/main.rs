@@ -14,7 +14,7 @@ use skidsim_lockstep::master::MasterConfig;
 use skidsim_lockstep::termination::{self, OnSignal};
 use skidsim_lockstep::time_master::{serve, MasterRun, RunFiles};
 use skidsim_protocol::keys::{Keys, MASTER_NAME};
-use skidsim_protocol::saved::{read_event_log, SavedRun};
+use skidsim_protocol::saved::{read_event_log, KeptCheckpoints, SavedRun};
 use skidsim_protocol::wire::RunConfig;
 use skidsim_services::service::{init_logging, parse_real_time, ServiceArgs, EXIT_CODES};
 
@@ -35,6 +35,14 @@ struct Cli {
     /// (`step-<K>.bin`), for runs forked from it (`skidsim resume DIR --at T`).
     #[arg(long, value_name = "DIR")]
     keep_checkpoints: Option<PathBuf>,
+    /// With --keep-checkpoints, keep the checkpoints of these steps only [default: every one].
+    #[arg(
+        long,
+        value_name = "K,...",
+        value_delimiter = ',',
+        requires = "keep_checkpoints"
+    )]
+    keep_steps: Option<Vec<u64>>,
     /// Resume the run saved in this checkpoint file (its scenario and events; --scenario and
     /// --events are not used): everyone restores its last checkpoint after the barrier.
     #[arg(long, conflicts_with = "events")]
@@ -138,7 +146,10 @@ fn configure(cli: &Cli) -> Result<MasterRun, String> {
         join_timeout: Duration::from_secs_f64(cli.service.join_timeout),
         files: RunFiles {
             checkpoint_file: cli.checkpoint_file.clone(),
-            keep_checkpoints: cli.keep_checkpoints.clone(),
+            keep_checkpoints: cli.keep_checkpoints.clone().map(|dir| KeptCheckpoints {
+                dir,
+                steps: cli.keep_steps.clone(),
+            }),
             event_log: cli.event_log.clone(),
             report: cli.report.clone(),
         },

@@ -470,11 +470,11 @@ def test_bench_prints_cases_per_hour_locally_and_on_two_workers(tmp_path: Path, 
                          env={**os.environ, "SKIDSIM_BIN_DIR": str(bin_dir)})
     assert run.returncode == 0, run.stdout + run.stderr
     out = run.stdout
-    assert "4 cases, 2 of them forked" in out and "outcomes identical in all three" in out
+    assert "4 cases, 2 of them forked" in out and "outcomes identical in all five tables" in out
     rates = [l for l in out.splitlines() if l.endswith("cases/h")]
     assert len(rates) == 3 and "local, no forks" in rates[0] and "local, forks" in rates[1], out
     assert "Dask cluster (2 workers, 2 threads, started here), forks" in rates[2], out
     assert all(float(l.split()[-2]) > 0 for l in rates)
     assert "x the cases per hour without (local)" in out and "from paper_none_s1 @ 0.5 s: paper_bias_s1" in out
-    for d in ("local-no-forks", "local", "cluster"):
+    for d in ("local-no-forks", "local", "local-2", "local-no-forks-2", "cluster"):
         assert (tmp_path / "o" / d / "outcomes.csv").is_file()

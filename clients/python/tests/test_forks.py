@@ -71,6 +71,15 @@ def assert_ran_as_fork(case_dir: Path, step: int) -> None:
     assert f"at its checkpoint of step {step} " in log, log
 
 
+def test_a_base_keeps_only_the_checkpoints_its_forks_start_from(tmp_path: Path, bin_dir: Path) -> None:
+    c = campaign(tmp_path, faults=copy.deepcopy(LATE[:2]))  # the loss from 4 s: a fork at 4 s
+    result = cp.run_campaign(c, tmp_path / "out", jobs=2, skidsim=bin_dir / "skidsim", plot=False,
+                             progress=None)
+    assert rows(result)["disturbed_loss"]["forked_from"] == "disturbed_none @ 4 s"
+    kept = sorted(p.name for p in (tmp_path / "out" / "cases" / "disturbed_none" / "run" / "checkpoints").iterdir())
+    assert kept == ["step-4000.bin", "step-4000.recorder"]  # not the one at 2 s
+
+
 def test_in_process_forks_give_the_outcomes_of_the_runs_from_step_0(tmp_path: Path, bin_dir: Path) -> None:
     forked, whole = both(campaign(tmp_path, seeds=[1, 2]), tmp_path, bin_dir)
     got = {n: r["forked_from"] for n, r in rows(forked).items()}

@@ -8,6 +8,7 @@ mid-case, a campaign runner or a test killed by SIGKILL). No child outlives its 
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -74,6 +75,31 @@ class ProcessGroups:
             self._procs.pop(proc.pid, None)
         if proc.stdin is not None:
             proc.stdin.close()
+
+    @staticmethod
+    def wait(proc: subprocess.Popen[bytes], timeout: float) -> bool:
+        """Waits up to ``timeout`` s for the process to exit; whether it did. Woken by the exit
+        itself (a pidfd, on Linux), where ``Popen.wait(timeout)`` polls at up to 50 ms, which
+        would add about 25 ms to every case of a campaign."""
+        if proc.poll() is not None:
+            return True
+        try:
+            fd = os.pidfd_open(proc.pid)
+        except (AttributeError, OSError):  # not Linux 5.3+: Popen's own polling
+            try:
+                proc.wait(timeout=timeout)
+                return True
+            except subprocess.TimeoutExpired:
+                return False
+        try:
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            exited = bool(poller.poll(max(0.0, timeout) * 1000.0))
+        finally:
+            os.close(fd)
+        if exited:
+            proc.wait()  # reaps it: its pidfd said it exited
+        return exited
 
     @staticmethod
     def kill(proc: subprocess.Popen[bytes]) -> None:

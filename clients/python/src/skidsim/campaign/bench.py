@@ -6,7 +6,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Tuple, Union
 
 from .spec import ALLOWED_FAILURES, Campaign, CampaignError, FORK_COLUMNS
 from .outcomes import CampaignResult, same_outcomes
@@ -38,24 +38,35 @@ def _timed(label: str, campaign: Campaign, out: Path, **kwargs: Any) -> Tuple[Be
 def bench(campaign: Campaign, out_dir: Union[str, Path], *, scheduler: Optional[str] = None,
           jobs: Optional[int] = None, skidsim: Optional[Union[str, Path]] = None,
           say: Callable[[str], None] = print) -> List[BenchRow]:
-    """Cases per hour of ``campaign``: run locally (``jobs`` at once) without forks into
-    ``out_dir/local-no-forks`` and with forks into ``out_dir/local``, then with forks on a Dask
-    cluster into ``out_dir/cluster`` (the one at ``scheduler``, else a LocalCluster of two worker
-    processes of one thread started here, with :data:`ALLOWED_FAILURES`). The three tables must
-    agree (:func:`same_outcomes`; the forked and the unforked apart from :data:`FORK_COLUMNS`),
-    else a CampaignError."""
+    """Cases per hour of ``campaign``: run locally (``jobs`` at once) twice without forks and
+    twice with them, alternated as no forks, forks, forks, no forks (into ``out_dir/local-no-forks``,
+    ``local``, ``local-2`` and ``local-no-forks-2``) so that neither way gains by its place in the
+    series, each way's rate over its two campaigns; then with forks on a Dask cluster into
+    ``out_dir/cluster`` (the one at ``scheduler``, else a LocalCluster of two worker processes of
+    one thread started here, with :data:`ALLOWED_FAILURES`). The five tables must agree
+    (:func:`same_outcomes`; the forked and the unforked apart from :data:`FORK_COLUMNS`), else a
+    CampaignError."""
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()):
         raise CampaignError(f"--out {out} is not empty: choose a new folder")
     at_once = jobs or campaign.jobs or _cpu_count()
     rows: List[BenchRow] = []
     results: List[CampaignResult] = []
-    for label, folder, forks in ((f"local, no forks ({at_once} at once)", "local-no-forks", False),
-                                 (f"local, forks ({at_once} at once)", "local", True)):
+    local: Dict[bool, List[Tuple[BenchRow, CampaignResult]]] = {False: [], True: []}
+    for folder, forks in (("local-no-forks", False), ("local", True), ("local-2", True),
+                          ("local-no-forks-2", False)):
+        label = f"local, {'forks' if forks else 'no forks'} ({at_once} at once)"
         row, result = _timed(label, campaign, out / folder, jobs=jobs, skidsim=skidsim, forks=forks)
-        rows.append(row)
-        results.append(result)
+        local[forks].append((row, result))
         say(f"{row.label}: {row.cases} cases in {row.seconds:.1f} s")
+    for forks in (False, True):
+        (first, result), (second, again) = local[forks]
+        rows.append(BenchRow(first.label, first.cases + second.cases, first.seconds + second.seconds))
+        results.append(result)
+        diffs = same_outcomes(result.outcomes_csv, again.outcomes_csv)
+        if diffs:
+            raise CampaignError("the outcomes of the same campaign run twice differ:\n  "
+                                + "\n  ".join(diffs[:20]))
     cluster = None
     if scheduler is None:
         try:
@@ -89,8 +100,8 @@ def bench(campaign: Campaign, out_dir: Union[str, Path], *, scheduler: Optional[
         if diffs:
             raise CampaignError(f"the outcomes {what}:\n  " + "\n  ".join(diffs[:20]))
     n_forked = sum(1 for o in results[1].outcomes if o.forked_from)
-    say(f"campaign {campaign.name} ({campaign.mode}), {rows[0].cases} cases, {n_forked} of them forked, "
-        f"{time.strftime('%Y-%m-%d')}: outcomes identical in all three")
+    say(f"campaign {campaign.name} ({campaign.mode}), {len(results[0].outcomes)} cases, {n_forked} of them "
+        f"forked, {time.strftime('%Y-%m-%d')}: outcomes identical in all five tables")
     for r in rows:
         say(f"  {r.label:<56} {r.cases_per_hour:10.0f} cases/h")
     say(f"  forks: {rows[1].cases_per_hour / rows[0].cases_per_hour:.2f} x the cases per hour without (local)")

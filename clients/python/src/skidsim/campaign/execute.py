@@ -53,7 +53,7 @@ class _CaseJob:
     run_id: str  # "" in-process
     distributed: bool
     timeout: float
-    keep_checkpoints: bool = False  # a base: --keep-checkpoints
+    keep_checkpoints: Tuple[float, ...] = ()  # a base: --keep-checkpoints=T,... of its forks
     fork: Optional[_ForkPoint] = None  # run as `skidsim resume BASE --at T`
     not_forked: str = ""  # without `fork`: why
     skidsim: Optional[str] = None  # on a worker: its binary (None: find_binary there)
@@ -83,7 +83,7 @@ class _CaseRun:
 
 
 def _case_job(case: Case, campaign: Campaign, token: str, scenario: str, *, name: str = "",
-              keep_checkpoints: bool = False, fork: Optional[_ForkPoint] = None,
+              keep_checkpoints: Tuple[float, ...] = (), fork: Optional[_ForkPoint] = None,
               not_forked: str = "") -> _CaseJob:
     """The job of ``case``; ``name`` (``bases/<group>``) makes it a base of its own."""
     args: List[str] = ["--formats", ",".join(campaign.formats)]
@@ -112,7 +112,8 @@ def _command(job: _CaseJob, skidsim: Path, case_dir: Path, base: Optional[Path])
         if not job.distributed:
             cmd.append("--in-process")  # a fork runs in its base's mode
         if job.keep_checkpoints:
-            cmd.append("--keep-checkpoints")
+            # only the checkpoints its forks start from: each kept one costs the base a write
+            cmd.append("--keep-checkpoints=" + ",".join(map(repr, job.keep_checkpoints)))
     if job.distributed:
         cmd += ["--run-id", job.run_id]
     return [*cmd, "--quiet", *job.args]
@@ -126,12 +127,10 @@ def _wait(proc: subprocess.Popen[bytes], timeout: float, stopped: Optional[Calla
         left = deadline - time.monotonic()
         if left <= 0:
             return f"timed out after {timeout} s (killed)"
-        try:
-            proc.wait(timeout=left if stopped is None else min(left, 2.0))
+        if ProcessGroups.wait(proc, left if stopped is None else min(left, 2.0)):
             return ""
-        except subprocess.TimeoutExpired:
-            if stopped is not None and stopped():
-                return "stopped with the campaign (killed)"
+        if stopped is not None and stopped():
+            return "stopped with the campaign (killed)"
 
 
 def _execute(job: _CaseJob, case_dir: Path, skidsim: Path, children: ProcessGroups,

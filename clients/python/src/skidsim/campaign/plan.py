@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Dict, List, Mapping, Sequence, Set, Union
+from typing import Any, Dict, List, Mapping, Sequence, Set, Tuple, Union
 
 from .spec import Campaign, Case, DEFAULT_CHECKPOINT_EVERY
 from .scenarios import case_scenario
@@ -44,6 +44,11 @@ class _ForkPlan:
     whole: Dict[str, str] = dataclasses.field(default_factory=dict)
     kept: Set[str] = dataclasses.field(default_factory=set)
     own_bases: Dict[str, Case] = dataclasses.field(default_factory=dict)
+
+    def fork_times(self, folder: str) -> Tuple[float, ...]:
+        """The times of the checkpoints the forks of the base in ``folder`` start from, in order:
+        the ones it keeps (``skidsim run --keep-checkpoints=T,...``)."""
+        return tuple(sorted({p.at for p in self.forks.values() if p.folder == folder}))
 
 
 def _undisturbed(case: Case) -> bool:

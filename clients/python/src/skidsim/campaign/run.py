@@ -75,10 +75,11 @@ def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optiona
          "forks": {n: p.label for n, p in plan.forks.items()} if forks else None}, indent=2) + "\n")
     token = f"{os.getpid()}-{time.time_ns() % 10**9}"
     tasks = [_Task(_case_job(c, campaign, token, dumps_toml(case_scenario(c, campaign)), name=folder,
-                             keep_checkpoints=True), None)
+                             keep_checkpoints=plan.fork_times(folder)), None)
              for folder, c in plan.own_bases.items()]
     for c in cases:
-        job = _case_job(c, campaign, token, scenarios[c.name], keep_checkpoints=c.name in plan.kept,
+        kept = plan.fork_times(f"cases/{c.name}") if c.name in plan.kept else ()
+        job = _case_job(c, campaign, token, scenarios[c.name], keep_checkpoints=kept,
                         fork=plan.forks.get(c.name), not_forked=plan.whole.get(c.name, ""))
         tasks.append(_Task(job, c))
     tasks.sort(key=lambda t: not t.job.keep_checkpoints)  # the bases first, else in case order
