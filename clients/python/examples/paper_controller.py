@@ -167,14 +167,13 @@ def friction_regressor(k, zeta):
 
 
 def times(m, x):
-    """m x, each row summed over the columns in order (nalgebra's gemv)."""
-    out = []
-    for row in m:
-        acc = row[0] * x[0]
-        for j in range(1, len(row)):
-            acc = acc + row[j] * x[j]
-        out.append(acc)
-    return out
+    """m x for 5 or 2 columns, each row summed over the columns in order (nalgebra's gemv),
+    written out: a loop over the columns costs the step more than its arithmetic."""
+    if len(x) == 2:
+        x0, x1 = x
+        return [r[0] * x0 + r[1] * x1 for r in m]
+    x0, x1, x2, x3, x4 = x
+    return [r[0] * x0 + r[1] * x1 + r[2] * x2 + r[3] * x3 + r[4] * x4 for r in m]
 
 
 class PaperController(skidsim.Controller):

@@ -311,6 +311,11 @@ impl Core {
         due.to_py(py)
     }
 
+    /// How many events the run's log holds so far: a cheap test of whether it changed.
+    fn event_count(&self) -> usize {
+        self.lock().core.event_log().len()
+    }
+
     /// Every event of the run's log known so far, in log order.
     fn event_log<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         values::list(py, self.lock().core.event_log())

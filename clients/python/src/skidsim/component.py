@@ -29,7 +29,7 @@ import pickle
 import sys
 import traceback
 from pathlib import Path
-from typing import Any, Callable, Dict, List, NoReturn, Optional, Tuple, Type
+from typing import Any, Callable, Dict, List, NoReturn, Optional, Sequence, Tuple, Type
 
 import zenoh
 
@@ -179,7 +179,7 @@ class ComponentParticipant(Federate):
         if not self._record:
             self._record_first = k
         self._record.append(item)
-        if len(self._record) >= wire.BATCH or k + 1 >= self.horizon:
+        if len(self._record) >= wire.BATCH or k + 1 >= self._core.horizon:
             self._flush()
 
     def _flush(self) -> None:
@@ -216,6 +216,7 @@ class ComponentParticipant(Federate):
 
     def restore(self, state: bytes) -> None:
         self._record = []
+        self._events_seen = -1
         assert self.component is not None
         self._computing = self.restored_step or 0
         if self._own_state() is not None:
@@ -223,14 +224,16 @@ class ComponentParticipant(Federate):
             self._set_own_state(own)
         self._call(self._computing, "restore()", self.component.restore, state)
 
-    def _events_of(self, k: int) -> List[Any]:
-        events = self.events
-        if len(events) != self._events_seen:
+    def _events_of(self, k: int) -> Sequence[Any]:
+        # The log, taken again only when it changed (its length, read without building it;
+        # a restore, which may replace it whole, resets the count seen).
+        if self._core.event_count() != self._events_seen:
+            events = self.events
             self._events_seen = len(events)
             self._events_at = {}
             for e in events:
                 self._events_at.setdefault(e.step, []).append(e.event)
-        return self._events_at.get(k, [])
+        return self._events_at.get(k, ())
 
     def _apply_events(self, k: int) -> None:
         for event in self._events_of(k):
@@ -287,12 +290,15 @@ class ControllerParticipant(ComponentParticipant):
         self._arrival_error: Optional[BaseException] = None
 
     def _compute(self, k: int, samples: Dict[Topic, Any]) -> None:
-        state, reference = samples[Topic.STATE], samples[Topic.REFERENCE]
+        measured, reference = samples[Topic.STATE].measured, samples[Topic.REFERENCE]
         self._computing = k
         self._apply_events(k)
-        result = self._call(k, "step()", self.component.step, k, state.measured, reference)
-        out = self._checked(k, control_values, result, state.measured, reference)
-        self.publish_body(Topic.CONTROL, k, _encode([out], False))
+        result = self._call(k, "step()", self.component.step, k, measured, reference)
+        out = self._checked(k, control_values, result, measured, reference)
+        body = _encode([out], False)
+        with self._cond:
+            message = self._core.message(k, body)
+        self._publishers[Topic.CONTROL].put(message)  # publish_body's, without its checks
         self._push(k, out)
         self._computing = k + 1
 

@@ -230,6 +230,8 @@ class Federate(_Injector):
                 if topic not in DEFAULT_SOURCES:
                     raise ValueError(f"give the source of {topic.value} (inputs={{topic: source}})")
                 self.inputs[topic] = DEFAULT_SOURCES[topic]
+        #: The inputs with their key names, for the per-step test of what arrived.
+        self._input_names: List[Tuple[Topic, str]] = [(t, t.value) for t in self.inputs]
         self.outputs: List[Topic] = [Topic(t) for t in outputs]
         self.join_timeout = join_timeout
         self.stall_timeout = stall_timeout
@@ -934,11 +936,10 @@ class Federate(_Injector):
             if (self._restore_pending is not None or self._loop_epoch != core.epoch
                     or (self.blocking and (self._request is None or self._request <= k))):
                 return None
-            names = [t.value for t in self.inputs]
-            missing = [name for name in names if not core.has(name, k)]
+            missing = [name for _, name in self._input_names if not core.has(name, k)]
             if missing:
                 return missing
-            samples = {t: core.take(name, k) for t, name in zip(self.inputs, names)}
+            samples = {t: core.take(name, k) for t, name in self._input_names}
             core.set_next_step(k + 1)
             return samples
 
