@@ -156,25 +156,20 @@ pub fn fork(args: &ResumeArgs, at: f64, out: &Path, started: Instant) -> anyhow:
         base.display(),
         out.display()
     );
+    let keep = keep_steps.map(|steps| keep_in(out, steps)).transpose()?;
     match checkpoint {
         BaseCheckpoint::InProcess(c) => {
             let mut run = InProcessRun::with_events(&case, events);
             run.restore(&c.snapshot);
-            let keep = match keep_steps {
-                Some(steps) => Some(InProcessKeep {
-                    kept: keep_in(out, steps)?,
-                    scenario_toml: case_toml,
-                }),
-                None => None,
-            };
+            let keep = keep.map(|kept| InProcessKeep {
+                kept,
+                scenario_toml: case_toml,
+            });
             record_in_process_run(run, recorder, keep, args.quiet, started)
         }
-        BaseCheckpoint::Distributed { run_id, saved } => {
-            let keep = keep_steps.map(|steps| keep_in(out, steps)).transpose()?;
-            fork_distributed(
-                args, &case, case_toml, events, saved, &run_id, keep, recorder, out, started,
-            )
-        }
+        BaseCheckpoint::Distributed { run_id, saved } => fork_distributed(
+            args, &case, case_toml, events, saved, &run_id, keep, recorder, out, started,
+        ),
     }
 }
 

@@ -295,10 +295,7 @@ class ControllerParticipant(ComponentParticipant):
         self._apply_events(k)
         result = self._call(k, "step()", self.component.step, k, measured, reference)
         out = self._checked(k, control_values, result, measured, reference)
-        body = _encode([out], False)
-        with self._cond:
-            message = self._core.message(k, body)
-        self._publishers[Topic.CONTROL].put(message)  # publish_body's, without its checks
+        self._send(self._publishers[Topic.CONTROL], k, _encode([out], False))
         self._push(k, out)
         self._computing = k + 1
 

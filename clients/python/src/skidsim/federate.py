@@ -1000,6 +1000,11 @@ class Federate(_Injector):
         pub = self._publishers.get(t)
         if pub is None:
             raise ValueError(f"{t.value} is not an output of `{self.name}`")
+        self._send(pub, step, body)
+
+    def _send(self, pub: zenoh.Publisher, step: int, body: bytes) -> None:
+        """Puts the body of ``step``, sealed in this federate's epoch, on an output's publisher
+        (:meth:`publish_body` once it checked the topic; a component on its hot path)."""
         with self._cond:
             message = self._core.message(step, body)
         pub.put(message)

@@ -36,19 +36,21 @@ class _ForkPoint:
 
 @dataclasses.dataclass
 class _ForkPlan:
-    """Which case forks where (``forks``), why the others run from step 0 (``whole``), the cases
-    that are bases (their checkpoints kept: ``kept``) and the bases that are no case
-    (``own_bases``: folder → the fault-less case they run)."""
+    """Which case forks where (``forks``), why the others run from step 0 (``whole``) and the
+    bases that are no case (``own_bases``: folder → the fault-less case they run)."""
 
     forks: Dict[str, _ForkPoint] = dataclasses.field(default_factory=dict)
     whole: Dict[str, str] = dataclasses.field(default_factory=dict)
-    kept: Set[str] = dataclasses.field(default_factory=set)
     own_bases: Dict[str, Case] = dataclasses.field(default_factory=dict)
 
-    def fork_times(self, folder: str) -> Tuple[float, ...]:
-        """The times of the checkpoints the forks of the base in ``folder`` start from, in order:
-        the ones it keeps (``skidsim run --keep-checkpoints=T,...``)."""
-        return tuple(sorted({p.at for p in self.forks.values() if p.folder == folder}))
+    def kept_times(self) -> Dict[str, Tuple[float, ...]]:
+        """Each base's folder (``cases/<case>`` or ``bases/<group>``) → the times of the
+        checkpoints its forks start from, in order: the ones it keeps (``skidsim run
+        --keep-checkpoints=T,...``). A folder that is no base is not in it."""
+        times: Dict[str, Set[float]] = {}
+        for p in self.forks.values():
+            times.setdefault(p.folder, set()).add(p.at)
+        return {folder: tuple(sorted(ts)) for folder, ts in times.items()}
 
 
 def _undisturbed(case: Case) -> bool:
@@ -108,8 +110,6 @@ def _plan_forks(cases: Sequence[Case], campaign: Campaign,
         if base_case is not None:
             plan.whole[base_case.name] = ("the base of its group's forks, its checkpoints kept" if forks
                                           else "undisturbed")
-            if forks:
-                plan.kept.add(base_case.name)
         elif forks:
             plan.own_bases[folder] = dataclasses.replace(members[0], fault=None)
     return plan

@@ -74,12 +74,12 @@ def run_campaign(campaign: Campaign, out_dir: Union[str, Path], *, jobs: Optiona
         {"campaign": campaign.to_json(), "cases": [c.name for c in cases],
          "forks": {n: p.label for n, p in plan.forks.items()} if forks else None}, indent=2) + "\n")
     token = f"{os.getpid()}-{time.time_ns() % 10**9}"
+    kept = plan.kept_times()
     tasks = [_Task(_case_job(c, campaign, token, dumps_toml(case_scenario(c, campaign)), name=folder,
-                             keep_checkpoints=plan.fork_times(folder)), None)
+                             keep_checkpoints=kept[folder]), None)
              for folder, c in plan.own_bases.items()]
     for c in cases:
-        kept = plan.fork_times(f"cases/{c.name}") if c.name in plan.kept else ()
-        job = _case_job(c, campaign, token, scenarios[c.name], keep_checkpoints=kept,
+        job = _case_job(c, campaign, token, scenarios[c.name], keep_checkpoints=kept.get(f"cases/{c.name}", ()),
                         fork=plan.forks.get(c.name), not_forked=plan.whole.get(c.name, ""))
         tasks.append(_Task(job, c))
     tasks.sort(key=lambda t: not t.job.keep_checkpoints)  # the bases first, else in case order
